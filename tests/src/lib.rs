@@ -1,1 +1,1 @@
-//! Integration tests live in tests/.
+//! Integration tests across nodes live in tests/.
