@@ -1,0 +1,89 @@
+//! Small dense kernels for the per-frame hot path, on caller-owned buffers (no allocation).
+
+use crate::error::FitError;
+
+/// Index of (i, j), j ≤ i, in a row-wise packed lower triangle.
+#[inline]
+pub(crate) fn packed(i: usize, j: usize) -> usize {
+    i * (i + 1) / 2 + j
+}
+
+/// Pivots below this fraction of the largest diagonal entry mean the normal matrix is
+/// numerically singular (its condition number passes ~1e12).
+const PIVOT_TOL: f64 = 1e-12;
+
+/// Solves G x = b in place for a symmetric positive definite G (packed lower, q×q),
+/// overwriting G with its Cholesky factor and b with x.
+pub(crate) fn cholesky_solve_packed(
+    g: &mut [f64],
+    q: usize,
+    b: &mut [f64],
+    context: &'static str,
+) -> Result<(), FitError> {
+    let max_diag = (0..q).map(|i| g[packed(i, i)]).fold(0.0f64, f64::max);
+    if !(max_diag > 0.0) || !max_diag.is_finite() {
+        return Err(FitError::Singular { context });
+    }
+    for j in 0..q {
+        let mut d = g[packed(j, j)];
+        for k in 0..j {
+            d -= g[packed(j, k)] * g[packed(j, k)];
+        }
+        if !(d > PIVOT_TOL * max_diag) {
+            return Err(FitError::Singular { context });
+        }
+        let l_jj = d.sqrt();
+        g[packed(j, j)] = l_jj;
+        for i in (j + 1)..q {
+            let mut s = g[packed(i, j)];
+            for k in 0..j {
+                s -= g[packed(i, k)] * g[packed(j, k)];
+            }
+            g[packed(i, j)] = s / l_jj;
+        }
+    }
+    // L y = b
+    for i in 0..q {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= g[packed(i, k)] * b[k];
+        }
+        b[i] = s / g[packed(i, i)];
+    }
+    // Lᵀ x = y
+    for i in (0..q).rev() {
+        let mut s = b[i];
+        for k in (i + 1)..q {
+            s -= g[packed(k, i)] * b[k];
+        }
+        b[i] = s / g[packed(i, i)];
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn solves_spd_system() {
+        // G = [[4,2,0],[2,5,1],[0,1,3]], x = [1,-2,0.5]
+        let mut g = vec![4.0, 2.0, 5.0, 0.0, 1.0, 3.0];
+        let x = [1.0, -2.0, 0.5];
+        let mut b = vec![4.0 * x[0] + 2.0 * x[1], 2.0 * x[0] + 5.0 * x[1] + x[2], x[1] + 3.0 * x[2]];
+        cholesky_solve_packed(&mut g, 3, &mut b, "t").unwrap();
+        for (a, e) in b.iter().zip(x) {
+            assert!((a - e).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn rejects_singular_and_nan() {
+        let mut g = vec![1.0, 1.0, 1.0];
+        assert!(cholesky_solve_packed(&mut g, 2, &mut [1.0, 1.0], "t").is_err());
+        let mut g = vec![f64::NAN, 0.0, 1.0];
+        assert!(cholesky_solve_packed(&mut g, 2, &mut [1.0, 1.0], "t").is_err());
+        let mut g = vec![0.0, 0.0, 0.0];
+        assert!(cholesky_solve_packed(&mut g, 2, &mut [1.0, 1.0], "t").is_err());
+    }
+}
