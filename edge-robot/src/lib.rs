@@ -1,1 +1,32 @@
-//! See README.md.
+//! Robot edge node core of shapeservo: the only part of the system that
+//! moves hardware, so it trusts nobody.
+//!
+//! - [`RobotDriver`]: read the TCP position, apply a linear velocity for a
+//!   tick, stop. Implemented by [`KinematicDriver`] (ideal integrator) and
+//!   [`rtde::UrRtdeDriver`] (Universal Robots over RTDE).
+//! - [`SafetyGovernor`]: saturation (eq. (38)), workspace (eq. (40)),
+//!   acceleration, deadlines, watchdog, emergency stop, access control; pure
+//!   and clock-injectable.
+//! - [`RobotEdge`]: one tick = latest command → governor → driver → status.
+//! - `testing` (feature `testing`): a protocol-level RTDE server for tests.
+//!
+//! See README.md for the safety table and the UR set-up.
+
+pub mod clock;
+pub mod config;
+pub mod driver;
+pub mod edge;
+pub mod error;
+pub mod governor;
+pub mod rtde;
+#[cfg(any(test, feature = "testing"))]
+pub mod testing;
+
+pub use clock::{Clock, ManualClock, MonotonicClock};
+pub use config::{DriverConfig, EdgeConfig, ReconnectPolicy, RtdeConfig, SafetyConfig, WorkspaceBox};
+pub use driver::{KinematicDriver, RobotDriver};
+pub use edge::{RobotEdge, RobotStatus};
+pub use error::RobotError;
+pub use governor::{
+    GovernorOutput, Rejection, SafetyCounters, SafetyEvent, SafetyGovernor, VelocityCommand,
+};

@@ -1,0 +1,284 @@
+//! Configuration of the safety limits and of the drivers, read from JSON.
+//!
+//! Every struct denies unknown fields, so a misspelt limit is an error and
+//! not a silently ignored default. [`EdgeConfig::from_json_str`] parses and
+//! validates in one step.
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+use crate::error::RobotError;
+
+/// Axis-aligned box the TCP position must stay in, in the robot base frame
+/// (eq. (40) of the paper, with constant bounds).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorkspaceBox {
+    /// Lower corner [m].
+    pub min_m: [f64; 3],
+    /// Upper corner [m].
+    pub max_m: [f64; 3],
+}
+
+impl WorkspaceBox {
+    /// Lower corner as a vector.
+    pub fn min(&self) -> Vector3<f64> {
+        Vector3::from(self.min_m)
+    }
+
+    /// Upper corner as a vector.
+    pub fn max(&self) -> Vector3<f64> {
+        Vector3::from(self.max_m)
+    }
+
+    /// Whether `r` lies inside the box, boundary included, with `tol_m` slack.
+    pub fn contains(&self, r: &Vector3<f64>, tol_m: f64) -> bool {
+        (0..3).all(|i| r[i] >= self.min_m[i] - tol_m && r[i] <= self.max_m[i] + tol_m)
+    }
+
+    fn validate(&self) -> Result<(), RobotError> {
+        for i in 0..3 {
+            let (lo, hi) = (self.min_m[i], self.max_m[i]);
+            if !lo.is_finite() || !hi.is_finite() {
+                return Err(RobotError::InvalidConfig(format!(
+                    "workspace axis {i} has a non-finite bound"
+                )));
+            }
+            if lo >= hi {
+                return Err(RobotError::InvalidConfig(format!(
+                    "workspace axis {i}: min_m {lo} must be below max_m {hi}"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Limits the [`SafetyGovernor`](crate::SafetyGovernor) enforces regardless
+/// of what the planner sends.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SafetyConfig {
+    /// Per-axis speed limit |u_i| ≤ max_speed_mps[i] (eq. (38); the paper
+    /// uses 0.01 m/s).
+    pub max_speed_mps: [f64; 3],
+    /// Per-axis acceleration limit: |u_k,i − u_k−1,i| ≤ max_accel_mps2 · tick_period_s.
+    pub max_accel_mps2: f64,
+    /// Box the TCP must stay in.
+    pub workspace: WorkspaceBox,
+    /// If no command is accepted for this long, motion stops.
+    pub watchdog_period_s: f64,
+    /// Control tick of the edge node; the velocity chosen at a tick is held
+    /// for this long (the paper's loop runs at 10 Hz).
+    pub tick_period_s: f64,
+    /// When set, only commands whose sender equals this identity are
+    /// accepted; all others are ignored and counted.
+    #[serde(default)]
+    pub allowed_sender: Option<String>,
+}
+
+impl SafetyConfig {
+    /// The paper's limits (|u_i| ≤ 0.01 m/s at 10 Hz) with a given box.
+    pub fn paper_defaults(workspace: WorkspaceBox) -> Self {
+        Self {
+            max_speed_mps: [0.01; 3],
+            max_accel_mps2: 0.1,
+            workspace,
+            watchdog_period_s: 0.5,
+            tick_period_s: 0.1,
+            allowed_sender: None,
+        }
+    }
+
+    /// Checks every value; called by every constructor that takes a config.
+    pub fn validate(&self) -> Result<(), RobotError> {
+        for (i, v) in self.max_speed_mps.iter().enumerate() {
+            if !v.is_finite() || *v <= 0.0 {
+                return Err(RobotError::InvalidConfig(format!(
+                    "max_speed_mps[{i}] must be finite and > 0, got {v}"
+                )));
+            }
+        }
+        positive("max_accel_mps2", self.max_accel_mps2)?;
+        positive("watchdog_period_s", self.watchdog_period_s)?;
+        positive("tick_period_s", self.tick_period_s)?;
+        self.workspace.validate()?;
+        if self.watchdog_period_s < self.tick_period_s {
+            return Err(RobotError::InvalidConfig(format!(
+                "watchdog_period_s {} is shorter than one tick ({} s); every tick would trip it",
+                self.watchdog_period_s, self.tick_period_s
+            )));
+        }
+        if let Some(sender) = &self.allowed_sender
+            && sender.trim().is_empty()
+        {
+            return Err(RobotError::InvalidConfig(
+                "allowed_sender is set but empty; omit it to turn access control off".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Largest velocity change per tick, per axis [m/s].
+    pub fn max_delta_v_mps(&self) -> f64 {
+        self.max_accel_mps2 * self.tick_period_s
+    }
+}
+
+/// How the UR driver behaves when the link drops.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReconnectPolicy {
+    /// Attempts before the driver gives up and stays stopped (0 = never
+    /// reconnect: the first disconnect is final).
+    pub max_attempts: u32,
+    /// Wait before the first attempt [s].
+    pub initial_backoff_s: f64,
+    /// Cap on the doubling back-off [s].
+    pub max_backoff_s: f64,
+}
+
+impl Default for ReconnectPolicy {
+    fn default() -> Self {
+        Self { max_attempts: 10, initial_backoff_s: 0.2, max_backoff_s: 5.0 }
+    }
+}
+
+fn default_rtde_port() -> u16 {
+    crate::rtde::wire::RTDE_PORT
+}
+
+fn default_connect_timeout_s() -> f64 {
+    2.0
+}
+
+fn default_io_timeout_s() -> f64 {
+    0.5
+}
+
+/// Connection settings of the Universal Robots RTDE driver.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RtdeConfig {
+    /// Controller address (IP or host name).
+    pub host: String,
+    /// RTDE port, 30004 on every UR controller.
+    #[serde(default = "default_rtde_port")]
+    pub port: u16,
+    /// Output frequency requested in the v2 setup; `None` asks for the
+    /// controller's maximum (125 Hz on CB3, 500 Hz on e-Series).
+    #[serde(default)]
+    pub output_frequency_hz: Option<f64>,
+    /// TCP connect timeout [s].
+    #[serde(default = "default_connect_timeout_s")]
+    pub connect_timeout_s: f64,
+    /// Timeout for every read and write, and for each handshake reply [s].
+    #[serde(default = "default_io_timeout_s")]
+    pub io_timeout_s: f64,
+    /// What to do when the link drops.
+    #[serde(default)]
+    pub reconnect: ReconnectPolicy,
+}
+
+impl RtdeConfig {
+    /// Defaults for a controller at `host`.
+    pub fn new(host: impl Into<String>) -> Self {
+        Self {
+            host: host.into(),
+            port: default_rtde_port(),
+            output_frequency_hz: None,
+            connect_timeout_s: default_connect_timeout_s(),
+            io_timeout_s: default_io_timeout_s(),
+            reconnect: ReconnectPolicy::default(),
+        }
+    }
+
+    /// Checks every value.
+    pub fn validate(&self) -> Result<(), RobotError> {
+        if self.host.trim().is_empty() {
+            return Err(RobotError::InvalidConfig("rtde host is empty".into()));
+        }
+        if self.port == 0 {
+            return Err(RobotError::InvalidConfig("rtde port 0 is not connectable".into()));
+        }
+        if let Some(f) = self.output_frequency_hz
+            && (!f.is_finite() || !(1.0..=500.0).contains(&f))
+        {
+            return Err(RobotError::InvalidConfig(format!(
+                "output_frequency_hz must be within 1..=500 Hz, got {f}"
+            )));
+        }
+        positive("connect_timeout_s", self.connect_timeout_s)?;
+        positive("io_timeout_s", self.io_timeout_s)?;
+        positive("reconnect.initial_backoff_s", self.reconnect.initial_backoff_s)?;
+        positive("reconnect.max_backoff_s", self.reconnect.max_backoff_s)?;
+        if self.reconnect.max_backoff_s < self.reconnect.initial_backoff_s {
+            return Err(RobotError::InvalidConfig(
+                "reconnect.max_backoff_s is below reconnect.initial_backoff_s".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Which robot the edge drives.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum DriverConfig {
+    /// An ideal point end effector integrating r += u·dt (tests, dry runs).
+    Kinematic {
+        /// Start position [m].
+        initial_position_m: [f64; 3],
+    },
+    /// A Universal Robots arm over RTDE.
+    UrRtde(RtdeConfig),
+}
+
+/// The robot edge node's whole configuration file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EdgeConfig {
+    /// Safety limits.
+    pub safety: SafetyConfig,
+    /// Driver selection and settings.
+    pub driver: DriverConfig,
+}
+
+impl EdgeConfig {
+    /// Parses JSON and validates it.
+    pub fn from_json_str(text: &str) -> Result<Self, RobotError> {
+        let config: Self = serde_json::from_str(text)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks every value of every part.
+    pub fn validate(&self) -> Result<(), RobotError> {
+        self.safety.validate()?;
+        match &self.driver {
+            DriverConfig::Kinematic { initial_position_m } => {
+                let r = Vector3::from(*initial_position_m);
+                if !r.iter().all(|v| v.is_finite()) {
+                    return Err(RobotError::InvalidConfig(
+                        "initial_position_m must be finite".into(),
+                    ));
+                }
+                if !self.safety.workspace.contains(&r, 0.0) {
+                    return Err(RobotError::InvalidConfig(
+                        "initial_position_m lies outside the workspace".into(),
+                    ));
+                }
+                Ok(())
+            }
+            DriverConfig::UrRtde(rtde) => rtde.validate(),
+        }
+    }
+}
+
+fn positive(name: &str, v: f64) -> Result<(), RobotError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(RobotError::InvalidConfig(format!("{name} must be finite and > 0, got {v}")))
+    }
+}

@@ -1,0 +1,722 @@
+//! A protocol-level RTDE server for tests (feature `testing`).
+//!
+//! It speaks RTDE v2 as documented (the byte layout of [`crate::rtde::wire`],
+//! whose encoders are themselves checked against hand-written bytes), plays
+//! a CB3 (125 Hz) or e-Series (500 Hz) controller, emulates the
+//! `urscript/shapeservo_speedl.script` program on a kinematic TCP, and can
+//! misbehave on purpose: refuse the handshake, send malformed or truncated
+//! packages, stall, or drop the connection mid-stream. It binds
+//! `127.0.0.1:0` only, and every socket operation it makes has a timeout.
+
+use std::collections::HashMap;
+use std::io::{ErrorKind, Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use crate::config::{ReconnectPolicy, RtdeConfig};
+use crate::rtde::client::{ROBOT_MODE_RUNNING, RUNTIME_STATE_PLAYING, SAFETY_MODE_NORMAL};
+use crate::rtde::wire::{
+    self, ControllerVersion, FieldType, FieldValue, PackageBuffer, Recipe, TextLevel, TextMessage,
+};
+
+/// Which controller generation the server plays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControllerModel {
+    /// CB3 / CB3.1, software 3.x, RTDE at up to 125 Hz.
+    Cb3,
+    /// e-Series, software 5.x, RTDE at up to 500 Hz.
+    ESeries,
+}
+
+impl ControllerModel {
+    /// The version the server reports.
+    pub fn version(self) -> ControllerVersion {
+        match self {
+            ControllerModel::Cb3 => ControllerVersion { major: 3, minor: 15, bugfix: 8, build: 106339 },
+            ControllerModel::ESeries => {
+                ControllerVersion { major: 5, minor: 11, bugfix: 6, build: 108949 }
+            }
+        }
+    }
+}
+
+/// A misbehaviour during the handshake.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HandshakeFault {
+    /// Answer 0 to the protocol version request.
+    RejectProtocolVersion,
+    /// Answer the controller version with 15 bytes instead of 16.
+    TruncatedVersionReply,
+    /// Answer `NOT_FOUND` for `actual_TCP_pose`.
+    MissingOutput,
+    /// Answer `IN_USE` for the input registers (another client holds them).
+    InputsInUse,
+    /// Answer 0 to the start request.
+    RejectStart,
+    /// Never answer the output setup.
+    SilentOnSetup,
+}
+
+/// A misbehaviour once streaming, triggered after `after` data packages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StreamFault {
+    /// Close the socket.
+    Disconnect,
+    /// Send a header announcing 40 more bytes than follow, then close.
+    Truncate,
+    /// Send a package whose size field (2) is below the header length.
+    BadSize,
+    /// Send a data package with a recipe id that was never set up.
+    WrongRecipe,
+    /// Send a data package that stops in the middle of a field.
+    ShortData,
+    /// Send a package of an undocumented type.
+    UnknownType,
+    /// Send a data package whose TCP pose contains NaN.
+    NanPose,
+    /// Send 64 bytes of garbage.
+    Garbage,
+    /// Stop sending data but keep the socket open.
+    Stall,
+}
+
+/// What one connection (session) of the server does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SessionPlan {
+    /// Handshake misbehaviour, if any.
+    pub handshake: Option<HandshakeFault>,
+    /// Stream misbehaviour and the number of good data packages before it.
+    pub stream: Option<(StreamFault, u64)>,
+}
+
+/// Server settings.
+#[derive(Debug, Clone)]
+pub struct TestServerConfig {
+    /// Controller generation.
+    pub model: ControllerModel,
+    /// TCP position at start [m].
+    pub initial_tcp_m: [f64; 3],
+    /// Plans for the first sessions, in connection order; later sessions are
+    /// well-behaved.
+    pub sessions: Vec<SessionPlan>,
+    /// The emulated URScript program's heartbeat timeout [s].
+    pub heartbeat_timeout_s: f64,
+}
+
+impl TestServerConfig {
+    /// A well-behaved controller of `model` with the TCP at `initial_tcp_m`.
+    pub fn new(model: ControllerModel, initial_tcp_m: [f64; 3]) -> Self {
+        Self { model, initial_tcp_m, sessions: Vec::new(), heartbeat_timeout_s: 0.3 }
+    }
+}
+
+/// What the server has seen, for assertions.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServerSnapshot {
+    /// Connections accepted.
+    pub connections: u32,
+    /// Sessions that completed the handshake and started.
+    pub started_sessions: u32,
+    /// Current emulated TCP position [m].
+    pub tcp_m: [f64; 3],
+    /// Input data packages received over all sessions.
+    pub inputs_received: u64,
+    /// First input (linear velocity, mode word) of each session that sent one.
+    pub first_inputs: Vec<([f64; 3], i32)>,
+    /// Latest input (linear velocity, mode word).
+    pub last_input: Option<([f64; 3], i32)>,
+    /// Output data packages sent over all sessions.
+    pub data_packages_sent: u64,
+    /// Output frequency requested in the latest output setup [Hz].
+    pub requested_frequency_hz: Option<f64>,
+    /// Protocol violations by the client, as text.
+    pub client_errors: Vec<String>,
+    /// Whether the emulated program is moving the TCP now.
+    pub moving: bool,
+}
+
+#[derive(Debug)]
+struct Shared {
+    snapshot: ServerSnapshot,
+    robot_mode: i32,
+    safety_mode: i32,
+    runtime_state: u32,
+    refuse: bool,
+}
+
+/// The running server. Dropping it stops its thread.
+#[derive(Debug)]
+pub struct RtdeTestServer {
+    addr: SocketAddr,
+    shared: Arc<Mutex<Shared>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
+    // A panic in the server thread must not hide the test's own assertion.
+    shared.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+impl RtdeTestServer {
+    /// Binds 127.0.0.1 on a free port and starts serving.
+    pub fn start(config: TestServerConfig) -> std::io::Result<Self> {
+        let listener = TcpListener::bind("127.0.0.1:0")?;
+        listener.set_nonblocking(true)?;
+        let addr = listener.local_addr()?;
+        let shared = Arc::new(Mutex::new(Shared {
+            snapshot: ServerSnapshot {
+                connections: 0,
+                started_sessions: 0,
+                tcp_m: config.initial_tcp_m,
+                inputs_received: 0,
+                first_inputs: Vec::new(),
+                last_input: None,
+                data_packages_sent: 0,
+                requested_frequency_hz: None,
+                client_errors: Vec::new(),
+                moving: false,
+            },
+            robot_mode: ROBOT_MODE_RUNNING,
+            safety_mode: SAFETY_MODE_NORMAL,
+            runtime_state: RUNTIME_STATE_PLAYING,
+            refuse: false,
+        }));
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let (shared, stop) = (Arc::clone(&shared), Arc::clone(&stop));
+            std::thread::Builder::new()
+                .name("rtde-test-server".into())
+                .spawn(move || serve(listener, config, shared, stop))?
+        };
+        Ok(Self { addr, shared, stop, thread: Some(thread) })
+    }
+
+    /// The bound address (127.0.0.1 and a free port).
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// A driver config pointing at this server, with short timeouts and a
+    /// fast back-off suited to tests.
+    pub fn rtde_config(&self) -> RtdeConfig {
+        RtdeConfig {
+            host: self.addr.ip().to_string(),
+            port: self.addr.port(),
+            output_frequency_hz: None,
+            connect_timeout_s: 1.0,
+            io_timeout_s: 0.5,
+            reconnect: ReconnectPolicy { max_attempts: 3, initial_backoff_s: 0.05, max_backoff_s: 0.2 },
+        }
+    }
+
+    /// What the server has seen so far.
+    pub fn snapshot(&self) -> ServerSnapshot {
+        lock(&self.shared).snapshot.clone()
+    }
+
+    /// Sets the reported robot mode, safety mode and program state (e.g. a
+    /// protective stop is safety_mode 3).
+    pub fn set_modes(&self, robot_mode: i32, safety_mode: i32, runtime_state: u32) {
+        let mut s = lock(&self.shared);
+        s.robot_mode = robot_mode;
+        s.safety_mode = safety_mode;
+        s.runtime_state = runtime_state;
+    }
+
+    /// While set, new connections are accepted and closed at once, as a
+    /// controller that is rebooting would.
+    pub fn refuse_connections(&self, refuse: bool) {
+        lock(&self.shared).refuse = refuse;
+    }
+
+    /// Polls `condition` on the snapshot every 2 ms until it holds or
+    /// `timeout` passes; returns whether it held.
+    pub fn wait_for(&self, timeout: Duration, condition: impl Fn(&ServerSnapshot) -> bool) -> bool {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if condition(&self.snapshot()) {
+                return true;
+            }
+            if Instant::now() >= deadline {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+}
+
+impl Drop for RtdeTestServer {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take()
+            && t.join().is_err()
+        {
+            tracing::error!("RTDE test server thread panicked");
+        }
+    }
+}
+
+fn serve(listener: TcpListener, config: TestServerConfig, shared: Arc<Mutex<Shared>>, stop: Arc<AtomicBool>) {
+    let mut session_index = 0usize;
+    while !stop.load(Ordering::SeqCst) {
+        match listener.accept() {
+            Ok((stream, _)) => {
+                lock(&shared).snapshot.connections += 1;
+                if lock(&shared).refuse {
+                    drop(stream);
+                    continue;
+                }
+                let plan = config.sessions.get(session_index).copied().unwrap_or_default();
+                session_index += 1;
+                let mut session = Session::new(stream, &config, plan, &shared, &stop);
+                if let Err(e) = session.run() {
+                    tracing::debug!(error = %e, "RTDE test session ended");
+                }
+                lock(&shared).snapshot.moving = false;
+            }
+            Err(e) if e.kind() == ErrorKind::WouldBlock => {
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, "RTDE test server accept failed");
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        }
+    }
+}
+
+fn output_type(name: &str) -> Option<FieldType> {
+    Some(match name {
+        "timestamp" => FieldType::Double,
+        "actual_TCP_pose" | "actual_TCP_speed" | "actual_q" | "actual_qd" | "target_TCP_pose" => {
+            FieldType::Vector6d
+        }
+        "robot_mode" | "safety_mode" => FieldType::Int32,
+        "runtime_state" | "robot_status_bits" | "safety_status_bits" => FieldType::Uint32,
+        "actual_digital_input_bits" | "actual_digital_output_bits" => FieldType::Uint64,
+        "speed_scaling" | "target_speed_fraction" => FieldType::Double,
+        _ => return None,
+    })
+}
+
+fn input_type(name: &str) -> Option<FieldType> {
+    let register = |prefix: &str| {
+        name.strip_prefix(prefix)
+            .and_then(|n| n.parse::<u32>().ok())
+            .is_some_and(|n| n < 48)
+    };
+    if register("input_double_register_") {
+        Some(FieldType::Double)
+    } else if register("input_int_register_") {
+        Some(FieldType::Int32)
+    } else if register("input_bit_register_") {
+        Some(FieldType::Bool)
+    } else {
+        None
+    }
+}
+
+struct Session<'a> {
+    stream: TcpStream,
+    buffer: PackageBuffer,
+    config: &'a TestServerConfig,
+    plan: SessionPlan,
+    shared: &'a Mutex<Shared>,
+    stop: &'a AtomicBool,
+    protocol_ok: bool,
+    outputs: Option<(Recipe, f64)>,
+    inputs: Option<Recipe>,
+    started: bool,
+    sent_this_session: u64,
+    inputs_this_session: u64,
+    registers: HashMap<String, FieldValue>,
+    last_heartbeat: i32,
+    last_heartbeat_change: Instant,
+    origin: Instant,
+    last_step: Instant,
+    next_send: Instant,
+}
+
+type SessionResult = Result<(), String>;
+
+impl<'a> Session<'a> {
+    fn new(
+        stream: TcpStream,
+        config: &'a TestServerConfig,
+        plan: SessionPlan,
+        shared: &'a Mutex<Shared>,
+        stop: &'a AtomicBool,
+    ) -> Self {
+        let now = Instant::now();
+        Self {
+            stream,
+            buffer: PackageBuffer::new(),
+            config,
+            plan,
+            shared,
+            stop,
+            protocol_ok: false,
+            outputs: None,
+            inputs: None,
+            started: false,
+            sent_this_session: 0,
+            inputs_this_session: 0,
+            registers: HashMap::new(),
+            last_heartbeat: 0,
+            last_heartbeat_change: now,
+            origin: now,
+            last_step: now,
+            next_send: now,
+        }
+    }
+
+    fn run(&mut self) -> SessionResult {
+        let io = |e: std::io::Error| e.to_string();
+        self.stream.set_nodelay(true).map_err(io)?;
+        self.stream.set_read_timeout(Some(Duration::from_millis(1))).map_err(io)?;
+        self.stream.set_write_timeout(Some(Duration::from_secs(1))).map_err(io)?;
+        let mut chunk = [0u8; 4096];
+        while !self.stop.load(Ordering::SeqCst) {
+            match self.stream.read(&mut chunk) {
+                Ok(0) => return Ok(()),
+                Ok(n) => self.buffer.push(&chunk[..n]),
+                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
+                Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                Err(e) => return Err(e.to_string()),
+            }
+            loop {
+                match self.buffer.next_package() {
+                    Ok(Some(p)) => self.handle(p.kind, &p.payload)?,
+                    Ok(None) => break,
+                    Err(e) => return self.client_error(e.to_string()),
+                }
+            }
+            self.step_program();
+            if self.started && Instant::now() >= self.next_send {
+                self.send_state()?;
+            }
+        }
+        Ok(())
+    }
+
+    fn client_error(&self, what: String) -> SessionResult {
+        lock(self.shared).snapshot.client_errors.push(what.clone());
+        Err(what)
+    }
+
+    fn send(&mut self, kind: u8, payload: &[u8]) -> SessionResult {
+        let bytes = wire::encode_package(kind, payload).map_err(|e| e.to_string())?;
+        self.send_raw(&bytes)
+    }
+
+    fn send_raw(&mut self, bytes: &[u8]) -> SessionResult {
+        self.stream.write_all(bytes).map_err(|e| e.to_string())
+    }
+
+    fn handle(&mut self, kind: u8, payload: &[u8]) -> SessionResult {
+        let fault = self.plan.handshake;
+        match kind {
+            wire::REQUEST_PROTOCOL_VERSION => {
+                let version = match payload {
+                    [a, b] => u16::from_be_bytes([*a, *b]),
+                    _ => return self.client_error("protocol version request is not 2 bytes".into()),
+                };
+                let ok = version == wire::PROTOCOL_VERSION
+                    && fault != Some(HandshakeFault::RejectProtocolVersion);
+                self.protocol_ok = ok;
+                self.send(kind, &[u8::from(ok)])
+            }
+            wire::GET_URCONTROL_VERSION => {
+                let mut reply = self.config.model.version().encode();
+                if fault == Some(HandshakeFault::TruncatedVersionReply) {
+                    reply.pop();
+                }
+                self.send(kind, &reply)
+            }
+            wire::CONTROL_PACKAGE_SETUP_OUTPUTS => {
+                if fault == Some(HandshakeFault::SilentOnSetup) {
+                    return Ok(());
+                }
+                if !self.protocol_ok {
+                    return self.client_error("output setup before protocol v2 was agreed".into());
+                }
+                let (frequency, names) = match wire::decode_setup_outputs(payload) {
+                    Ok(v) => v,
+                    Err(e) => return self.client_error(e.to_string()),
+                };
+                lock(self.shared).snapshot.requested_frequency_hz = Some(frequency);
+                let max = self.config.model.version().max_frequency_hz();
+                if !(frequency > 0.0 && frequency <= max) {
+                    let text = TextMessage {
+                        message: format!("Requested frequency {frequency} Hz is out of range"),
+                        source: "RTDE".into(),
+                        level: TextLevel::Error,
+                    };
+                    self.send(wire::TEXT_MESSAGE, &text.encode())?;
+                    let not_found: Vec<&str> = names.iter().map(|_| "NOT_FOUND").collect();
+                    return self.send(kind, &wire::encode_setup_reply(0, &not_found));
+                }
+                let mut types = Vec::new();
+                let mut names_out = Vec::new();
+                let mut type_names = Vec::new();
+                for name in &names {
+                    let t = output_type(name).filter(|_| {
+                        !(fault == Some(HandshakeFault::MissingOutput) && name == "actual_TCP_pose")
+                    });
+                    type_names.push(t.map_or("NOT_FOUND", FieldType::name));
+                    if let Some(t) = t {
+                        types.push(t);
+                        names_out.push(name.clone());
+                    }
+                }
+                let complete = types.len() == names.len();
+                let id = if complete { 1 } else { 0 };
+                if complete {
+                    self.outputs = Some((Recipe { id, names: names_out, types }, frequency));
+                }
+                self.send(kind, &wire::encode_setup_reply(id, &type_names))
+            }
+            wire::CONTROL_PACKAGE_SETUP_INPUTS => {
+                let names = match wire::decode_setup_inputs(payload) {
+                    Ok(v) => v,
+                    Err(e) => return self.client_error(e.to_string()),
+                };
+                let mut types = Vec::new();
+                let mut type_names = Vec::new();
+                for name in &names {
+                    match input_type(name) {
+                        Some(_) if fault == Some(HandshakeFault::InputsInUse) => {
+                            type_names.push("IN_USE")
+                        }
+                        Some(t) => {
+                            types.push(t);
+                            type_names.push(t.name());
+                        }
+                        None => type_names.push("NOT_FOUND"),
+                    }
+                }
+                let complete = types.len() == names.len();
+                let id = if complete { 1 } else { 0 };
+                if complete {
+                    self.inputs = Some(Recipe { id, names, types });
+                }
+                self.send(kind, &wire::encode_setup_reply(id, &type_names))
+            }
+            wire::CONTROL_PACKAGE_START => {
+                if !payload.is_empty() {
+                    return self.client_error("start request has a payload".into());
+                }
+                let ok = self.outputs.is_some() && fault != Some(HandshakeFault::RejectStart);
+                if ok && !self.started {
+                    self.started = true;
+                    lock(self.shared).snapshot.started_sessions += 1;
+                    self.next_send = Instant::now();
+                }
+                self.send(kind, &[u8::from(ok)])
+            }
+            wire::CONTROL_PACKAGE_PAUSE => {
+                self.started = false;
+                self.send(kind, &[1])
+            }
+            wire::DATA_PACKAGE => self.receive_inputs(payload),
+            other => self.client_error(format!("client sent package type {other}")),
+        }
+    }
+
+    fn receive_inputs(&mut self, payload: &[u8]) -> SessionResult {
+        let Some(recipe) = self.inputs.clone() else {
+            return self.client_error("input data before input setup".into());
+        };
+        let values = match recipe.decode_data(payload) {
+            Ok(v) => v,
+            Err(e) => return self.client_error(e.to_string()),
+        };
+        for (name, value) in recipe.names.iter().zip(values) {
+            self.registers.insert(name.clone(), value);
+        }
+        let linear = [0, 1, 2].map(|i| self.double_register(i));
+        let mode = self.int_register(0);
+        if mode != self.last_heartbeat {
+            self.last_heartbeat = mode;
+            self.last_heartbeat_change = Instant::now();
+        }
+        self.inputs_this_session += 1;
+        let mut s = lock(self.shared);
+        s.snapshot.inputs_received += 1;
+        s.snapshot.last_input = Some((linear, mode));
+        if self.inputs_this_session == 1 {
+            s.snapshot.first_inputs.push((linear, mode));
+        }
+        Ok(())
+    }
+
+    fn double_register(&self, i: usize) -> f64 {
+        match self.registers.get(&format!("input_double_register_{i}")) {
+            Some(FieldValue::Double(v)) => *v,
+            _ => 0.0,
+        }
+    }
+
+    fn int_register(&self, i: usize) -> i32 {
+        match self.registers.get(&format!("input_int_register_{i}")) {
+            Some(FieldValue::Int32(v)) => *v,
+            _ => 0,
+        }
+    }
+
+    /// The URScript program: speedl with the register twist while the mode
+    /// word is positive and keeps changing, stop otherwise.
+    fn step_program(&mut self) {
+        let now = Instant::now();
+        let dt = (now - self.last_step).as_secs_f64();
+        self.last_step = now;
+        let fresh = self.last_heartbeat > 0
+            && (now - self.last_heartbeat_change).as_secs_f64() < self.config.heartbeat_timeout_s;
+        let v = [0, 1, 2].map(|i| self.double_register(i));
+        let mut s = lock(self.shared);
+        let ready = s.robot_mode == ROBOT_MODE_RUNNING
+            && s.safety_mode == SAFETY_MODE_NORMAL
+            && s.runtime_state == RUNTIME_STATE_PLAYING;
+        let moving = fresh && ready && v.iter().all(|x| x.is_finite());
+        s.snapshot.moving = moving;
+        if moving {
+            for (p, vi) in s.snapshot.tcp_m.iter_mut().zip(v) {
+                *p += vi * dt;
+            }
+        }
+    }
+
+    fn send_state(&mut self) -> SessionResult {
+        let Some((recipe, frequency)) = self.outputs.clone() else {
+            return Ok(());
+        };
+        self.next_send += Duration::from_secs_f64(1.0 / frequency);
+        if let Some((fault, after)) = self.plan.stream
+            && self.sent_this_session >= after
+        {
+            return self.inject(fault, &recipe);
+        }
+        let (tcp, modes) = {
+            let s = lock(self.shared);
+            (s.snapshot.tcp_m, (s.robot_mode, s.safety_mode, s.runtime_state))
+        };
+        let payload = encode_state(&recipe, self.origin.elapsed().as_secs_f64(), tcp, modes)
+            .map_err(|e| e.to_string())?;
+        self.send(wire::DATA_PACKAGE, &payload)?;
+        self.sent_this_session += 1;
+        lock(self.shared).snapshot.data_packages_sent += 1;
+        Ok(())
+    }
+
+    fn inject(&mut self, fault: StreamFault, recipe: &Recipe) -> SessionResult {
+        let s = lock(self.shared);
+        let (tcp, modes) = (s.snapshot.tcp_m, (s.robot_mode, s.safety_mode, s.runtime_state));
+        drop(s);
+        let good = encode_state(recipe, self.origin.elapsed().as_secs_f64(), tcp, modes)
+            .map_err(|e| e.to_string())?;
+        match fault {
+            StreamFault::Disconnect => Err("disconnect injected".into()),
+            StreamFault::Truncate => {
+                let mut bytes = wire::encode_package(wire::DATA_PACKAGE, &good).map_err(|e| e.to_string())?;
+                let announced = (bytes.len() + 40) as u16;
+                bytes[..2].copy_from_slice(&announced.to_be_bytes());
+                self.send_raw(&bytes)?;
+                Err("truncated package injected".into())
+            }
+            StreamFault::BadSize => {
+                self.send_raw(&[0, 2, wire::DATA_PACKAGE, 0, 0, 0])?;
+                self.hold_open()
+            }
+            StreamFault::WrongRecipe => {
+                let mut bad = good;
+                bad[0] = recipe.id.wrapping_add(7);
+                self.send(wire::DATA_PACKAGE, &bad)?;
+                self.hold_open()
+            }
+            StreamFault::ShortData => {
+                self.send(wire::DATA_PACKAGE, &good[..good.len() - 5])?;
+                self.hold_open()
+            }
+            StreamFault::UnknownType => {
+                self.send(b'Z', &[1, 2, 3])?;
+                self.hold_open()
+            }
+            StreamFault::NanPose => {
+                let payload = encode_state(
+                    recipe,
+                    self.origin.elapsed().as_secs_f64(),
+                    [f64::NAN, tcp[1], tcp[2]],
+                    modes,
+                )
+                .map_err(|e| e.to_string())?;
+                self.send(wire::DATA_PACKAGE, &payload)?;
+                self.sent_this_session += 1;
+                self.hold_open()
+            }
+            StreamFault::Garbage => {
+                // A deterministic byte pattern that is not a valid stream.
+                let garbage: Vec<u8> = (0..64u32).map(|i| (i * 37 + 11) as u8).collect();
+                self.send_raw(&garbage)?;
+                self.hold_open()
+            }
+            StreamFault::Stall => self.hold_open(),
+        }
+    }
+
+    /// Keeps the socket open, reading and discarding, without sending, until
+    /// the client leaves or the server stops.
+    fn hold_open(&mut self) -> SessionResult {
+        let mut chunk = [0u8; 4096];
+        while !self.stop.load(Ordering::SeqCst) {
+            match self.stream.read(&mut chunk) {
+                Ok(0) => return Ok(()),
+                Ok(_) => {}
+                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
+                Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                Err(_) => return Ok(()),
+            }
+        }
+        Ok(())
+    }
+}
+
+fn encode_state(
+    recipe: &Recipe,
+    timestamp_s: f64,
+    tcp: [f64; 3],
+    (robot_mode, safety_mode, runtime_state): (i32, i32, u32),
+) -> Result<Vec<u8>, crate::RobotError> {
+    let values: Vec<FieldValue> = recipe
+        .names
+        .iter()
+        .zip(&recipe.types)
+        .map(|(name, t)| match name.as_str() {
+            "timestamp" => FieldValue::Double(timestamp_s),
+            "actual_TCP_pose" => FieldValue::Vector6d([tcp[0], tcp[1], tcp[2], 0.0, std::f64::consts::PI, 0.0]),
+            "robot_mode" => FieldValue::Int32(robot_mode),
+            "safety_mode" => FieldValue::Int32(safety_mode),
+            "runtime_state" => FieldValue::Uint32(runtime_state),
+            _ => zero_value(*t),
+        })
+        .collect();
+    recipe.encode_data(&values)
+}
+
+fn zero_value(t: FieldType) -> FieldValue {
+    match t {
+        FieldType::Bool => FieldValue::Bool(false),
+        FieldType::Uint8 => FieldValue::Uint8(0),
+        FieldType::Uint32 => FieldValue::Uint32(0),
+        FieldType::Uint64 => FieldValue::Uint64(0),
+        FieldType::Int32 => FieldValue::Int32(0),
+        FieldType::Double => FieldValue::Double(0.0),
+        FieldType::Vector3d => FieldValue::Vector3d([0.0; 3]),
+        FieldType::Vector6d => FieldValue::Vector6d([0.0; 6]),
+        FieldType::Vector6Int32 => FieldValue::Vector6Int32([0; 6]),
+        FieldType::Vector6Uint32 => FieldValue::Vector6Uint32([0; 6]),
+    }
+}
