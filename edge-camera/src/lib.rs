@@ -1,1 +1,31 @@
-//! See README.md.
+//! Camera edge node core: RGB-D frame sources, extraction of ordered shapes from
+//! images (§VII-A, Fig. 17), and occlusion-aware fusion with predictions.
+//!
+//! The pipeline for one frame is `FrameSource::next_frame` → `Extractor::extract`
+//! → `Fusion::fuse`. Nothing here touches the network.
+
+mod config;
+mod contour;
+mod error;
+mod extract;
+mod frame;
+mod fusion;
+mod geometry;
+pub mod mask;
+#[cfg(feature = "realsense")]
+pub mod realsense;
+mod replay;
+mod skeleton;
+
+pub use config::{ExtractionConfig, OccluderConfig, ShapeSpec};
+pub use error::CameraError;
+pub use extract::{
+    ExtractedShape, Extraction, Extractor, OcclusionReport, RegistrationInput, ShapeKind, StartAnchor, Unusable,
+};
+pub use frame::{FrameMeta, FrameSource, Intrinsics, RgbdFrame};
+pub use fusion::{
+    FilledFrom, FusedShape, Fusion, FusionConfig, FusionOutcome, FusionUnusable, NearestPointRegistrar, Prediction,
+    Registered, Registrar,
+};
+pub use mask::HsvRange;
+pub use replay::{RecordingWriter, ReplaySource};

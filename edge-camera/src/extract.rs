@@ -1,0 +1,681 @@
+//! Images to ordered 3D points (§VII-A, Fig. 17): HSV mask, morphology, then a
+//! centerline (skeleton, ordered from the gripper), a contour (outer boundary)
+//! or a surface (grid), deprojected with hole-robust depth and resampled to N
+//! points equidistant in 3D arc length.
+
+use nalgebra::Point3;
+
+use crate::config::{ExtractionConfig, ShapeSpec};
+use crate::contour::trace_outer;
+use crate::frame::RgbdFrame;
+use crate::geometry::{interpolate_missing, resample, smooth_closed, smooth_open, DepthSampler, Vertex};
+use crate::mask::{classify, Mask, Roi};
+use crate::skeleton::{chain, component_paths, extend_end, thin, Padded};
+use crate::CameraError;
+
+/// The kind of shape, without its sizes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShapeKind {
+    Centerline,
+    Contour,
+    Surface,
+}
+
+impl ShapeKind {
+    pub fn is_closed(self) -> bool {
+        self == Self::Contour
+    }
+}
+
+/// Where the ordering started.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StartAnchor {
+    /// At the gripper marker's centroid (pixel).
+    Marker { u: f64, v: f64 },
+    /// No marker was seen: the leftmost end (centerline) or the topmost-leftmost
+    /// boundary pixel (contour). The order may then differ from frames with a marker.
+    Fallback,
+    /// Surfaces are ordered by rows and need no anchor.
+    Grid,
+}
+
+/// What the occlusion check found.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct OcclusionReport {
+    /// Occluder pixels near the object.
+    pub occluder_px: usize,
+    /// Object pixels that border an occluder.
+    pub object_px_touching: usize,
+    /// The first (last) end of the shape ends at an occluder or the image border,
+    /// so it may go on out of sight.
+    pub hidden_start: bool,
+    pub hidden_end: bool,
+    /// Gaps bridged in the skeleton, and how many of them an occluder hides.
+    pub bridged_gaps: usize,
+    pub hidden_gaps: usize,
+    /// Skeleton fragments too far from the chain to join it (clutter).
+    pub dropped_fragments: usize,
+}
+
+/// Why a frame gives no shape. These are results, not errors: a fully hidden
+/// object is a normal event that the fusion and the planner handle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Unusable {
+    /// Too few object pixels and no occluder near: the object is not in view.
+    Absent { object_px: usize },
+    /// Too few object pixels and an occluder in view: the object is hidden.
+    Hidden { object_px: usize, occluder_px: usize },
+    /// The object pixels have no valid depth.
+    NoDepth,
+    /// Too little of the shape is visible to trust.
+    TooOccluded { visible_fraction: f64 },
+    /// The mask gave no usable geometry (a single pixel, zero length).
+    Degenerate,
+}
+
+/// An extracted shape: N ordered points, which of them the camera saw, and the
+/// dense visible 3D points that registration matches against a prior.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExtractedShape {
+    pub kind: ShapeKind,
+    pub points: Vec<Point3<f64>>,
+    pub visible: Vec<bool>,
+    /// Image position of each point (sub-pixel), for display and checks.
+    pub pixels: Vec<[f64; 2]>,
+    /// Dense 3D points of the visible parts, in shape order.
+    pub observed: Vec<Point3<f64>>,
+    pub occlusion: OcclusionReport,
+    pub start: StartAnchor,
+}
+
+/// Inputs of registering a partial observation to a prior shape.
+#[derive(Debug, Clone, Copy)]
+pub struct RegistrationInput<'a> {
+    pub kind: ShapeKind,
+    /// The extraction's own N points and their visibility.
+    pub points: &'a [Point3<f64>],
+    pub visible: &'a [bool],
+    /// Dense visible 3D points, in shape order.
+    pub observed: &'a [Point3<f64>],
+}
+
+impl ExtractedShape {
+    /// Every point seen and nothing cut off by an occluder or the border.
+    pub fn is_fully_visible(&self) -> bool {
+        let o = &self.occlusion;
+        self.visible.iter().all(|&v| v)
+            && !o.hidden_start
+            && !o.hidden_end
+            && o.hidden_gaps == 0
+            && (self.kind == ShapeKind::Centerline || o.object_px_touching == 0)
+    }
+
+    pub fn visible_fraction(&self) -> f64 {
+        if self.visible.is_empty() {
+            return 0.0;
+        }
+        self.visible.iter().filter(|&&v| v).count() as f64 / self.visible.len() as f64
+    }
+
+    pub fn registration_input(&self) -> RegistrationInput<'_> {
+        RegistrationInput {
+            kind: self.kind,
+            points: &self.points,
+            visible: &self.visible,
+            observed: &self.observed,
+        }
+    }
+}
+
+/// The result of one frame.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Extraction {
+    Usable(ExtractedShape),
+    Unusable(Unusable),
+}
+
+/// Reusable extractor: holds the config and the scratch buffers, so a frame
+/// allocates little.
+#[derive(Debug)]
+pub struct Extractor {
+    config: ExtractionConfig,
+    object: Mask,
+    marker: Mask,
+    occluder: Mask,
+    scratch: Vec<u8>,
+    seen: Vec<u8>,
+    stack: Vec<usize>,
+    padded: Padded,
+    candidates: Vec<usize>,
+    deletions: Vec<usize>,
+    dist: Vec<i32>,
+    parent: Vec<usize>,
+    depth_buf: Vec<u16>,
+    points_buf: Vec<Point3<f64>>,
+}
+
+impl Extractor {
+    pub fn new(config: ExtractionConfig) -> Result<Self, CameraError> {
+        config.validate()?;
+        Ok(Self {
+            config,
+            object: Mask::new(0, 0),
+            marker: Mask::new(0, 0),
+            occluder: Mask::new(0, 0),
+            scratch: Vec::new(),
+            seen: Vec::new(),
+            stack: Vec::new(),
+            padded: Padded::default(),
+            candidates: Vec::new(),
+            deletions: Vec::new(),
+            dist: Vec::new(),
+            parent: Vec::new(),
+            depth_buf: Vec::new(),
+            points_buf: Vec::new(),
+        })
+    }
+
+    pub fn config(&self) -> &ExtractionConfig {
+        &self.config
+    }
+
+    /// The cleaned object mask of the last frame (for display and tests).
+    pub fn object_mask(&self) -> &Mask {
+        &self.object
+    }
+
+    /// The occluder mask of the last frame, grown by `adjacency_px`.
+    pub fn occluder_mask(&self) -> &Mask {
+        &self.occluder
+    }
+
+    fn sampler(&self) -> DepthSampler {
+        DepthSampler {
+            radius: self.config.depth_window_radius_px,
+            max_radius: self.config.depth_window_max_radius_px,
+            min_depth_m: self.config.min_depth_m,
+            max_depth_m: self.config.max_depth_m,
+        }
+    }
+
+    /// Extracts the configured shape from one frame. Errors are about the
+    /// frame itself (sizes, intrinsics); an object that cannot be seen is an
+    /// `Ok(Extraction::Unusable(..))`.
+    pub fn extract(&mut self, frame: &RgbdFrame) -> Result<Extraction, CameraError> {
+        frame.validate()?;
+        let (w, h) = (frame.width as usize, frame.height as usize);
+        for m in [&mut self.object, &mut self.marker, &mut self.occluder] {
+            if m.width != w || m.height != h {
+                *m = Mask::new(w, h);
+            }
+        }
+        let cfg = self.config.clone();
+        let [_, marker_px, _] = classify(
+            &frame.rgb,
+            &cfg.object,
+            cfg.marker.as_ref(),
+            cfg.occluder.hsv.as_ref(),
+            &mut self.object,
+            &mut self.marker,
+            &mut self.occluder,
+        );
+
+        let Some(raw_roi) = self.object.bounding_box() else {
+            return Ok(Extraction::Unusable(self.absent_or_hidden(0)));
+        };
+        let grow = 2 * (cfg.open_radius_px + cfg.close_radius_px) + 1;
+        let roi = raw_roi.grown(grow, w, h);
+        self.object.open(cfg.open_radius_px, roi, &mut self.scratch);
+        self.object.close(cfg.close_radius_px, roi, &mut self.scratch);
+        self.object.remove_small_components(cfg.min_component_px, roi, &mut self.stack, &mut self.seen);
+        let object_px = count_in(&self.object, roi);
+        if object_px < cfg.min_object_px {
+            return Ok(Extraction::Unusable(self.absent_or_hidden(object_px)));
+        }
+        let Some(roi) = self.object.bounding_box() else {
+            return Ok(Extraction::Unusable(self.absent_or_hidden(0)));
+        };
+
+        // Occluders only matter near the object.
+        let near = roi.grown(cfg.occluder.adjacency_px + cfg.max_gap_px.ceil() as usize + 2, w, h);
+        self.mark_depth_occluders(frame, near);
+        clear_outside(&mut self.occluder, near);
+        let occluder_px = count_in(&self.occluder, near);
+        self.occluder.dilate(cfg.occluder.adjacency_px, near, &mut self.scratch);
+        let mut report = OcclusionReport {
+            occluder_px,
+            object_px_touching: count_both(&self.object, &self.occluder, roi),
+            ..OcclusionReport::default()
+        };
+
+        let anchor = if marker_px >= cfg.min_marker_px { centroid(&self.marker) } else { None };
+        let shape = cfg.shape;
+        let result = match shape {
+            ShapeSpec::Centerline { num_points } => self.centerline(frame, roi, anchor, num_points, &mut report)?,
+            ShapeSpec::Contour { num_points } => self.contour(frame, roi, anchor, num_points, &mut report)?,
+            ShapeSpec::Surface { rows, cols } => self.surface(frame, roi, rows, cols, &mut report)?,
+        };
+        let Some(extracted) = result else {
+            return Ok(Extraction::Unusable(Unusable::Degenerate));
+        };
+        if let Extraction::Usable(s) = &extracted {
+            let fraction = s.visible_fraction();
+            if fraction < self.config.min_visible_fraction {
+                return Ok(Extraction::Unusable(Unusable::TooOccluded { visible_fraction: fraction }));
+            }
+        }
+        Ok(extracted)
+    }
+
+    fn absent_or_hidden(&self, object_px: usize) -> Unusable {
+        let occluder_px = self.occluder.count();
+        if occluder_px > 0 {
+            Unusable::Hidden { object_px, occluder_px }
+        } else {
+            Unusable::Absent { object_px }
+        }
+    }
+
+    /// Pixels clearly in front of the object are occluders too (§VII-A's cardboard
+    /// may have any colour; a hand has none we know).
+    fn mark_depth_occluders(&mut self, frame: &RgbdFrame, near: Roi) {
+        let Some(step_m) = self.config.occluder.min_depth_step_m else {
+            return;
+        };
+        let w = frame.width as usize;
+        let lo = (self.config.min_depth_m / frame.depth_scale_m).ceil().max(1.0);
+        let mut samples = Vec::new();
+        for y in near.y0..=near.y1 {
+            for x in near.x0..=near.x1 {
+                let i = y * w + x;
+                let d = frame.depth_mm[i];
+                if self.object.data[i] != 0 && f64::from(d) >= lo {
+                    samples.push(d);
+                }
+            }
+        }
+        if samples.is_empty() {
+            return;
+        }
+        let mid = samples.len() / 2;
+        let (_, median, _) = samples.select_nth_unstable(mid);
+        let threshold = f64::from(*median) - step_m / frame.depth_scale_m;
+        for y in near.y0..=near.y1 {
+            for x in near.x0..=near.x1 {
+                let i = y * w + x;
+                let d = f64::from(frame.depth_mm[i]);
+                if d >= lo && d < threshold && self.object.data[i] == 0 && self.marker.data[i] == 0 {
+                    self.occluder.data[i] = 1;
+                }
+            }
+        }
+    }
+
+    fn near_occluder_or_border(&self, p: (usize, usize)) -> bool {
+        let a = self.config.occluder.adjacency_px.max(1);
+        let (w, h) = (self.object.width, self.object.height);
+        self.occluder.get(p.0, p.1) || p.0 < a || p.1 < a || p.0 + a >= w || p.1 + a >= h
+    }
+
+    fn centerline(
+        &mut self,
+        frame: &RgbdFrame,
+        roi: Roi,
+        anchor: Option<(f64, f64)>,
+        num_points: usize,
+        report: &mut OcclusionReport,
+    ) -> Result<Option<Extraction>, CameraError> {
+        let cfg = self.config.clone();
+        self.padded.load(&self.object, roi);
+        let skeleton = thin(&mut self.padded, &mut self.candidates, &mut self.deletions);
+        let fragments = component_paths(&self.padded, &skeleton, cfg.min_fragment_px, &mut self.dist, &mut self.parent);
+        if fragments.is_empty() {
+            return Ok(None);
+        }
+        // Without a marker, the leftmost end starts the path: stable for the
+        // usual camera view of a cable hanging from the gripper.
+        let start_point = anchor.unwrap_or((-1e9, 0.0));
+        let (mut path, bridges, dropped) = chain(fragments, start_point, cfg.max_gap_px);
+        report.dropped_fragments = dropped;
+        report.bridged_gaps = bridges.len();
+        // Thinning shortens each end by about half the width: walk the ends back out.
+        let width_guess = (count_in(&self.object, roi) as f64 / path.len().max(1) as f64).ceil() as usize;
+        let look_back = 6usize;
+        let before = path.len();
+        extend_end(&mut path, &self.object, look_back, width_guess + 2);
+        path.reverse();
+        let tail_added = path.len() - before;
+        extend_end(&mut path, &self.object, look_back, width_guess + 2);
+        let head_added = path.len() - before - tail_added;
+        path.reverse();
+        // Bridges were indexed before the head grew.
+        let bridges: Vec<_> = bridges.into_iter().map(|mut b| {
+            b.after += head_added;
+            b
+        }).collect();
+
+        let (Some(&first), Some(&last)) = (path.first(), path.last()) else {
+            return Ok(None);
+        };
+        report.hidden_start = self.near_occluder_or_border(first);
+        report.hidden_end = self.near_occluder_or_border(last);
+
+        // Dense vertices, with straight bridges over the gaps.
+        let sampler = self.sampler();
+        let mut vertices = Vec::with_capacity(path.len() + 64);
+        let mut has_depth = Vec::with_capacity(path.len() + 64);
+        let mut bridge_iter = bridges.iter().peekable();
+        for (i, &(x, y)) in path.iter().enumerate() {
+            let z = sampler.depth_m(frame, &self.object, x, y, &mut self.depth_buf);
+            let (xf, yf) = (x as f64, y as f64);
+            vertices.push(Vertex {
+                point: z.map_or(Point3::origin(), |z| frame.intrinsics.deproject(xf, yf, z)),
+                pixel: [xf, yf],
+                visible: true,
+            });
+            has_depth.push(z.is_some());
+            if bridge_iter.peek().is_some_and(|b| b.after == i) {
+                let Some(b) = bridge_iter.next() else { break };
+                let Some(&(nx, ny)) = path.get(i + 1) else { break };
+                let hidden = self.segment_hidden((x, y), (nx, ny));
+                if hidden {
+                    report.hidden_gaps += 1;
+                }
+                let steps = (b.length_px / 2.0).ceil() as usize;
+                for k in 1..steps {
+                    let t = k as f64 / steps as f64;
+                    vertices.push(Vertex {
+                        point: Point3::origin(),
+                        pixel: [xf + (nx as f64 - xf) * t, yf + (ny as f64 - yf) * t],
+                        visible: !hidden,
+                    });
+                    has_depth.push(false);
+                }
+            }
+        }
+        if !interpolate_missing(&mut vertices, &has_depth, false) {
+            return Ok(Some(Extraction::Unusable(Unusable::NoDepth)));
+        }
+        smooth_open(&mut vertices, cfg.smoothing_half_window, &mut self.points_buf);
+        let observed: Vec<_> = vertices.iter().zip(&has_depth).filter(|(v, d)| v.visible && **d).map(|(v, _)| v.point).collect();
+        let Some(resampled) = resample(&vertices, num_points, false) else {
+            return Ok(None);
+        };
+        Ok(Some(Extraction::Usable(finish(
+            ShapeKind::Centerline,
+            resampled,
+            observed,
+            *report,
+            anchor.map_or(StartAnchor::Fallback, |(u, v)| StartAnchor::Marker { u, v }),
+        ))))
+    }
+
+    /// A gap is hidden when the straight line across it passes over an occluder.
+    fn segment_hidden(&self, a: (usize, usize), b: (usize, usize)) -> bool {
+        let (dx, dy) = (b.0 as f64 - a.0 as f64, b.1 as f64 - a.1 as f64);
+        let steps = dx.abs().max(dy.abs()).ceil() as usize;
+        (0..=steps).any(|k| {
+            let t = if steps == 0 { 0.0 } else { k as f64 / steps as f64 };
+            let x = (a.0 as f64 + dx * t).round() as usize;
+            let y = (a.1 as f64 + dy * t).round() as usize;
+            self.occluder.get(x, y)
+        })
+    }
+
+    fn contour(
+        &mut self,
+        frame: &RgbdFrame,
+        roi: Roi,
+        anchor: Option<(f64, f64)>,
+        num_points: usize,
+        report: &mut OcclusionReport,
+    ) -> Result<Option<Extraction>, CameraError> {
+        let cfg = self.config.clone();
+        let (w, h) = (self.object.width, self.object.height);
+        // Trace object ∪ occluder, so the boundary runs around what hides the
+        // object; the occluder's part of it is marked not visible.
+        let trace_roi = roi.grown(cfg.occluder.adjacency_px + 1, w, h);
+        let mut union = self.object.clone();
+        for y in trace_roi.y0..=trace_roi.y1 {
+            for x in trace_roi.x0..=trace_roi.x1 {
+                let i = y * w + x;
+                union.data[i] |= self.occluder.data[i];
+            }
+        }
+        self.padded.load(&union, trace_roi);
+        let Some(start) = self.best_component_start() else {
+            return Ok(None);
+        };
+        let boundary = trace_outer(&self.padded, start);
+        if boundary.len() < 3 {
+            return Ok(None);
+        }
+        let sampler = self.sampler();
+        let mut vertices = Vec::with_capacity(boundary.len());
+        let mut has_depth = Vec::with_capacity(boundary.len());
+        for &local in &boundary {
+            let (x, y) = self.padded.to_image(local);
+            let on_object = self.object.get(x, y) && !self.occluder.get(x, y);
+            let z = if on_object { sampler.depth_m(frame, &self.object, x, y, &mut self.depth_buf) } else { None };
+            let (xf, yf) = (x as f64, y as f64);
+            vertices.push(Vertex {
+                point: z.map_or(Point3::origin(), |z| frame.intrinsics.deproject(xf, yf, z)),
+                pixel: [xf, yf],
+                visible: on_object,
+            });
+            has_depth.push(z.is_some());
+        }
+        // Fixed start: the boundary pixel nearest the gripper marker.
+        let start_anchor = match anchor {
+            Some((u, v)) => {
+                let nearest = vertices
+                    .iter()
+                    .enumerate()
+                    .min_by(|a, b| {
+                        let da = (a.1.pixel[0] - u).powi(2) + (a.1.pixel[1] - v).powi(2);
+                        let db = (b.1.pixel[0] - u).powi(2) + (b.1.pixel[1] - v).powi(2);
+                        da.total_cmp(&db)
+                    })
+                    .map_or(0, |(i, _)| i);
+                vertices.rotate_left(nearest);
+                has_depth.rotate_left(nearest);
+                StartAnchor::Marker { u, v }
+            }
+            None => StartAnchor::Fallback,
+        };
+        report.hidden_start = !vertices[0].visible;
+        report.hidden_end = false;
+        if !interpolate_missing(&mut vertices, &has_depth, true) {
+            return Ok(Some(Extraction::Unusable(Unusable::NoDepth)));
+        }
+        smooth_closed(&mut vertices, cfg.smoothing_half_window, &mut self.points_buf);
+        let observed: Vec<_> = vertices.iter().zip(&has_depth).filter(|(v, d)| v.visible && **d).map(|(v, _)| v.point).collect();
+        let Some(resampled) = resample(&vertices, num_points, true) else {
+            return Ok(None);
+        };
+        Ok(Some(Extraction::Usable(finish(ShapeKind::Contour, resampled, observed, *report, start_anchor))))
+    }
+
+    /// The raster-first pixel of the padded component holding most object
+    /// pixels: the topmost-leftmost pixel that an outer trace starts from.
+    fn best_component_start(&mut self) -> Option<usize> {
+        let img = &self.padded;
+        self.dist.clear();
+        self.dist.resize(img.data.len(), -1);
+        let mut best: Option<(usize, usize)> = None;
+        let mut label = 0i32;
+        for seed in 0..img.data.len() {
+            if img.data[seed] == 0 || self.dist[seed] >= 0 {
+                continue;
+            }
+            // Raster order: `seed` is this component's topmost-leftmost pixel.
+            self.stack.clear();
+            self.stack.push(seed);
+            self.dist[seed] = label;
+            let mut object_count = 0usize;
+            while let Some(p) = self.stack.pop() {
+                let (x, y) = img.to_image(p);
+                object_count += usize::from(self.object.get(x, y));
+                for n in img.neighbours(p) {
+                    if self.dist[n] < 0 {
+                        self.dist[n] = label;
+                        self.stack.push(n);
+                    }
+                }
+            }
+            label += 1;
+            if best.is_none_or(|b| object_count > b.1) {
+                best = Some((seed, object_count));
+            }
+        }
+        best.filter(|b| b.1 > 0).map(|b| b.0)
+    }
+
+    fn surface(
+        &mut self,
+        frame: &RgbdFrame,
+        roi: Roi,
+        rows: usize,
+        cols: usize,
+        report: &mut OcclusionReport,
+    ) -> Result<Option<Extraction>, CameraError> {
+        let cfg = self.config.clone();
+        let w = self.object.width;
+        let sampler = self.sampler();
+        // Extent of the object in each image row.
+        let mut extents: Vec<Option<(usize, usize)>> = Vec::with_capacity(roi.y1 - roi.y0 + 1);
+        for y in roi.y0..=roi.y1 {
+            let row = &self.object.data[y * w + roi.x0..=y * w + roi.x1];
+            let first = row.iter().position(|&b| b != 0);
+            let last = row.iter().rposition(|&b| b != 0);
+            extents.push(first.zip(last).map(|(a, b)| (a + roi.x0, b + roi.x0)));
+        }
+        // Rows equidistant in 3D along the object's vertical midline.
+        let mut mid = Vec::new();
+        let mut mid_depth = Vec::new();
+        for (k, e) in extents.iter().enumerate() {
+            let Some((a, b)) = *e else { continue };
+            let (x, y) = ((a + b) / 2, roi.y0 + k);
+            let z = sampler.depth_m(frame, &self.object, x, y, &mut self.depth_buf);
+            mid.push(Vertex {
+                point: z.map_or(Point3::origin(), |z| frame.intrinsics.deproject(x as f64, y as f64, z)),
+                pixel: [x as f64, y as f64],
+                visible: true,
+            });
+            mid_depth.push(z.is_some());
+        }
+        if !interpolate_missing(&mut mid, &mid_depth, false) {
+            return Ok(Some(Extraction::Unusable(Unusable::NoDepth)));
+        }
+        let Some(row_samples) = resample(&mid, rows, false) else {
+            return Ok(None);
+        };
+        let top = roi.y0;
+        let bottom = roi.y1;
+        report.hidden_start = (extents.first().copied().flatten()).is_some_and(|(a, b)| (a..=b).any(|x| self.near_occluder_or_border((x, top))));
+        report.hidden_end = (extents.last().copied().flatten()).is_some_and(|(a, b)| (a..=b).any(|x| self.near_occluder_or_border((x, bottom))));
+
+        let mut all = Vec::with_capacity(rows * cols);
+        let mut observed = Vec::new();
+        for sample in &row_samples {
+            // The nearest image row that has object pixels.
+            let target = sample.pixel[1].round() as usize;
+            let Some(y) = (0..extents.len())
+                .filter(|&k| extents[k].is_some())
+                .min_by_key(|&k| (roi.y0 + k).abs_diff(target))
+                .map(|k| roi.y0 + k)
+            else {
+                return Ok(None);
+            };
+            let Some((a, b)) = extents[y - roi.y0] else { return Ok(None) };
+            let mut vertices = Vec::with_capacity(b - a + 1);
+            let mut has_depth = Vec::with_capacity(b - a + 1);
+            for x in a..=b {
+                let on_object = self.object.get(x, y) && !self.occluder.get(x, y);
+                let z = if on_object { sampler.depth_m(frame, &self.object, x, y, &mut self.depth_buf) } else { None };
+                vertices.push(Vertex {
+                    point: z.map_or(Point3::origin(), |z| frame.intrinsics.deproject(x as f64, y as f64, z)),
+                    pixel: [x as f64, y as f64],
+                    visible: on_object,
+                });
+                has_depth.push(z.is_some());
+            }
+            if !interpolate_missing(&mut vertices, &has_depth, false) {
+                // A row with no depth: leave it to the prior.
+                for v in &mut vertices {
+                    v.visible = false;
+                }
+                let fill = Vertex { point: sample.point, pixel: sample.pixel, visible: false };
+                all.extend(std::iter::repeat_n(fill, cols));
+                continue;
+            }
+            smooth_open(&mut vertices, cfg.smoothing_half_window, &mut self.points_buf);
+            observed.extend(vertices.iter().zip(&has_depth).filter(|(v, d)| v.visible && **d).map(|(v, _)| v.point));
+            match resample(&vertices, cols, false) {
+                Some(r) => all.extend(r),
+                None => {
+                    // A one-pixel row: every column at that pixel.
+                    all.extend(std::iter::repeat_n(vertices[0], cols));
+                }
+            }
+        }
+        Ok(Some(Extraction::Usable(finish(ShapeKind::Surface, all, observed, *report, StartAnchor::Grid))))
+    }
+}
+
+fn finish(kind: ShapeKind, resampled: Vec<Vertex>, observed: Vec<Point3<f64>>, occlusion: OcclusionReport, start: StartAnchor) -> ExtractedShape {
+    ExtractedShape {
+        kind,
+        points: resampled.iter().map(|v| v.point).collect(),
+        visible: resampled.iter().map(|v| v.visible).collect(),
+        pixels: resampled.iter().map(|v| v.pixel).collect(),
+        observed,
+        occlusion,
+        start,
+    }
+}
+
+fn count_in(mask: &Mask, roi: Roi) -> usize {
+    (roi.y0..=roi.y1)
+        .map(|y| mask.data[y * mask.width + roi.x0..=y * mask.width + roi.x1].iter().filter(|&&b| b != 0).count())
+        .sum()
+}
+
+fn count_both(a: &Mask, b: &Mask, roi: Roi) -> usize {
+    let mut n = 0;
+    for y in roi.y0..=roi.y1 {
+        for x in roi.x0..=roi.x1 {
+            let i = y * a.width + x;
+            n += usize::from(a.data[i] != 0 && b.data[i] != 0);
+        }
+    }
+    n
+}
+
+fn clear_outside(mask: &mut Mask, roi: Roi) {
+    let w = mask.width;
+    for y in 0..mask.height {
+        let row = &mut mask.data[y * w..(y + 1) * w];
+        if y < roi.y0 || y > roi.y1 {
+            row.fill(0);
+        } else {
+            row[..roi.x0].fill(0);
+            row[roi.x1 + 1..].fill(0);
+        }
+    }
+}
+
+fn centroid(mask: &Mask) -> Option<(f64, f64)> {
+    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
+    for y in 0..mask.height {
+        for (x, &b) in mask.data[y * mask.width..(y + 1) * mask.width].iter().enumerate() {
+            if b != 0 {
+                sx += x as f64;
+                sy += y as f64;
+                n += 1;
+            }
+        }
+    }
+    (n > 0).then(|| (sx / n as f64, sy / n as f64))
+}

@@ -1,0 +1,304 @@
+//! Occlusion-aware fusion: choose a prior for the hidden part and register the
+//! visible part to it (§IV: the SPN fills in what the camera cannot see).
+//!
+//! The prior is the prediction ĉ_k made for this frame, if it arrived before
+//! its deadline; otherwise the last fused shape (hold). The registration is
+//! behind [`Registrar`], so the shape crate's `register_to_prior` can plug in.
+
+use nalgebra::{Point3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::extract::{Extraction, RegistrationInput, Unusable};
+use crate::CameraError;
+
+/// Where the hidden points of an observation came from.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub enum FilledFrom {
+    /// Nothing was hidden.
+    None,
+    /// A fresh prediction for this frame.
+    Prediction { model_id: String, seq: u64 },
+    /// The last fused shape, held over.
+    Hold,
+}
+
+/// A shape predicted for frame `seq`, stamped when it arrived.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prediction {
+    pub model_id: String,
+    /// The frame this prediction is for.
+    pub seq: u64,
+    pub points: Vec<Point3<f64>>,
+    /// Arrival time, in the same clock as the frames' timestamps.
+    pub received_at_ns: u64,
+}
+
+/// The result of registering a partial observation to a prior.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Registered {
+    pub points: Vec<Point3<f64>>,
+    pub visible: Vec<bool>,
+}
+
+/// Registers what the camera saw to a prior of N points: points with visible
+/// support take the observation, the others follow the prior.
+pub trait Registrar {
+    fn register(&self, observation: &RegistrationInput<'_>, prior: &[Point3<f64>]) -> Result<Registered, CameraError>;
+}
+
+/// A simple registrar: each prior point snaps to the nearest observed point
+/// within `match_radius_m`; the others move with the inverse-distance weighted
+/// displacement of their `neighbours` nearest supported points.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NearestPointRegistrar {
+    pub match_radius_m: f64,
+    pub neighbours: usize,
+}
+
+impl Default for NearestPointRegistrar {
+    fn default() -> Self {
+        Self { match_radius_m: 0.02, neighbours: 4 }
+    }
+}
+
+impl Registrar for NearestPointRegistrar {
+    fn register(&self, observation: &RegistrationInput<'_>, prior: &[Point3<f64>]) -> Result<Registered, CameraError> {
+        if !(self.match_radius_m.is_finite() && self.match_radius_m > 0.0) || self.neighbours == 0 {
+            return Err(CameraError::InvalidConfig {
+                field: "match_radius_m/neighbours",
+                reason: "need a positive finite radius and at least one neighbour".into(),
+            });
+        }
+        let r2 = self.match_radius_m * self.match_radius_m;
+        let mut points = prior.to_vec();
+        let mut visible = vec![false; prior.len()];
+        let mut shifts: Vec<(usize, Vector3<f64>)> = Vec::new();
+        for (i, p) in prior.iter().enumerate() {
+            let nearest = observation
+                .observed
+                .iter()
+                .map(|o| (o, (o - p).norm_squared()))
+                .min_by(|a, b| a.1.total_cmp(&b.1));
+            if let Some((o, d2)) = nearest
+                && d2 <= r2
+            {
+                points[i] = *o;
+                visible[i] = true;
+                shifts.push((i, o - p));
+            }
+        }
+        if shifts.is_empty() {
+            return Ok(Registered { points, visible });
+        }
+        let mut near: Vec<(f64, Vector3<f64>)> = Vec::with_capacity(shifts.len());
+        for i in 0..prior.len() {
+            if visible[i] {
+                continue;
+            }
+            near.clear();
+            near.extend(shifts.iter().map(|&(j, s)| ((prior[j] - prior[i]).norm_squared(), s)));
+            let k = self.neighbours.min(near.len());
+            near.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
+            let (mut sum, mut weight) = (Vector3::zeros(), 0.0);
+            for &(d2, s) in &near[..k] {
+                let w = 1.0 / (d2 + 1e-9);
+                sum += s * w;
+                weight += w;
+            }
+            points[i] = prior[i] + sum / weight;
+        }
+        Ok(Registered { points, visible })
+    }
+}
+
+/// Fusion settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FusionConfig {
+    /// N, the number of points of every shape.
+    pub num_points: usize,
+    /// A prediction is fresh when it arrived at most this long after its frame
+    /// was captured.
+    pub prediction_deadline_ns: u64,
+    /// Consecutive hold fills allowed before the shape is declared unusable.
+    pub max_consecutive_holds: u32,
+    /// Fewer supported points than this fraction after registration: unusable.
+    pub min_supported_fraction: f64,
+}
+
+impl Default for FusionConfig {
+    fn default() -> Self {
+        Self {
+            num_points: 64,
+            // Half a 10 Hz control period.
+            prediction_deadline_ns: 50_000_000,
+            max_consecutive_holds: 20,
+            min_supported_fraction: 0.3,
+        }
+    }
+}
+
+impl FusionConfig {
+    pub fn validate(&self) -> Result<(), CameraError> {
+        if self.num_points < 2 {
+            return Err(CameraError::InvalidConfig { field: "num_points", reason: format!("{} < 2", self.num_points) });
+        }
+        if !(0.0..=1.0).contains(&self.min_supported_fraction) {
+            return Err(CameraError::InvalidConfig {
+                field: "min_supported_fraction",
+                reason: format!("{} is not in [0, 1]", self.min_supported_fraction),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// One fused shape, ready to fit and publish.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FusedShape {
+    pub seq: u64,
+    pub timestamp_ns: u64,
+    pub points: Vec<Point3<f64>>,
+    pub visible: Vec<bool>,
+    pub filled_from: FilledFrom,
+}
+
+/// Why fusion gave no shape for a frame.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FusionUnusable {
+    /// The extraction itself was unusable.
+    Extraction(Unusable),
+    /// Part of the object is hidden and there is no prior to fill it from.
+    NoPrior,
+    /// The hold prior was used too many frames in a row.
+    HoldExpired { holds: u32 },
+    /// Too few prior points found support in the observation.
+    TooLittleSupport { supported_fraction: f64 },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum FusionOutcome {
+    Fused(FusedShape),
+    Unusable(FusionUnusable),
+}
+
+/// The prior-choosing state machine.
+#[derive(Debug)]
+pub struct Fusion<R: Registrar> {
+    config: FusionConfig,
+    registrar: R,
+    prediction: Option<Prediction>,
+    last: Option<FusedShape>,
+    consecutive_holds: u32,
+}
+
+impl<R: Registrar> Fusion<R> {
+    pub fn new(config: FusionConfig, registrar: R) -> Result<Self, CameraError> {
+        config.validate()?;
+        Ok(Self { config, registrar, prediction: None, last: None, consecutive_holds: 0 })
+    }
+
+    /// Keeps a prediction for a later frame. Wrong sizes and non-finite points
+    /// are rejected; a prediction for an older frame than the one kept is dropped.
+    pub fn offer_prediction(&mut self, prediction: Prediction) -> Result<(), CameraError> {
+        if prediction.points.len() != self.config.num_points {
+            return Err(CameraError::InvalidPrior(format!(
+                "prediction has {} points, expected {}",
+                prediction.points.len(),
+                self.config.num_points
+            )));
+        }
+        if prediction.points.iter().any(|p| !p.coords.iter().all(|c| c.is_finite())) {
+            return Err(CameraError::InvalidPrior("prediction has non-finite points".into()));
+        }
+        if let Some(last) = &self.last
+            && prediction.seq <= last.seq
+        {
+            return Ok(());
+        }
+        if self.prediction.as_ref().is_none_or(|p| prediction.seq >= p.seq) {
+            self.prediction = Some(prediction);
+        }
+        Ok(())
+    }
+
+    /// The last fused shape (the hold prior).
+    pub fn last(&self) -> Option<&FusedShape> {
+        self.last.as_ref()
+    }
+
+    /// Fuses frame `seq`'s extraction with the best prior.
+    pub fn fuse(&mut self, seq: u64, timestamp_ns: u64, extraction: &Extraction) -> Result<FusionOutcome, CameraError> {
+        let prediction = self.take_fresh_prediction(seq, timestamp_ns);
+        let shape = match extraction {
+            Extraction::Unusable(reason) => return Ok(FusionOutcome::Unusable(FusionUnusable::Extraction(*reason))),
+            Extraction::Usable(shape) => shape,
+        };
+        if shape.points.len() != self.config.num_points {
+            return Err(CameraError::InvalidConfig {
+                field: "num_points",
+                reason: format!("extraction has {} points, fusion expects {}", shape.points.len(), self.config.num_points),
+            });
+        }
+        if shape.is_fully_visible() {
+            self.consecutive_holds = 0;
+            return Ok(self.accept(FusedShape {
+                seq,
+                timestamp_ns,
+                points: shape.points.clone(),
+                visible: shape.visible.clone(),
+                filled_from: FilledFrom::None,
+            }));
+        }
+        let (prior, filled_from) = match (&prediction, &self.last) {
+            (Some(p), _) => (p.points.as_slice(), FilledFrom::Prediction { model_id: p.model_id.clone(), seq: p.seq }),
+            (None, Some(last)) => {
+                if self.consecutive_holds >= self.config.max_consecutive_holds {
+                    return Ok(FusionOutcome::Unusable(FusionUnusable::HoldExpired { holds: self.consecutive_holds }));
+                }
+                (last.points.as_slice(), FilledFrom::Hold)
+            }
+            (None, None) => return Ok(FusionOutcome::Unusable(FusionUnusable::NoPrior)),
+        };
+        let registered = self.registrar.register(&shape.registration_input(), prior)?;
+        if registered.points.len() != self.config.num_points || registered.visible.len() != self.config.num_points {
+            return Err(CameraError::Registration(format!(
+                "registrar returned {} points and {} flags for N = {}",
+                registered.points.len(),
+                registered.visible.len(),
+                self.config.num_points
+            )));
+        }
+        if registered.points.iter().any(|p| !p.coords.iter().all(|c| c.is_finite())) {
+            return Err(CameraError::Registration("registrar returned non-finite points".into()));
+        }
+        let supported = registered.visible.iter().filter(|&&v| v).count() as f64 / registered.visible.len() as f64;
+        if supported < self.config.min_supported_fraction {
+            return Ok(FusionOutcome::Unusable(FusionUnusable::TooLittleSupport { supported_fraction: supported }));
+        }
+        if filled_from == FilledFrom::Hold {
+            self.consecutive_holds += 1;
+        } else {
+            self.consecutive_holds = 0;
+        }
+        Ok(self.accept(FusedShape { seq, timestamp_ns, points: registered.points, visible: registered.visible, filled_from }))
+    }
+
+    fn accept(&mut self, shape: FusedShape) -> FusionOutcome {
+        self.last = Some(shape.clone());
+        FusionOutcome::Fused(shape)
+    }
+
+    /// The kept prediction if it is for this frame and arrived in time. Any
+    /// prediction for this frame or older is used up either way.
+    fn take_fresh_prediction(&mut self, seq: u64, timestamp_ns: u64) -> Option<Prediction> {
+        let p = self.prediction.take()?;
+        if p.seq > seq {
+            self.prediction = Some(p);
+            return None;
+        }
+        let deadline = timestamp_ns.saturating_add(self.config.prediction_deadline_ns);
+        (p.seq == seq && p.received_at_ns <= deadline).then_some(p)
+    }
+}
