@@ -83,10 +83,20 @@ pub struct ExtractedShape {
     pub visible: Vec<bool>,
     /// Image position of each point (sub-pixel), for display and checks.
     pub pixels: Vec<[f64; 2]>,
-    /// Dense 3D points of the visible parts, in shape order.
-    pub observed: Vec<Point3<f64>>,
+    /// Dense 3D polylines of the visible parts, in shape order: one per run of
+    /// seen pixels.
+    pub observed: Vec<ObservedRun>,
     pub occlusion: OcclusionReport,
     pub start: StartAnchor,
+}
+
+/// One run of seen points. An end that borders a hidden part (an occluder,
+/// the image border) is `cut`: the object goes on past it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObservedRun {
+    pub points: Vec<Point3<f64>>,
+    pub cut_at_start: bool,
+    pub cut_at_end: bool,
 }
 
 /// Inputs of registering a partial observation to a prior shape.
@@ -96,8 +106,8 @@ pub struct RegistrationInput<'a> {
     /// The extraction's own N points and their visibility.
     pub points: &'a [Point3<f64>],
     pub visible: &'a [bool],
-    /// Dense visible 3D points, in shape order.
-    pub observed: &'a [Point3<f64>],
+    /// Dense visible 3D polylines, in shape order.
+    pub observed: &'a [ObservedRun],
 }
 
 impl ExtractedShape {
@@ -398,7 +408,7 @@ impl Extractor {
             return Ok(Some(Extraction::Unusable(Unusable::NoDepth)));
         }
         smooth_open(&mut vertices, cfg.smoothing_half_window, &mut self.points_buf);
-        let observed: Vec<_> = vertices.iter().zip(&has_depth).filter(|(v, d)| v.visible && **d).map(|(v, _)| v.point).collect();
+        let observed = visible_runs(&vertices, report.hidden_start, report.hidden_end, false);
         let Some(resampled) = resample(&vertices, num_points, false) else {
             return Ok(None);
         };
@@ -490,7 +500,7 @@ impl Extractor {
             return Ok(Some(Extraction::Unusable(Unusable::NoDepth)));
         }
         smooth_closed(&mut vertices, cfg.smoothing_half_window, &mut self.points_buf);
-        let observed: Vec<_> = vertices.iter().zip(&has_depth).filter(|(v, d)| v.visible && **d).map(|(v, _)| v.point).collect();
+        let observed = visible_runs(&vertices, false, false, true);
         let Some(resampled) = resample(&vertices, num_points, true) else {
             return Ok(None);
         };
@@ -611,7 +621,9 @@ impl Extractor {
                 continue;
             }
             smooth_open(&mut vertices, cfg.smoothing_half_window, &mut self.points_buf);
-            observed.extend(vertices.iter().zip(&has_depth).filter(|(v, d)| v.visible && **d).map(|(v, _)| v.point));
+            let cut_left = self.near_occluder_or_border((a, y));
+            let cut_right = self.near_occluder_or_border((b, y));
+            observed.extend(visible_runs(&vertices, cut_left, cut_right, false));
             match resample(&vertices, cols, false) {
                 Some(r) => all.extend(r),
                 None => {
@@ -624,7 +636,41 @@ impl Extractor {
     }
 }
 
-fn finish(kind: ShapeKind, resampled: Vec<Vertex>, observed: Vec<Point3<f64>>, occlusion: OcclusionReport, start: StartAnchor) -> ExtractedShape {
+/// Runs of seen vertices as 3D polylines; a break between two runs is a cut
+/// on both sides, the sequence's own ends are cut as given. On a closed
+/// sequence the runs wrap around.
+fn visible_runs(vertices: &[Vertex], start_cut: bool, end_cut: bool, closed: bool) -> Vec<ObservedRun> {
+    let mut runs: Vec<ObservedRun> = Vec::new();
+    let mut current: Option<ObservedRun> = None;
+    for (i, v) in vertices.iter().enumerate() {
+        if v.visible {
+            current
+                .get_or_insert_with(|| ObservedRun { points: Vec::new(), cut_at_start: i > 0 || start_cut, cut_at_end: false })
+                .points
+                .push(v.point);
+        } else if let Some(mut run) = current.take() {
+            run.cut_at_end = true;
+            runs.push(run);
+        }
+    }
+    if let Some(mut run) = current.take() {
+        run.cut_at_end = end_cut;
+        runs.push(run);
+    }
+    if closed && runs.len() > 1 {
+        let wraps = vertices.first().is_some_and(|v| v.visible) && vertices.last().is_some_and(|v| v.visible);
+        if wraps {
+            let first = runs.remove(0);
+            if let Some(last) = runs.last_mut() {
+                last.points.extend(first.points);
+                last.cut_at_end = first.cut_at_end;
+            }
+        }
+    }
+    runs
+}
+
+fn finish(kind: ShapeKind, resampled: Vec<Vertex>, observed: Vec<ObservedRun>, occlusion: OcclusionReport, start: StartAnchor) -> ExtractedShape {
     ExtractedShape {
         kind,
         points: resampled.iter().map(|v| v.point).collect(),

@@ -8,7 +8,7 @@
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::extract::{Extraction, RegistrationInput, Unusable};
+use crate::extract::{Extraction, ObservedRun, RegistrationInput, Unusable};
 use crate::CameraError;
 
 /// Where the hidden points of an observation came from.
@@ -46,46 +46,77 @@ pub trait Registrar {
     fn register(&self, observation: &RegistrationInput<'_>, prior: &[Point3<f64>]) -> Result<Registered, CameraError>;
 }
 
-/// A simple registrar: each prior point snaps to the nearest observed point
-/// within `match_radius_m`; the others move with the inverse-distance weighted
-/// displacement of their `neighbours` nearest supported points.
+/// A simple registrar: each prior point snaps to its closest point on the
+/// observed runs if that is within `match_radius_m`, unless the closest point
+/// is a cut end of a run and farther than `end_tolerance_m` (the prior point
+/// then lies beyond what was seen, under the occluder). Points
+/// without support move with the inverse-distance weighted displacement of
+/// their `neighbours` nearest supported points.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NearestPointRegistrar {
     pub match_radius_m: f64,
+    pub end_tolerance_m: f64,
     pub neighbours: usize,
 }
 
 impl Default for NearestPointRegistrar {
     fn default() -> Self {
-        Self { match_radius_m: 0.02, neighbours: 4 }
+        Self { match_radius_m: 0.02, end_tolerance_m: 0.003, neighbours: 4 }
     }
+}
+
+/// Closest point to `p` on the runs: (squared distance, point, at a cut end).
+fn closest_on(runs: &[ObservedRun], p: &Point3<f64>) -> Option<(f64, Point3<f64>, bool)> {
+    let mut best: Option<(f64, Point3<f64>, bool)> = None;
+    for run in runs {
+        let line = &run.points;
+        let Some(&first) = line.first() else { continue };
+        let mut consider = |d2: f64, q: Point3<f64>, end: bool| {
+            if best.is_none_or(|b| d2 < b.0) {
+                best = Some((d2, q, end));
+            }
+        };
+        if line.len() == 1 {
+            consider((first - p).norm_squared(), first, run.cut_at_start || run.cut_at_end);
+            continue;
+        }
+        let last_seg = line.len() - 2;
+        for (k, seg) in line.windows(2).enumerate() {
+            let (a, b) = (seg[0], seg[1]);
+            let ab = b - a;
+            let len2 = ab.norm_squared();
+            let t = if len2 > 0.0 { ((p - a).dot(&ab) / len2).clamp(0.0, 1.0) } else { 0.0 };
+            let q = a + ab * t;
+            let end = (run.cut_at_start && k == 0 && t <= 0.0) || (run.cut_at_end && k == last_seg && t >= 1.0);
+            consider((q - p).norm_squared(), q, end);
+        }
+    }
+    best
 }
 
 impl Registrar for NearestPointRegistrar {
     fn register(&self, observation: &RegistrationInput<'_>, prior: &[Point3<f64>]) -> Result<Registered, CameraError> {
-        if !(self.match_radius_m.is_finite() && self.match_radius_m > 0.0) || self.neighbours == 0 {
+        let valid = |x: f64| x.is_finite() && x > 0.0;
+        if !valid(self.match_radius_m) || !valid(self.end_tolerance_m) || self.neighbours == 0 {
             return Err(CameraError::InvalidConfig {
-                field: "match_radius_m/neighbours",
-                reason: "need a positive finite radius and at least one neighbour".into(),
+                field: "match_radius_m/end_tolerance_m/neighbours",
+                reason: "need positive finite distances and at least one neighbour".into(),
             });
         }
         let r2 = self.match_radius_m * self.match_radius_m;
+        let e2 = self.end_tolerance_m * self.end_tolerance_m;
         let mut points = prior.to_vec();
         let mut visible = vec![false; prior.len()];
         let mut shifts: Vec<(usize, Vector3<f64>)> = Vec::new();
         for (i, p) in prior.iter().enumerate() {
-            let nearest = observation
-                .observed
-                .iter()
-                .map(|o| (o, (o - p).norm_squared()))
-                .min_by(|a, b| a.1.total_cmp(&b.1));
-            if let Some((o, d2)) = nearest
+            if let Some((d2, q, at_end)) = closest_on(observation.observed, p)
                 && d2 <= r2
+                && (!at_end || d2 <= e2)
             {
-                points[i] = *o;
+                points[i] = q;
                 visible[i] = true;
-                shifts.push((i, o - p));
+                shifts.push((i, q - p));
             }
         }
         if shifts.is_empty() {

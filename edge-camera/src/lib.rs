@@ -20,7 +20,7 @@ mod skeleton;
 pub use config::{ExtractionConfig, OccluderConfig, ShapeSpec};
 pub use error::CameraError;
 pub use extract::{
-    ExtractedShape, Extraction, Extractor, OcclusionReport, RegistrationInput, ShapeKind, StartAnchor, Unusable,
+    ExtractedShape, Extraction, Extractor, ObservedRun, OcclusionReport, RegistrationInput, ShapeKind, StartAnchor, Unusable,
 };
 pub use frame::{FrameMeta, FrameSource, Intrinsics, RgbdFrame};
 pub use fusion::{

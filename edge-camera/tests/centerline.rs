@@ -92,7 +92,11 @@ fn occluder_over_the_middle_marks_points_hidden() {
             assert!(!(285.0..=345.0).contains(&x), "visible point {i} at x = {x}");
         }
     }
-    assert!(shape.observed.len() > 100);
+    // Two seen runs, one each side of the occluder.
+    assert_eq!(shape.observed.len(), 2);
+    assert!(shape.observed.iter().all(|run| run.points.len() > 50));
+    assert!(!shape.observed[0].cut_at_start && shape.observed[0].cut_at_end);
+    assert!(shape.observed[1].cut_at_start && !shape.observed[1].cut_at_end);
 }
 
 #[test]

@@ -1,0 +1,120 @@
+mod common;
+
+use common::*;
+use shapeservo_edge_camera::{ExtractedShape, ExtractionConfig, Extraction, Extractor, ShapeSpec, StartAnchor};
+
+fn run(shape: ShapeSpec, scene: &Scene) -> ExtractedShape {
+    let mut ex = Extractor::new(ExtractionConfig { shape, ..ExtractionConfig::default() }).unwrap();
+    match ex.extract(&scene.frame(0)).unwrap() {
+        Extraction::Usable(s) => s,
+        Extraction::Unusable(u) => panic!("unusable: {u:?}"),
+    }
+}
+
+fn ring_scene(with_marker: bool) -> Scene {
+    let mut s = Scene::new();
+    s.ring((320.0, 240.0), 70.0, 100.0, RED, object_depth);
+    if with_marker {
+        // The gripper holds the loop at its top.
+        s.disc((320.0, 132.0), 8.0, GREEN, 0.78);
+    }
+    s
+}
+
+/// Signed area of the pixel polygon; positive is clockwise on screen (y down).
+fn signed_area(pixels: &[[f64; 2]]) -> f64 {
+    let n = pixels.len();
+    (0..n).map(|i| {
+        let (a, b) = (pixels[i], pixels[(i + 1) % n]);
+        a[0] * b[1] - b[0] * a[1]
+    }).sum::<f64>() / 2.0
+}
+
+#[test]
+fn loop_contour_is_clockwise_from_the_marker() {
+    let shape = run(ShapeSpec::Contour { num_points: 64 }, &ring_scene(true));
+    assert_eq!(shape.points.len(), 64);
+    assert!(shape.is_fully_visible(), "{:?}", shape.occlusion);
+    assert!(matches!(shape.start, StartAnchor::Marker { .. }));
+    // Starts at the top, next to the marker.
+    assert!((shape.pixels[0][0] - 320.0).abs() < 6.0 && shape.pixels[0][1] < 145.0, "{:?}", shape.pixels[0]);
+    assert!(signed_area(&shape.pixels) > 0.0, "not clockwise");
+    // On the outer circle: radius 100 px at 0.8 m.
+    for (p, px) in shape.points.iter().zip(&shape.pixels) {
+        let r = ((px[0] - 320.0).powi(2) + (px[1] - 240.0).powi(2)).sqrt();
+        assert!((r - 100.0).abs() < 3.0, "pixel radius {r}");
+        assert!((p.z - object_depth(px[0], px[1])).abs() < 0.003, "depth {}", p.z);
+    }
+    let gaps: Vec<f64> = (0..64).map(|i| (shape.points[(i + 1) % 64] - shape.points[i]).norm()).collect();
+    let mean = gaps.iter().sum::<f64>() / 64.0;
+    assert!(gaps.iter().all(|g| (g - mean).abs() < 0.1 * mean), "{gaps:?}");
+}
+
+#[test]
+fn contour_without_marker_starts_top_left_and_keeps_direction() {
+    let shape = run(ShapeSpec::Contour { num_points: 32 }, &ring_scene(false));
+    assert_eq!(shape.start, StartAnchor::Fallback);
+    assert!(shape.pixels[0][1] < 145.0, "{:?}", shape.pixels[0]);
+    assert!(signed_area(&shape.pixels) > 0.0);
+}
+
+#[test]
+fn occluded_contour_marks_the_occluder_edge_hidden() {
+    let mut scene = ring_scene(true);
+    scene.rect(380, 180, 460, 300, BROWN, 0.6);
+    let shape = run(ShapeSpec::Contour { num_points: 64 }, &scene);
+    assert!(!shape.is_fully_visible());
+    let hidden: Vec<usize> = (0..64).filter(|&i| !shape.visible[i]).collect();
+    assert!(!hidden.is_empty());
+    for &i in &hidden {
+        assert!(shape.pixels[i][0] > 370.0, "hidden point {i} at {:?}", shape.pixels[i]);
+    }
+    // The far side is still seen.
+    assert!((0..64).filter(|&i| shape.pixels[i][0] < 300.0).all(|i| shape.visible[i]));
+}
+
+fn sheet_corners() -> [(f64, f64); 4] {
+    [(200.0, 150.0), (460.0, 160.0), (450.0, 350.0), (210.0, 340.0)]
+}
+
+#[test]
+fn surface_grid_is_top_to_bottom_left_to_right() {
+    let mut scene = Scene::new();
+    scene.quad(sheet_corners(), RED, object_depth);
+    let (rows, cols) = (4, 8);
+    let shape = run(ShapeSpec::Surface { rows, cols }, &scene);
+    assert_eq!(shape.points.len(), rows * cols);
+    assert!(shape.is_fully_visible(), "{:?}", shape.occlusion);
+    for r in 0..rows {
+        for c in 1..cols {
+            assert!(shape.pixels[r * cols + c][0] > shape.pixels[r * cols + c - 1][0]);
+        }
+        if r > 0 {
+            assert!(shape.pixels[r * cols][1] > shape.pixels[(r - 1) * cols][1]);
+        }
+    }
+    // First row on the top edge, last on the bottom edge.
+    assert!(shape.pixels[0][1] < 165.0 && shape.pixels[rows * cols - 1][1] > 335.0);
+    for (p, px) in shape.points.iter().zip(&shape.pixels) {
+        assert!((p.z - object_depth(px[0], px[1])).abs() < 0.003);
+    }
+}
+
+#[test]
+fn surface_under_occluder_marks_covered_cells() {
+    let mut scene = Scene::new();
+    scene.quad(sheet_corners(), RED, object_depth);
+    scene.rect(300, 100, 360, 400, BROWN, 0.6);
+    let (rows, cols) = (4, 8);
+    let shape = run(ShapeSpec::Surface { rows, cols }, &scene);
+    assert!(!shape.is_fully_visible());
+    for (i, px) in shape.pixels.iter().enumerate() {
+        let covered = (300.0..=360.0).contains(&px[0]);
+        if covered {
+            assert!(!shape.visible[i], "cell {i} at {px:?} should be hidden");
+        }
+        if px[0] < 290.0 || px[0] > 370.0 {
+            assert!(shape.visible[i], "cell {i} at {px:?} should be visible");
+        }
+    }
+}

@@ -1,0 +1,116 @@
+mod common;
+
+use common::*;
+use shapeservo_edge_camera::{
+    CameraError, Extractor, ExtractionConfig, FrameMeta, FrameSource, Intrinsics, RecordingWriter, ReplaySource, RgbdFrame,
+};
+
+fn meta(w: u32, h: u32) -> FrameMeta {
+    FrameMeta { seq: 3, timestamp_ns: 42, width: w, height: h, intrinsics: intrinsics(), depth_scale_m: 0.001 }
+}
+
+fn tmpdir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("shapeservo-edge-camera-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+#[test]
+fn valid_frame_is_accepted() {
+    let f = RgbdFrame::new(meta(4, 2), vec![0; 24], vec![500; 8]).unwrap();
+    assert_eq!(f.pixel_count(), 8);
+}
+
+#[test]
+fn mismatched_buffers_are_rejected() {
+    let e = RgbdFrame::new(meta(4, 2), vec![0; 23], vec![500; 8]).unwrap_err();
+    assert!(matches!(e, CameraError::SizeMismatch { what: "rgb", expected: 24, actual: 23 }), "{e}");
+    let e = RgbdFrame::new(meta(4, 2), vec![0; 24], vec![500; 9]).unwrap_err();
+    assert!(matches!(e, CameraError::SizeMismatch { what: "depth", .. }), "{e}");
+    let e = RgbdFrame::new(meta(0, 2), vec![], vec![]).unwrap_err();
+    assert!(matches!(e, CameraError::InvalidFrame(_)), "{e}");
+}
+
+#[test]
+fn missing_depth_and_bad_intrinsics_are_rejected() {
+    let e = RgbdFrame::new(meta(4, 2), vec![0; 24], vec![0; 8]).unwrap_err();
+    assert!(matches!(e, CameraError::InvalidFrame(_)), "{e}");
+    for bad in [
+        Intrinsics { fx: f64::NAN, ..intrinsics() },
+        Intrinsics { cy: f64::INFINITY, ..intrinsics() },
+        Intrinsics { fy: 0.0, ..intrinsics() },
+    ] {
+        let e = RgbdFrame::new(FrameMeta { intrinsics: bad, ..meta(4, 2) }, vec![0; 24], vec![500; 8]).unwrap_err();
+        assert!(matches!(e, CameraError::InvalidIntrinsics(_)), "{e}");
+    }
+    let e = RgbdFrame::new(FrameMeta { depth_scale_m: -1.0, ..meta(4, 2) }, vec![0; 24], vec![500; 8]).unwrap_err();
+    assert!(matches!(e, CameraError::InvalidFrame(_)), "{e}");
+}
+
+#[test]
+fn extractor_rejects_a_corrupted_frame() {
+    let mut frame = cable_scene().frame(0);
+    frame.rgb.truncate(100);
+    let mut ex = Extractor::new(ExtractionConfig::default()).unwrap();
+    assert!(matches!(ex.extract(&frame), Err(CameraError::SizeMismatch { .. })));
+    // And goes on with the next good one.
+    assert!(ex.extract(&cable_scene().frame(1)).is_ok());
+}
+
+#[test]
+fn deproject_and_project_round_trip() {
+    let k = intrinsics();
+    let p = k.deproject(100.0, 50.0, 0.9);
+    let (u, v) = k.project(&p).unwrap();
+    assert!((u - 100.0).abs() < 1e-9 && (v - 50.0).abs() < 1e-9);
+    assert!(k.project(&nalgebra::Point3::new(0.0, 0.0, -1.0)).is_none());
+}
+
+#[test]
+fn recording_round_trips_and_bad_frames_are_skipped() {
+    let dir = tmpdir("roundtrip");
+    let mut writer = RecordingWriter::create(&dir).unwrap();
+    let a = cable_scene().frame(0);
+    let mut b = Scene::new().frame(1);
+    b.depth_mm[7] = 65535;
+    assert_eq!(writer.write(&a).unwrap(), 0);
+    assert_eq!(writer.write(&b).unwrap(), 1);
+    assert_eq!(writer.write(&a).unwrap(), 2);
+    // Corrupt the recording: frame 1 loses its depth, frame 2's metadata lies about the size.
+    std::fs::remove_file(dir.join("frame_000001.depth.png")).unwrap();
+    let meta2 = dir.join("frame_000002.json");
+    let text = std::fs::read_to_string(&meta2).unwrap().replace("\"width\": 640", "\"width\": 320");
+    std::fs::write(&meta2, text).unwrap();
+
+    let mut source = ReplaySource::open(&dir).unwrap();
+    assert_eq!(source.len(), 3);
+    let first = source.next_frame().unwrap().unwrap();
+    assert_eq!(first, a);
+    assert!(matches!(source.next_frame(), Err(CameraError::MissingFile(_))));
+    assert!(matches!(source.next_frame(), Err(CameraError::InvalidFrame(_))));
+    assert!(source.next_frame().unwrap().is_none());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn eight_bit_depth_and_unknown_metadata_fields_are_rejected() {
+    let dir = tmpdir("eightbit");
+    let mut writer = RecordingWriter::create(&dir).unwrap();
+    let a = cable_scene().frame(0);
+    writer.write(&a).unwrap();
+    writer.write(&a).unwrap();
+    let grey = image::GrayImage::new(640, 480);
+    grey.save(dir.join("frame_000000.depth.png")).unwrap();
+    let meta1 = dir.join("frame_000001.json");
+    let text = std::fs::read_to_string(&meta1).unwrap().replacen('{', "{\"exposure\": 3,", 1);
+    std::fs::write(&meta1, text).unwrap();
+    let mut source = ReplaySource::open(&dir).unwrap();
+    assert!(matches!(source.next_frame(), Err(CameraError::InvalidFrame(_))));
+    assert!(matches!(source.next_frame(), Err(CameraError::Json { .. })));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn missing_directory_is_an_io_error() {
+    assert!(matches!(ReplaySource::open("/nonexistent/shapeservo/rec"), Err(CameraError::Io { .. })));
+}

@@ -1,0 +1,148 @@
+mod common;
+
+use common::*;
+use nalgebra::{Point3, Vector3};
+use shapeservo_edge_camera::{
+    CameraError, ExtractionConfig, Extraction, Extractor, FilledFrom, FusedShape, Fusion, FusionConfig, FusionOutcome,
+    FusionUnusable, NearestPointRegistrar, Prediction, ShapeSpec, Unusable,
+};
+
+const N: usize = 64;
+
+fn extract(scene: &Scene, seq: u64) -> Extraction {
+    let mut ex = Extractor::new(ExtractionConfig { shape: ShapeSpec::Centerline { num_points: N }, ..ExtractionConfig::default() }).unwrap();
+    ex.extract(&scene.frame(seq)).unwrap()
+}
+
+fn occluded_scene() -> Scene {
+    let mut s = cable_scene();
+    s.rect(280, 100, 350, 400, BROWN, 0.6);
+    s
+}
+
+fn fusion() -> Fusion<NearestPointRegistrar> {
+    Fusion::new(FusionConfig { num_points: N, ..FusionConfig::default() }, NearestPointRegistrar::default()).unwrap()
+}
+
+fn fused(o: FusionOutcome) -> FusedShape {
+    match o {
+        FusionOutcome::Fused(f) => f,
+        FusionOutcome::Unusable(u) => panic!("unusable: {u:?}"),
+    }
+}
+
+fn truth() -> Vec<Point3<f64>> {
+    truth_resampled(&cable_points(), N, false)
+}
+
+fn prediction(seq: u64, received_at_ns: u64, points: Vec<Point3<f64>>) -> Prediction {
+    Prediction { model_id: "spn-test".into(), seq, points, received_at_ns }
+}
+
+#[test]
+fn fully_visible_frame_needs_no_prior() {
+    let mut f = fusion();
+    let out = fused(f.fuse(0, 0, &extract(&cable_scene(), 0)).unwrap());
+    assert_eq!(out.filled_from, FilledFrom::None);
+    assert!(out.visible.iter().all(|&v| v));
+    assert_eq!(out.points.len(), N);
+}
+
+#[test]
+fn occlusion_without_any_prior_is_unusable() {
+    let mut f = fusion();
+    let out = f.fuse(0, 0, &extract(&occluded_scene(), 0)).unwrap();
+    assert_eq!(out, FusionOutcome::Unusable(FusionUnusable::NoPrior));
+}
+
+#[test]
+fn fresh_prediction_fills_the_hidden_part() {
+    let mut f = fusion();
+    let ts = 100_000_000;
+    f.offer_prediction(prediction(1, ts + 10_000_000, truth())).unwrap();
+    let out = fused(f.fuse(1, ts, &extract(&occluded_scene(), 1)).unwrap());
+    assert_eq!(out.filled_from, FilledFrom::Prediction { model_id: "spn-test".into(), seq: 1 });
+    let hidden: Vec<usize> = (0..N).filter(|&i| !out.visible[i]).collect();
+    assert!(!hidden.is_empty() && hidden.len() < N / 2, "{hidden:?}");
+    // The hidden points lie where the occluder is.
+    for &i in &hidden {
+        let (u, _) = intrinsics().project(&out.points[i]).unwrap();
+        assert!((270.0..=360.0).contains(&u), "point {i} hidden at u = {u}");
+    }
+    let max = max_error(&out.points, &truth());
+    assert!(max < 0.005, "max error {max} m with a perfect prior");
+}
+
+#[test]
+fn late_prediction_falls_back_to_hold() {
+    let mut f = fusion();
+    // Frame 0 fully visible becomes the hold prior.
+    fused(f.fuse(0, 0, &extract(&cable_scene(), 0)).unwrap());
+    let ts = 100_000_000;
+    // Arrives 80 ms after frame 1: past the 50 ms deadline.
+    let shifted: Vec<_> = truth().iter().map(|p| p + Vector3::new(0.0, 0.05, 0.0)).collect();
+    f.offer_prediction(prediction(1, ts + 80_000_000, shifted)).unwrap();
+    let out = fused(f.fuse(1, ts, &extract(&occluded_scene(), 1)).unwrap());
+    assert_eq!(out.filled_from, FilledFrom::Hold);
+    assert!(max_error(&out.points, &truth()) < 0.006);
+}
+
+#[test]
+fn prediction_for_another_frame_is_not_used() {
+    let mut f = fusion();
+    fused(f.fuse(0, 0, &extract(&cable_scene(), 0)).unwrap());
+    f.offer_prediction(prediction(2, 0, truth())).unwrap();
+    let out = fused(f.fuse(1, 100_000_000, &extract(&occluded_scene(), 1)).unwrap());
+    assert_eq!(out.filled_from, FilledFrom::Hold);
+    // The prediction for frame 2 is kept for frame 2.
+    let out = fused(f.fuse(2, 200_000_000, &extract(&occluded_scene(), 2)).unwrap());
+    assert!(matches!(out.filled_from, FilledFrom::Prediction { seq: 2, .. }));
+}
+
+#[test]
+fn hold_expires_after_too_many_frames() {
+    let mut f = Fusion::new(
+        FusionConfig { num_points: N, max_consecutive_holds: 2, ..FusionConfig::default() },
+        NearestPointRegistrar::default(),
+    )
+    .unwrap();
+    fused(f.fuse(0, 0, &extract(&cable_scene(), 0)).unwrap());
+    let occluded = extract(&occluded_scene(), 1);
+    for seq in 1..=2 {
+        assert_eq!(fused(f.fuse(seq, seq * 100_000_000, &occluded).unwrap()).filled_from, FilledFrom::Hold);
+    }
+    assert_eq!(f.fuse(3, 300_000_000, &occluded).unwrap(), FusionOutcome::Unusable(FusionUnusable::HoldExpired { holds: 2 }));
+    // A clear frame resets the count.
+    fused(f.fuse(4, 400_000_000, &extract(&cable_scene(), 4)).unwrap());
+    assert_eq!(fused(f.fuse(5, 500_000_000, &occluded).unwrap()).filled_from, FilledFrom::Hold);
+}
+
+#[test]
+fn unusable_extraction_passes_through() {
+    let mut f = fusion();
+    let e = Extraction::Unusable(Unusable::NoDepth);
+    assert_eq!(f.fuse(0, 0, &e).unwrap(), FusionOutcome::Unusable(FusionUnusable::Extraction(Unusable::NoDepth)));
+}
+
+#[test]
+fn bad_predictions_are_rejected() {
+    let mut f = fusion();
+    let e = f.offer_prediction(prediction(1, 0, truth()[..10].to_vec())).unwrap_err();
+    assert!(matches!(e, CameraError::InvalidPrior(_)));
+    let mut pts = truth();
+    pts[3].x = f64::NAN;
+    assert!(matches!(f.offer_prediction(prediction(1, 0, pts)), Err(CameraError::InvalidPrior(_))));
+}
+
+#[test]
+fn invalid_fusion_config_is_rejected() {
+    let bad = FusionConfig { num_points: 1, ..FusionConfig::default() };
+    assert!(matches!(Fusion::new(bad, NearestPointRegistrar::default()), Err(CameraError::InvalidConfig { .. })));
+    let bad = FusionConfig { min_supported_fraction: 1.5, ..FusionConfig::default() };
+    assert!(Fusion::new(bad, NearestPointRegistrar::default()).is_err());
+    let parsed: Result<FusionConfig, _> = serde_json::from_str(r#"{"num_points": 64, "deadline": 3}"#);
+    assert!(parsed.is_err());
+    let parsed: FusionConfig = serde_json::from_str(r#"{"num_points": 32, "prediction_deadline_ns": 1000}"#).unwrap();
+    assert_eq!(parsed.num_points, 32);
+    assert!(parsed.validate().is_ok());
+}
