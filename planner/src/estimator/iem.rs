@@ -1,0 +1,95 @@
+#![allow(non_snake_case)]
+
+//! Windowed least squares of the Jacobian ("IEM", in the spirit of the
+//! interaction-matrix estimator of Zhu et al. 2021).
+//!
+//! Exactly: keep the last `window` secant pairs (Δs_i, Δr_i) with
+//! ‖Δr_i‖ ≥ `min_step_m`, stack them as ΔS (p×w) and ΔR (3×w), and set
+//! Ĵ = ΔS·ΔR⁺, the minimum-norm least-squares solution of
+//! min_J Σ_i ‖Δs_i − J·Δr_i‖², with the pseudo-inverse computed by SVD and
+//! singular values below `rank_tolerance`·σ_max dropped. No regularisation and
+//! no memory of the previous Ĵ: directions the window does not excite get a
+//! zero column, which is why this estimator can go ill-conditioned.
+
+use std::collections::VecDeque;
+
+use nalgebra::{DMatrix, DVector, Vector3};
+
+use super::{Jacobian, JacobianEstimator, KeepReason, UpdateReport, check_jacobian, check_pair};
+use crate::config::IemConfig;
+use crate::error::PlannerError;
+
+/// Windowed minimum-norm least squares.
+#[derive(Debug, Clone)]
+pub struct Iem {
+    config: IemConfig,
+    jacobian: Jacobian,
+    window: VecDeque<(DVector<f64>, Vector3<f64>)>,
+}
+
+impl Iem {
+    /// Starts from `j0`, used until the window holds `min_samples` pairs.
+    pub fn new(config: IemConfig, j0: Jacobian) -> Result<Self, PlannerError> {
+        config.validate()?;
+        check_jacobian(&j0, j0.nrows())?;
+        Ok(Self { window: VecDeque::with_capacity(config.window), config, jacobian: j0 })
+    }
+}
+
+impl JacobianEstimator for Iem {
+    fn name(&self) -> &'static str {
+        "iem"
+    }
+    fn feature_dim(&self) -> usize {
+        self.jacobian.nrows()
+    }
+    fn jacobian(&self) -> &Jacobian {
+        &self.jacobian
+    }
+    fn update(
+        &mut self,
+        delta_s: &DVector<f64>,
+        delta_r: &Vector3<f64>,
+    ) -> Result<UpdateReport, PlannerError> {
+        let p = self.feature_dim();
+        check_pair(p, delta_s, delta_r)?;
+        if delta_r.norm() < self.config.min_step_m {
+            return Ok(UpdateReport::kept(KeepReason::NoMotion));
+        }
+        if self.window.len() == self.config.window {
+            self.window.pop_back();
+        }
+        self.window.push_front((delta_s.clone(), *delta_r));
+        let w = self.window.len();
+        if w < self.config.min_samples {
+            return Ok(UpdateReport::kept(KeepReason::Warmup));
+        }
+        let mut dS = DMatrix::zeros(p, w);
+        let mut dR = DMatrix::zeros(3, w);
+        for (i, (s, r)) in self.window.iter().enumerate() {
+            dS.set_column(i, s);
+            dR.set_column(i, r);
+        }
+        let svd = dR.svd(true, true);
+        let sigma_max = svd.singular_values.max();
+        if !(sigma_max > 0.0) {
+            return Ok(UpdateReport::kept(KeepReason::RankDeficient));
+        }
+        let Ok(pinv) = svd.pseudo_inverse(self.config.rank_tolerance * sigma_max) else {
+            return Ok(UpdateReport::kept(KeepReason::NumericalFailure));
+        };
+        let candidate = dS * pinv;
+        if candidate.iter().all(|v| v.is_finite()) {
+            self.jacobian = Jacobian::from_iterator(p, candidate.iter().copied());
+            Ok(UpdateReport::updated(0, false))
+        } else {
+            Ok(UpdateReport::kept(KeepReason::NumericalFailure))
+        }
+    }
+    fn reset(&mut self, j0: Jacobian) -> Result<(), PlannerError> {
+        check_jacobian(&j0, self.feature_dim())?;
+        self.jacobian = j0;
+        self.window.clear();
+        Ok(())
+    }
+}
