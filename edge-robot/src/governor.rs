@@ -11,17 +11,26 @@
 //! 3. acceleration: |u_i − u_prev,i| ≤ δ;
 //! 4. deadline: |u_i| ≤ max_accel_mps2 · (deadline − now), where the deadline
 //!    is the earlier of the command's `valid_until_s` and its receipt time
-//!    plus the watchdog period. Motion is therefore exactly zero at the first
-//!    tick at or after the deadline, reached without exceeding the
-//!    acceleration limit.
+//!    plus the watchdog period. Speed is brought down ahead of the deadline
+//!    so that it is zero at the first tick at or after it, without exceeding
+//!    the acceleration limit.
+//!
+//! Past its deadline a command's velocity is never used again: the target is
+//! zero. The watchdog deadline can only move later with each new command, so
+//! motion is always zero one watchdog period after the last accepted
+//! command. A *new* command may carry a `valid_until_s` closer than the
+//! current speed can be braked in; then the governor brakes at the
+//! acceleration limit (counted as `deadline_braking`), which still ends the
+//! motion by the deadline of the command before it.
 //!
 //! The emergency stop is the one exception to 3: it outputs zero at once and
 //! asks the driver to stop with the controller's own deceleration.
 //!
-//! When limits conflict (only possible if the robot did not move as
-//! commanded, e.g. it was pushed outside the box or a tick came late), the
-//! order of precedence is position limits (1, 2) over acceleration (3) over
-//! deadline (4), and the conflict is counted.
+//! Position limits (1, 2) take precedence over acceleration (3), which takes
+//! precedence over the deadline envelope (4). Position and acceleration can
+//! only conflict if the robot did not move as commanded (it was pushed
+//! outside the box, or its tracking lags); such ticks are counted as
+//! `limit_conflicts`.
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -107,7 +116,8 @@ pub enum SafetyEvent {
     AccelLimited,
     /// Speed was reduced so that motion ends by the command's deadline.
     DeadlineBraking,
-    /// Two limits could not both hold; the higher-precedence one won.
+    /// Position and acceleration limits could not both hold (the robot did
+    /// not move as commanded); the position limit won.
     LimitConflict,
     /// The edge clock was non-finite or went backwards; motion was stopped.
     ClockFault,
@@ -144,7 +154,7 @@ pub struct SafetyCounters {
     pub accel_limited: u64,
     /// Ticks in which the deadline envelope reduced the speed.
     pub deadline_braking: u64,
-    /// Ticks in which two limits conflicted.
+    /// Ticks in which position and acceleration limits conflicted.
     pub limit_conflicts: u64,
     /// Clock faults seen.
     pub clock_faults: u64,
@@ -253,11 +263,14 @@ impl SafetyGovernor {
 
     /// Releases the emergency stop. Motion resumes only with a command
     /// accepted after this call, ramping from zero.
+    /// Does nothing when the stop is not latched, so a stray reset cannot
+    /// disturb motion in progress.
     pub fn reset_estop(&mut self) {
-        if self.estop {
-            self.estop = false;
-            self.pending.push(SafetyEvent::EStopReset);
+        if !self.estop {
+            return;
         }
+        self.estop = false;
+        self.pending.push(SafetyEvent::EStopReset);
         self.active = None;
         self.last_receipt_s = None;
         self.watchdog_tripped = false;
@@ -418,15 +431,15 @@ impl SafetyGovernor {
             let time_band = (-envelope, envelope);
 
             let (after_accel, c1) = intersect_or_nearest(hard, accel_band);
-            let (allowed, c2) = intersect_or_nearest(after_accel, time_band);
-            conflict |= c1 || c2;
+            let (allowed, braking_at_limit) = intersect_or_nearest(after_accel, time_band);
+            conflict |= c1;
 
             let want = target[i];
             speed |= want.abs() > v_max;
             let saturated = want.clamp(-v_max, v_max);
             workspace |= saturated > up || saturated < -down;
             accel |= want > accel_band.1 || want < accel_band.0;
-            deadline |= want.abs() > envelope;
+            deadline |= braking_at_limit || (want != 0.0 && want.abs() > envelope);
             out[i] = want.clamp(allowed.0, allowed.1);
         }
 
@@ -439,7 +452,7 @@ impl SafetyGovernor {
         flag(speed, |c| &mut c.speed_clamped, SafetyEvent::SpeedClamped);
         flag(workspace, |c| &mut c.workspace_clamped, SafetyEvent::WorkspaceClamped);
         flag(accel && out != target, |c| &mut c.accel_limited, SafetyEvent::AccelLimited);
-        flag(deadline && target != Vector3::zeros(), |c| &mut c.deadline_braking, SafetyEvent::DeadlineBraking);
+        flag(deadline, |c| &mut c.deadline_braking, SafetyEvent::DeadlineBraking);
         flag(conflict, |c| &mut c.limit_conflicts, SafetyEvent::LimitConflict);
         out
     }
