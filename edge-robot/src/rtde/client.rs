@@ -394,7 +394,7 @@ impl RtdeClient {
                 Ok(0) => {
                     return Err(if self.buffer.pending_len() > 0 {
                         RobotError::Malformed(format!(
-                            "connection closed inside a package ({} bytes pending) while {what}",
+                            "truncated package: connection closed with {} bytes of it received while {what}",
                             self.buffer.pending_len()
                         ))
                     } else {
