@@ -38,6 +38,12 @@ pub struct RtmConfig {
     /// Frobenius norm of a Jacobian change, so its balance with Q1 depends on
     /// the unit of Δr; the default is one saturated tick (0.01 m/s · 0.1 s).
     pub displacement_scale_m: f64,
+    /// Divide Q1 and Q2 by ‖Ĵ_{k-1}‖²_F (scaled units) before weighting.
+    /// Eq. (48) as written is unit-dependent: Q3 is dimensionless while Q1 and
+    /// Q2 scale with the square of the feature unit, so the same μ means
+    /// different things for features in metres or millimetres. Normalising
+    /// makes μ unit-free. `false` gives eq. (48) literally.
+    pub normalise: bool,
     /// Robot displacements shorter than this carry no information about J and
     /// are not used (the estimate is kept), in metres.
     pub min_step_m: f64,
@@ -56,8 +62,9 @@ impl Default for RtmConfig {
         Self {
             window: 10,
             forgetting: 0.95,
-            weights: [0.9, 0.099, 0.001],
+            weights: [0.9, 0.0999, 0.0001],
             displacement_scale_m: 0.001,
+            normalise: true,
             min_step_m: 1e-5,
             max_iterations: 40,
             max_solve_time_s: 0.002,
@@ -179,6 +186,9 @@ pub struct UkfConfig {
     pub displacement_scale_m: f64,
     /// Displacements shorter than this are skipped, in metres.
     pub min_step_m: f64,
+    /// Measurements whose normalised innovation νᵀS⁻¹ν exceeds this are
+    /// rejected as outliers (a χ²_p variable; the default is very loose).
+    pub innovation_gate: f64,
 }
 
 impl Default for UkfConfig {
@@ -192,6 +202,7 @@ impl Default for UkfConfig {
             kappa: 0.0,
             displacement_scale_m: 0.001,
             min_step_m: 1e-5,
+            innovation_gate: 1e6,
         }
     }
 }
@@ -212,7 +223,8 @@ impl UkfConfig {
             return Err(invalid("ukf.kappa", "must be finite and >= 0"));
         }
         positive("ukf.displacement_scale_m", self.displacement_scale_m)?;
-        positive("ukf.min_step_m", self.min_step_m)
+        positive("ukf.min_step_m", self.min_step_m)?;
+        positive("ukf.innovation_gate", self.innovation_gate)
     }
 }
 
@@ -278,6 +290,9 @@ pub struct MpcConfig {
     pub solver_time_limit_s: f64,
     /// Clarabel iteration limit per solve.
     pub solver_max_iterations: u32,
+    /// Clarabel's gap and feasibility tolerances (tol_gap_abs, tol_gap_rel,
+    /// tol_feas), on the QP scaled so that ū/velocity bound is of order one.
+    pub solver_tolerance: f64,
 }
 
 impl Default for MpcConfig {
@@ -285,12 +300,13 @@ impl Default for MpcConfig {
         Self {
             horizon: 5,
             feature_weight: 1.0,
-            input_weight: 1e-2,
+            input_weight: 1e-4,
             velocity_min_mps: [-0.01; 3],
             velocity_max_mps: [0.01; 3],
             workspace: None,
             solver_time_limit_s: 0.02,
             solver_max_iterations: 100,
+            solver_tolerance: 1e-8,
         }
     }
 }
@@ -324,6 +340,9 @@ impl MpcConfig {
             }
         }
         positive("mpc.solver_time_limit_s", self.solver_time_limit_s)?;
+        if !(self.solver_tolerance > 0.0 && self.solver_tolerance < 1e-2) {
+            return Err(invalid("mpc.solver_tolerance", "must be in (0, 1e-2)"));
+        }
         if self.solver_max_iterations == 0 {
             return Err(invalid("mpc.solver_max_iterations", "must be >= 1"));
         }

@@ -100,6 +100,10 @@ pub struct Mpc {
     cones: Vec<SupportedConeT<f64>>,
     solver: Option<DefaultSolver<f64>>,
     stats: MpcStats,
+    /// The QP variable is ū / velocity_scale, so that it lies in about
+    /// [−1, 1]: Clarabel's gap tolerances are then meaningful for velocities
+    /// of a centimetre per second.
+    velocity_scale: f64,
 }
 
 impl std::fmt::Debug for Mpc {
@@ -129,6 +133,11 @@ impl Mpc {
         }
         let h = config.horizon;
         let n = 3 * h;
+        let velocity_scale = config
+            .velocity_min_mps
+            .iter()
+            .chain(config.velocity_max_mps.iter())
+            .fold(0.0f64, |m, v| m.max(v.abs()));
         // Upper triangle of the dense H, column-major: rows 0..=col.
         let mut colptr = Vec::with_capacity(n + 1);
         let mut rowval = Vec::with_capacity(n * (n + 1) / 2);
@@ -150,17 +159,17 @@ impl Mpc {
         for col in 0..n {
             let (step, axis) = (col / 3, col % 3);
             rowval.push(col);
-            nzval.push(1.0);
+            nzval.push(velocity_scale);
             rowval.push(n + col);
-            nzval.push(-1.0);
+            nzval.push(-velocity_scale);
             if with_ws {
                 for i in step..h {
                     rowval.push(2 * n + 3 * i + axis);
-                    nzval.push(period_s);
+                    nzval.push(period_s * velocity_scale);
                 }
                 for i in step..h {
                     rowval.push(3 * n + 3 * i + axis);
-                    nzval.push(-period_s);
+                    nzval.push(-period_s * velocity_scale);
                 }
             }
             colptr.push(rowval.len());
@@ -178,6 +187,7 @@ impl Mpc {
             cones: vec![SupportedConeT::NonnegativeConeT(m)],
             solver: None,
             stats: MpcStats::default(),
+            velocity_scale,
         })
     }
 
@@ -198,6 +208,9 @@ impl Mpc {
             .input_sparse_dropzeros(false)
             .time_limit(self.config.solver_time_limit_s)
             .max_iter(self.config.solver_max_iterations)
+            .tol_gap_abs(self.config.solver_tolerance)
+            .tol_gap_rel(self.config.solver_tolerance)
+            .tol_feas(self.config.solver_tolerance)
             .build()
             .map_err(|e| PlannerError::Solver(e.to_string()))
     }
@@ -213,6 +226,7 @@ impl Mpc {
         let dt = self.period_s;
         let w1 = self.config.feature_weight;
         let w2 = self.config.input_weight;
+        let vs = self.velocity_scale;
         let G: Matrix3<f64> = J.transpose() * J;
         let mut k = 0;
         for col in 0..n {
@@ -224,15 +238,27 @@ impl Mpc {
                 if row == col {
                     v += 2.0 * w2;
                 }
-                self.P_values[k] = v;
+                self.P_values[k] = v * vs * vs;
                 k += 1;
             }
         }
-        let g: Vector3<f64> = J.transpose() * (s - target);
+        // The argmin is invariant to a positive scaling of the objective;
+        // normalising the largest diagonal entry of P to one keeps P well
+        // above Clarabel's static KKT regularisation (1e-8) whatever the
+        // feature units.
+        let mut diag_max = 0.0f64;
+        for col in 0..n {
+            diag_max = diag_max.max(self.P_values[col * (col + 1) / 2 + col]);
+        }
+        let cost_scale = if diag_max > 0.0 && diag_max.is_finite() { 1.0 / diag_max } else { 1.0 };
+        for v in self.P_values.iter_mut() {
+            *v *= cost_scale;
+        }
+        let g: Vector3<f64> = J.transpose() * (s - target) * cost_scale;
         for j in 0..h {
             let f = 2.0 * w1 * dt * (h - j) as f64;
             for a in 0..3 {
-                self.q[3 * j + a] = f * g[a];
+                self.q[3 * j + a] = f * g[a] * vs;
             }
         }
         for col in 0..n {
@@ -340,7 +366,7 @@ impl Mpc {
             | SolverStatus::Unsolved
             | SolverStatus::CallbackTerminated => MpcSolveStatus::NumericalError,
         };
-        let x = DVector::from_column_slice(&sol.x);
+        let x = DVector::from_column_slice(&sol.x) * self.velocity_scale;
         match status {
             MpcSolveStatus::Solved | MpcSolveStatus::AlmostSolved => {
                 if status == MpcSolveStatus::Solved {

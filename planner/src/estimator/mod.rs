@@ -34,6 +34,8 @@ pub enum KeepReason {
     RankDeficient,
     /// The numerical solve failed or produced a non-finite Ĵ.
     NumericalFailure,
+    /// The innovation failed the filter's plausibility gate (UKF).
+    Outlier,
 }
 
 /// What an update did.

@@ -148,10 +148,17 @@ impl JacobianEstimator for Rtm {
         }
         self.window.push_front((delta_s.clone(), delta_r / scale));
 
-        let mu = self.config.weights;
         let stats = self.stats(p);
         // Work in the scaled Jacobian J̃ = J·scale (feature change per scale).
         let J_prev: Vec<f64> = self.jacobian.iter().map(|v| v * scale).collect();
+        let mut mu = self.config.weights;
+        if self.config.normalise {
+            let norm_sq: f64 = J_prev.iter().map(|v| v * v).sum();
+            if norm_sq > f64::MIN_POSITIVE {
+                mu[0] /= norm_sq;
+                mu[1] /= norm_sq;
+            }
+        }
         let mut scratch = vec![0.0; 3 * p];
 
         // Closed-form minimiser of μ1Q1 + μ2Q2:

@@ -119,9 +119,14 @@ impl JacobianEstimator for Ukf {
         let Some(S_chol) = S.clone().cholesky() else {
             return Ok(UpdateReport::kept(KeepReason::NumericalFailure));
         };
+        let innovation = delta_s - &z_mean;
+        let nis = innovation.dot(&S_chol.solve(&innovation));
+        if !nis.is_finite() || nis > c.innovation_gate {
+            return Ok(UpdateReport::kept(KeepReason::Outlier));
+        }
         // K = Pxz S⁻¹ → Kᵀ = S⁻¹ Pxzᵀ.
         let K = S_chol.solve(&Pxz.transpose()).transpose();
-        let x_new = &x + &K * (delta_s - &z_mean);
+        let x_new = &x + &K * innovation;
         let mut P_new = &P_pred - &K * &S * K.transpose();
         P_new = (&P_new + P_new.transpose()) * 0.5;
         if x_new.iter().any(|v| !v.is_finite()) || P_new.iter().any(|v| !v.is_finite()) {
