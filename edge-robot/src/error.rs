@@ -71,6 +71,10 @@ pub enum RobotError {
         runtime_state: u32,
     },
 
+    /// The simulated world refused a step (non-converged solve, bad input).
+    #[error("simulated world: {0}")]
+    Sim(#[from] shapeservo_sim::SimError),
+
     /// A driver was asked to move with a non-finite velocity or time step.
     #[error("non-finite value in {0}")]
     NonFinite(&'static str),

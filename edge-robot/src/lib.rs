@@ -2,8 +2,9 @@
 //! moves hardware, so it trusts nobody.
 //!
 //! - [`RobotDriver`]: read the TCP position, apply a linear velocity for a
-//!   tick, stop. Implemented by [`KinematicDriver`] (ideal integrator) and
-//!   [`rtde::UrRtdeDriver`] (Universal Robots over RTDE).
+//!   tick, stop. Implemented by [`KinematicDriver`] (ideal integrator),
+//!   [`SimDriver`] (the `shapeservo-sim` world) and [`rtde::UrRtdeDriver`]
+//!   (Universal Robots over RTDE).
 //! - [`SafetyGovernor`]: saturation (eq. (38)), workspace (eq. (40)),
 //!   acceleration, deadlines, watchdog, emergency stop, access control; pure
 //!   and clock-injectable.
@@ -19,6 +20,7 @@ pub mod edge;
 pub mod error;
 pub mod governor;
 pub mod rtde;
+pub mod sim;
 #[cfg(any(test, feature = "testing"))]
 pub mod testing;
 
@@ -27,6 +29,7 @@ pub use config::{DriverConfig, EdgeConfig, ReconnectPolicy, RtdeConfig, SafetyCo
 pub use driver::{KinematicDriver, RobotDriver};
 pub use edge::{RobotEdge, RobotStatus};
 pub use error::RobotError;
+pub use sim::SimDriver;
 pub use governor::{
     GovernorOutput, Rejection, SafetyCounters, SafetyEvent, SafetyGovernor, VelocityCommand,
 };

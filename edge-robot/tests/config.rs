@@ -1,5 +1,6 @@
 //! Config files: the shipped example parses, and every kind of bad value is
 //! refused with a message naming it.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use shapeservo_edge_robot::{DriverConfig, EdgeConfig, RobotError};
 

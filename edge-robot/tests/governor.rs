@@ -1,5 +1,6 @@
 //! The governor's and the node's safety behaviour, case by case, on the
 //! ideal kinematic driver with an injected clock.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod common;
 

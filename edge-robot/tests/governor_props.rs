@@ -2,6 +2,7 @@
 //! Inf, wrong dimensions, absurd magnitudes, stale deadlines, silences and
 //! emergency stops, the TCP stays in the workspace and every tick's motion
 //! respects saturation and acceleration limits.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod common;
 

@@ -1,6 +1,7 @@
 //! The UR driver against the in-crate RTDE server: handshake on both
 //! controller generations, the data stream, disconnects and reconnects, and
 //! every kind of malformed package. Each test runs under a hard time limit.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod common;
 
