@@ -453,11 +453,11 @@ impl<C: Clock> ControlCore<C> {
                     self.counters.rejected_observations += 1;
                     tracing::warn!(tick = k, len = obs.features.len(), "rejected observation");
                     FeedbackKind::DeadReckonedRejected
-                } else if self.last_real.as_ref().is_some_and(|(_, _, t)| obs.captured_at <= *t) {
-                    FeedbackKind::DeadReckonedRepeated
                 } else if secs(age) > cfg.max_observation_age_s {
                     self.counters.late_observations += 1;
                     FeedbackKind::DeadReckonedLate
+                } else if self.last_real.as_ref().is_some_and(|(_, _, t)| obs.captured_at <= *t) {
+                    FeedbackKind::DeadReckonedRepeated
                 } else {
                     match obs.source {
                         FeatureSource::FullyVisible => FeedbackKind::Observed,

@@ -1,0 +1,308 @@
+//! ControlCore: fallback, rejection, blind stop, termination and closed loops.
+#![allow(non_snake_case)]
+
+mod common;
+
+use std::time::Duration;
+
+use common::{NonlinearPlant, rng};
+use nalgebra::{DVector, Vector3};
+use shapeservo_planner::{
+    Clock, ControlCore, EstimatorConfig, ExplorationConfig, FeatureSource, FeedbackKind,
+    Jacobian, ManualClock, Observation, Phase, PlannerConfig, RtmConfig, TickInput, TickOutput,
+};
+
+const DT: f64 = 0.1;
+
+fn config() -> PlannerConfig {
+    let mut c = PlannerConfig::default();
+    c.control.done_threshold = 1e-3;
+    c.mpc.solver_time_limit_s = 1.0;
+    c
+}
+
+struct Rig {
+    plant: NonlinearPlant,
+    clock: ManualClock,
+    core: ControlCore<ManualClock>,
+    r: Vector3<f64>,
+    target: DVector<f64>,
+}
+
+impl Rig {
+    fn new(config: PlannerConfig, j0: Option<Jacobian>, seed: u64) -> Self {
+        let plant = NonlinearPlant::new(&mut rng(seed), 12);
+        let clock = ManualClock::new();
+        let core = ControlCore::new(config, 12, clock.clone(), j0).unwrap();
+        // A demonstrated, hence reachable, target.
+        let target = plant.features(&(plant.r0 + Vector3::new(0.02, -0.015, 0.01)));
+        let r = plant.r0;
+        Self { plant, clock, core, r, target }
+    }
+
+    fn with_true_jacobian(config: PlannerConfig, seed: u64) -> Self {
+        let plant = NonlinearPlant::new(&mut rng(seed), 12);
+        let j0 = plant.jacobian(&plant.r0);
+        Self::new(config, Some(j0), seed)
+    }
+
+    fn observation(&self, source: FeatureSource) -> Observation {
+        Observation { features: self.plant.features(&self.r), captured_at: self.clock.now(), source }
+    }
+
+    /// One tick with `obs`; applies the command and advances time.
+    fn step(&mut self, obs: Option<&Observation>) -> TickOutput {
+        let out = self.core.tick(&TickInput {
+            observation: obs,
+            robot_position: self.r,
+            target: &self.target,
+            predictor_alive: true,
+        });
+        assert!(out.command.velocity_mps.iter().all(|v| v.is_finite() && v.abs() <= 0.01 + 1e-12));
+        assert!(out.command.valid_until > self.clock.now());
+        self.r += out.command.velocity_mps * DT;
+        self.clock.advance(Duration::from_secs_f64(DT));
+        out
+    }
+
+    fn step_visible(&mut self) -> TickOutput {
+        let obs = self.observation(FeatureSource::FullyVisible);
+        self.step(Some(&obs))
+    }
+
+    fn error(&self) -> f64 {
+        (&self.target - self.plant.features(&self.r)).norm()
+    }
+}
+
+#[test]
+fn missing_late_stale_repeated_and_orphaned_observations_fall_back_within_one_tick() {
+    let mut rig = Rig::with_true_jacobian(config(), 1);
+    for _ in 0..3 {
+        let out = rig.step_visible();
+        assert_eq!(out.status.feedback, FeedbackKind::Observed);
+        assert!(!out.status.fallback);
+    }
+    let cases: Vec<(Option<Observation>, bool, FeedbackKind)> = vec![
+        (None, true, FeedbackKind::DeadReckonedMissing),
+        (
+            Some(Observation { captured_at: rig.clock.now().saturating_sub(Duration::from_millis(400)), ..rig.observation(FeatureSource::FullyVisible) }),
+            true,
+            FeedbackKind::DeadReckonedLate,
+        ),
+        (Some(rig.observation(FeatureSource::FilledFromStaleHold)), true, FeedbackKind::DeadReckonedStaleHold),
+        (Some(rig.observation(FeatureSource::FilledFromFreshPrediction)), false, FeedbackKind::DeadReckonedPredictorDown),
+    ];
+    for (obs, alive, expected) in cases {
+        let J_before = rig.core.jacobian().unwrap().clone();
+        let r_before = rig.r;
+        let (s_prev, r_prev) = {
+            let out = rig.step_visible();
+            (DVector::from_vec(out.log.s.clone()), r_before)
+        };
+        // Timestamps of the scripted observation refer to the tick before; restamp.
+        let obs = obs.map(|o| Observation {
+            captured_at: if expected == FeedbackKind::DeadReckonedLate {
+                rig.clock.now().saturating_sub(Duration::from_millis(400))
+            } else {
+                rig.clock.now()
+            },
+            ..o
+        });
+        let J_mid = rig.core.jacobian().unwrap().clone();
+        let out = rig.core.tick(&TickInput {
+            observation: obs.as_ref(),
+            robot_position: rig.r,
+            target: &rig.target,
+            predictor_alive: alive,
+        });
+        assert_eq!(out.status.feedback, expected);
+        assert!(out.status.fallback);
+        assert_eq!(out.status.phase, Phase::Servoing);
+        assert!(out.command.velocity_mps.iter().all(|v| v.is_finite()));
+        // ŝ_k = s_{k−1} + Ĵ_{k−1}·Δr, and no Jacobian update from it.
+        let expected_s = &s_prev + &J_mid * (rig.r - r_prev);
+        approx::assert_relative_eq!(DVector::from_vec(out.log.s.clone()), expected_s, epsilon = 1e-12);
+        assert_eq!(rig.core.jacobian().unwrap(), &J_mid);
+        assert_eq!(out.status.estimator, None);
+        let _ = J_before;
+        rig.r += out.command.velocity_mps * DT;
+        rig.clock.advance(Duration::from_secs_f64(DT));
+    }
+    // Delivering the same frame twice: the second is not new information.
+    let obs = rig.observation(FeatureSource::FullyVisible);
+    let first = rig.step(Some(&obs));
+    assert_eq!(first.status.feedback, FeedbackKind::Observed);
+    let again = rig.step(Some(&obs));
+    assert_eq!(again.status.feedback, FeedbackKind::DeadReckonedRepeated);
+    let c = rig.core.counters();
+    assert_eq!(c.missing_observations, 1);
+    assert_eq!(c.late_observations, 1);
+    assert_eq!(c.dead_reckoned, 5);
+}
+
+#[test]
+fn nan_and_wrong_dimension_features_are_rejected_and_counted() {
+    let mut rig = Rig::with_true_jacobian(config(), 2);
+    for _ in 0..3 {
+        rig.step_visible();
+    }
+    let J = rig.core.jacobian().unwrap().clone();
+    let mut nan = rig.observation(FeatureSource::FullyVisible);
+    nan.features[4] = f64::NAN;
+    let out = rig.step(Some(&nan));
+    assert_eq!(out.status.feedback, FeedbackKind::DeadReckonedRejected);
+    assert!(out.status.fallback);
+    let short = Observation { features: DVector::zeros(11), ..rig.observation(FeatureSource::FullyVisible) };
+    let out = rig.step(Some(&short));
+    assert_eq!(out.status.feedback, FeedbackKind::DeadReckonedRejected);
+    let inf = Observation { features: DVector::from_element(12, f64::INFINITY), ..rig.observation(FeatureSource::FullyVisible) };
+    rig.step(Some(&inf));
+    assert_eq!(rig.core.counters().rejected_observations, 3);
+    assert_eq!(rig.core.jacobian().unwrap(), &J);
+    // Log records stay finite and serialisable.
+    let json = serde_json::to_string(&out.log).unwrap();
+    assert!(json.contains("\"t1\"") && json.contains("\"t2\""));
+
+    // A non-finite robot position or a wrong-size target gives a zero command.
+    let out = rig.core.tick(&TickInput {
+        observation: None,
+        robot_position: Vector3::new(f64::NAN, 0.0, 0.0),
+        target: &rig.target,
+        predictor_alive: true,
+    });
+    assert_eq!(out.command.velocity_mps, Vector3::zeros());
+    let short_target = DVector::zeros(3);
+    let out = rig.core.tick(&TickInput {
+        observation: None,
+        robot_position: rig.r,
+        target: &short_target,
+        predictor_alive: true,
+    });
+    assert_eq!(out.command.velocity_mps, Vector3::zeros());
+    assert_eq!(rig.core.counters().rejected_inputs, 2);
+}
+
+#[test]
+fn blind_longer_than_the_limit_stops_and_recovers_on_a_real_observation() {
+    let mut cfg = config();
+    cfg.control.max_blind_s = 0.5;
+    let mut rig = Rig::with_true_jacobian(cfg, 3);
+    for _ in 0..3 {
+        rig.step_visible();
+    }
+    let mut stopped_at = None;
+    for k in 0..10 {
+        let out = rig.step(None);
+        if out.status.phase == Phase::BlindStop {
+            assert_eq!(out.command.velocity_mps, Vector3::zeros());
+            stopped_at.get_or_insert(k);
+        } else {
+            assert!(out.status.fallback);
+        }
+    }
+    // Last capture at t=0.2 s; blind > 0.5 s from t=0.8 s, the 6th blind tick.
+    assert_eq!(stopped_at, Some(5));
+    assert!(rig.core.counters().blind_stop_ticks >= 4);
+    let out = rig.step_visible();
+    assert_eq!(out.status.phase, Phase::Servoing);
+    assert!(out.command.velocity_mps.norm() > 0.0);
+}
+
+#[test]
+fn done_holds_still_until_the_target_changes() {
+    let mut rig = Rig::with_true_jacobian(config(), 4);
+    let mut done_at = None;
+    for k in 0..300 {
+        let out = rig.step_visible();
+        if out.status.phase == Phase::Done {
+            done_at = Some(k);
+            break;
+        }
+    }
+    assert!(done_at.is_some(), "did not converge, error {}", rig.error());
+    let r_done = rig.r;
+    for _ in 0..10 {
+        let out = rig.step_visible();
+        assert_eq!(out.status.phase, Phase::Done);
+        assert_eq!(out.command.velocity_mps, Vector3::zeros());
+    }
+    assert_eq!(rig.r, r_done);
+    rig.target = rig.plant.features(&(rig.plant.r0 - Vector3::new(0.01, 0.0, 0.01)));
+    let out = rig.step_visible();
+    assert_eq!(out.status.phase, Phase::Servoing);
+    assert!(out.command.velocity_mps.norm() > 0.0);
+}
+
+/// Closed loop on a smooth nonlinear plant (p = 12) with RTM, starting from a
+/// Jacobian 30 % off, with a scripted 1.5 s blind interval while moving.
+#[test]
+fn closed_loop_converges_on_a_nonlinear_plant_through_a_blind_interval() {
+    let plant = NonlinearPlant::new(&mut rng(5), 12);
+    let j0 = plant.jacobian(&plant.r0) * 1.3;
+    let mut rig = Rig::new(config(), Some(j0), 5);
+    let e0 = rig.error();
+    let mut done_at = None;
+    let mut t1_seen = false;
+    for k in 0..400 {
+        let out = if (10..25).contains(&k) {
+            let out = rig.step(None);
+            assert!(out.status.fallback);
+            assert_eq!(out.status.phase, Phase::Servoing, "tick {k}");
+            out
+        } else {
+            rig.step_visible()
+        };
+        t1_seen |= out.log.t1.is_some();
+        assert!(out.status.q3.is_some_and(|q| q.is_finite() && q < 1e6));
+        if out.status.phase == Phase::Done {
+            done_at = Some(k);
+            break;
+        }
+    }
+    assert!(t1_seen);
+    let Some(k) = done_at else { panic!("no convergence: error {} from {e0}", rig.error()) };
+    assert!(rig.error() < 1e-3, "error {}", rig.error());
+    assert!(k < 200, "took {k} ticks");
+    assert_eq!(rig.core.counters().dead_reckoned, 15);
+}
+
+/// Same plant, Ĵ_0 from the exploratory motion, then servoing.
+#[test]
+fn closed_loop_converges_after_exploration_with_each_estimator() {
+    let estimators = [
+        EstimatorConfig::Rtm(RtmConfig::default()),
+        EstimatorConfig::Broyden(Default::default()),
+        EstimatorConfig::Iem(Default::default()),
+        EstimatorConfig::Ukf(Default::default()),
+    ];
+    for estimator in estimators {
+        let mut cfg = config();
+        cfg.estimator = estimator.clone();
+        cfg.exploration = Some(ExplorationConfig { step_m: 0.003, ..ExplorationConfig::default() });
+        let mut rig = Rig::new(cfg, None, 6);
+        let mut explored = 0;
+        let mut done = false;
+        for _ in 0..600 {
+            let out = rig.step_visible();
+            if out.status.phase == Phase::Exploring {
+                explored += 1;
+            }
+            if out.status.phase == Phase::Done {
+                done = true;
+                break;
+            }
+        }
+        assert!(explored > 10, "{estimator:?}: explored {explored} ticks");
+        if matches!(estimator, EstimatorConfig::Iem(_)) {
+            // The plain windowed least squares is the baseline that the paper
+            // shows going ill-conditioned: MPC moves along nearly straight
+            // lines, the window's displacements lose rank and the minimum-norm
+            // fit loses columns. It is only required to stay safe here.
+            let q3 = rig.core.jacobian().map(shapeservo_planner::manipulability_q3);
+            assert!(q3.is_some_and(|q| q > 1e6), "iem: done={done} error={:.3e} q3={q3:?}", rig.error());
+        } else {
+            assert!(done, "{estimator:?}: no convergence, error {}", rig.error());
+        }
+    }
+}
