@@ -1,8 +1,8 @@
 //! Rigid-object features: anchor points that move rigidly with the object.
 //!
 //! The N ordered points are split into `order + 1` consecutive groups of (nearly) equal
-//! size; the features are the groups' means, 3(order+1) numbers. Their mean is the
-//! object's centroid; with three or more non-collinear anchors they also fix its
+//! size; the features are the groups' means, 3(order+1) numbers. Their mean weighted by
+//! group size is the object's centroid; with three or more non-collinear anchors they also fix its
 //! orientation. A rigid motion (R, t) of the object maps every anchor a to R a + t, so the
 //! features respond linearly to the translation a 3-DOF end effector commands, and the
 //! planner's Jacobian of eq. (55) is constant for pure translation.

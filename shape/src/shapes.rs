@@ -119,7 +119,7 @@ pub fn sheet_grid(n_points: usize) -> (usize, usize) {
 
 /// `count` sheets of 0.30 m × 0.20 m inside [`SHEET_BOX`], sampled on a grid of N points
 /// ordered row by row, bent (quadratic and twist terms) with a Gaussian bump, moved in-plane
-/// by up to 5 mm, with noise of `noise_m` on every coordinate.
+/// by up to 5 mm (and each point by up to 3 mm), with noise of `noise_m` on every coordinate.
 pub fn sheets(count: usize, n_points: usize, noise_m: f64, seed: u64) -> Result<Vec<Vec<Point3<f64>>>, FitError> {
     if n_points < 4 {
         return Err(FitError::InvalidArgument(format!("a sheet needs at least 4 points, got {n_points}")));
@@ -139,8 +139,10 @@ pub fn sheets(count: usize, n_points: usize, noise_m: f64, seed: u64) -> Result<
             let mut pts = Vec::with_capacity(n_points);
             for r in 0..rows {
                 for c in 0..cols {
-                    let x = -0.15 + 0.30 * c as f64 / (cols - 1).max(1) as f64 + shift.0;
-                    let y = -0.10 + 0.20 * r as f64 / (rows - 1).max(1) as f64 + shift.1;
+                    // Per-point in-plane slack: a deforming sheet's sorted pixels are not a
+                    // perfect grid, and rows of exactly equal y would cap the y order.
+                    let x = -0.15 + 0.30 * c as f64 / (cols - 1).max(1) as f64 + shift.0 + rng.random_range(-0.003..0.003);
+                    let y = -0.10 + 0.20 * r as f64 / (rows - 1).max(1) as f64 + shift.1 + rng.random_range(-0.003..0.003);
                     let g = ((x - bx).powi(2) + (y - by).powi(2)) / (2.0 * width * width);
                     let z = 0.6 + bend_x * x * x / 0.0225 * 0.1 + bend_y * y * y / 0.01 * 0.1 + twist * x * y + bump * (-g).exp();
                     let mut p = Point3::new(x, y, z);

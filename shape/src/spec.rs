@@ -37,7 +37,7 @@ pub enum ShapeKind {
     /// A depth map z = f(x, y) of a sheet, eq. (19).
     Surface,
     /// A rigid object: the features are the means of `order + 1` consecutive equal groups of
-    /// the ordered points (anchors). Their mean is the centroid, their triangle carries the
+    /// the ordered points (anchors). Their size-weighted mean is the centroid, their triangle carries the
     /// orientation; a rigid motion of the object moves them rigidly, which is all a 3-DOF
     /// end effector can change. The paper fits rigid plates as surfaces (Table 3); use
     /// [`ShapeKind::Surface`] for that.
