@@ -221,8 +221,9 @@ impl Extractor {
             }
         }
         let cfg = self.config.clone();
-        let [_, marker_px, _] = classify(
+        let stats = classify(
             &frame.rgb,
+            w,
             &cfg.object,
             cfg.marker.as_ref(),
             cfg.occluder.hsv.as_ref(),
@@ -231,8 +232,8 @@ impl Extractor {
             &mut self.occluder,
         );
 
-        let Some(raw_roi) = self.object.bounding_box() else {
-            return Ok(Extraction::Unusable(self.absent_or_hidden(0)));
+        let Some(raw_roi) = stats.object_roi else {
+            return Ok(Extraction::Unusable(absent_or_hidden(0, stats.occluder_px)));
         };
         let grow = 2 * (cfg.open_radius_px + cfg.close_radius_px) + 1;
         let roi = raw_roi.grown(grow, w, h);
@@ -241,25 +242,29 @@ impl Extractor {
         self.object.remove_small_components(cfg.min_component_px, roi, &mut self.stack, &mut self.seen);
         let object_px = count_in(&self.object, roi);
         if object_px < cfg.min_object_px {
-            return Ok(Extraction::Unusable(self.absent_or_hidden(object_px)));
+            return Ok(Extraction::Unusable(absent_or_hidden(object_px, stats.occluder_px)));
         }
-        let Some(roi) = self.object.bounding_box() else {
-            return Ok(Extraction::Unusable(self.absent_or_hidden(0)));
+        let Some(roi) = self.object.bounding_box_in(roi) else {
+            return Ok(Extraction::Unusable(absent_or_hidden(0, stats.occluder_px)));
         };
 
-        // Occluders only matter near the object.
-        let near = roi.grown(cfg.occluder.adjacency_px + cfg.max_gap_px.ceil() as usize + 2, w, h);
+        // Occluders only matter where they touch the object: its box, grown
+        // by the adjacency distance (gaps lie inside the box already).
+        let adjacency = cfg.occluder.adjacency_px;
+        let near = roi.grown(2 * adjacency + 2, w, h);
+        clear_outside(&mut self.occluder, stats.occluder_roi, near);
         self.mark_depth_occluders(frame, near);
-        clear_outside(&mut self.occluder, near);
         let occluder_px = count_in(&self.occluder, near);
-        self.occluder.dilate(cfg.occluder.adjacency_px, near, &mut self.scratch);
+        if occluder_px > 0 {
+            self.occluder.dilate(adjacency, near, &mut self.scratch);
+        }
         let mut report = OcclusionReport {
             occluder_px,
-            object_px_touching: count_both(&self.object, &self.occluder, roi),
+            object_px_touching: if occluder_px > 0 { count_both(&self.object, &self.occluder, roi) } else { 0 },
             ..OcclusionReport::default()
         };
 
-        let anchor = if marker_px >= cfg.min_marker_px { centroid(&self.marker) } else { None };
+        let anchor = if stats.marker_px >= cfg.min_marker_px { stats.marker_centroid } else { None };
         let shape = cfg.shape;
         let result = match shape {
             ShapeSpec::Centerline { num_points } => self.centerline(frame, roi, anchor, num_points, &mut report)?,
@@ -278,15 +283,6 @@ impl Extractor {
         Ok(extracted)
     }
 
-    fn absent_or_hidden(&self, object_px: usize) -> Unusable {
-        let occluder_px = self.occluder.count();
-        if occluder_px > 0 {
-            Unusable::Hidden { object_px, occluder_px }
-        } else {
-            Unusable::Absent { object_px }
-        }
-    }
-
     /// Pixels clearly in front of the object are occluders too (§VII-A's cardboard
     /// may have any colour; a hand has none we know).
     fn mark_depth_occluders(&mut self, frame: &RgbdFrame, near: Roi) {
@@ -300,7 +296,8 @@ impl Extractor {
             for x in near.x0..=near.x1 {
                 let i = y * w + x;
                 let d = frame.depth_mm[i];
-                if self.object.data[i] != 0 && f64::from(d) >= lo {
+                // Every fourth object pixel is plenty for a median.
+                if self.object.data[i] != 0 && f64::from(d) >= lo && (x + y) % 4 == 0 {
                     samples.push(d);
                 }
             }
@@ -682,6 +679,15 @@ fn finish(kind: ShapeKind, resampled: Vec<Vertex>, observed: Vec<ObservedRun>, o
     }
 }
 
+/// Few object pixels: hidden when an occluder is in view, else absent.
+fn absent_or_hidden(object_px: usize, occluder_px: usize) -> Unusable {
+    if occluder_px > 0 {
+        Unusable::Hidden { object_px, occluder_px }
+    } else {
+        Unusable::Absent { object_px }
+    }
+}
+
 fn count_in(mask: &Mask, roi: Roi) -> usize {
     (roi.y0..=roi.y1)
         .map(|y| mask.data[y * mask.width + roi.x0..=y * mask.width + roi.x1].iter().filter(|&&b| b != 0).count())
@@ -699,29 +705,21 @@ fn count_both(a: &Mask, b: &Mask, roi: Roi) -> usize {
     n
 }
 
-fn clear_outside(mask: &mut Mask, roi: Roi) {
+/// Clears the occluder pixels outside `keep`; `set` bounds where any are.
+fn clear_outside(mask: &mut Mask, set: Option<Roi>, keep: Roi) {
+    let Some(set) = set else { return };
     let w = mask.width;
-    for y in 0..mask.height {
+    for y in set.y0..=set.y1 {
         let row = &mut mask.data[y * w..(y + 1) * w];
-        if y < roi.y0 || y > roi.y1 {
-            row.fill(0);
+        if y < keep.y0 || y > keep.y1 {
+            row[set.x0..=set.x1].fill(0);
         } else {
-            row[..roi.x0].fill(0);
-            row[roi.x1 + 1..].fill(0);
-        }
-    }
-}
-
-fn centroid(mask: &Mask) -> Option<(f64, f64)> {
-    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
-    for y in 0..mask.height {
-        for (x, &b) in mask.data[y * mask.width..(y + 1) * mask.width].iter().enumerate() {
-            if b != 0 {
-                sx += x as f64;
-                sy += y as f64;
-                n += 1;
+            if set.x0 < keep.x0 {
+                row[set.x0..keep.x0].fill(0);
+            }
+            if set.x1 > keep.x1 {
+                row[keep.x1 + 1..=set.x1].fill(0);
             }
         }
     }
-    (n > 0).then(|| (sx / n as f64, sy / n as f64))
 }

@@ -42,56 +42,94 @@ impl HsvRange {
         }
     }
 
-    /// Tests one RGB pixel. Saturation and value are checked before hue, so
-    /// most background pixels never pay for the hue division.
+    #[inline]
+    pub fn contains(&self, hsv: Hsv) -> bool {
+        self.contains_sv(hsv.s, hsv.v) && self.contains_hue(hsv.h)
+    }
+
+    #[inline]
+    fn contains_sv(&self, s: u8, v: u8) -> bool {
+        v >= self.v_min && v <= self.v_max && s >= self.s_min && s <= self.s_max
+    }
+
+    /// Tests one RGB pixel.
     #[inline]
     pub fn contains_rgb(&self, r: u8, g: u8, b: u8) -> bool {
-        let max = r.max(g).max(b);
-        if max < self.v_min || max > self.v_max {
-            return false;
-        }
-        let min = r.min(g).min(b);
-        let s = if max == 0 {
-            0
-        } else {
-            ((u32::from(max - min) * 255 + u32::from(max) / 2) / u32::from(max)) as u8
-        };
-        if s < self.s_min || s > self.s_max {
-            return false;
-        }
-        self.contains_hue(hue(r, g, b, max, min))
+        self.contains(Hsv::from_rgb(r, g, b))
     }
 }
 
-/// Hue in OpenCV units (0..=179), from the standard hexcone formula.
+/// A pixel in OpenCV-style HSV: hue 0..=179, saturation and value 0..=255.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Hsv {
+    pub h: u8,
+    pub s: u8,
+    pub v: u8,
+}
+
+/// Fixed-point reciprocals, so a pixel costs multiplications and no division:
+/// `RECIP[d] = round(2^20 / d)`.
+const RECIP: [u32; 256] = {
+    let mut t = [0u32; 256];
+    let mut d = 1;
+    while d < 256 {
+        t[d] = ((1u32 << 20) + d as u32 / 2) / d as u32;
+        d += 1;
+    }
+    t
+};
+
+impl Hsv {
+    /// Standard hexcone conversion, hue in degrees halved.
+    #[inline]
+    pub fn from_rgb(r: u8, g: u8, b: u8) -> Self {
+        let (s, v) = sat_val(r, g, b);
+        Self { h: hue(r, g, b), s, v }
+    }
+}
+
+/// Saturation and value: s = round(255·(max − min) / max), v = max.
 #[inline]
-fn hue(r: u8, g: u8, b: u8, max: u8, min: u8) -> u8 {
-    let diff = i32::from(max) - i32::from(min);
+fn sat_val(r: u8, g: u8, b: u8) -> (u8, u8) {
+    let max = r.max(g).max(b);
+    let min = r.min(g).min(b);
+    let diff = u32::from(max - min);
+    if diff == 0 {
+        return (0, max);
+    }
+    (((diff * 255 * RECIP[max as usize] + (1 << 19)) >> 20) as u8, max)
+}
+
+/// Hue in half degrees (0..=179).
+#[inline]
+fn hue(r: u8, g: u8, b: u8) -> u8 {
+    let max = r.max(g).max(b);
+    let min = r.min(g).min(b);
+    let diff = u32::from(max - min);
     if diff == 0 {
         return 0;
     }
-    let (r, g, b) = (i32::from(r), i32::from(g), i32::from(b));
-    let deg = if max as i32 == r {
-        60 * (g - b) / diff
-    } else if max as i32 == g {
-        120 + 60 * (b - r) / diff
+    let recip = RECIP[diff as usize] as i32;
+    let (ri, gi, bi) = (i32::from(r), i32::from(g), i32::from(b));
+    // 30·(x / diff) + sector offset, x in [-diff, diff].
+    let (x, offset) = if max == r {
+        (gi - bi, 0)
+    } else if max == g {
+        (bi - ri, 60)
     } else {
-        240 + 60 * (r - g) / diff
+        (ri - gi, 120)
     };
-    let deg = if deg < 0 { deg + 360 } else { deg };
-    ((deg / 2) % 180) as u8
+    let mut h = offset + ((30 * x * recip) >> 20);
+    if h < 0 {
+        h += 180;
+    }
+    (h % 180) as u8
 }
 
 /// Converts one RGB pixel to OpenCV-style HSV, for tools that pick ranges.
 pub fn rgb_to_hsv(r: u8, g: u8, b: u8) -> (u8, u8, u8) {
-    let max = r.max(g).max(b);
-    let min = r.min(g).min(b);
-    let s = if max == 0 {
-        0
-    } else {
-        ((u32::from(max - min) * 255 + u32::from(max) / 2) / u32::from(max)) as u8
-    };
-    (hue(r, g, b, max, min), s, max)
+    let hsv = Hsv::from_rgb(r, g, b);
+    (hsv.h, hsv.s, hsv.v)
 }
 
 /// An inclusive rectangle of pixels.
@@ -181,6 +219,21 @@ impl Mask {
         roi
     }
 
+    /// Bounding box of the set pixels inside `roi`.
+    pub fn bounding_box_in(&self, roi: Roi) -> Option<Roi> {
+        let mut out: Option<Roi> = None;
+        for y in roi.y0..=roi.y1 {
+            let row = &self.data[y * self.width + roi.x0..=y * self.width + roi.x1];
+            let Some(first) = row.iter().position(|&b| b != 0) else {
+                continue;
+            };
+            let last = row.iter().rposition(|&b| b != 0).unwrap_or(first);
+            grow_roi(&mut out, first + roi.x0, y);
+            grow_roi(&mut out, last + roi.x0, y);
+        }
+        out
+    }
+
     /// Dilation with a (2r+1)² square, inside `roi` only.
     pub fn dilate(&mut self, radius: usize, roi: Roi, scratch: &mut Vec<u8>) {
         self.morph(radius, roi, scratch, false);
@@ -214,9 +267,16 @@ impl Mask {
             return;
         }
         let w = self.width;
-        scratch.clear();
-        scratch.resize(self.data.len(), 0);
-        scratch.copy_from_slice(&self.data);
+        if scratch.len() != self.data.len() {
+            scratch.clear();
+            scratch.resize(self.data.len(), 0);
+        }
+        // The column pass reads `radius` rows above and below the ROI.
+        let (c0, c1) = (roi.y0.saturating_sub(radius), (roi.y1 + radius).min(self.height - 1));
+        for y in c0..=c1 {
+            let r = y * w + roi.x0..=y * w + roi.x1;
+            scratch[r.clone()].copy_from_slice(&self.data[r]);
+        }
         // Rows: data -> scratch.
         for y in roi.y0..=roi.y1 {
             let row = y * w;
@@ -231,32 +291,46 @@ impl Mask {
                 scratch[row + x] = if erode { u8::from(set == full) } else { u8::from(set > 0) };
             }
         }
-        // Columns: scratch -> data, running count per column.
+        // Columns: scratch -> data, with running counts per column, walking
+        // row by row so memory is read in order.
         let h = self.height;
-        for x in roi.x0..=roi.x1 {
-            let mut set = 0usize;
-            let mut full = 0usize;
-            let a0 = roi.y0.saturating_sub(radius);
-            let b0 = (roi.y0 + radius).min(h - 1);
-            for y in a0..=b0 {
-                set += usize::from(scratch[y * w + x] != 0);
-                full += 1;
+        let cols = roi.x1 - roi.x0 + 1;
+        let mut set = vec![0u16; cols];
+        let a0 = roi.y0.saturating_sub(radius);
+        let b0 = (roi.y0 + radius).min(h - 1);
+        for y in a0..=b0 {
+            let row = &scratch[y * w + roi.x0..=y * w + roi.x1];
+            for (c, &v) in set.iter_mut().zip(row) {
+                *c += u16::from(v != 0);
             }
-            for y in roi.y0..=roi.y1 {
-                self.data[y * w + x] = if erode { u8::from(set == full) } else { u8::from(set > 0) };
-                // Slide the window down by one row.
-                if y >= radius {
-                    let out = y - radius;
-                    if out >= a0 {
-                        set -= usize::from(scratch[out * w + x] != 0);
-                        full -= 1;
-                    }
+        }
+        let mut full = (b0 - a0 + 1) as u16;
+        for y in roi.y0..=roi.y1 {
+            let out = &mut self.data[y * w + roi.x0..=y * w + roi.x1];
+            if erode {
+                for (o, &c) in out.iter_mut().zip(&set) {
+                    *o = u8::from(c == full);
                 }
-                let inn = y + radius + 1;
-                if inn < h {
-                    set += usize::from(scratch[inn * w + x] != 0);
-                    full += 1;
+            } else {
+                for (o, &c) in out.iter_mut().zip(&set) {
+                    *o = u8::from(c > 0);
                 }
+            }
+            // Slide the window down by one row.
+            if y >= radius && y - radius >= a0 {
+                let row = &scratch[(y - radius) * w + roi.x0..=(y - radius) * w + roi.x1];
+                for (c, &v) in set.iter_mut().zip(row) {
+                    *c -= u16::from(v != 0);
+                }
+                full -= 1;
+            }
+            let inn = y + radius + 1;
+            if inn < h {
+                let row = &scratch[inn * w + roi.x0..=inn * w + roi.x1];
+                for (c, &v) in set.iter_mut().zip(row) {
+                    *c += u16::from(v != 0);
+                }
+                full += 1;
             }
         }
     }
@@ -309,29 +383,93 @@ impl Mask {
     }
 }
 
-/// Classifies every pixel against the object, marker and occluder ranges in one pass.
-/// Returns the three masks' pixel counts.
+/// What one classification pass found.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ClassStats {
+    pub object_px: usize,
+    pub marker_px: usize,
+    pub occluder_px: usize,
+    pub object_roi: Option<Roi>,
+    pub occluder_roi: Option<Roi>,
+    /// Marker centroid (pixels), when any marker pixel was seen.
+    pub marker_centroid: Option<(f64, f64)>,
+}
+
+fn grow_roi(roi: &mut Option<Roi>, x: usize, y: usize) {
+    match roi {
+        None => *roi = Some(Roi { x0: x, y0: y, x1: x, y1: y }),
+        Some(r) => {
+            r.x0 = r.x0.min(x);
+            r.x1 = r.x1.max(x);
+            r.y1 = y;
+        }
+    }
+}
+
+/// Classifies every pixel against the object, marker and occluder ranges in
+/// one pass, converting each pixel to HSV once. A pixel belongs to the first
+/// class that matches: object, then marker, then occluder.
 pub fn classify(
     rgb: &[u8],
+    width: usize,
     object: &HsvRange,
     marker: Option<&HsvRange>,
     occluder: Option<&HsvRange>,
     object_mask: &mut Mask,
     marker_mask: &mut Mask,
     occluder_mask: &mut Mask,
-) -> [usize; 3] {
-    let mut counts = [0usize; 3];
-    for (i, px) in rgb.chunks_exact(3).enumerate() {
-        let (r, g, b) = (px[0], px[1], px[2]);
-        let o = object.contains_rgb(r, g, b);
-        object_mask.data[i] = u8::from(o);
-        counts[0] += usize::from(o);
-        let m = !o && marker.is_some_and(|m| m.contains_rgb(r, g, b));
-        marker_mask.data[i] = u8::from(m);
-        counts[1] += usize::from(m);
-        let c = !o && !m && occluder.is_some_and(|c| c.contains_rgb(r, g, b));
-        occluder_mask.data[i] = u8::from(c);
-        counts[2] += usize::from(c);
+) -> ClassStats {
+    let mut stats = ClassStats::default();
+    let (mut mx, mut my) = (0usize, 0usize);
+    for (y, row) in rgb.chunks_exact(3 * width).enumerate() {
+        let base = y * width;
+        let mut row_obj: Option<(usize, usize)> = None;
+        let mut row_occ: Option<(usize, usize)> = None;
+        for (x, px) in row.chunks_exact(3).enumerate() {
+            let (r, g, b) = (px[0], px[1], px[2]);
+            let (s, v) = sat_val(r, g, b);
+            // Most pixels fail on saturation or value alone: the hue is only
+            // computed for the others.
+            let o_sv = object.contains_sv(s, v);
+            let m_sv = marker.is_some_and(|m| m.contains_sv(s, v));
+            let c_sv = occluder.is_some_and(|c| c.contains_sv(s, v));
+            let i = base + x;
+            let (o, m, c) = if o_sv || m_sv || c_sv {
+                let h = hue(r, g, b);
+                let o = o_sv && object.contains_hue(h);
+                let m = !o && m_sv && marker.is_some_and(|m| m.contains_hue(h));
+                let c = !o && !m && c_sv && occluder.is_some_and(|c| c.contains_hue(h));
+                (o, m, c)
+            } else {
+                (false, false, false)
+            };
+            object_mask.data[i] = u8::from(o);
+            marker_mask.data[i] = u8::from(m);
+            occluder_mask.data[i] = u8::from(c);
+            if o {
+                stats.object_px += 1;
+                row_obj = Some(row_obj.map_or((x, x), |(a, _)| (a, x)));
+            } else if m {
+                stats.marker_px += 1;
+                mx += x;
+                my += y;
+            } else if c {
+                stats.occluder_px += 1;
+                row_occ = Some(row_occ.map_or((x, x), |(a, _)| (a, x)));
+            }
+        }
+        if let Some((a, b)) = row_obj {
+            grow_roi(&mut stats.object_roi, a, y);
+            grow_roi(&mut stats.object_roi, b, y);
+        }
+        if let Some((a, b)) = row_occ {
+            grow_roi(&mut stats.occluder_roi, a, y);
+            grow_roi(&mut stats.occluder_roi, b, y);
+        }
     }
-    counts
+    if stats.marker_px > 0 {
+        let n = stats.marker_px as f64;
+        stats.marker_centroid = Some((mx as f64 / n, my as f64 / n));
+    }
+    stats
 }

@@ -72,3 +72,37 @@ fn hsv_matches_opencv_convention() {
     assert!(!red.contains_rgb(30, 200, 30));
     assert!(!red.contains_rgb(90, 95, 110));
 }
+
+#[test]
+fn fast_hsv_agrees_with_the_float_formula() {
+    use shapeservo_edge_camera::mask::rgb_to_hsv;
+    let mut worst = (0i32, 0i32);
+    for r in (0..=255u8).step_by(5) {
+        for g in (0..=255u8).step_by(5) {
+            for b in (0..=255u8).step_by(5) {
+                let (h, s, v) = rgb_to_hsv(r, g, b);
+                let (rf, gf, bf) = (r as f64, g as f64, b as f64);
+                let max = rf.max(gf).max(bf);
+                let min = rf.min(gf).min(bf);
+                assert_eq!(v as f64, max);
+                let s_ref = if max == 0.0 { 0.0 } else { 255.0 * (max - min) / max };
+                worst.0 = worst.0.max((s as f64 - s_ref).abs().ceil() as i32);
+                if max > min {
+                    let d = max - min;
+                    let deg = if max == rf {
+                        60.0 * (gf - bf) / d
+                    } else if max == gf {
+                        120.0 + 60.0 * (bf - rf) / d
+                    } else {
+                        240.0 + 60.0 * (rf - gf) / d
+                    };
+                    let h_ref = deg.rem_euclid(360.0) / 2.0;
+                    // Circular distance in half degrees.
+                    let diff = (h as f64 - h_ref).abs();
+                    worst.1 = worst.1.max(diff.min(180.0 - diff).ceil() as i32);
+                }
+            }
+        }
+    }
+    assert!(worst.0 <= 1 && worst.1 <= 1, "worst saturation/hue error {worst:?}");
+}
