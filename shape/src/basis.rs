@@ -227,10 +227,10 @@ mod tests {
         let r: f64 = 0.3;
         let b = eval(BasisKind::CoxDeBoor, 3, r);
         let want = [
-            r.powi(3) / 6.0,
-            (-3.0 * r.powi(3) + 3.0 * r * r + 3.0 * r + 1.0) / 6.0,
-            (3.0 * r.powi(3) - 6.0 * r * r + 4.0) / 6.0,
             (1.0 - r).powi(3) / 6.0,
+            (3.0 * r.powi(3) - 6.0 * r * r + 4.0) / 6.0,
+            (-3.0 * r.powi(3) + 3.0 * r * r + 3.0 * r + 1.0) / 6.0,
+            r.powi(3) / 6.0,
         ];
         for (v, w) in b.iter().zip(want) {
             assert!((v - w).abs() < 1e-14, "{v} vs {w}");

@@ -5,8 +5,9 @@
 //! per prior point whether it has visible support, and fuses: visible points take observed
 //! positions, hidden ones the aligned prior's. Steps:
 //!
-//! 1. Alignment (translation or rigid, ICP-style): each observed point is paired with its
-//!    nearest aligned prior point, pairs farther than 3× the gate are dropped as outliers,
+//! 1. Alignment (translation or rigid, ICP-style): each observed point is paired with the
+//!    nearest point on the aligned prior's polyline (point-to-segment, so the prior's point
+//!    spacing does not quantise the alignment; closed with `ObservedOrder::Closed`), pairs farther than 3× the gate are dropped as outliers,
 //!    and the transform is re-estimated from the rest until it stops moving. Observed →
 //!    prior is the right direction: every visible point has a counterpart on the object,
 //!    but not every prior point has a visible one.
@@ -70,7 +71,7 @@ impl Default for RegistrationParams {
             gate_m: 0.01,
             alignment: Alignment::Translation,
             observed_order: ObservedOrder::Unordered,
-            max_iterations: 10,
+            max_iterations: 50,
             min_matches: 3,
         }
     }
@@ -118,6 +119,7 @@ pub fn register_to_prior(
         return Err(FitError::NonFiniteInput { index });
     }
 
+    let closed = params.observed_order == ObservedOrder::Closed;
     let mut rotation = Matrix3::identity();
     let mut translation = Vector3::zeros();
     let mut aligned: Vec<Point3<f64>> = prior.to_vec();
@@ -127,9 +129,10 @@ pub fn register_to_prior(
         for _ in 0..params.max_iterations {
             pairs.clear();
             for o in observed {
-                let (j, dist) = nearest(&aligned, o);
+                let (seg, t, dist) = nearest_on_polyline(&aligned, o, closed);
                 if dist <= outlier_gate {
-                    pairs.push((prior[j].coords, o.coords));
+                    let (a, b) = (prior[seg], prior[(seg + 1) % prior.len()]);
+                    pairs.push(((a + (b - a) * t).coords, o.coords));
                 }
             }
             if pairs.len() < params.min_matches.max(1) {
@@ -156,10 +159,21 @@ pub fn register_to_prior(
             matched[i] = j;
             visible[i] = dist <= params.gate_m;
         }
+        // A closed prior may repeat its first point as its last (resample_polyline with
+        // closed = true does): that point would break the cyclic order, so it follows point 0.
+        let closing_duplicate = closed
+            && prior.len() > 2
+            && (prior[prior.len() - 1] - prior[0]).norm() <= 1e-9 * (1.0 + prior[0].coords.norm());
+        let checked = if closing_duplicate { prior.len() - 1 } else { prior.len() };
         match params.observed_order {
             ObservedOrder::Unordered => {}
-            ObservedOrder::Open => keep_monotone(&mut visible, &matched, observed.len(), false),
-            ObservedOrder::Closed => keep_monotone(&mut visible, &matched, observed.len(), true),
+            ObservedOrder::Open => keep_monotone(&mut visible[..checked], &matched[..checked], observed.len(), false),
+            ObservedOrder::Closed => keep_monotone(&mut visible[..checked], &matched[..checked], observed.len(), true),
+        }
+        if closing_duplicate {
+            let last = prior.len() - 1;
+            visible[last] = visible[0];
+            matched[last] = matched[0];
         }
     }
 
@@ -194,6 +208,28 @@ fn nearest(set: &[Point3<f64>], p: &Point3<f64>) -> (usize, f64) {
         }
     }
     (best.0, best.1.sqrt())
+}
+
+/// The point of the polyline through `line` (closed: with the closing segment) nearest to
+/// `p`, as (segment, parameter in [0, 1], distance).
+fn nearest_on_polyline(line: &[Point3<f64>], p: &Point3<f64>, closed: bool) -> (usize, f64, f64) {
+    let n = line.len();
+    if n == 1 {
+        return (0, 0.0, (line[0] - p).norm());
+    }
+    let segments = if closed { n } else { n - 1 };
+    let mut best = (0, 0.0, f64::INFINITY);
+    for s in 0..segments {
+        let (a, b) = (line[s], line[(s + 1) % n]);
+        let ab = b - a;
+        let len2 = ab.norm_squared();
+        let t = if len2 > 0.0 { ((p - a).dot(&ab) / len2).clamp(0.0, 1.0) } else { 0.0 };
+        let d = (a + ab * t - p).norm_squared();
+        if d < best.2 {
+            best = (s, t, d);
+        }
+    }
+    (best.0, best.1, best.2.sqrt())
 }
 
 /// Least-squares transform mapping the first of each pair onto the second.

@@ -18,6 +18,9 @@ const DENSE: usize = 512;
 pub const SHEET_BOX: NormBox = NormBox { x_min: -0.16, x_max: 0.16, y_min: -0.11, y_max: 0.11 };
 
 fn noise(sigma_m: f64) -> Result<Normal<f64>, FitError> {
+    if !(sigma_m.is_finite() && sigma_m >= 0.0) {
+        return Err(FitError::InvalidArgument(format!("noise sigma must be finite and ≥ 0, got {sigma_m}")));
+    }
     Normal::new(0.0, sigma_m)
         .map_err(|e| FitError::InvalidArgument(format!("noise sigma {sigma_m}: {e}")))
 }
