@@ -52,6 +52,17 @@ impl HsvRange {
         v >= self.v_min && v <= self.v_max && s >= self.s_min && s <= self.s_max
     }
 
+    /// The saturation and value test on `max` and `diff = max − min` without
+    /// computing s: s = 255·diff/max ≥ s_min − ½ ⟺ 510·diff ≥ (2·s_min − 1)·max,
+    /// and likewise for s_max. Branch-free, so the loop over pixels vectorises.
+    #[inline]
+    fn contains_max_diff(&self, max: u8, diff: u8) -> bool {
+        let (m, d) = (u32::from(max), 510 * u32::from(diff));
+        let lo = (2 * u32::from(self.s_min)).saturating_sub(1) * m;
+        let hi = (2 * u32::from(self.s_max) + 1) * m;
+        (max >= self.v_min) & (max <= self.v_max) & (d >= lo) & ((d < hi) | (self.s_max == 255))
+    }
+
     /// Tests one RGB pixel.
     #[inline]
     pub fn contains_rgb(&self, r: u8, g: u8, b: u8) -> bool {
@@ -277,18 +288,24 @@ impl Mask {
             let r = y * w + roi.x0..=y * w + roi.x1;
             scratch[r.clone()].copy_from_slice(&self.data[r]);
         }
-        // Rows: data -> scratch.
+        // Rows: data -> scratch, with a running count along the row.
         for y in roi.y0..=roi.y1 {
-            let row = y * w;
-            let (lo, hi) = (roi.x0, roi.x1);
-            for x in lo..=hi {
-                let a = x.saturating_sub(radius);
-                let b = (x + radius).min(w - 1);
-                // Small radii: direct window; the row is short and in cache.
-                let window = &self.data[row + a..=row + b];
-                let set = window.iter().filter(|&&v| v != 0).count();
-                let full = b - a + 1;
-                scratch[row + x] = if erode { u8::from(set == full) } else { u8::from(set > 0) };
+            let row = &self.data[y * w..(y + 1) * w];
+            let out = &mut scratch[y * w..(y + 1) * w];
+            let a0 = roi.x0.saturating_sub(radius);
+            let b0 = (roi.x0 + radius).min(w - 1);
+            let mut set: usize = row[a0..=b0].iter().map(|&v| usize::from(v != 0)).sum();
+            let mut full = b0 - a0 + 1;
+            for x in roi.x0..=roi.x1 {
+                out[x] = if erode { u8::from(set == full) } else { u8::from(set > 0) };
+                if x >= radius && x - radius >= a0 {
+                    set -= usize::from(row[x - radius] != 0);
+                    full -= 1;
+                }
+                if x + radius + 1 < w {
+                    set += usize::from(row[x + radius + 1] != 0);
+                    full += 1;
+                }
             }
         }
         // Columns: scratch -> data, with running counts per column, walking
@@ -419,41 +436,57 @@ pub fn classify(
     marker_mask: &mut Mask,
     occluder_mask: &mut Mask,
 ) -> ClassStats {
+    // An absent range matches nothing: v_min > v_max is never satisfied.
+    const NEVER: HsvRange = HsvRange { h_min: 0, h_max: 0, s_min: 0, s_max: 0, v_min: 255, v_max: 0 };
+    let marker = marker.unwrap_or(&NEVER);
+    let occluder = occluder.unwrap_or(&NEVER);
     let mut stats = ClassStats::default();
     let (mut mx, mut my) = (0usize, 0usize);
+    let mut max_row = vec![0u8; width];
+    let mut diff_row = vec![0u8; width];
+    let mut candidate = vec![0u8; width];
     for (y, row) in rgb.chunks_exact(3 * width).enumerate() {
         let base = y * width;
+        // Three simple passes that the compiler vectorises: max and max − min,
+        // then the saturation/value tests; only the few candidates that pass
+        // them pay for the hue.
+        for ((px, m), d) in row.chunks_exact(3).zip(&mut max_row).zip(&mut diff_row) {
+            let max = px[0].max(px[1]).max(px[2]);
+            *m = max;
+            *d = max - px[0].min(px[1]).min(px[2]);
+        }
+        for ((c, &m), &d) in candidate.iter_mut().zip(&max_row).zip(&diff_row) {
+            *c = u8::from(object.contains_max_diff(m, d))
+                | (u8::from(marker.contains_max_diff(m, d)) << 1)
+                | (u8::from(occluder.contains_max_diff(m, d)) << 2);
+        }
+        let (obj_row, mark_row, occ_row) = (
+            &mut object_mask.data[base..base + width],
+            &mut marker_mask.data[base..base + width],
+            &mut occluder_mask.data[base..base + width],
+        );
+        obj_row.fill(0);
+        mark_row.fill(0);
+        occ_row.fill(0);
         let mut row_obj: Option<(usize, usize)> = None;
         let mut row_occ: Option<(usize, usize)> = None;
-        for (x, px) in row.chunks_exact(3).enumerate() {
-            let (r, g, b) = (px[0], px[1], px[2]);
-            let (s, v) = sat_val(r, g, b);
-            // Most pixels fail on saturation or value alone: the hue is only
-            // computed for the others.
-            let o_sv = object.contains_sv(s, v);
-            let m_sv = marker.is_some_and(|m| m.contains_sv(s, v));
-            let c_sv = occluder.is_some_and(|c| c.contains_sv(s, v));
-            let i = base + x;
-            let (o, m, c) = if o_sv || m_sv || c_sv {
-                let h = hue(r, g, b);
-                let o = o_sv && object.contains_hue(h);
-                let m = !o && m_sv && marker.is_some_and(|m| m.contains_hue(h));
-                let c = !o && !m && c_sv && occluder.is_some_and(|c| c.contains_hue(h));
-                (o, m, c)
-            } else {
-                (false, false, false)
-            };
-            object_mask.data[i] = u8::from(o);
-            marker_mask.data[i] = u8::from(m);
-            occluder_mask.data[i] = u8::from(c);
-            if o {
+        for (x, &c) in candidate.iter().enumerate() {
+            if c == 0 {
+                continue;
+            }
+            let (r, g, b) = (row[3 * x], row[3 * x + 1], row[3 * x + 2]);
+            let h = hue(r, g, b);
+            if c & 1 != 0 && object.contains_hue(h) {
+                obj_row[x] = 1;
                 stats.object_px += 1;
                 row_obj = Some(row_obj.map_or((x, x), |(a, _)| (a, x)));
-            } else if m {
+            } else if c & 2 != 0 && marker.contains_hue(h) {
+                mark_row[x] = 1;
                 stats.marker_px += 1;
                 mx += x;
                 my += y;
-            } else if c {
+            } else if c & 4 != 0 && occluder.contains_hue(h) {
+                occ_row[x] = 1;
                 stats.occluder_px += 1;
                 row_occ = Some(row_occ.map_or((x, x), |(a, _)| (a, x)));
             }
