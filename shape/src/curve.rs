@@ -37,7 +37,8 @@ pub(crate) struct CurveOperator {
     /// R: rows of L, so s has 3R entries, s[3r + a] for coordinate a.
     rows: usize,
     n_points: usize,
-    /// L, R×N row-major.
+    /// L, stored N×R (column i of L contiguous) so that one pass over the points updates
+    /// all 3R independent accumulators: the loop is throughput-bound, not latency-bound.
     fit: Vec<f64>,
     /// G, N×R row-major.
     rebuild: Vec<f64>,
@@ -56,7 +57,7 @@ impl CurveOperator {
                 Ok(CurveOperator {
                     rows: q,
                     n_points,
-                    fit: row_major(&op),
+                    fit: op.as_slice().to_vec(),
                     rebuild: row_major(&Bm),
                 })
             }
@@ -99,7 +100,7 @@ impl CurveOperator {
                 if fit.iter().any(|x| !x.is_finite()) {
                     return Err(FitError::NonFiniteResult);
                 }
-                Ok(CurveOperator { rows, n_points, fit: row_major(&fit), rebuild: row_major(&rebuild) })
+                Ok(CurveOperator { rows, n_points, fit: fit.as_slice().to_vec(), rebuild: row_major(&rebuild) })
             }
         }
     }
@@ -107,17 +108,15 @@ impl CurveOperator {
     /// s[3r + a] = Σ_i L[r, i] c_i[a]. No allocation.
     #[inline]
     pub(crate) fn apply(&self, points: &[Point3<f64>], out: &mut [f64]) {
-        let n = self.n_points;
-        for (row, s) in self.fit.chunks_exact(n).zip(out.chunks_exact_mut(3)) {
-            let (mut x, mut y, mut z) = (0.0, 0.0, 0.0);
-            for (l, p) in row.iter().zip(points) {
-                x += l * p.x;
-                y += l * p.y;
-                z += l * p.z;
+        debug_assert_eq!(points.len(), self.n_points);
+        out.fill(0.0);
+        // nalgebra stores L column-major: column i (the weights of point i) is contiguous.
+        for (col, p) in self.fit.chunks_exact(self.rows).zip(points) {
+            for (l, s) in col.iter().zip(out.chunks_exact_mut(3)) {
+                s[0] += l * p.x;
+                s[1] += l * p.y;
+                s[2] += l * p.z;
             }
-            s[0] = x;
-            s[1] = y;
-            s[2] = z;
         }
     }
 

@@ -33,13 +33,16 @@ pub(crate) fn cholesky_solve_packed(
             return Err(FitError::Singular { context });
         }
         let l_jj = d.sqrt();
+        let inv = 1.0 / l_jj;
         g[packed(j, j)] = l_jj;
+        let row_j = packed(j, 0);
         for i in (j + 1)..q {
-            let mut s = g[packed(i, j)];
+            let row_i = packed(i, 0);
+            let mut s = g[row_i + j];
             for k in 0..j {
-                s -= g[packed(i, k)] * g[packed(j, k)];
+                s -= g[row_i + k] * g[row_j + k];
             }
-            g[packed(i, j)] = s / l_jj;
+            g[row_i + j] = s * inv;
         }
     }
     // L y = b

@@ -25,6 +25,9 @@ use crate::error::FitError;
 use nalgebra::{Matrix3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
+/// Segments searched either side of an observed point's previous match.
+const LOCAL_SEARCH: usize = 4;
+
 /// Which transform of the prior is fitted to the visible fragment before filling.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -126,10 +129,14 @@ pub fn register_to_prior(
     if !observed.is_empty() && params.alignment != Alignment::None {
         let outlier_gate = 3.0 * params.gate_m;
         let mut pairs: Vec<(Vector3<f64>, Vector3<f64>)> = Vec::with_capacity(observed.len());
+        // Segment each observed point matched last time: after the first, global search,
+        // the transform moves little, so only nearby segments are searched.
+        let mut last_segment: Vec<Option<usize>> = vec![None; observed.len()];
         for _ in 0..params.max_iterations {
             pairs.clear();
-            for o in observed {
-                let (seg, t, dist) = nearest_on_polyline(&aligned, o, closed);
+            for (o, last) in observed.iter().zip(last_segment.iter_mut()) {
+                let (seg, t, dist) = nearest_on_polyline(&aligned, o, closed, *last);
+                *last = Some(seg);
                 if dist <= outlier_gate {
                     let (a, b) = (prior[seg], prior[(seg + 1) % prior.len()]);
                     pairs.push(((a + (b - a) * t).coords, o.coords));
@@ -145,7 +152,8 @@ pub fn register_to_prior(
             for (a, p) in aligned.iter_mut().zip(prior) {
                 *a = Point3::from(rotation * p.coords + translation);
             }
-            if moved < 1e-9 * params.gate_m.max(1e-3) {
+            // Sub-micrometre steps are far below depth noise.
+            if moved < 1e-4 * params.gate_m {
                 break;
             }
         }
@@ -212,14 +220,22 @@ fn nearest(set: &[Point3<f64>], p: &Point3<f64>) -> (usize, f64) {
 
 /// The point of the polyline through `line` (closed: with the closing segment) nearest to
 /// `p`, as (segment, parameter in [0, 1], distance).
-fn nearest_on_polyline(line: &[Point3<f64>], p: &Point3<f64>, closed: bool) -> (usize, f64, f64) {
+/// With `near`, only the segments within [`LOCAL_SEARCH`] of it are searched.
+fn nearest_on_polyline(line: &[Point3<f64>], p: &Point3<f64>, closed: bool, near: Option<usize>) -> (usize, f64, f64) {
     let n = line.len();
     if n == 1 {
         return (0, 0.0, (line[0] - p).norm());
     }
     let segments = if closed { n } else { n - 1 };
+    let (from, count) = match near {
+        Some(s) if 2 * LOCAL_SEARCH + 1 < segments => (s + segments - LOCAL_SEARCH, 2 * LOCAL_SEARCH + 1),
+        _ => (0, segments),
+    };
     let mut best = (0, 0.0, f64::INFINITY);
-    for s in 0..segments {
+    for k in 0..count {
+        // Wrapping at the ends of an open line only adds far candidates, which never win
+        // unless they are nearer.
+        let s = (from + k) % segments;
         let (a, b) = (line[s], line[(s + 1) % n]);
         let ab = b - a;
         let len2 = ab.norm_squared();

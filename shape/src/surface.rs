@@ -34,10 +34,18 @@ pub(crate) struct SurfaceFitter {
     by: Vec<f64>,
     /// D, N×q row-major (eq. 80).
     D: Vec<f64>,
-    /// D_i D_iᵀ packed, N×q(q+1)/2.
+    /// D_i D_iᵀ packed, row i of an N×q(q+1)/2 row-major matrix.
     outer: Vec<f64>,
-    /// ω(ε_ki), N×N.
+    /// z_i D_i, row i of an N×q row-major matrix.
+    zd: Vec<f64>,
+    /// ω(ε_ki), N×N row-major.
     weights: Vec<f64>,
+    /// Row k: the packed DᵀW_kD of node k, = weights · outer (one matrix product for all nodes).
+    grams: Vec<f64>,
+    /// Row k: DᵀW_k z, = weights · zd.
+    rhss: Vec<f64>,
+    /// Points with non-zero weight in each node's window.
+    weighted: Vec<usize>,
     gram: Vec<f64>,
     rhs: Vec<f64>,
 }
@@ -72,8 +80,12 @@ impl SurfaceFitter {
             bx: vec![0.0; nx + 1],
             by: vec![0.0; ny + 1],
             D: vec![0.0; n * q],
-            outer: if mls { vec![0.0; n * tri] } else { Vec::new() },
-            weights: if mls { vec![0.0; n * n] } else { Vec::new() },
+            outer: vec![0.0; if mls { n * tri } else { 0 }],
+            zd: vec![0.0; if mls { n * q } else { 0 }],
+            weights: vec![0.0; if mls { n * n } else { 0 }],
+            grams: vec![0.0; if mls { n * tri } else { 0 }],
+            rhss: vec![0.0; if mls { n * q } else { 0 }],
+            weighted: vec![0; n],
             gram: vec![0.0; tri],
             rhs: vec![0.0; q],
         })
@@ -138,54 +150,51 @@ impl SurfaceFitter {
     fn apply_mls(&mut self, points: &[Point3<f64>], out: &mut [f64]) -> Result<(), FitError> {
         let q = self.q;
         let n = self.n_points;
-        let tri = q * (q + 1) / 2;
         let Some(V) = self.V.as_ref() else {
             return Err(FitError::Calibration("MLS surface without a PCA basis".into()));
         };
         let m = V.cols;
-        // D_i D_iᵀ once per frame; each node's DᵀWD is then a weighted sum of them.
-        for (row, o) in self.D.chunks_exact(q).zip(self.outer.chunks_exact_mut(tri)) {
+        // D_i D_iᵀ and z_i D_i once per frame; each node's DᵀW_kD and DᵀW_k z are then
+        // weighted sums of them, all nodes at once as two matrix products.
+        let tri = q * (q + 1) / 2;
+        for (i, row) in self.D.chunks_exact(q).enumerate() {
+            let z = points[i].z;
             for a in 0..q {
-                let base = packed(a, 0);
+                self.zd[i * q + a] = z * row[a];
+                let base = i * tri + packed(a, 0);
                 for b in 0..=a {
-                    o[base + b] = row[a] * row[b];
+                    self.outer[base + b] = row[a] * row[b];
                 }
             }
         }
         // Algorithm 2, step 1: ε_ki = ‖(x_k,y_k) − (x_i,y_i)‖ / d, symmetric in k, i.
         let d = self.support_radius;
+        let w0 = mls_weight(0.0, d);
+        self.weighted.fill(1);
         for k in 0..n {
-            self.weights[k * n + k] = mls_weight(0.0, d);
+            self.weights[k * n + k] = w0;
             for i in 0..k {
                 let (du, dv) = (self.u[k] - self.u[i], self.v[k] - self.v[i]);
                 let w = mls_weight((du * du + dv * dv).sqrt(), d);
                 self.weights[k * n + i] = w;
                 self.weights[i * n + k] = w;
+                if w > 0.0 {
+                    self.weighted[k] += 1;
+                    self.weighted[i] += 1;
+                }
             }
         }
+        if self.ridge == 0.0 {
+            if let Some(node) = self.weighted.iter().position(|&c| c < q) {
+                return Err(FitError::MlsWindowTooSmall { node, weighted: self.weighted[node], needed: q });
+            }
+        }
+        matmul(&self.weights, &self.outer, &mut self.grams, n, tri);
+        matmul(&self.weights, &self.zd, &mut self.rhss, n, q);
         out.fill(0.0);
         for k in 0..n {
-            self.gram.fill(0.0);
-            self.rhs.fill(0.0);
-            let mut weighted = 0;
-            let wk = &self.weights[k * n..(k + 1) * n];
-            for i in 0..n {
-                let w = wk[i];
-                if w <= 0.0 {
-                    continue;
-                }
-                weighted += 1;
-                for (g, o) in self.gram.iter_mut().zip(&self.outer[i * tri..(i + 1) * tri]) {
-                    *g += w * o;
-                }
-                let wz = w * points[i].z;
-                for (r, dval) in self.rhs.iter_mut().zip(&self.D[i * q..(i + 1) * q]) {
-                    *r += wz * dval;
-                }
-            }
-            if weighted < q && self.ridge == 0.0 {
-                return Err(FitError::MlsWindowTooSmall { node: k, weighted, needed: q });
-            }
+            self.gram.copy_from_slice(&self.grams[k * tri..(k + 1) * tri]);
+            self.rhs.copy_from_slice(&self.rhss[k * q..(k + 1) * q]);
             for a in 0..q {
                 self.gram[packed(a, a)] += self.ridge;
             }
@@ -240,6 +249,69 @@ impl SurfaceFitter {
                     Point3::new(p.x, p.y, z)
                 })
                 .collect())
+        }
+    }
+}
+
+/// C = A B for row-major A (n×n), B (n×cols), C (n×cols), with no allocation (a library
+/// GEMM allocates packing buffers). 4×4 register blocks keep it compute-bound.
+fn matmul(a: &[f64], b: &[f64], c: &mut [f64], n: usize, cols: usize) {
+    const R: usize = 4;
+    const C: usize = 4;
+    let mut k0 = 0;
+    while k0 < n {
+        let rows = R.min(n - k0);
+        let mut t0 = 0;
+        while t0 < cols {
+            let width = C.min(cols - t0);
+            if rows == R && width == C {
+                let mut acc = [[0.0f64; C]; R];
+                for i in 0..n {
+                    let bi = &b[i * cols + t0..i * cols + t0 + C];
+                    for (r, acc_r) in acc.iter_mut().enumerate() {
+                        let w = a[(k0 + r) * n + i];
+                        for (x, y) in acc_r.iter_mut().zip(bi) {
+                            *x += w * y;
+                        }
+                    }
+                }
+                for (r, acc_r) in acc.iter().enumerate() {
+                    c[(k0 + r) * cols + t0..(k0 + r) * cols + t0 + C].copy_from_slice(acc_r);
+                }
+            } else {
+                for r in 0..rows {
+                    for t in 0..width {
+                        let mut sum = 0.0;
+                        for i in 0..n {
+                            sum += a[(k0 + r) * n + i] * b[i * cols + t0 + t];
+                        }
+                        c[(k0 + r) * cols + t0 + t] = sum;
+                    }
+                }
+            }
+            t0 += C;
+        }
+        k0 += R;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn matmul_matches_naive_on_ragged_sizes() {
+        for (n, cols) in [(1, 1), (5, 3), (8, 9), (32, 45), (7, 13)] {
+            let a: Vec<f64> = (0..n * n).map(|i| ((i * 7 + 3) % 11) as f64 - 5.0).collect();
+            let b: Vec<f64> = (0..n * cols).map(|i| ((i * 5 + 1) % 13) as f64 * 0.5).collect();
+            let mut c = vec![f64::NAN; n * cols];
+            matmul(&a, &b, &mut c, n, cols);
+            for k in 0..n {
+                for t in 0..cols {
+                    let want: f64 = (0..n).map(|i| a[k * n + i] * b[i * cols + t]).sum();
+                    assert!((c[k * cols + t] - want).abs() < 1e-9);
+                }
+            }
         }
     }
 }
