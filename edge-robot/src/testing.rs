@@ -81,6 +81,8 @@ pub enum StreamFault {
     Garbage,
     /// Stop sending data but keep the socket open.
     Stall,
+    /// Send valid data packages as fast as the socket takes them.
+    Flood,
 }
 
 /// What one connection (session) of the server does.
@@ -664,6 +666,14 @@ impl<'a> Session<'a> {
                 self.hold_open()
             }
             StreamFault::Stall => self.hold_open(),
+            StreamFault::Flood => {
+                let bytes = wire::encode_package(wire::DATA_PACKAGE, &good).map_err(|e| e.to_string())?;
+                let burst: Vec<u8> = std::iter::repeat_n(bytes.iter().copied(), 256).flatten().collect();
+                while !self.stop.load(Ordering::SeqCst) {
+                    self.send_raw(&burst)?;
+                }
+                Ok(())
+            }
         }
     }
 

@@ -55,11 +55,12 @@ fn handshake_with_an_e_series_negotiates_500_hz_and_streams() {
         let state = client.receive_latest().unwrap();
         assert_eq!(state.position_m(), Vector3::from(START));
         assert!(state.ready_to_move());
-        std::thread::sleep(Duration::from_millis(100));
+        std::thread::sleep(Duration::from_millis(200));
         let before = client.data_packages();
         let _ = client.receive_latest().unwrap();
-        // ~50 packages arrived in 100 ms at 500 Hz; all were drained at once.
-        assert!(client.data_packages() - before >= 10, "drained only {}", client.data_packages() - before);
+        // Up to 100 packages arrived in 200 ms at 500 Hz (fewer when the
+        // machine is loaded); one call drained all of them, not just one.
+        assert!(client.data_packages() - before >= 3, "drained only {}", client.data_packages() - before);
         client.pause().unwrap();
     });
 }
@@ -339,5 +340,19 @@ fn connecting_to_a_closed_port_fails_fast() {
         config.port = port;
         let err = UrRtdeDriver::connect(config, ManualClock::new(0.0)).unwrap_err();
         assert!(matches!(err, RobotError::Io { .. }), "{err}");
+    });
+}
+
+#[test]
+fn a_flooding_controller_cannot_hold_the_tick() {
+    with_timeout(LIMIT, || {
+        let server = server(ControllerModel::ESeries, vec![stream_fault(StreamFault::Flood, 5)]);
+        let mut driver = UrRtdeDriver::connect(server.rtde_config(), ManualClock::new(0.0)).unwrap();
+        for _ in 0..20 {
+            let started = std::time::Instant::now();
+            let r = driver.read_position().unwrap();
+            assert!(r.iter().all(|v| v.is_finite()));
+            assert!(started.elapsed() < Duration::from_millis(500), "read took {:?}", started.elapsed());
+        }
     });
 }

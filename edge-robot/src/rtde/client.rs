@@ -47,6 +47,10 @@ pub const INPUT_TYPES: [FieldType; 7] = [
     FieldType::Int32,
 ];
 
+/// Most bytes one drain reads: 1 s of a 500 Hz stream of this recipe is about
+/// 33 kB, so this is far above any honest backlog.
+const MAX_DRAIN_BYTES: usize = 256 * 1024;
+
 /// RTDE `robot_mode` value for a running arm.
 pub const ROBOT_MODE_RUNNING: i32 = 7;
 /// RTDE `safety_mode` value for normal operation.
@@ -268,10 +272,19 @@ impl RtdeClient {
 
     fn read_available(&mut self) -> Result<(), RobotError> {
         let mut chunk = [0u8; 4096];
+        let mut total = 0usize;
         loop {
+            if total >= MAX_DRAIN_BYTES {
+                // A peer that sends faster than it could possibly be read must
+                // not keep the tick in this loop; the rest waits for next tick.
+                return Ok(());
+            }
             match self.stream.read(&mut chunk) {
                 Ok(0) => return Err(RobotError::ConnectionClosed("reading the data stream")),
-                Ok(n) => self.buffer.push(&chunk[..n]),
+                Ok(n) => {
+                    total += n;
+                    self.buffer.push(&chunk[..n]);
+                }
                 Err(e) if e.kind() == ErrorKind::WouldBlock => return Ok(()),
                 Err(e) if e.kind() == ErrorKind::Interrupted => continue,
                 Err(e) => return Err(RobotError::io("reading the data stream", e)),
