@@ -14,9 +14,9 @@ use crate::error::RobotError;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WorkspaceBox {
-    /// Lower corner [m].
+    /// Lower corner (m).
     pub min_m: [f64; 3],
-    /// Upper corner [m].
+    /// Upper corner (m).
     pub max_m: [f64; 3],
 }
 
@@ -59,10 +59,10 @@ impl WorkspaceBox {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SafetyConfig {
-    /// Per-axis speed limit |u_i| ≤ max_speed_mps[i] (eq. (38); the paper
+    /// Per-axis speed limit `|u_i| ≤ max_speed_mps[i]` (eq. (38); the paper
     /// uses 0.01 m/s).
     pub max_speed_mps: [f64; 3],
-    /// Per-axis acceleration limit: |u_k,i − u_k−1,i| ≤ max_accel_mps2 · tick_period_s.
+    /// Per-axis acceleration limit: `|u_k,i − u_k−1,i| ≤ max_accel_mps2 · tick_period_s`.
     pub max_accel_mps2: f64,
     /// Box the TCP must stay in.
     pub workspace: WorkspaceBox,
@@ -119,7 +119,7 @@ impl SafetyConfig {
         Ok(())
     }
 
-    /// Largest velocity change per tick, per axis [m/s].
+    /// Largest velocity change per tick, per axis (m/s).
     pub fn max_delta_v_mps(&self) -> f64 {
         self.max_accel_mps2 * self.tick_period_s
     }
@@ -132,9 +132,9 @@ pub struct ReconnectPolicy {
     /// Attempts before the driver gives up and stays stopped (0 = never
     /// reconnect: the first disconnect is final).
     pub max_attempts: u32,
-    /// Wait before the first attempt [s].
+    /// Wait before the first attempt (s).
     pub initial_backoff_s: f64,
-    /// Cap on the doubling back-off [s].
+    /// Cap on the doubling back-off (s).
     pub max_backoff_s: f64,
 }
 
@@ -169,10 +169,10 @@ pub struct RtdeConfig {
     /// controller's maximum (125 Hz on CB3, 500 Hz on e-Series).
     #[serde(default)]
     pub output_frequency_hz: Option<f64>,
-    /// TCP connect timeout [s].
+    /// TCP connect timeout (s).
     #[serde(default = "default_connect_timeout_s")]
     pub connect_timeout_s: f64,
-    /// Timeout for every read and write, and for each handshake reply [s].
+    /// Timeout for every read and write, and for each handshake reply (s).
     #[serde(default = "default_io_timeout_s")]
     pub io_timeout_s: f64,
     /// What to do when the link drops.
@@ -227,7 +227,7 @@ impl RtdeConfig {
 pub enum DriverConfig {
     /// An ideal point end effector integrating r += u·dt (tests, dry runs).
     Kinematic {
-        /// Start position [m].
+        /// Start position (m).
         initial_position_m: [f64; 3],
     },
     /// A Universal Robots arm over RTDE.

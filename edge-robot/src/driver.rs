@@ -10,7 +10,7 @@ use crate::error::RobotError;
 /// non-finite input: the [`SafetyGovernor`](crate::SafetyGovernor) in front
 /// of them is where the limits live.
 pub trait RobotDriver {
-    /// Latest measured TCP position r in the robot base frame [m].
+    /// Latest measured TCP position r in the robot base frame (m).
     fn read_position(&mut self) -> Result<Vector3<f64>, RobotError>;
 
     /// Moves the TCP with linear velocity `u_mps` for one tick of `dt_s`

@@ -13,12 +13,12 @@ use crate::governor::{SafetyCounters, SafetyEvent, SafetyGovernor, VelocityComma
 pub struct RobotStatus {
     /// Tick counter of this node, starting at 0.
     pub seq: u64,
-    /// Edge time of the tick [s].
+    /// Edge time of the tick (s).
     pub time_s: f64,
     /// Measured TCP position at the start of the tick; `None` when the
     /// driver could not read it.
     pub position_m: Option<Vector3<f64>>,
-    /// Velocity sent to the driver for this tick (zero on any stop) [m/s].
+    /// Velocity sent to the driver for this tick (zero on any stop) (m/s).
     pub velocity_mps: Vector3<f64>,
     /// Sequence number of the command that shaped the velocity, if any.
     pub applied_command_seq: Option<u64>,

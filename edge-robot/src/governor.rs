@@ -4,7 +4,7 @@
 //! It trusts nobody. Whatever the planner sends, each tick's output satisfies,
 //! per axis i, with δ = max_accel_mps2 · tick_period_s:
 //!
-//! 1. saturation, eq. (38): |u_i| ≤ max_speed_mps[i];
+//! 1. saturation, eq. (38): `|u_i| ≤ max_speed_mps[i]`;
 //! 2. workspace, eq. (40): r + u·Δt stays in the box, and the speed towards
 //!    each wall is low enough to stop at the wall with decelerations ≤ δ per
 //!    tick (so reaching the boundary never needs a jump);
@@ -47,7 +47,7 @@ pub struct VelocityCommand {
     pub seq: u64,
     /// Identity of the sender, checked when access control is on.
     pub sender: String,
-    /// Linear TCP velocity in the robot base frame [m/s]; must have 3 entries.
+    /// Linear TCP velocity in the robot base frame (m/s); must have 3 entries.
     pub velocity_mps: Vec<f64>,
     /// Time, on the edge's clock, after which the command must not be applied.
     pub valid_until_s: f64,
@@ -173,7 +173,7 @@ impl SafetyCounters {
 /// What the governor decided for one tick.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GovernorOutput {
-    /// Velocity the robot may follow for this tick [m/s].
+    /// Velocity the robot may follow for this tick (m/s).
     pub velocity_mps: Vector3<f64>,
     /// True when the driver must be stopped (emergency stop, clock fault)
     /// instead of being sent `velocity_mps`.

@@ -99,12 +99,12 @@ pub struct SessionPlan {
 pub struct TestServerConfig {
     /// Controller generation.
     pub model: ControllerModel,
-    /// TCP position at start [m].
+    /// TCP position at start (m).
     pub initial_tcp_m: [f64; 3],
     /// Plans for the first sessions, in connection order; later sessions are
     /// well-behaved.
     pub sessions: Vec<SessionPlan>,
-    /// The emulated URScript program's heartbeat timeout [s].
+    /// The emulated URScript program's heartbeat timeout (s).
     pub heartbeat_timeout_s: f64,
 }
 
@@ -122,7 +122,7 @@ pub struct ServerSnapshot {
     pub connections: u32,
     /// Sessions that completed the handshake and started.
     pub started_sessions: u32,
-    /// Current emulated TCP position [m].
+    /// Current emulated TCP position (m).
     pub tcp_m: [f64; 3],
     /// Input data packages received over all sessions.
     pub inputs_received: u64,
@@ -132,7 +132,7 @@ pub struct ServerSnapshot {
     pub last_input: Option<([f64; 3], i32)>,
     /// Output data packages sent over all sessions.
     pub data_packages_sent: u64,
-    /// Output frequency requested in the latest output setup [Hz].
+    /// Output frequency requested in the latest output setup (Hz).
     pub requested_frequency_hz: Option<f64>,
     /// Protocol violations by the client, as text.
     pub client_errors: Vec<String>,

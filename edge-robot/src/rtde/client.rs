@@ -61,9 +61,9 @@ pub const RUNTIME_STATE_PLAYING: u32 = 2;
 /// One decoded output data package.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct UrState {
-    /// Controller time since start [s].
+    /// Controller time since start (s).
     pub timestamp_s: f64,
-    /// TCP pose: x, y, z [m] and rotation vector [rad], base frame.
+    /// TCP pose: x, y, z (m) and rotation vector (rad), base frame.
     pub tcp_pose: [f64; 6],
     /// `robot_mode`.
     pub robot_mode: i32,
@@ -74,7 +74,7 @@ pub struct UrState {
 }
 
 impl UrState {
-    /// TCP position [m].
+    /// TCP position (m).
     pub fn position_m(&self) -> Vector3<f64> {
         Vector3::new(self.tcp_pose[0], self.tcp_pose[1], self.tcp_pose[2])
     }
@@ -225,7 +225,7 @@ impl RtdeClient {
         self.controller
     }
 
-    /// Output frequency in use [Hz].
+    /// Output frequency in use (Hz).
     pub fn frequency_hz(&self) -> f64 {
         self.frequency_hz
     }

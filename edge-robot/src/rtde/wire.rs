@@ -459,7 +459,7 @@ pub struct ControllerVersion {
 }
 
 impl ControllerVersion {
-    /// Highest RTDE output frequency of this controller generation [Hz]:
+    /// Highest RTDE output frequency of this controller generation (Hz):
     /// 125 Hz on CB3 (major 3), 500 Hz on e-Series and later (major ≥ 5).
     pub fn max_frequency_hz(&self) -> f64 {
         if self.major >= 5 { 500.0 } else { 125.0 }
