@@ -55,6 +55,8 @@ pub struct RtmConfig {
     pub lbfgs_memory: usize,
     /// Stop when the gradient norm falls below this (in the scaled units).
     pub gradient_tolerance: f64,
+    /// Stop once a step lowers Q by less than this fraction of Q.
+    pub relative_decrease: f64,
 }
 
 impl Default for RtmConfig {
@@ -70,6 +72,7 @@ impl Default for RtmConfig {
             max_solve_time_s: 0.002,
             lbfgs_memory: 6,
             gradient_tolerance: 1e-9,
+            relative_decrease: 1e-10,
         }
     }
 }
@@ -99,6 +102,9 @@ impl RtmConfig {
             return Err(invalid("rtm.lbfgs_memory", "must be in 1..=64"));
         }
         positive("rtm.gradient_tolerance", self.gradient_tolerance)?;
+        if !(self.relative_decrease.is_finite() && self.relative_decrease >= 0.0) {
+            return Err(invalid("rtm.relative_decrease", "must be finite and >= 0"));
+        }
         Ok(())
     }
 }

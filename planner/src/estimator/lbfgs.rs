@@ -20,6 +20,8 @@ pub(crate) struct Limits {
     pub deadline: Instant,
     pub memory: usize,
     pub gradient_tolerance: f64,
+    /// Stop once an accepted step lowers f by less than this fraction of |f|.
+    pub relative_decrease: f64,
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {
@@ -29,9 +31,14 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 /// Minimises `f` from `x0`. `f(x, grad)` returns the value and overwrites
 /// `grad`. Never returns a point worse than `x0`, and never a non-finite one:
 /// a step that evaluates to a non-finite value is rejected like an uphill one.
+///
+/// `precondition`, when given, applies an approximate inverse Hessian in
+/// place; it replaces the usual scalar initial Hessian of the two-loop
+/// recursion.
 pub(crate) fn minimise(
     x0: Vec<f64>,
     limits: Limits,
+    precondition: Option<&dyn Fn(&mut [f64])>,
     mut f: impl FnMut(&[f64], &mut [f64]) -> f64,
 ) -> Minimum {
     let n = x0.len();
@@ -66,13 +73,18 @@ pub(crate) fn minimise(
                 *d -= a * yi;
             }
         }
-        let gamma = match history.front() {
-            Some((s, y, _)) => dot(s, y) / dot(y, y),
-            // First step: unit length along −g.
-            None => 1.0 / g_norm,
-        };
-        for d in direction.iter_mut() {
-            *d *= gamma;
+        match precondition {
+            Some(apply) => apply(&mut direction),
+            None => {
+                let gamma = match history.front() {
+                    Some((s, y, _)) => dot(s, y) / dot(y, y),
+                    // First step: unit length along −g.
+                    None => 1.0 / g_norm,
+                };
+                for d in direction.iter_mut() {
+                    *d *= gamma;
+                }
+            }
         }
         for (i, (s, y, rho)) in history.iter().enumerate().rev() {
             let b = rho * dot(y, &direction);
@@ -116,8 +128,12 @@ pub(crate) fn minimise(
                 }
                 std::mem::swap(&mut x, &mut x_new);
                 std::mem::swap(&mut g, &mut g_new);
+                let decrease = fx - f_new;
                 fx = f_new;
                 accepted = true;
+                if decrease <= limits.relative_decrease * fx.abs() {
+                    return Minimum { x, f: fx, iterations, hit_limit: false };
+                }
                 break;
             }
             step *= 0.5;
@@ -141,8 +157,9 @@ mod tests {
             deadline: Instant::now() + Duration::from_secs(5),
             memory: 6,
             gradient_tolerance: 1e-10,
+            relative_decrease: 0.0,
         };
-        let m = minimise(vec![-1.2, 1.0], limits, |x, g| {
+        let m = minimise(vec![-1.2, 1.0], limits, None, |x, g| {
             let (a, b) = (x[0], x[1]);
             g[0] = -2.0 * (1.0 - a) - 400.0 * a * (b - a * a);
             g[1] = 200.0 * (b - a * a);
@@ -158,9 +175,10 @@ mod tests {
             deadline: Instant::now() + Duration::from_secs(5),
             memory: 4,
             gradient_tolerance: 1e-12,
+            relative_decrease: 0.0,
         };
         let f0 = 1.0f64 - 1.0 + (1.0 - (-1.2f64)).powi(2) + 100.0 * (1.0 - 1.44f64).powi(2);
-        let m = minimise(vec![-1.2, 1.0], limits, |x, g| {
+        let m = minimise(vec![-1.2, 1.0], limits, None, |x, g| {
             let (a, b) = (x[0], x[1]);
             g[0] = -2.0 * (1.0 - a) - 400.0 * a * (b - a * a);
             g[1] = 200.0 * (b - a * a);

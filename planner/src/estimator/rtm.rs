@@ -166,8 +166,8 @@ impl JacobianEstimator for Rtm {
         let M = stats.S_uu * mu[0] + Matrix3::identity() * mu[1];
         let mut start = J_prev.clone();
         let mut f_start = objective(&J_prev, &mut scratch, p, mu, &stats, &J_prev);
-        if let Some(chol) = M.cholesky() {
-            let M_inv = chol.inverse();
+        let M_inv = M.cholesky().map(|chol| chol.inverse());
+        if let Some(M_inv) = M_inv {
             let mut closed = vec![0.0; 3 * p];
             for b in 0..3 {
                 for i in 0..p {
@@ -194,8 +194,29 @@ impl JacobianEstimator for Rtm {
             deadline: started + Duration::from_secs_f64(self.config.max_solve_time_s),
             memory: self.config.lbfgs_memory,
             gradient_tolerance: self.config.gradient_tolerance,
+            relative_decrease: self.config.relative_decrease,
         };
-        let result = minimise(start, limits, |x, g| objective(x, g, p, mu, &stats, &J_prev));
+        // The Hessian of μ1Q1 + μ2Q2 maps J to 2·J·M; its inverse, applied
+        // row by row, preconditions the refinement so that only the Q3 part
+        // is left for the secant pairs to learn.
+        let precondition = M_inv.map(|M_inv| {
+            let half_inv = M_inv * 0.5;
+            move |d: &mut [f64]| {
+                for i in 0..p {
+                    let row = Vector3::new(d[i], d[p + i], d[2 * p + i]);
+                    let out = half_inv.transpose() * row;
+                    d[i] = out[0];
+                    d[p + i] = out[1];
+                    d[2 * p + i] = out[2];
+                }
+            }
+        });
+        let result = minimise(
+            start,
+            limits,
+            precondition.as_ref().map(|f| f as &dyn Fn(&mut [f64])),
+            |x, g| objective(x, g, p, mu, &stats, &J_prev),
+        );
         if !result.f.is_finite() || result.x.iter().any(|v| !v.is_finite()) {
             return Ok(UpdateReport::kept(KeepReason::NumericalFailure));
         }
@@ -277,3 +298,4 @@ mod tests {
         approx::assert_relative_eq!(f, direct, max_relative = 1e-10);
     }
 }
+
