@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used, clippy::panic)]
 //! Extraction of one 640×480 frame: mask, morphology, skeleton or boundary,
 //! ordering, deprojection and 3D resampling, single thread.
 

@@ -110,7 +110,7 @@ pub fn resample(vertices: &[Vertex], count: usize, closed: bool) -> Option<Vec<V
         total += (vertices[(s + 1) % n].point - vertices[s].point).norm();
         cumulative.push(total);
     }
-    if !(total > 0.0) || !total.is_finite() {
+    if total.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) || !total.is_finite() {
         return None;
     }
     let step = if closed { total / count as f64 } else { total / (count - 1) as f64 };
@@ -150,7 +150,7 @@ pub fn interpolate_missing(vertices: &mut [Vertex], has_depth: &[bool], closed: 
             vertices[i].point = vertices[a].point + (vertices[b].point - vertices[a].point) * t;
         }
     }
-    if closed && known.len() >= 1 {
+    if closed {
         // Wrap: from `last` through the end and around to `first`.
         let gap = n - last + first;
         for k in 1..gap {

@@ -426,6 +426,7 @@ fn grow_roi(roi: &mut Option<Roi>, x: usize, y: usize) {
 /// Classifies every pixel against the object, marker and occluder ranges in
 /// one pass, converting each pixel to HSV once. A pixel belongs to the first
 /// class that matches: object, then marker, then occluder.
+#[allow(clippy::too_many_arguments)] // three masks in, one pass over the image
 pub fn classify(
     rgb: &[u8],
     width: usize,

@@ -233,8 +233,7 @@ pub fn chain(mut fragments: Vec<PixelPath>, anchor: (f64, f64), max_gap_px: f64)
         current.reverse();
     }
     path.extend(current);
-    loop {
-        let Some(&end) = path.last() else { break };
+    while let Some(&end) = path.last() {
         let endf = (end.0 as f64, end.1 as f64);
         let mut best: Option<(f64, usize, bool)> = None;
         for (i, f) in fragments.iter().enumerate() {

@@ -1,3 +1,4 @@
+#![allow(clippy::unwrap_used, clippy::panic)]
 use shapeservo_edge_camera::{CameraError, ExtractionConfig, Extractor, HsvRange, ShapeSpec};
 
 #[test]

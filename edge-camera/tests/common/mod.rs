@@ -1,5 +1,5 @@
 //! Synthetic RGB-D scenes drawn pixel by pixel for the tests and benches.
-#![allow(dead_code)]
+#![allow(dead_code, clippy::unwrap_used, clippy::panic)]
 
 use nalgebra::Point3;
 use shapeservo_edge_camera::{FrameMeta, Intrinsics, RgbdFrame};
