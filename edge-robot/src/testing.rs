@@ -83,6 +83,8 @@ pub enum StreamFault {
     Stall,
     /// Send valid data packages as fast as the socket takes them.
     Flood,
+    /// Send a well-formed start reply nobody asked for.
+    UnpromptedReply,
 }
 
 /// What one connection (session) of the server does.
@@ -666,6 +668,10 @@ impl<'a> Session<'a> {
                 self.hold_open()
             }
             StreamFault::Stall => self.hold_open(),
+            StreamFault::UnpromptedReply => {
+                self.send(wire::CONTROL_PACKAGE_START, &[1])?;
+                self.hold_open()
+            }
             StreamFault::Flood => {
                 let bytes = wire::encode_package(wire::DATA_PACKAGE, &good).map_err(|e| e.to_string())?;
                 let burst: Vec<u8> = std::iter::repeat_n(bytes.iter().copied(), 256).flatten().collect();

@@ -300,6 +300,7 @@ fn malformed_packages_give_clear_errors_and_the_driver_recovers() {
         (StreamFault::NanPose, "non-finite"),
         (StreamFault::Garbage, ""),
         (StreamFault::Stall, "timed out"),
+        (StreamFault::UnpromptedReply, "unexpected package type 'S'"),
     ];
     for (fault, needle) in cases {
         with_timeout(LIMIT, move || {
@@ -313,11 +314,13 @@ fn malformed_packages_give_clear_errors_and_the_driver_recovers() {
                 }
             };
             assert!(err.to_string().contains(needle), "{fault:?}: `{err}` lacks `{needle}`");
-            if fault != StreamFault::Stall {
-                assert!(
+            match fault {
+                StreamFault::Stall => assert!(matches!(err, RobotError::Timeout(_)), "{err}"),
+                StreamFault::UnpromptedReply => assert!(matches!(err, RobotError::Protocol(_)), "{err}"),
+                _ => assert!(
                     matches!(err, RobotError::Malformed(_) | RobotError::ConnectionClosed(_)),
                     "{fault:?}: {err}"
-                );
+                ),
             }
             assert!(!driver.is_connected(), "{fault:?}: kept a corrupt session");
             assert!(driver.apply_velocity(&Vector3::new(0.01, 0.0, 0.0), 0.1).is_err());
