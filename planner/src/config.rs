@@ -276,12 +276,28 @@ pub struct WorkspaceBounds {
     pub max_m: [f64; 3],
 }
 
+/// How the QP of eq. (43) is handed to Clarabel. Both give the same ū.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum MpcFormulation {
+    /// Eq. (43) as written: variables ū, dense H (3h×3h), C = L_h ⊗ E_3.
+    Condensed,
+    /// Variables are the cumulative displacements d_i = Δt·Σ_{j≤i} u_j
+    /// (d = Δt·C·ū, a bijection): H becomes block-tridiagonal, the
+    /// workspace rows become bounds on d and the saturation rows become
+    /// differences, so the KKT system is banded.
+    #[default]
+    Banded,
+}
+
 /// MPC of §VI, eqs. (31)–(46).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MpcConfig {
     /// Horizon h. Paper: 5 and 15.
     pub horizon: usize,
+    /// QP formulation handed to Clarabel.
+    pub formulation: MpcFormulation,
     /// Υ1 = feature_weight · E_{ph} (eq. 37).
     pub feature_weight: f64,
     /// Υ2 = input_weight · E_{3h}, on u in m/s (eq. 37).
@@ -305,6 +321,7 @@ impl Default for MpcConfig {
     fn default() -> Self {
         Self {
             horizon: 5,
+            formulation: MpcFormulation::Banded,
             feature_weight: 1.0,
             input_weight: 1e-4,
             velocity_min_mps: [-0.01; 3],

@@ -20,7 +20,7 @@ pub mod mpc;
 
 pub use conditioning::{Conditioning, Q3_CAP, manipulability_q3};
 pub use config::{
-    BroydenConfig, ControlConfig, EstimatorConfig, ExplorationConfig, IemConfig, MpcConfig,
+    BroydenConfig, ControlConfig, EstimatorConfig, ExplorationConfig, IemConfig, MpcConfig, MpcFormulation,
     PlannerConfig, RtmConfig, UkfConfig,
 };
 pub use control::{

@@ -21,7 +21,7 @@ use clarabel::solver::{
 use nalgebra::{DVector, Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::config::MpcConfig;
+use crate::config::{MpcConfig, MpcFormulation};
 use crate::error::{PlannerError, ensure_dim, ensure_finite};
 use crate::estimator::Jacobian;
 
@@ -104,6 +104,8 @@ pub struct Mpc {
     /// [−1, 1]: Clarabel's gap tolerances are then meaningful for velocities
     /// of a centimetre per second.
     velocity_scale: f64,
+    /// Positions of P's diagonal entries in `P_values`.
+    P_diagonal: Vec<usize>,
 }
 
 impl std::fmt::Debug for Mpc {
@@ -138,20 +140,54 @@ impl Mpc {
             .iter()
             .chain(config.velocity_max_mps.iter())
             .fold(0.0f64, |m, v| m.max(v.abs()));
-        // Upper triangle of the dense H, column-major: rows 0..=col.
+        let with_ws = config.workspace.is_some();
+        let m = if with_ws { 4 * n } else { 2 * n };
+        let (P_pattern, P_diagonal, A) = match config.formulation {
+            MpcFormulation::Condensed => {
+                Self::condensed_structure(h, m, with_ws, period_s, velocity_scale)
+            }
+            MpcFormulation::Banded => Self::banded_structure(h, m, with_ws, period_s, velocity_scale),
+        };
+        let nnz = P_pattern.nzval.len();
+        Ok(Self {
+            config,
+            feature_dim,
+            period_s,
+            A,
+            P_pattern,
+            P_values: vec![0.0; nnz],
+            q: vec![0.0; n],
+            b: vec![0.0; m],
+            cones: vec![SupportedConeT::NonnegativeConeT(m)],
+            solver: None,
+            stats: MpcStats::default(),
+            velocity_scale,
+            P_diagonal,
+        })
+    }
+
+    /// Eq. (43) as written: dense upper triangle of H, A = [E; −E; Δt·C; −Δt·C]
+    /// (eqs. 38, 41, 42), all on ū / velocity_scale.
+    fn condensed_structure(
+        h: usize,
+        m: usize,
+        with_ws: bool,
+        period_s: f64,
+        velocity_scale: f64,
+    ) -> (CscMatrix<f64>, Vec<usize>, CscMatrix<f64>) {
+        let n = 3 * h;
         let mut colptr = Vec::with_capacity(n + 1);
         let mut rowval = Vec::with_capacity(n * (n + 1) / 2);
+        let mut diagonal = Vec::with_capacity(n);
         colptr.push(0);
         for col in 0..n {
             rowval.extend(0..=col);
+            diagonal.push(rowval.len() - 1);
             colptr.push(rowval.len());
         }
         let nnz = rowval.len();
-        let P_pattern = CscMatrix::new(n, n, colptr, rowval, vec![0.0; nnz]);
+        let P = CscMatrix::new(n, n, colptr, rowval, vec![0.0; nnz]);
 
-        // A = [E; −E; Δt·C; −Δt·C] (eqs. 38, 41, 42).
-        let with_ws = config.workspace.is_some();
-        let m = if with_ws { 4 * n } else { 2 * n };
         let mut colptr = Vec::with_capacity(n + 1);
         let mut rowval = Vec::new();
         let mut nzval = Vec::new();
@@ -175,20 +211,68 @@ impl Mpc {
             colptr.push(rowval.len());
         }
         let A = CscMatrix::new(m, n, colptr, rowval, nzval);
-        Ok(Self {
-            config,
-            feature_dim,
-            period_s,
-            A,
-            P_pattern,
-            P_values: vec![0.0; nnz],
-            q: vec![0.0; n],
-            b: vec![0.0; m],
-            cones: vec![SupportedConeT::NonnegativeConeT(m)],
-            solver: None,
-            stats: MpcStats::default(),
-            velocity_scale,
-        })
+        (P, diagonal, A)
+    }
+
+    /// Banded form on x_i = d_i / (Δt·velocity_scale), d_i the cumulative
+    /// displacement after step i: P = 2w1Δt²v²(E_h ⊗ ĴᵀĴ) + 2w2v²(DᵀD ⊗ E_3)
+    /// with D the first-difference matrix; rows [v·D⊗E; −v·D⊗E] for the
+    /// saturation and [Δt·v·E; −Δt·v·E] for the workspace.
+    fn banded_structure(
+        h: usize,
+        m: usize,
+        with_ws: bool,
+        period_s: f64,
+        velocity_scale: f64,
+    ) -> (CscMatrix<f64>, Vec<usize>, CscMatrix<f64>) {
+        let n = 3 * h;
+        let mut colptr = Vec::with_capacity(n + 1);
+        let mut rowval = Vec::new();
+        let mut diagonal = Vec::with_capacity(n);
+        colptr.push(0);
+        for col in 0..n {
+            let (l, b) = (col / 3, col % 3);
+            if l >= 1 {
+                rowval.push(3 * (l - 1) + b);
+            }
+            for a in 0..=b {
+                rowval.push(3 * l + a);
+            }
+            diagonal.push(rowval.len() - 1);
+            colptr.push(rowval.len());
+        }
+        let nnz = rowval.len();
+        let P = CscMatrix::new(n, n, colptr, rowval, vec![0.0; nnz]);
+
+        let v = velocity_scale;
+        let mut colptr = Vec::with_capacity(n + 1);
+        let mut rowval = Vec::new();
+        let mut nzval = Vec::new();
+        colptr.push(0);
+        for col in 0..n {
+            let (i, a) = (col / 3, col % 3);
+            rowval.push(3 * i + a);
+            nzval.push(v);
+            if i + 1 < h {
+                rowval.push(3 * (i + 1) + a);
+                nzval.push(-v);
+            }
+            rowval.push(n + 3 * i + a);
+            nzval.push(-v);
+            if i + 1 < h {
+                rowval.push(n + 3 * (i + 1) + a);
+                nzval.push(v);
+            }
+            if with_ws {
+                rowval.push(2 * n + 3 * i + a);
+                nzval.push(period_s * v);
+                rowval.push(3 * n + 3 * i + a);
+                nzval.push(-period_s * v);
+            }
+            colptr.push(rowval.len());
+        }
+        let A = CscMatrix::new(m, n, colptr, rowval, nzval);
+        (P, diagonal, A)
     }
 
     /// Configuration in use.
@@ -228,38 +312,67 @@ impl Mpc {
         let w2 = self.config.input_weight;
         let vs = self.velocity_scale;
         let G: Matrix3<f64> = J.transpose() * J;
-        let mut k = 0;
-        for col in 0..n {
-            let (l, b) = (col / 3, col % 3);
-            for row in 0..=col {
-                let (j, a) = (row / 3, row % 3);
-                let weight = (h - j.max(l)) as f64;
-                let mut v = 2.0 * w1 * dt * dt * weight * G[(a, b)];
-                if row == col {
-                    v += 2.0 * w2;
+        let e0 = s - target;
+        let g: Vector3<f64> = J.transpose() * &e0;
+        match self.config.formulation {
+            MpcFormulation::Condensed => {
+                let mut k = 0;
+                for col in 0..n {
+                    let (l, b) = (col / 3, col % 3);
+                    for row in 0..=col {
+                        let (j, a) = (row / 3, row % 3);
+                        let weight = (h - j.max(l)) as f64;
+                        let mut v = 2.0 * w1 * dt * dt * weight * G[(a, b)];
+                        if row == col {
+                            v += 2.0 * w2;
+                        }
+                        self.P_values[k] = v * vs * vs;
+                        k += 1;
+                    }
                 }
-                self.P_values[k] = v * vs * vs;
-                k += 1;
+                for j in 0..h {
+                    let f = 2.0 * w1 * dt * (h - j) as f64 * vs;
+                    for a in 0..3 {
+                        self.q[3 * j + a] = f * g[a];
+                    }
+                }
+            }
+            MpcFormulation::Banded => {
+                let mut k = 0;
+                for col in 0..n {
+                    let (l, b) = (col / 3, col % 3);
+                    if l >= 1 {
+                        self.P_values[k] = -2.0 * w2 * vs * vs;
+                        k += 1;
+                    }
+                    let dtd = if l + 1 < h { 2.0 } else { 1.0 };
+                    for a in 0..=b {
+                        let mut v = 2.0 * w1 * dt * dt * vs * vs * G[(a, b)];
+                        if a == b {
+                            v += 2.0 * w2 * vs * vs * dtd;
+                        }
+                        self.P_values[k] = v;
+                        k += 1;
+                    }
+                }
+                for j in 0..h {
+                    for a in 0..3 {
+                        self.q[3 * j + a] = 2.0 * w1 * dt * vs * g[a];
+                    }
+                }
             }
         }
         // The argmin is invariant to a positive scaling of the objective;
         // normalising the largest diagonal entry of P to one keeps P well
         // above Clarabel's static KKT regularisation (1e-8) whatever the
         // feature units.
-        let mut diag_max = 0.0f64;
-        for col in 0..n {
-            diag_max = diag_max.max(self.P_values[col * (col + 1) / 2 + col]);
-        }
+        let diag_max = self.P_diagonal.iter().fold(0.0f64, |m, &i| m.max(self.P_values[i]));
         let cost_scale = if diag_max > 0.0 && diag_max.is_finite() { 1.0 / diag_max } else { 1.0 };
         for v in self.P_values.iter_mut() {
             *v *= cost_scale;
         }
-        let g: Vector3<f64> = J.transpose() * (s - target) * cost_scale;
-        for j in 0..h {
-            let f = 2.0 * w1 * dt * (h - j) as f64;
-            for a in 0..3 {
-                self.q[3 * j + a] = f * g[a] * vs;
-            }
+        for v in self.q.iter_mut() {
+            *v *= cost_scale;
         }
         for col in 0..n {
             let a = col % 3;
@@ -366,7 +479,7 @@ impl Mpc {
             | SolverStatus::Unsolved
             | SolverStatus::CallbackTerminated => MpcSolveStatus::NumericalError,
         };
-        let x = DVector::from_column_slice(&sol.x) * self.velocity_scale;
+        let x = inputs_from_solution(self.config.formulation, self.velocity_scale, &sol.x);
         match status {
             MpcSolveStatus::Solved | MpcSolveStatus::AlmostSolved => {
                 if status == MpcSolveStatus::Solved {
@@ -446,5 +559,17 @@ impl Mpc {
             out.push(current);
         }
         out
+    }
+}
+
+/// ū (m/s) from Clarabel's variables.
+fn inputs_from_solution(formulation: MpcFormulation, vs: f64, x: &[f64]) -> DVector<f64> {
+    match formulation {
+        MpcFormulation::Condensed => DVector::from_column_slice(x) * vs,
+        // u_i = (d_i − d_{i−1})/Δt = v·(x_i − x_{i−1}).
+        MpcFormulation::Banded => DVector::from_fn(x.len(), |k, _| {
+            let previous = if k >= 3 { x[k - 3] } else { 0.0 };
+            vs * (x[k] - previous)
+        }),
     }
 }

@@ -7,7 +7,9 @@ use common::{LinearPlant, random_jacobian, rng};
 use nalgebra::{DMatrix, DVector, Vector3};
 use rand::Rng;
 use shapeservo_planner::config::WorkspaceBounds;
-use shapeservo_planner::{Jacobian, Mpc, MpcConfig, MpcSolveStatus, PlannerError};
+use shapeservo_planner::{Jacobian, Mpc, MpcConfig, MpcFormulation, MpcSolveStatus, PlannerError};
+
+const FORMULATIONS: [MpcFormulation; 2] = [MpcFormulation::Condensed, MpcFormulation::Banded];
 
 const DT: f64 = 0.1;
 
@@ -114,8 +116,8 @@ fn instance(seed: u64, p: usize) -> (Jacobian, DVector<f64>, DVector<f64>) {
 
 #[test]
 fn matches_a_projected_gradient_reference_with_saturation_active() {
-    for (seed, horizon) in [(1, 5), (2, 15), (3, 8)] {
-        let cfg = MpcConfig { horizon, input_weight: 0.05, ..base() };
+    for ((seed, horizon), formulation) in [(1, 5), (2, 15), (3, 8)].into_iter().flat_map(|c| FORMULATIONS.map(|f| (c, f))) {
+        let cfg = MpcConfig { horizon, formulation, input_weight: 0.05, ..base() };
         let (J, s, target) = instance(seed, 12);
         let mut mpc = Mpc::new(cfg.clone(), 12, DT).unwrap();
         let out = mpc.solve(&J, &s, &target, &Vector3::zeros()).unwrap();
@@ -126,7 +128,7 @@ fn matches_a_projected_gradient_reference_with_saturation_active() {
         let active = reference.iter().filter(|v| v.abs() > 0.01 - 1e-9).count();
         assert!(active > 0, "the case must have active saturation");
         let diff = (&out.inputs - &reference).amax();
-        assert!(diff < 1e-6, "h={horizon}: |ū − ū_ref|∞ = {diff}");
+        assert!(diff < 1e-6, "{formulation:?} h={horizon}: |ū − ū_ref|∞ = {diff}");
         let f = |x: &DVector<f64>| 0.5 * x.dot(&(&H * x)) + q.dot(x);
         approx::assert_relative_eq!(f(&out.inputs), f(&reference), max_relative = 1e-8);
         approx::assert_relative_eq!(out.velocity, Vector3::new(reference[0], reference[1], reference[2]), epsilon = 1e-8);
@@ -136,8 +138,8 @@ fn matches_a_projected_gradient_reference_with_saturation_active() {
 #[test]
 fn matches_an_admm_reference_with_workspace_active() {
     let ws = WorkspaceBounds { min_m: [-0.002, -0.003, -0.001], max_m: [0.002, 0.0025, 0.004] };
-    for (seed, horizon) in [(4, 5), (5, 15)] {
-        let cfg = MpcConfig { horizon, input_weight: 0.05, workspace: Some(ws.clone()), ..base() };
+    for ((seed, horizon), formulation) in [(4, 5), (5, 15)].into_iter().flat_map(|c| FORMULATIONS.map(|f| (c, f))) {
+        let cfg = MpcConfig { horizon, formulation, input_weight: 0.05, workspace: Some(ws.clone()), ..base() };
         let (J, s, target) = instance(seed, 18);
         let r = Vector3::new(0.001, -0.002, 0.0);
         let mut mpc = Mpc::new(cfg.clone(), 18, DT).unwrap();
@@ -152,7 +154,7 @@ fn matches_an_admm_reference_with_workspace_active() {
             .count();
         assert!(ws_active > 0, "the case must have an active workspace bound");
         let diff = (&out.inputs - &reference).amax();
-        assert!(diff < 1e-6, "h={horizon}: |ū − ū_ref|∞ = {diff}");
+        assert!(diff < 1e-6, "{formulation:?} h={horizon}: |ū − ū_ref|∞ = {diff}");
         let f = |x: &DVector<f64>| 0.5 * x.dot(&(&H * x)) + q.dot(x);
         approx::assert_relative_eq!(f(&out.inputs), f(&reference), max_relative = 1e-8);
     }
@@ -161,7 +163,8 @@ fn matches_an_admm_reference_with_workspace_active() {
 #[test]
 fn constraints_hold_in_every_predicted_step() {
     let ws = WorkspaceBounds { min_m: [-0.01, -0.01, -0.01], max_m: [0.01, 0.004, 0.01] };
-    let cfg = MpcConfig { horizon: 10, input_weight: 1e-4, workspace: Some(ws.clone()), ..base() };
+    for formulation in FORMULATIONS {
+    let cfg = MpcConfig { horizon: 10, formulation, input_weight: 1e-4, workspace: Some(ws.clone()), ..base() };
     let mut mpc = Mpc::new(cfg.clone(), 12, DT).unwrap();
     for seed in 0..20 {
         let (J, s, target) = instance(100 + seed, 12);
@@ -187,6 +190,26 @@ fn constraints_hold_in_every_predicted_step() {
         }
     }
     assert_eq!(mpc.stats().solved, 20);
+    }
+}
+
+#[test]
+fn condensed_and_banded_formulations_agree() {
+    let ws = WorkspaceBounds { min_m: [-0.003; 3], max_m: [0.003; 3] };
+    for seed in 0..10 {
+        let (J, s, target) = instance(200 + seed, 18);
+        let r = Vector3::new(0.001, 0.0, -0.002);
+        let mut outs = Vec::new();
+        for formulation in FORMULATIONS {
+            let cfg = MpcConfig { horizon: 15, formulation, workspace: Some(ws.clone()), ..base() };
+            let mut mpc = Mpc::new(cfg, 18, DT).unwrap();
+            let out = mpc.solve(&J, &s, &target, &r).unwrap();
+            assert_eq!(out.status, MpcSolveStatus::Solved);
+            outs.push(out.inputs);
+        }
+        let diff = (&outs[0] - &outs[1]).amax();
+        assert!(diff < 1e-6, "seed {seed}: {diff}");
+    }
 }
 
 #[test]
