@@ -1,7 +1,10 @@
 //! Per-fit cost of the Table 3 configurations and of the helpers the camera node calls
-//! every frame. Single thread.
+//! every frame. Single thread, timed in thread CPU time (see thread_time.rs).
+
+mod thread_time;
 
 use criterion::{criterion_group, criterion_main, Criterion};
+use thread_time::ThreadTime;
 use nalgebra::Vector3;
 use shapeservo_shape::{
     farthest_point_sampling, register_to_prior, resample_polyline_into, shapes, FeatureExtractor, FeatureSpec,
@@ -9,7 +12,7 @@ use shapeservo_shape::{
 };
 use std::hint::black_box;
 
-fn fits(c: &mut Criterion) {
+fn fits(c: &mut Criterion<ThreadTime>) {
     let cables = shapes::cables(16, 64, 0.0005, 1).unwrap_or_default();
     let contours = shapes::contours(16, 64, 0.0005, 2).unwrap_or_default();
     let sheets = shapes::sheets(16, 32, 0.0005, 3).unwrap_or_default();
@@ -50,7 +53,7 @@ fn fits(c: &mut Criterion) {
     group.finish();
 }
 
-fn helpers(c: &mut Criterion) {
+fn helpers(c: &mut Criterion<ThreadTime>) {
     let dense = shapes::cables(1, 400, 0.0005, 4).unwrap_or_default().pop().unwrap_or_default();
     let prior = shapes::cables(1, 64, 0.0, 4).unwrap_or_default().pop().unwrap_or_default();
     let mut group = c.benchmark_group("helpers");
@@ -69,5 +72,9 @@ fn helpers(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, fits, helpers);
+criterion_group! {
+    name = benches;
+    config = Criterion::default().with_measurement(ThreadTime);
+    targets = fits, helpers
+}
 criterion_main!(benches);

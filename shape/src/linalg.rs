@@ -13,7 +13,8 @@ pub(crate) fn packed(i: usize, j: usize) -> usize {
 const PIVOT_TOL: f64 = 1e-12;
 
 /// Solves G x = b in place for a symmetric positive definite G (packed lower, q×q),
-/// overwriting G with its Cholesky factor and b with x.
+/// overwriting G with its Cholesky factor L (with 1/l_jj stored on the diagonal) and b
+/// with x.
 pub(crate) fn cholesky_solve_packed(
     g: &mut [f64],
     q: usize,
@@ -32,9 +33,8 @@ pub(crate) fn cholesky_solve_packed(
         if !(d > PIVOT_TOL * max_diag) {
             return Err(FitError::Singular { context });
         }
-        let l_jj = d.sqrt();
-        let inv = 1.0 / l_jj;
-        g[packed(j, j)] = l_jj;
+        let inv = 1.0 / d.sqrt();
+        g[packed(j, j)] = inv;
         let row_j = packed(j, 0);
         for i in (j + 1)..q {
             let row_i = packed(i, 0);
@@ -45,13 +45,16 @@ pub(crate) fn cholesky_solve_packed(
             g[row_i + j] = s * inv;
         }
     }
+    // The diagonal holds 1/l_jj from here on: substitution multiplies instead of dividing,
+    // which shortens its dependency chain (a divide costs several multiplies' latency).
     // L y = b
     for i in 0..q {
+        let row_i = packed(i, 0);
         let mut s = b[i];
         for k in 0..i {
-            s -= g[packed(i, k)] * b[k];
+            s -= g[row_i + k] * b[k];
         }
-        b[i] = s / g[packed(i, i)];
+        b[i] = s * g[row_i + i];
     }
     // Lᵀ x = y
     for i in (0..q).rev() {
@@ -59,7 +62,7 @@ pub(crate) fn cholesky_solve_packed(
         for k in (i + 1)..q {
             s -= g[packed(k, i)] * b[k];
         }
-        b[i] = s / g[packed(i, i)];
+        b[i] = s * g[packed(i, i)];
     }
     Ok(())
 }
