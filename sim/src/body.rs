@@ -27,13 +27,28 @@ pub(crate) struct Spring {
     pub stiffness_npm: f64,
 }
 
-/// Bending term: coeff/2·|x_a − 2·x_b + x_c|² (zero for a straight or flat rest shape).
+/// Bending term: coeff/2·|x_a − 2·x_b + x_c|² (zero for a straight or flat rest
+/// shape), or with `axis` = n only the component along n: coeff/2·(n·(x_a − 2·x_b + x_c))²,
+/// which penalises bending out of a rest plane with normal n and is invariant to
+/// rotations within that plane.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Bend {
     pub a: usize,
     pub b: usize,
     pub c: usize,
     pub coeff_npm: f64,
+    pub axis: Option<Vector3<f64>>,
+}
+
+impl Bend {
+    /// The bent vector the energy measures (full, or projected on the axis).
+    #[inline]
+    fn measure(&self, v: Vector3<f64>) -> Vector3<f64> {
+        match self.axis {
+            Some(n) => n * n.dot(&v),
+            None => v,
+        }
+    }
 }
 
 /// What holds a node.
@@ -68,6 +83,10 @@ pub(crate) struct Body {
     exact_newton: bool,
     factor: Option<BandCholesky>,
     factor_stale: bool,
+    /// Gripper point of the last equilibrium.
+    gripper: Option<Vector3<f64>>,
+    /// Recent (gripper move, node displacement) pairs, newest last, for the predictor.
+    history: Vec<(Vector3<f64>, Vec<Vector3<f64>>)>,
 }
 
 impl Body {
@@ -127,7 +146,52 @@ impl Body {
             exact_newton,
             factor: None,
             factor_stale: true,
+            gripper: None,
+            history: Vec::new(),
         }
+    }
+
+    /// Puts the body back to a previous equilibrium (after a failed move).
+    pub(crate) fn restore(&mut self, positions: Vec<Vector3<f64>>, gripper: &Vector3<f64>) {
+        self.positions = positions;
+        self.place_held(gripper);
+        self.gripper = Some(*gripper);
+        self.history.clear();
+    }
+
+    /// Warm start for a move of the gripper by `dr`: the node displacement
+    /// that the recent moves predict, Σ a_j·ΔX_j with a from the least-squares
+    /// fit dr ≈ Σ a_j·dr_j. Along a smooth quasi-static path this removes the
+    /// first-order part of the change, so the solve starts close to the answer.
+    fn predicted_displacement(&self, dr: &Vector3<f64>) -> Option<Vec<Vector3<f64>>> {
+        let k = self.history.len();
+        if k == 0 || dr.norm() == 0.0 {
+            return None;
+        }
+        let mut gram = Matrix3::identity();
+        let mut rhs = Vector3::zeros();
+        let mut trace = 0.0;
+        for i in 0..k {
+            for j in 0..k {
+                gram[(i, j)] = self.history[i].0.dot(&self.history[j].0);
+            }
+            rhs[i] = self.history[i].0.dot(dr);
+            trace += gram[(i, i)];
+        }
+        for i in 0..k {
+            gram[(i, i)] += 1e-6 * trace;
+        }
+        let a = gram.cholesky()?.solve(&rhs);
+        if !a.iter().all(|v| v.is_finite() && v.abs() <= 10.0) {
+            return None;
+        }
+        let mut out = vec![Vector3::zeros(); self.positions.len()];
+        for (j, (_, dx)) in self.history.iter().enumerate() {
+            for (o, d) in out.iter_mut().zip(dx) {
+                *o += d * a[j];
+            }
+        }
+        Some(out)
     }
 
     pub(crate) fn dof_count(&self) -> usize {
@@ -160,7 +224,7 @@ impl Body {
             e += 0.5 * s.stiffness_npm * (l - s.rest_m).powi(2);
         }
         for b in &self.bends {
-            let v = x[b.a] - 2.0 * x[b.b] + x[b.c];
+            let v = b.measure(x[b.a] - 2.0 * x[b.b] + x[b.c]);
             e += 0.5 * b.coeff_npm * v.norm_squared();
         }
         for (xi, w) in x.iter().zip(&self.weight_n) {
@@ -185,7 +249,7 @@ impl Body {
             }
         }
         for b in &self.bends {
-            let v = (x[b.a] - 2.0 * x[b.b] + x[b.c]) * b.coeff_npm;
+            let v = b.measure(x[b.a] - 2.0 * x[b.b] + x[b.c]) * b.coeff_npm;
             out[b.a] += v;
             out[b.b] -= 2.0 * v;
             out[b.c] += v;
@@ -271,9 +335,13 @@ impl Body {
         for b in &self.bends {
             let nodes = [b.a, b.b, b.c];
             let weights = [1.0, -2.0, 1.0];
+            let shape = match b.axis {
+                Some(n) => n * n.transpose(),
+                None => identity,
+            };
             for i in 0..3 {
                 for j in 0..=i {
-                    let block = identity * (b.coeff_npm * weights[i] * weights[j]);
+                    let block = shape * (b.coeff_npm * weights[i] * weights[j]);
                     let (p, q) = (nodes[i], nodes[j]);
                     if p == q {
                         self.add_block(&mut h, p, p, &block);
@@ -330,8 +398,8 @@ impl Body {
             }
         }
         for b in &self.bends {
-            let v = x[b.a] - 2.0 * x[b.b] + x[b.c];
-            let dv = (step[b.a] - 2.0 * step[b.b] + step[b.c]) * alpha;
+            let v = b.measure(x[b.a] - 2.0 * x[b.b] + x[b.c]);
+            let dv = b.measure((step[b.a] - 2.0 * step[b.b] + step[b.c]) * alpha);
             de += 0.5 * b.coeff_npm * dv.dot(&(2.0 * v + dv));
         }
         for (d, w) in step.iter().zip(&self.weight_n) {
@@ -349,11 +417,43 @@ impl Body {
         params: &SolverParams,
         force_exact: bool,
     ) -> Result<SolveStats, SimError> {
+        let start_positions = self.positions.clone();
+        let dr = self.gripper.map(|g| gripper - g);
         self.place_held(gripper);
         let mut stats = SolveStats::default();
         if self.n_dof == 0 {
+            self.gripper = Some(*gripper);
             return Ok(stats);
         }
+        if let Some(pred) = dr.as_ref().and_then(|dr| self.predicted_displacement(dr)) {
+            let plain = self.positions.clone();
+            let plain_energy = self.energy_j();
+            for ((x, p), dof) in self.positions.iter_mut().zip(&pred).zip(&self.dof_of) {
+                if dof.is_some() {
+                    *x += p;
+                }
+            }
+            let predicted_energy = self.energy_j();
+            if !(predicted_energy.is_finite() && predicted_energy < plain_energy) {
+                self.positions = plain;
+            }
+        }
+        let result = self.minimise(params, force_exact, &mut stats);
+        if result.is_ok() {
+            if let Some(dr) = dr.filter(|d| d.norm() > 0.0) {
+                let dx: Vec<Vector3<f64>> =
+                    self.positions.iter().zip(&start_positions).map(|(a, b)| a - b).collect();
+                if self.history.len() == 3 {
+                    self.history.remove(0);
+                }
+                self.history.push((dr, dx));
+            }
+            self.gripper = Some(*gripper);
+        }
+        result.map(|()| stats)
+    }
+
+    fn minimise(&mut self, params: &SolverParams, force_exact: bool, stats: &mut SolveStats) -> Result<(), SimError> {
         let nodes = self.positions.len();
         let mut g_nodes = vec![Vector3::zeros(); nodes];
         let mut step_nodes = vec![Vector3::zeros(); nodes];
@@ -385,7 +485,7 @@ impl Body {
                 }
             }
             if residual <= params.force_tolerance_n {
-                return Ok(stats);
+                return Ok(());
             }
             if stats.iterations >= params.max_iterations {
                 return Err(SimError::NotConverged {

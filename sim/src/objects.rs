@@ -199,7 +199,7 @@ fn build_cable(p: &CableParams, scenario: &Scenario) -> Built {
     // Discrete curvature κ ≈ (x_{i−1} − 2x_i + x_{i+1}) / l0², energy EI/2·κ²·l0 per node.
     let bend_coeff = p.bending_stiffness_nm2 / l0.powi(3);
     let bends = (1..n - 1)
-        .map(|i| Bend { a: i - 1, b: i, c: i + 1, coeff_npm: bend_coeff })
+        .map(|i| Bend { a: i - 1, b: i, c: i + 1, coeff_npm: bend_coeff, axis: None })
         .collect();
     let masses: Vec<f64> = (0..n)
         .map(|i| {
@@ -240,17 +240,29 @@ fn build_loop(p: &LoopParams, scenario: &Scenario) -> Built {
     }
     let chord = |k: usize| 2.0 * radius * (k as f64 * PI / n as f64).sin();
     let l0 = chord(1);
-    let mut springs = Vec::with_capacity(3 * n);
+    let mut springs = Vec::with_capacity(2 * n);
     // The rest shape is curved, so bending is carried by chord springs that are
     // invariant to rigid motions: (i, i+2) with k = 4·EI/(l0³·θ0²), which gives
     // EI for in-plane bending of the rest circle to leading order, and weaker
-    // (i, i+3) chords that keep each four-node span from folding out of plane.
+    // (i, i+3) chords. Distance springs have no first-order stiffness against
+    // bending out of the rest plane, so that part is a quadratic term on the
+    // out-of-plane component of the discrete curvature (Bend with an axis),
+    // with the same EI/l0³ coefficient as the cable.
     let k_bend = 4.0 * p.bending_stiffness_nm2 / (l0.powi(3) * theta0 * theta0);
     for i in 0..n {
         springs.push(Spring { a: i, b: (i + 1) % n, rest_m: l0, stiffness_npm: p.stretch_stiffness_n / l0 });
         springs.push(Spring { a: i, b: (i + 2) % n, rest_m: chord(2), stiffness_npm: k_bend });
-        springs.push(Spring { a: i, b: (i + 3) % n, rest_m: chord(3), stiffness_npm: 0.1 * k_bend });
     }
+    let plane_normal = Vector3::y();
+    let bends = (0..n)
+        .map(|i| Bend {
+            a: (i + n - 1) % n,
+            b: i,
+            c: (i + 1) % n,
+            coeff_npm: p.bending_stiffness_nm2 / l0.powi(3),
+            axis: Some(plane_normal),
+        })
+        .collect();
     let masses = vec![p.mass_per_length_kgpm * l0; n];
     // Interleaved order 0, 1, n−1, 2, n−2, … keeps ring neighbours close in dof
     // index, so the cyclic Hessian is banded.
@@ -262,7 +274,7 @@ fn build_loop(p: &LoopParams, scenario: &Scenario) -> Built {
         }
     }
     let body = Body::new(
-        positions, roles, springs, Vec::new(), &masses, scenario.gravity_mps2, &order, &scenario.solver,
+        positions, roles, springs, bends, &masses, scenario.gravity_mps2, &order, &scenario.solver,
     );
     Built {
         body,
@@ -327,10 +339,10 @@ fn build_sheet(p: &SheetParams, scenario: &Scenario) -> Built {
     for i in 0..rows {
         for j in 0..cols {
             if i >= 1 && i + 1 < rows {
-                bends.push(Bend { a: idx(i - 1, j), b: idx(i, j), c: idx(i + 1, j), coeff_npm: coeff_x });
+                bends.push(Bend { a: idx(i - 1, j), b: idx(i, j), c: idx(i + 1, j), coeff_npm: coeff_x, axis: None });
             }
             if j >= 1 && j + 1 < cols {
-                bends.push(Bend { a: idx(i, j - 1), b: idx(i, j), c: idx(i, j + 1), coeff_npm: coeff_y });
+                bends.push(Bend { a: idx(i, j - 1), b: idx(i, j), c: idx(i, j + 1), coeff_npm: coeff_y, axis: None });
             }
         }
     }

@@ -370,7 +370,7 @@ impl Default for SolverParams {
             force_tolerance_n: 1e-7,
             max_iterations: 200,
             lbfgs_memory: 8,
-            refactor_after_iterations: 4,
+            refactor_after_iterations: 12,
             exact_newton_max_work: 2.0e6,
         }
     }
@@ -512,7 +512,9 @@ impl Scenario {
                     initial_position_m: [0.54, 0.0, 0.46],
                     workspace_min_m: [0.42, -0.10, 0.40],
                     workspace_max_m: [0.64, 0.10, 0.53],
-                    max_substep_m: default_max_substep(),
+                    // The pinched ring has nearby competing equilibria; short
+                    // substeps keep it on the branch it is on.
+                    max_substep_m: 0.0005,
                     marker_radius_m: default_marker_radius(),
                 },
                 front_camera,

@@ -121,8 +121,7 @@ impl World {
                     residual = stats.residual_n;
                 }
                 Err(e) => {
-                    self.body.positions = backup;
-                    self.body.place_held(&start);
+                    self.body.restore(backup, &start);
                     return Err(e);
                 }
             }
