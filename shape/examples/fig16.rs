@@ -85,7 +85,7 @@ fn main() -> Result<()> {
     Ok(())
 }
 
-fn rows_of<'a>(rows: &'a [StudyRow], kind: ShapeKind, method: FitMethod, basis: BasisKind) -> Vec<&'a StudyRow> {
+fn rows_of(rows: &[StudyRow], kind: ShapeKind, method: FitMethod, basis: BasisKind) -> Vec<&StudyRow> {
     rows.iter().filter(|r| r.kind == kind && r.method == method && r.basis == basis).collect()
 }
 

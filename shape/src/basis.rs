@@ -160,7 +160,7 @@ fn trig(theta: f64, out: &mut [f64]) {
         *v = if j == 0 {
             1.0
         } else if j % 2 == 1 {
-            (((j + 1) / 2) as f64 * theta).cos()
+            (j.div_ceil(2) as f64 * theta).cos()
         } else {
             ((j / 2) as f64 * theta).sin()
         };

@@ -160,8 +160,8 @@ pub(crate) fn weighted_ls_operator(
     let (n, q) = Bm.shape();
     let extra = if ridge > 0.0 { q } else { 0 };
     let mut A = DMatrix::<f64>::zeros(n + extra, q);
-    for i in 0..n {
-        let s = w[i].sqrt();
+    for (i, wi) in w.iter().enumerate().take(n) {
+        let s = wi.sqrt();
         for j in 0..q {
             A[(i, j)] = s * Bm[(i, j)];
         }
@@ -175,15 +175,14 @@ pub(crate) fn weighted_ls_operator(
     let qr = A.qr();
     let R = qr.r();
     let max = R.diagonal().iter().fold(0.0f64, |a, v| a.max(v.abs()));
-    if !(max > 0.0) || R.diagonal().iter().any(|v| v.abs() <= RANK_TOL * max) {
+    if max.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) || R.diagonal().iter().any(|v| v.abs() <= RANK_TOL * max) {
         return Err(FitError::Singular { context });
     }
     let Q = qr.q();
     let Qt_top = Q.rows(0, n).transpose();
     let mut op = R.solve_upper_triangular(&Qt_top).ok_or(FitError::Singular { context })?;
-    for i in 0..n {
-        let s = w[i].sqrt();
-        op.column_mut(i).scale_mut(s);
+    for (i, wi) in w.iter().enumerate().take(n) {
+        op.column_mut(i).scale_mut(wi.sqrt());
     }
     if op.iter().any(|v| !v.is_finite()) {
         return Err(FitError::Singular { context });

@@ -9,6 +9,8 @@ use crate::spec::{FeatureSpec, ShapeKind};
 use crate::surface::SurfaceFitter;
 use nalgebra::Point3;
 
+// The surface fitter's scratch buffers make it the large variant; one engine per extractor.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 enum Engine {
     Curve(CurveOperator),

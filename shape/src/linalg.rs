@@ -22,7 +22,7 @@ pub(crate) fn cholesky_solve_packed(
     context: &'static str,
 ) -> Result<(), FitError> {
     let max_diag = (0..q).map(|i| g[packed(i, i)]).fold(0.0f64, f64::max);
-    if !(max_diag > 0.0) || !max_diag.is_finite() {
+    if !max_diag.is_finite() || max_diag <= 0.0 {
         return Err(FitError::Singular { context });
     }
     for j in 0..q {
@@ -30,7 +30,8 @@ pub(crate) fn cholesky_solve_packed(
         for k in 0..j {
             d -= g[packed(j, k)] * g[packed(j, k)];
         }
-        if !(d > PIVOT_TOL * max_diag) {
+        // NaN fails this test too.
+        if d.is_nan() || d <= PIVOT_TOL * max_diag {
             return Err(FitError::Singular { context });
         }
         let inv = 1.0 / d.sqrt();

@@ -34,7 +34,7 @@ pub fn resample_polyline_into(points: &[Point3<f64>], closed: bool, out: &mut [P
         let (a, b) = seg(i);
         (b - a).norm()
     }).sum();
-    if !(total > 0.0) || !total.is_finite() {
+    if !total.is_finite() || total <= 0.0 {
         return Err(FitError::DegeneratePolyline);
     }
     let last = out.len() - 1;

@@ -108,7 +108,7 @@ pub fn sheet_grid(n_points: usize) -> (usize, usize) {
     let mut best = (n_points, 1);
     let mut best_cost = f64::INFINITY;
     for rows in 1..=n_points {
-        if n_points % rows == 0 {
+        if n_points.is_multiple_of(rows) {
             let cols = n_points / rows;
             let cost = ((cols as f64 / rows as f64).ln() - 1.5f64.ln()).abs();
             if cost < best_cost {

@@ -100,7 +100,8 @@ pub fn run_study(
     sheets: &[Vec<Point3<f64>>],
 ) -> Result<Vec<StudyRow>, FitError> {
     let mut rows = Vec::new();
-    let sets: [(ShapeKind, &[Vec<Point3<f64>>], &[usize], f64); 3] = [
+    type Set<'a> = (ShapeKind, &'a [Vec<Point3<f64>>], &'a [usize], f64);
+    let sets: [Set; 3] = [
         (ShapeKind::Centerline, cables, &config.centerline_orders, config.centerline_support_radius),
         (ShapeKind::Contour, contours, &config.contour_orders, config.contour_support_radius),
         (ShapeKind::Surface, sheets, &config.surface_orders, config.surface_support_radius),

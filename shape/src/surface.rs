@@ -134,8 +134,8 @@ impl SurfaceFitter {
                 let ra = row[a];
                 self.rhs[a] += ra * p.z;
                 let base = packed(a, 0);
-                for b in 0..=a {
-                    self.gram[base + b] += ra * row[b];
+                for (g, rb) in self.gram[base..=base + a].iter_mut().zip(row) {
+                    *g += ra * rb;
                 }
             }
         }
@@ -162,8 +162,9 @@ impl SurfaceFitter {
             for a in 0..q {
                 self.zd[i * q + a] = z * row[a];
                 let base = i * tri + packed(a, 0);
-                for b in 0..=a {
-                    self.outer[base + b] = row[a] * row[b];
+                let ra = row[a];
+                for (o, rb) in self.outer[base..=base + a].iter_mut().zip(row) {
+                    *o = ra * rb;
                 }
             }
         }
@@ -184,10 +185,8 @@ impl SurfaceFitter {
                 }
             }
         }
-        if self.ridge == 0.0 {
-            if let Some(node) = self.weighted.iter().position(|&c| c < q) {
-                return Err(FitError::MlsWindowTooSmall { node, weighted: self.weighted[node], needed: q });
-            }
+        if let (true, Some(node)) = (self.ridge == 0.0, self.weighted.iter().position(|&c| c < q)) {
+            return Err(FitError::MlsWindowTooSmall { node, weighted: self.weighted[node], needed: q });
         }
         matmul(&self.weights, &self.outer, &mut self.grams, n, tri);
         matmul(&self.weights, &self.zd, &mut self.rhss, n, q);

@@ -1,6 +1,8 @@
 //! The hot path does not allocate: a counting global allocator around `extract`.
 //! (Its own test binary, because the global allocator is process-wide.)
 
+#![allow(clippy::unwrap_used, clippy::needless_range_loop)]
+
 use shapeservo_shape::{shapes, FeatureExtractor, FeatureSpec, ShapeKind};
 use stats_alloc::{Region, StatsAlloc, INSTRUMENTED_SYSTEM};
 use std::alloc::System;

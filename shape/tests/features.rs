@@ -1,5 +1,7 @@
 //! Fitting behaviour through the public API.
 
+#![allow(clippy::unwrap_used, clippy::needless_range_loop)]
+
 use nalgebra::Point3;
 use shapeservo_shape::{
     shapes, BasisKind, FeatureExtractor, FeatureSpec, FitError, FitMethod, NormBox, ShapeKind, SpecParams,

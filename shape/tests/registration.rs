@@ -1,5 +1,7 @@
 //! Registration of partial observations to a prior, resampling and FPS through the public API.
 
+#![allow(clippy::unwrap_used, clippy::needless_range_loop)]
+
 use nalgebra::{Point3, Vector3};
 use shapeservo_shape::{
     register_to_prior, shapes, Alignment, FitError, ObservedOrder, RegistrationParams,

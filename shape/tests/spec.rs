@@ -1,5 +1,7 @@
 //! FeatureSpec: validation, serde, hash.
 
+#![allow(clippy::unwrap_used, clippy::needless_range_loop)]
+
 use shapeservo_shape::{BasisKind, FeatureSpec, FitError, FitMethod, ShapeKind, SpecParams};
 
 const CENTERLINE_JSON: &str = r#"{
