@@ -9,7 +9,7 @@ use nalgebra::{DVector, Vector3};
 use shapeservo_planner::config::WorkspaceBounds;
 use shapeservo_planner::{
     Broyden, BroydenConfig, Clock, ControlCore, FeatureSource, Iem, IemConfig, Jacobian,
-    JacobianEstimator, ManualClock, Mpc, MpcConfig, Observation, PlannerConfig, Rtm, RtmConfig,
+    JacobianEstimator, ManualClock, Mpc, MpcConfig, MpcFormulation, Observation, PlannerConfig, Rtm, RtmConfig,
     TickInput, Ukf, UkfConfig,
 };
 
@@ -85,20 +85,29 @@ fn mpc(c: &mut Criterion) {
     let s = DVector::from_fn(P, |_, _| lcg(&mut seed) * 0.05);
     let ws = WorkspaceBounds { min_m: [-0.01; 3], max_m: [0.01; 3] };
     let mut group = c.benchmark_group("mpc_solve_p18");
-    for horizon in [5usize, 15] {
-        let cfg = MpcConfig { horizon, workspace: Some(ws.clone()), ..MpcConfig::default() };
+    for (horizon, formulation) in [
+        (5usize, MpcFormulation::Banded),
+        (15, MpcFormulation::Banded),
+        (5, MpcFormulation::Condensed),
+        (15, MpcFormulation::Condensed),
+    ] {
+        let cfg = MpcConfig { horizon, formulation, workspace: Some(ws.clone()), ..MpcConfig::default() };
         let mut mpc = Mpc::new(cfg, P, DT).expect("mpc");
         let r = Vector3::new(0.004, -0.002, 0.0);
         let _ = mpc.solve(&J, &s, &targets[0], &r);
         let mut k = 0;
-        group.bench_function(format!("h{horizon}_workspace"), |b| {
+        let name = format!("h{horizon}_workspace_{}", match formulation {
+            MpcFormulation::Banded => "banded",
+            MpcFormulation::Condensed => "condensed",
+        });
+        group.bench_function(name, |b| {
             b.iter(|| {
                 k = (k + 1) % targets.len();
                 black_box(mpc.solve(&J, &s, &targets[k], &r))
             })
         });
         let stats = mpc.stats();
-        eprintln!("h={horizon}: {stats:?}");
+        eprintln!("h={horizon} {formulation:?}: {stats:?}");
     }
     group.finish();
 }
@@ -123,7 +132,9 @@ fn control_tick(c: &mut Criterion) {
                 captured_at: clock.now(),
                 source: FeatureSource::FullyVisible,
             };
-            let target = &targets[((k / 40) % 2) as usize];
+            // Switch targets every 10 ticks so that the arm keeps moving and the
+            // estimator keeps updating, as in a real approach.
+            let target = &targets[((k / 10) % 2) as usize];
             let out = core.tick(&TickInput {
                 observation: Some(&obs),
                 robot_position: r,

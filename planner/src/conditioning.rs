@@ -45,7 +45,7 @@ fn sorted_eigen(G: Matrix3<f64>) -> (Vector3<f64>, Matrix3<f64>) {
 /// `sqrt(Q3_CAP)`. Returns `(q3, floored)`.
 fn capped_ratio_sq(lambda_min: f64, lambda_max: f64) -> (f64, bool) {
     let ratio_cap = Q3_CAP.sqrt();
-    if !(lambda_max > 0.0) || !lambda_max.is_finite() {
+    if !lambda_max.is_finite() || lambda_max <= 0.0 {
         return (Q3_CAP, true);
     }
     if lambda_min * ratio_cap <= lambda_max {
@@ -131,7 +131,7 @@ mod tests {
     use super::*;
 
     fn jac(p: usize, f: impl Fn(usize, usize) -> f64) -> Jacobian {
-        Jacobian::from_fn(p, |i, j| f(i, j))
+        Jacobian::from_fn(p, f)
     }
 
     #[test]

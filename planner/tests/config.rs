@@ -58,8 +58,7 @@ fn every_estimator_kind_parses() {
 
 #[test]
 fn config_round_trips_through_json() {
-    let mut cfg = PlannerConfig::default();
-    cfg.mpc = MpcConfig { horizon: 15, ..MpcConfig::default() };
+    let cfg = PlannerConfig { mpc: MpcConfig { horizon: 15, ..MpcConfig::default() }, ..PlannerConfig::default() };
     let json = serde_json::to_string_pretty(&cfg).unwrap();
     assert_eq!(parse(&json).unwrap(), cfg);
 }

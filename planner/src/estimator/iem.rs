@@ -72,7 +72,7 @@ impl JacobianEstimator for Iem {
         }
         let svd = dR.svd(true, true);
         let sigma_max = svd.singular_values.max();
-        if !(sigma_max > 0.0) {
+        if sigma_max.is_nan() || sigma_max <= 0.0 {
             return Ok(UpdateReport::kept(KeepReason::RankDeficient));
         }
         let Ok(pinv) = svd.pseudo_inverse(self.config.rank_tolerance * sigma_max) else {

@@ -3,6 +3,9 @@
 use std::collections::VecDeque;
 use std::time::Instant;
 
+/// Applies an approximate inverse Hessian in place.
+pub(crate) type Preconditioner<'a> = &'a dyn Fn(&mut [f64]);
+
 /// Result of a minimisation.
 #[derive(Debug, Clone)]
 pub(crate) struct Minimum {
@@ -38,7 +41,7 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 pub(crate) fn minimise(
     x0: Vec<f64>,
     limits: Limits,
-    precondition: Option<&dyn Fn(&mut [f64])>,
+    precondition: Option<Preconditioner<'_>>,
     mut f: impl FnMut(&[f64], &mut [f64]) -> f64,
 ) -> Minimum {
     let n = x0.len();
@@ -96,7 +99,7 @@ pub(crate) fn minimise(
             *d = -*d;
         }
         let mut slope = dot(&g, &direction);
-        if !(slope < 0.0) {
+        if slope.is_nan() || slope >= 0.0 {
             // Not a descent direction: restart from steepest descent.
             history.clear();
             for (d, gi) in direction.iter_mut().zip(&g) {

@@ -180,7 +180,7 @@ impl JacobianEstimator for Rtm {
                 }
             }
             let f_closed = objective(&closed, &mut scratch, p, mu, &stats, &J_prev);
-            if f_closed.is_finite() && !(f_start <= f_closed) {
+            if f_closed.is_finite() && (f_start.is_nan() || f_closed < f_start) {
                 start = closed;
                 f_start = f_closed;
             }

@@ -61,7 +61,7 @@ impl NonlinearPlant {
             ai[i % 3] += 1.0;
             a.push(ai);
             b.push(random_step(rng, 1.0));
-            phase.push(rng.random_range(0.0..6.28));
+            phase.push(rng.random_range(0.0..std::f64::consts::TAU));
             offset.push(rng.random_range(-0.1..0.1));
         }
         Self { a, b, phase, offset, r0: Vector3::new(0.45, 0.0, 0.3), length_m: 0.1 }
