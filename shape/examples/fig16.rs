@@ -72,6 +72,7 @@ fn main() -> Result<()> {
         config.pca_components,
         config.pca_calibration_shapes
     )?;
+    md.push_str(&table3_section(&cables, &contours, &sheets)?);
     md.push_str("\n### Findings of §VII-C, checked\n\n");
     md.push_str(&findings(&rows, args.pca_m));
     md.push_str("\n### Table\n");
@@ -83,6 +84,54 @@ fn main() -> Result<()> {
     plot(&rows, &png_path)?;
     println!("wrote {} and {}", md_path.display(), png_path.display());
     Ok(())
+}
+
+/// Error of the Table 3 specs themselves: before PCA (m = N), and after PCA with m = 1, 2, 4
+/// (basis fitted on the first 20 shapes, error on the rest).
+fn table3_section(
+    cables: &[Vec<nalgebra::Point3<f64>>],
+    contours: &[Vec<nalgebra::Point3<f64>>],
+    sheets: &[Vec<nalgebra::Point3<f64>>],
+) -> Result<String> {
+    use shapeservo_shape::{FeatureExtractor, FeatureSpec};
+    let mut out = String::from("\n### Table 3 configurations\n\n| kind | spec | error mm, before PCA | m = 1 | m = 2 | m = 4 |\n|---|---|---|---|---|---|\n");
+    let cases = [
+        (ShapeKind::Centerline, FeatureSpec::table3(ShapeKind::Centerline), cables),
+        (ShapeKind::Contour, FeatureSpec::table3(ShapeKind::Contour), contours),
+        (ShapeKind::Surface, FeatureSpec::table3(ShapeKind::Surface).with_normalisation(shapes::SHEET_BOX)?, sheets),
+    ];
+    for (kind, spec, set) in cases {
+        let (calib, eval) = set.split_at(20.min(set.len() / 2));
+        let mean = |spec: &FeatureSpec| -> Result<f64> {
+            let mut ex = FeatureExtractor::new(spec)?;
+            let mut sum = 0.0;
+            for s in eval {
+                sum += ex.fitting_error(s)?;
+            }
+            Ok(sum / eval.len() as f64 * 1e3)
+        };
+        let label = format!(
+            "{} {} n={} d={:?}",
+            spec.method().name(),
+            spec.basis().name(),
+            spec.order(),
+            spec.support_radius()
+        );
+        let mut cells = Vec::new();
+        if spec.method() == FitMethod::Mls {
+            for m in [spec.num_points(), 1, 2, 4] {
+                let mut p = spec.params().clone();
+                p.pca_components = Some(m);
+                let s = FeatureSpec::new(p)?.with_pca_from(calib)?;
+                cells.push(format!("{:.3}", mean(&s)?));
+            }
+        } else {
+            cells.push(format!("{:.3}", mean(&spec)?));
+            cells.extend(["–".to_string(), "–".to_string(), "–".to_string()]);
+        }
+        writeln!(out, "| {} | {} | {} |", kind.name(), label, cells.join(" | "))?;
+    }
+    Ok(out)
 }
 
 fn rows_of(rows: &[StudyRow], kind: ShapeKind, method: FitMethod, basis: BasisKind) -> Vec<&StudyRow> {
