@@ -88,6 +88,9 @@ pub struct ExtractionConfig {
     pub depth_window_max_radius_px: usize,
     pub min_depth_m: f64,
     pub max_depth_m: f64,
+    /// The camera sees an object's front surface; its centre (a cable's axis)
+    /// lies this much farther along each viewing ray. 0 keeps the surface.
+    pub surface_offset_m: f64,
     /// Half window of the moving average on the dense 3D polyline, in vertices.
     pub smoothing_half_window: usize,
     /// Fewer visible resampled points than this fraction: unusable.
@@ -114,6 +117,7 @@ impl Default for ExtractionConfig {
             depth_window_max_radius_px: 8,
             min_depth_m: 0.1,
             max_depth_m: 6.0,
+            surface_offset_m: 0.0,
             smoothing_half_window: 3,
             min_visible_fraction: 0.3,
         }
@@ -159,6 +163,9 @@ impl ExtractionConfig {
         }
         if !(self.min_depth_m.is_finite() && self.max_depth_m.is_finite() && self.min_depth_m >= 0.0 && self.min_depth_m < self.max_depth_m) {
             return bad("min_depth_m/max_depth_m", format!("need 0 <= min < max, got {}..{}", self.min_depth_m, self.max_depth_m));
+        }
+        if !self.surface_offset_m.is_finite() || self.surface_offset_m.abs() > 0.5 {
+            return bad("surface_offset_m", format!("{} m must be finite and within ±0.5 m", self.surface_offset_m));
         }
         if self.smoothing_half_window > 50 {
             return bad("smoothing_half_window", format!("{} vertices is too wide", self.smoothing_half_window));

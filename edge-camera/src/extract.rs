@@ -401,6 +401,7 @@ impl Extractor {
                 }
             }
         }
+        offset_along_rays(&mut vertices, &has_depth, self.config.surface_offset_m);
         if !interpolate_missing(&mut vertices, &has_depth, false) {
             return Ok(Some(Extraction::Unusable(Unusable::NoDepth)));
         }
@@ -493,6 +494,7 @@ impl Extractor {
         };
         report.hidden_start = !vertices[0].visible;
         report.hidden_end = false;
+        offset_along_rays(&mut vertices, &has_depth, self.config.surface_offset_m);
         if !interpolate_missing(&mut vertices, &has_depth, true) {
             return Ok(Some(Extraction::Unusable(Unusable::NoDepth)));
         }
@@ -572,6 +574,7 @@ impl Extractor {
             });
             mid_depth.push(z.is_some());
         }
+        offset_along_rays(&mut mid, &mid_depth, self.config.surface_offset_m);
         if !interpolate_missing(&mut mid, &mid_depth, false) {
             return Ok(Some(Extraction::Unusable(Unusable::NoDepth)));
         }
@@ -608,6 +611,7 @@ impl Extractor {
                 });
                 has_depth.push(z.is_some());
             }
+            offset_along_rays(&mut vertices, &has_depth, self.config.surface_offset_m);
             if !interpolate_missing(&mut vertices, &has_depth, false) {
                 // A row with no depth: leave it to the prior.
                 for v in &mut vertices {
@@ -618,9 +622,6 @@ impl Extractor {
                 continue;
             }
             smooth_open(&mut vertices, cfg.smoothing_half_window, &mut self.points_buf);
-            let cut_left = self.near_occluder_or_border((a, y));
-            let cut_right = self.near_occluder_or_border((b, y));
-            observed.extend(visible_runs(&vertices, cut_left, cut_right, false));
             match resample(&vertices, cols, false) {
                 Some(r) => all.extend(r),
                 None => {
@@ -629,7 +630,42 @@ impl Extractor {
                 }
             }
         }
+        // Registration needs the seen area, not only the grid rows: every
+        // fourth row, every second pixel.
+        for (k, e) in extents.iter().enumerate().step_by(4) {
+            let Some((a, b)) = *e else { continue };
+            let y = roi.y0 + k;
+            let mut vertices = Vec::with_capacity((b - a) / 2 + 1);
+            let mut has_depth = Vec::with_capacity((b - a) / 2 + 1);
+            for x in (a..=b).step_by(2) {
+                let on_object = self.object.get(x, y) && !self.occluder.get(x, y);
+                let z = if on_object { sampler.depth_m(frame, &self.object, x, y, &mut self.depth_buf) } else { None };
+                vertices.push(Vertex {
+                    point: z.map_or(Point3::origin(), |z| frame.intrinsics.deproject(x as f64, y as f64, z)),
+                    pixel: [x as f64, y as f64],
+                    // Seen pixels without depth are left out.
+                    visible: z.is_some(),
+                });
+                has_depth.push(z.is_some());
+            }
+            offset_along_rays(&mut vertices, &has_depth, self.config.surface_offset_m);
+            let cut_left = self.near_occluder_or_border((a, y));
+            let cut_right = self.near_occluder_or_border((b, y));
+            observed.extend(visible_runs(&vertices, cut_left, cut_right, false));
+        }
         Ok(Some(Extraction::Usable(finish(ShapeKind::Surface, all, observed, *report, StartAnchor::Grid))))
+    }
+}
+
+/// Moves deprojected points along their viewing rays by `offset_m`.
+fn offset_along_rays(vertices: &mut [Vertex], has_depth: &[bool], offset_m: f64) {
+    if offset_m == 0.0 {
+        return;
+    }
+    for (v, &d) in vertices.iter_mut().zip(has_depth) {
+        if d && let Some(dir) = v.point.coords.try_normalize(1e-12) {
+            v.point += dir * offset_m;
+        }
     }
 }
 

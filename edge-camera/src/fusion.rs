@@ -254,6 +254,24 @@ impl<R: Registrar> Fusion<R> {
         Ok(())
     }
 
+    /// Sets the hold prior by hand, e.g. from a calibration frame in which the
+    /// gripper itself counts as an occluder. Wrong sizes are rejected.
+    pub fn seed(&mut self, shape: FusedShape) -> Result<(), CameraError> {
+        if shape.points.len() != self.config.num_points || shape.visible.len() != self.config.num_points {
+            return Err(CameraError::InvalidPrior(format!(
+                "seed has {} points, expected {}",
+                shape.points.len(),
+                self.config.num_points
+            )));
+        }
+        if shape.points.iter().any(|p| !p.coords.iter().all(|c| c.is_finite())) {
+            return Err(CameraError::InvalidPrior("seed has non-finite points".into()));
+        }
+        self.last = Some(shape);
+        self.consecutive_holds = 0;
+        Ok(())
+    }
+
     /// The last fused shape (the hold prior).
     pub fn last(&self) -> Option<&FusedShape> {
         self.last.as_ref()

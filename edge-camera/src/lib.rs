@@ -15,6 +15,7 @@ pub mod mask;
 #[cfg(feature = "realsense")]
 pub mod realsense;
 mod replay;
+mod sim_source;
 mod skeleton;
 
 pub use config::{ExtractionConfig, OccluderConfig, ShapeSpec};
@@ -29,3 +30,4 @@ pub use fusion::{
 };
 pub use mask::HsvRange;
 pub use replay::{RecordingWriter, ReplaySource};
+pub use sim_source::{GroundTruth, SimSource};

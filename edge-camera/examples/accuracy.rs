@@ -1,0 +1,224 @@
+//! Extraction accuracy against the simulator's ground truth, per object kind,
+//! over a few hundred noisy frames of a moving object:
+//!
+//! - clear: extraction alone, no occluder;
+//! - occluded + perfect prior: a cardboard hides part of the object and the
+//!   prior offered for each frame is the true shape;
+//! - occluded + hold prior: the same occluder, no predictions, so each frame
+//!   is filled from the last fused shape.
+//!
+//! The point error is each point's distance to the true shape (a dense sample
+//! of the object). The order check counts frames whose ordering disagrees with
+//! the ground truth's (cable: which end comes first; loop: direction).
+//!
+//! `cargo run --release -p shapeservo-edge-camera --example accuracy [-- FRAMES]`
+
+use anyhow::{Context, Result, bail};
+use nalgebra::{Point3, Vector3};
+use shapeservo_edge_camera::{
+    Extraction, ExtractionConfig, Extractor, FilledFrom, FrameSource, FusedShape, Fusion, FusionConfig, FusionOutcome, HsvRange,
+    NearestPointRegistrar, Prediction, ShapeSpec, SimSource,
+};
+use shapeservo_sim::{ObjectKind, OccluderState, Scenario};
+
+/// The sim's object colour (blue, H ≈ 224°, S ≈ 0.83) under shading 0.55–1.0.
+const SIM_OBJECT: HsvRange = HsvRange { h_min: 100, h_max: 122, s_min: 140, s_max: 255, v_min: 90, v_max: 255 };
+/// The gripper marker (green, H ≈ 128°).
+const SIM_MARKER: HsvRange = HsvRange { h_min: 52, h_max: 76, s_min: 110, s_max: 255, v_min: 60, v_max: 255 };
+
+#[derive(Default)]
+struct Stats {
+    sum: f64,
+    count: usize,
+    max: f64,
+    frames: usize,
+    unusable: usize,
+    order_flips: usize,
+    hidden_fraction_sum: f64,
+    filled: [usize; 3],
+}
+
+impl Stats {
+    fn add_points(&mut self, points: &[Point3<f64>], dense_truth: &[Point3<f64>]) {
+        for p in points {
+            let d = dense_truth.iter().map(|q| (p - q).norm()).fold(f64::INFINITY, f64::min);
+            self.sum += d;
+            self.count += 1;
+            self.max = self.max.max(d);
+        }
+        self.frames += 1;
+    }
+
+    fn row(&self, name: &str) -> String {
+        let mean_mm = if self.count > 0 { 1e3 * self.sum / self.count as f64 } else { f64::NAN };
+        let hidden = if self.frames + self.unusable > 0 { self.hidden_fraction_sum / (self.frames + self.unusable) as f64 } else { 0.0 };
+        format!(
+            "| {name:<28} | {:>6} | {:>8} | {:>9.2} | {:>8.2} | {:>6.0}% | {:>5} | {:>4}/{:>4}/{:>4} |",
+            self.frames,
+            self.unusable,
+            mean_mm,
+            1e3 * self.max,
+            100.0 * hidden,
+            self.order_flips,
+            self.filled[0],
+            self.filled[1],
+            self.filled[2],
+        )
+    }
+}
+
+/// Orientation of an extracted curve against the truth: +1 same order, −1 reversed.
+fn orientation(points: &[Point3<f64>], truth: &[Point3<f64>], closed: bool) -> i32 {
+    let nearest = |p: &Point3<f64>| {
+        truth
+            .iter()
+            .enumerate()
+            .min_by(|a, b| (a.1 - p).norm().total_cmp(&(b.1 - p).norm()))
+            .map_or(0, |(i, _)| i as i64)
+    };
+    let n = truth.len() as i64;
+    let idx: Vec<i64> = points.iter().map(nearest).collect();
+    let mut score = 0i64;
+    for w in idx.windows(2) {
+        let mut d = w[1] - w[0];
+        if closed {
+            d = (d + n + n / 2) % n - n / 2;
+        }
+        score += d.signum();
+    }
+    if score >= 0 { 1 } else { -1 }
+}
+
+fn occluder_for(source: &SimSource, kind: ObjectKind) -> Result<OccluderState> {
+    let world = source.world();
+    let eye = source.camera().extrinsics().optical_center_world();
+    let points = world.object_points(64)?;
+    // Cover one side of the object: about 30 % of a curve, a strip of the sheet.
+    let (at, size) = match kind {
+        ObjectKind::Cable => (points[points.len() * 55 / 100], (0.075, 0.075)),
+        ObjectKind::Loop => (points[points.len() / 2], (0.09, 0.12)),
+        _ => (points[points.len() * 3 / 4], (0.04, 0.04)),
+    };
+    let center = at + (eye - at) * 0.4;
+    Ok(OccluderState::facing(Point3::from(center.coords), &eye, size.0, size.1))
+}
+
+fn config(kind: ObjectKind) -> ExtractionConfig {
+    let shape = match kind {
+        ObjectKind::Cable => ShapeSpec::Centerline { num_points: 64 },
+        ObjectKind::Loop => ShapeSpec::Contour { num_points: 64 },
+        _ => ShapeSpec::Surface { rows: 4, cols: 8 },
+    };
+    // The sim's tube radii: the camera sees the tube's surface, the truth is its axis.
+    let surface_offset_m = match kind {
+        ObjectKind::Cable => 0.005,
+        ObjectKind::Loop => 0.009,
+        _ => 0.0,
+    };
+    ExtractionConfig { shape, object: SIM_OBJECT, marker: Some(SIM_MARKER), min_object_px: 150, surface_offset_m, ..ExtractionConfig::default() }
+}
+
+fn run(kind: ObjectKind, frames: u64) -> Result<[Stats; 3]> {
+    let mut scenario = Scenario::default_for(kind);
+    scenario.sample_points = config(kind).shape.num_points();
+    let mut source = SimSource::new(&scenario, 0.1, Some(frames))?;
+    let n = scenario.sample_points;
+    let closed = kind == ObjectKind::Loop;
+    let mut ex = Extractor::new(config(kind))?;
+    let fusion_config = FusionConfig { num_points: n, max_consecutive_holds: u32::MAX, ..FusionConfig::default() };
+    let registrar = NearestPointRegistrar { match_radius_m: 0.015, ..NearestPointRegistrar::default() };
+    let mut perfect = Fusion::new(fusion_config, registrar)?;
+    let mut hold = Fusion::new(fusion_config, registrar)?;
+    let mut stats = [Stats::default(), Stats::default(), Stats::default()];
+    let mut k = 0u64;
+    // Orientation against the sim's order, fixed by the first clear frame.
+    let mut reference: Option<i32> = None;
+    while let Some(frame) = source.next_frame()? {
+        // Smooth babbling within the paper's saturation |u_i| ≤ 0.01 m/s.
+        let t = k as f64 * 0.1;
+        source.set_velocity(0.01 * Vector3::new((0.31 * t).sin(), (0.17 * t + 1.0).sin(), (0.23 * t + 2.0).sin()));
+        let truth = source.ground_truth().context("no ground truth")?;
+        let dense: Vec<Point3<f64>> = {
+            let iso = source.world().camera_from_world();
+            source.world().object_points(if closed || kind == ObjectKind::Cable { 2000 } else { 2500 })?.iter().map(|p| iso * p).collect()
+        };
+        // Clear.
+        match ex.extract(&frame)? {
+            Extraction::Usable(s) => {
+                if kind != ObjectKind::Sheet {
+                    let o = orientation(&s.points, &truth.points_camera, closed);
+                    if *reference.get_or_insert(o) != o {
+                        stats[0].order_flips += 1;
+                    }
+                }
+                stats[0].add_points(&s.points, &dense);
+                // The first clear frame seeds the hold prior.
+                if k == 0 {
+                    hold.seed(FusedShape {
+                        seq: frame.seq,
+                        timestamp_ns: frame.timestamp_ns,
+                        points: s.points.clone(),
+                        visible: s.visible.clone(),
+                        filled_from: FilledFrom::None,
+                    })?;
+                }
+            }
+            Extraction::Unusable(_) => stats[0].unusable += 1,
+        }
+        if k == 0 {
+            k += 1;
+            continue;
+        }
+        // Occluded: the same world state rendered with the cardboard.
+        let (occluded, occluded_truth) = source.render_with(&occluder_for(&source, kind)?)?;
+        let hidden = occluded_truth.visible.iter().filter(|v| !**v).count() as f64 / n as f64;
+        let extraction = ex.extract(&occluded)?;
+        // The perfect prior, in the extractor's order (the sim's order is the
+        // same for the cable; reversed where the loop runs the other way).
+        let mut prior = truth.points_camera.clone();
+        if reference == Some(-1) {
+            prior.reverse();
+        }
+        perfect.offer_prediction(Prediction { model_id: "ground-truth".into(), seq: frame.seq, points: prior, received_at_ns: frame.timestamp_ns })?;
+        for (which, fusion) in [(1usize, &mut perfect), (2usize, &mut hold)] {
+            let st = &mut stats[which];
+            st.hidden_fraction_sum += hidden;
+            match fusion.fuse(frame.seq, frame.timestamp_ns, &extraction)? {
+                FusionOutcome::Fused(f) => {
+                    st.filled[match f.filled_from {
+                        FilledFrom::None => 0,
+                        FilledFrom::Prediction { .. } => 1,
+                        FilledFrom::Hold => 2,
+                    }] += 1;
+                    if kind != ObjectKind::Sheet && reference.is_some_and(|r| orientation(&f.points, &truth.points_camera, closed) != r) {
+                        st.order_flips += 1;
+                    }
+                    st.add_points(&f.points, &dense);
+                }
+                FusionOutcome::Unusable(_) => st.unusable += 1,
+            }
+        }
+        k += 1;
+    }
+    Ok(stats)
+}
+
+fn main() -> Result<()> {
+    let frames: u64 = match std::env::args().nth(1) {
+        Some(a) => a.parse().context("FRAMES must be a number")?,
+        None => 300,
+    };
+    if frames < 2 {
+        bail!("need at least 2 frames");
+    }
+    println!("{frames} frames per object, sim depth noise on, 10 Hz, |u_i| <= 0.01 m/s");
+    println!("| object, case                 | frames | unusable | mean (mm) | max (mm) | hidden | flips | none/pred/hold |");
+    println!("|---|---|---|---|---|---|---|---|");
+    for kind in [ObjectKind::Cable, ObjectKind::Loop, ObjectKind::Sheet] {
+        let stats = run(kind, frames)?;
+        for (stat, case) in stats.iter().zip(["clear", "30% occluded, perfect prior", "30% occluded, hold prior"]) {
+            println!("{}", stat.row(&format!("{} {case}", kind.name())));
+        }
+    }
+    Ok(())
+}
