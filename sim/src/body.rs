@@ -194,6 +194,11 @@ impl Body {
         Some(out)
     }
 
+    #[cfg(test)]
+    pub(crate) fn is_free(&self, node: usize) -> bool {
+        self.dof_of[node].is_some()
+    }
+
     pub(crate) fn dof_count(&self) -> usize {
         self.n_dof
     }

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::SimError;
 use crate::objects::{Geometry, build};
 use crate::occluder::OccluderState;
-use crate::rng::{hashed_normal, mix64};
+use crate::rng::{SplitMix, mix64};
 use crate::scenario::{CameraParams, DepthNoise, Intrinsics, ObjectKind, Scenario, SceneParams};
 use crate::world::{World, WorldSnapshot};
 
@@ -171,6 +171,9 @@ pub struct Camera {
     marker_radius_m: f64,
     background_rgb: Vec<u8>,
     background_depth: Vec<f32>,
+    /// 2¹⁶ standard-normal samples; each pixel's noise picks one with 16 bits
+    /// of a per-frame hash, so one hash serves four pixels.
+    normal_table: Vec<f32>,
 }
 
 impl Camera {
@@ -192,6 +195,10 @@ impl Camera {
             marker_radius_m: scenario.gripper.marker_radius_m,
             background_rgb,
             background_depth,
+            normal_table: {
+                let mut rng = SplitMix::new(0x0D45_5D45_5D45_5D45);
+                (0..1usize << 16).map(|_| rng.normal() as f32).collect()
+            },
         })
     }
 
@@ -276,9 +283,19 @@ impl Camera {
         for p in &points_world {
             let pc = iso * p;
             let pixel = self.intrinsics.project(&pc).unwrap_or(Point2::new(f64::NAN, f64::NAN));
-            let visible = self.intrinsics.pixel_index(&pixel).is_some_and(|idx| {
+            let seen_at = |idx: usize| {
                 buf.labels[idx] == label::OBJECT
                     && f64::from(buf.depth[idx]) >= pc.z - tube_radius - VISIBILITY_TOLERANCE_M
+            };
+            let visible = self.intrinsics.pixel_index(&pixel).is_some_and(|idx| {
+                // Points on the rim of a mesh project onto its silhouette, where
+                // the nearest pixel centre may fall just outside: there a
+                // neighbouring pixel counts too.
+                seen_at(idx) || (on_rim(&self.geometry, gt_points_camera.len(), self.sample_points) && {
+                    let (u, v) = (idx % width, idx / width);
+                    (v.saturating_sub(1)..=(v + 1).min(height - 1))
+                        .any(|vv| (u.saturating_sub(1)..=(u + 1).min(width - 1)).any(|uu| seen_at(vv * width + uu)))
+                })
             });
             gt_points_camera.push(pc);
             gt_pixels.push(pixel);
@@ -332,33 +349,39 @@ impl Camera {
         let floor = n.floor_m as f32;
         let (zmin, zmax) = (n.min_range_m as f32, n.max_range_m as f32);
         let frame_key = mix64(self.seed ^ mix64(tick.wrapping_mul(0xA24B_AED4_963E_E407)));
-        let mut out: Vec<u16> = z
-            .iter()
-            .enumerate()
-            .map(|(i, &zi)| {
+        let table = &self.normal_table;
+        let mut out = vec![0u16; z.len()];
+        for (chunk, (zs, os)) in z.chunks(4).zip(out.chunks_mut(4)).enumerate() {
+            let h = mix64(frame_key.wrapping_add(chunk as u64));
+            for (k, (&zi, o)) in zs.iter().zip(os.iter_mut()).enumerate() {
                 if !(zi >= zmin && zi <= zmax) {
-                    return 0;
+                    continue;
                 }
                 let sigma = floor + quad * zi * zi;
-                let noisy = zi + sigma * hashed_normal(mix64(frame_key.wrapping_add(i as u64)));
-                (noisy * 1000.0).round().clamp(1.0, 65535.0) as u16
-            })
-            .collect();
+                let normal = table[((h >> (16 * k)) & 0xFFFF) as usize];
+                let mm = (zi + sigma * normal) * 1000.0;
+                // mm ≥ 1 after the clamp, so adding ½ and truncating rounds.
+                *o = (mm.clamp(1.0, 65535.0) + 0.5) as u16;
+            }
+        }
         let thr = n.edge_threshold_m as f32;
+        // A jump between 4-neighbours (or finite next to infinite) removes the
+        // far pixel. Row slices keep the loops free of index arithmetic.
+        let jump = |a: f32, b: f32| (a - b).abs() > thr || a.is_finite() != b.is_finite();
         for v in 0..height {
-            for u in 0..width {
-                let i = v * width + u;
-                let zi = z[i];
-                if u + 1 < width {
-                    let zj = z[i + 1];
-                    if (zi - zj).abs() > thr || zi.is_finite() != zj.is_finite() {
-                        out[if zi > zj { i } else { i + 1 }] = 0;
-                    }
+            let row = &z[v * width..(v + 1) * width];
+            for u in 0..width - 1 {
+                let (a, b) = (row[u], row[u + 1]);
+                if jump(a, b) {
+                    out[v * width + if a > b { u } else { u + 1 }] = 0;
                 }
-                if v + 1 < height {
-                    let zj = z[i + width];
-                    if (zi - zj).abs() > thr || zi.is_finite() != zj.is_finite() {
-                        out[if zi > zj { i } else { i + width }] = 0;
+            }
+            if v + 1 < height {
+                let below = &z[(v + 1) * width..(v + 2) * width];
+                for u in 0..width {
+                    let (a, b) = (row[u], below[u]);
+                    if jump(a, b) {
+                        out[if a > b { v * width + u } else { (v + 1) * width + u }] = 0;
                     }
                 }
             }
@@ -461,6 +484,18 @@ impl Camera {
                     put_rgb(&mut buf.rgb, i, rgb, shade);
                 }
             }
+        }
+    }
+}
+
+/// Whether sample `i` of `n` lies on the boundary of a grid lattice.
+fn on_rim(geometry: &Geometry, i: usize, n: usize) -> bool {
+    match geometry {
+        Geometry::Tube { .. } => false,
+        Geometry::Grid { .. } => {
+            let (a, b) = crate::objects::lattice_shape(n);
+            let (row, col) = (i / b, i % b);
+            row == 0 || row + 1 == a || col == 0 || col + 1 == b
         }
     }
 }

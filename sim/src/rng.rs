@@ -45,38 +45,9 @@ impl SplitMix {
     }
 }
 
-/// Approximately standard-normal value from a hash: the sum of four 16-bit
-/// uniforms (Irwin–Hall), rescaled to unit variance. One hash per pixel keeps
-/// the depth noise of a full frame well under a millisecond.
-#[inline]
-pub(crate) fn hashed_normal(h: u64) -> f32 {
-    let a = (h & 0xFFFF) as f32;
-    let b = ((h >> 16) & 0xFFFF) as f32;
-    let c = ((h >> 32) & 0xFFFF) as f32;
-    let d = (h >> 48) as f32;
-    // Each uniform on [0, 65535] has mean 32767.5 and variance 65536²/12.
-    let sum = a + b + c + d - 4.0 * 32767.5;
-    sum * (3.0f32.sqrt() / 65536.0)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn hashed_normal_has_unit_variance_and_zero_mean() {
-        let n = 200_000u64;
-        let (mut s, mut s2) = (0.0f64, 0.0f64);
-        for i in 0..n {
-            let v = hashed_normal(mix64(i)) as f64;
-            s += v;
-            s2 += v * v;
-        }
-        let mean = s / n as f64;
-        let var = s2 / n as f64 - mean * mean;
-        assert!(mean.abs() < 0.01, "mean {mean}");
-        assert!((var - 1.0).abs() < 0.02, "variance {var}");
-    }
 
     #[test]
     fn box_muller_normal_moments() {

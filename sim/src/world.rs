@@ -274,6 +274,15 @@ impl World {
         self.occluder_state = state;
     }
 
+    /// Replaces the equilibrium solver settings (tolerance, iteration cap, …).
+    pub fn set_solver_params(&mut self, solver: crate::scenario::SolverParams) -> Result<(), SimError> {
+        let mut check = self.scenario.clone();
+        check.solver = solver;
+        check.validate()?;
+        self.scenario = check;
+        Ok(())
+    }
+
     /// Serde snapshot of the world for rendering elsewhere.
     pub fn snapshot(&self) -> WorldSnapshot {
         WorldSnapshot {
@@ -284,5 +293,72 @@ impl World {
             nodes_m: self.node_positions(),
             occluder: self.occluder_state.clone(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::SplitMix;
+
+    /// At equilibrium P is at a local minimum: random small perturbations of
+    /// the free nodes raise it, and the gradient is below the tolerance.
+    #[test]
+    fn equilibrium_is_a_local_energy_minimum() {
+        for kind in [ObjectKind::Cable, ObjectKind::Loop] {
+            let s = Scenario::default_for(kind);
+            let mut world = World::new(&s).unwrap();
+            world.step(Vector3::new(-0.01, 0.005, 0.0), 0.1).unwrap();
+            assert!(world.residual_force_n() <= s.solver.force_tolerance_n);
+            let e0 = world.energy_j();
+            let mut rng = SplitMix::new(5);
+            for _ in 0..20 {
+                let mut perturbed = world.body.clone();
+                let free: Vec<usize> = (0..perturbed.positions.len())
+                    .filter(|i| perturbed.is_free(*i))
+                    .collect();
+                for &i in &free {
+                    perturbed.positions[i] += Vector3::new(rng.symmetric(), rng.symmetric(), rng.symmetric()) * 1e-4;
+                }
+                assert!(perturbed.energy_j() > e0, "{kind:?}: perturbation lowered the energy");
+            }
+        }
+    }
+
+    /// Solving from a disturbed state only lowers the energy and ends at the tolerance.
+    #[test]
+    fn solve_decreases_energy_to_the_tolerance() {
+        let s = Scenario::default_for(ObjectKind::Cable);
+        let mut world = World::new(&s).unwrap();
+        let mut rng = SplitMix::new(9);
+        for i in 0..world.body.positions.len() {
+            if world.body.is_free(i) {
+                world.body.positions[i] += Vector3::new(rng.symmetric(), rng.symmetric(), rng.symmetric()) * 5e-3;
+            }
+        }
+        let disturbed = world.energy_j();
+        let r = world.gripper;
+        let stats = world.body.solve(&r, &s.solver, false).unwrap();
+        assert!(stats.iterations > 1);
+        assert!(world.energy_j() < disturbed);
+        assert!(world.residual_force_n() <= s.solver.force_tolerance_n);
+    }
+
+    /// A step whose solve cannot converge is an error and rolls the world back.
+    #[test]
+    fn failed_step_rolls_back() {
+        let s = Scenario::default_for(ObjectKind::Cable);
+        let mut world = World::new(&s).unwrap();
+        let mut strict = s.solver.clone();
+        strict.max_iterations = 1;
+        strict.force_tolerance_n = 1e-15;
+        world.set_solver_params(strict).unwrap();
+        let nodes = world.node_positions();
+        let r = world.gripper_position();
+        let err = world.step(Vector3::new(-0.01, 0.0, 0.01), 0.1).unwrap_err();
+        assert!(matches!(err, SimError::NotConverged { .. }), "{err}");
+        assert_eq!(world.node_positions(), nodes);
+        assert_eq!(world.gripper_position(), r);
+        assert_eq!(world.tick(), 0);
     }
 }
