@@ -1,4 +1,26 @@
-//! See README.md.
+//! Shape prediction network (SPN, §IV of the paper): predicts the next shape
+//! ĉ_{k+1} from (c̄_k, r_k, u_k) so shape servoing goes on while the camera is
+//! covered. Training, model packages, a threaded inference engine with hot swap,
+//! and an honest evaluation against trivial baselines. See README.md.
+
+pub mod config;
+pub mod dataset;
+pub mod error;
+pub mod eval;
+pub mod model;
+pub mod package;
+pub mod predictor;
+pub mod service;
+pub mod train;
+
+pub use config::{Normalisation, SpnConfig};
+pub use dataset::{PredictInput, Sample};
+pub use error::{PredictorError, Result};
+pub use eval::{evaluate, ErrorRow, EvalReport, LinearJacobian};
+pub use package::{ModelId, ModelPackage, PackageMetadata};
+pub use predictor::Predictor;
+pub use service::{Compatibility, ModelRegistry, Prediction, PredictorHandle, Ticket, WorkerOptions, CANARY_ERROR_FACTOR};
+pub use train::{train, TrainOptions};
 
 /// The compute device the predictor runs on: CUDA where libtorch sees one, else CPU.
 pub fn default_device() -> tch::Device {

@@ -1,0 +1,117 @@
+//! Network and normalisation settings, stored in every model package.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{PredictorError, Result};
+
+/// Widths of each CMLP's 1×1-convolution layers (§IV-B).
+pub const CMLP_WIDTHS: [i64; 5] = [64, 128, 256, 512, 1024];
+/// Length of a CMLP's combined feature vector: the max-pooled outputs of its
+/// last four layers, 128 + 256 + 512 + 1024 (§IV-B).
+pub const CMLP_FEATURE_DIM: i64 = 1920;
+/// Widths of the discriminator's serial MLP (§IV-C).
+pub const DISCRIMINATOR_WIDTHS: [i64; 4] = [128, 256, 512, 1024];
+/// Length of the discriminator's latent vector m: 256 + 512 + 1024 (§IV-C).
+pub const DISCRIMINATOR_LATENT_DIM: i64 = 1792;
+/// Widths of the discriminator's fully connected head (§IV-C).
+pub const DISCRIMINATOR_FC_WIDTHS: [i64; 4] = [512, 256, 64, 1];
+/// Channels of each resolution's input: T (3), Λ (3), Σ (3) (§IV-A).
+pub const INPUT_CHANNELS: i64 = 9;
+
+/// Shape of the SPN and how its inputs and outputs are scaled.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpnConfig {
+    /// The object kind the model was trained for ("cable", "loop", "sheet", ...).
+    pub object_kind: String,
+    /// N: points per shape.
+    pub n_points: usize,
+    /// δ: the resolution scale between high, mid and low (2 in §VII-E).
+    pub delta: usize,
+    /// Predict ĉ_{k+1} − c̄_k instead of ĉ_{k+1} itself.
+    pub residual: bool,
+    /// Standardise c, r and u (and the target) with training-set statistics.
+    pub normalise: bool,
+}
+
+impl SpnConfig {
+    /// The paper's setting (δ = 2) with residual prediction and normalisation on,
+    /// which measured best here (see README).
+    pub fn new(object_kind: impl Into<String>, n_points: usize) -> Self {
+        Self { object_kind: object_kind.into(), n_points, delta: 2, residual: true, normalise: true }
+    }
+
+    /// Checks that the three resolutions N, N/δ, N/δ² are whole and non-empty.
+    pub fn validate(&self) -> Result<()> {
+        if self.object_kind.is_empty() {
+            return Err(PredictorError::InvalidConfig("object_kind is empty".into()));
+        }
+        if self.delta < 2 {
+            return Err(PredictorError::InvalidConfig(format!("delta must be at least 2, got {}", self.delta)));
+        }
+        let d2 = self.delta * self.delta;
+        if self.n_points < d2 || self.n_points % d2 != 0 {
+            return Err(PredictorError::InvalidConfig(format!(
+                "n_points {} must be a positive multiple of delta² = {d2}",
+                self.n_points
+            )));
+        }
+        if self.n_points > 4096 {
+            return Err(PredictorError::InvalidConfig(format!("n_points {} is above 4096", self.n_points)));
+        }
+        Ok(())
+    }
+
+    /// N/δ.
+    pub fn n_mid(&self) -> usize {
+        self.n_points / self.delta
+    }
+
+    /// N/δ².
+    pub fn n_low(&self) -> usize {
+        self.n_points / (self.delta * self.delta)
+    }
+}
+
+/// Affine scaling of the network's inputs and outputs, fitted on the training split.
+///
+/// Inputs: T = (c − c_mean)/c_scale, Λ = (r − r_mean)/r_scale, Σ = u/u_scale.
+/// Output M: ĉ = c̄_k + delta_scale·M when residual, else ĉ = c_mean + c_scale·M.
+/// c uses one isotropic scale so the network sees undistorted shapes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Normalisation {
+    pub c_mean: [f64; 3],
+    pub c_scale: f64,
+    pub r_mean: [f64; 3],
+    pub r_scale: [f64; 3],
+    pub u_scale: [f64; 3],
+    pub delta_scale: f64,
+}
+
+impl Normalisation {
+    /// No scaling at all.
+    pub fn identity() -> Self {
+        Self { c_mean: [0.0; 3], c_scale: 1.0, r_mean: [0.0; 3], r_scale: [1.0; 3], u_scale: [1.0; 3], delta_scale: 1.0 }
+    }
+
+    /// Rejects zero, negative or non-finite scales, which would make NaN.
+    pub fn validate(&self) -> Result<()> {
+        let scales = [self.c_scale, self.delta_scale]
+            .into_iter()
+            .chain(self.r_scale)
+            .chain(self.u_scale);
+        for s in scales {
+            if !(s.is_finite() && s > 0.0) {
+                return Err(PredictorError::InvalidConfig(format!("normalisation scale {s} is not positive and finite")));
+            }
+        }
+        let means = self.c_mean.into_iter().chain(self.r_mean);
+        for m in means {
+            if !m.is_finite() {
+                return Err(PredictorError::InvalidConfig(format!("normalisation mean {m} is not finite")));
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,299 @@
+//! Training samples (c_k, r_k, u_k, c_{k+1}), the 80/20 split, normalisation
+//! statistics and the multi-resolution input tensors of §IV-A.
+
+use nalgebra::Point3;
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+
+use crate::config::{Normalisation, SpnConfig};
+use crate::error::{PredictorError, Result};
+
+/// What the SPN needs to predict one step: c̄_k, r_k and u_k.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PredictInput {
+    /// c̄_k: the N ordered object points (camera frame, m).
+    pub c_k: Vec<[f64; 3]>,
+    /// r_k: the gripper position (m).
+    pub r_k: [f64; 3],
+    /// u_k: the commanded velocity (m/s).
+    pub u_k: [f64; 3],
+}
+
+/// One training transition.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Sample {
+    pub input: PredictInput,
+    /// c̄_{k+1}: the shape one control period later.
+    pub c_next: Vec<[f64; 3]>,
+}
+
+fn finite3(p: &[f64; 3]) -> bool {
+    p.iter().all(|v| v.is_finite())
+}
+
+impl PredictInput {
+    /// Checks the point count and that every value is finite.
+    pub fn validate(&self, n_points: usize) -> Result<()> {
+        if self.c_k.len() != n_points {
+            return Err(PredictorError::InvalidInput(format!(
+                "c_k has {} points, the model expects {n_points}",
+                self.c_k.len()
+            )));
+        }
+        if !self.c_k.iter().all(finite3) || !finite3(&self.r_k) || !finite3(&self.u_k) {
+            return Err(PredictorError::InvalidInput("non-finite value in c_k, r_k or u_k".into()));
+        }
+        Ok(())
+    }
+}
+
+impl Sample {
+    /// Checks the input and c_{k+1}.
+    pub fn validate(&self, n_points: usize) -> Result<()> {
+        self.input.validate(n_points)?;
+        if self.c_next.len() != n_points || !self.c_next.iter().all(finite3) {
+            return Err(PredictorError::InvalidInput(format!(
+                "c_next must be {n_points} finite points, got {}",
+                self.c_next.len()
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Splits `samples` into (train, validation) with `validation_fraction` of them,
+/// chosen by a seeded shuffle so that both cover the whole babbling run.
+pub fn split(samples: &[Sample], validation_fraction: f64, seed: u64) -> Result<(Vec<Sample>, Vec<Sample>)> {
+    if !(validation_fraction > 0.0 && validation_fraction < 1.0) {
+        return Err(PredictorError::InvalidConfig(format!(
+            "validation_fraction must be in (0, 1), got {validation_fraction}"
+        )));
+    }
+    let n_val = ((samples.len() as f64) * validation_fraction).round() as usize;
+    if n_val == 0 || n_val >= samples.len() {
+        return Err(PredictorError::InvalidDataset(format!(
+            "{} samples cannot be split {validation_fraction} for validation",
+            samples.len()
+        )));
+    }
+    let mut order: Vec<usize> = (0..samples.len()).collect();
+    // Fisher–Yates with SplitMix64: deterministic for a seed, no rand dependency.
+    let mut state = seed;
+    for i in (1..order.len()).rev() {
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        let j = (z % (i as u64 + 1)) as usize;
+        order.swap(i, j);
+    }
+    let val = order[..n_val].iter().map(|&i| samples[i].clone()).collect();
+    let train = order[n_val..].iter().map(|&i| samples[i].clone()).collect();
+    Ok((train, val))
+}
+
+fn mean_std(values: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
+    let n = values.clone().count().max(1) as f64;
+    let mean = values.clone().sum::<f64>() / n;
+    let var = values.map(|v| (v - mean) * (v - mean)).sum::<f64>() / n;
+    (mean, var.sqrt())
+}
+
+/// A scale that is never zero: constant channels (e.g. a fixed axis) keep scale 1.
+fn safe_scale(std: f64) -> f64 {
+    if std.is_finite() && std > 1e-12 { std } else { 1.0 }
+}
+
+/// Fits the normalisation on the training split (identity when `config.normalise` is off).
+pub fn fit_normalisation(train: &[Sample], config: &SpnConfig) -> Result<Normalisation> {
+    if !config.normalise {
+        return Ok(Normalisation::identity());
+    }
+    if train.is_empty() {
+        return Err(PredictorError::InvalidDataset("no training samples".into()));
+    }
+    let mut c_mean = [0.0; 3];
+    let mut r_mean = [0.0; 3];
+    let mut r_scale = [1.0; 3];
+    let mut u_scale = [1.0; 3];
+    for a in 0..3 {
+        c_mean[a] = mean_std(train.iter().flat_map(|s| s.input.c_k.iter().map(move |p| p[a]))).0;
+        let (rm, rs) = mean_std(train.iter().map(|s| s.input.r_k[a]));
+        r_mean[a] = rm;
+        r_scale[a] = safe_scale(rs);
+        // u is a velocity around zero: scale it by its RMS, keep zero at zero.
+        let n = train.len() as f64;
+        u_scale[a] = safe_scale((train.iter().map(|s| s.input.u_k[a].powi(2)).sum::<f64>() / n).sqrt());
+    }
+    let c_var = train
+        .iter()
+        .flat_map(|s| s.input.c_k.iter())
+        .map(|p| (0..3).map(|a| (p[a] - c_mean[a]).powi(2)).sum::<f64>() / 3.0)
+        .sum::<f64>()
+        / (train.len() * config.n_points) as f64;
+    let delta_rms = (train
+        .iter()
+        .flat_map(|s| s.input.c_k.iter().zip(&s.c_next))
+        .map(|(a, b)| (0..3).map(|i| (b[i] - a[i]).powi(2)).sum::<f64>() / 3.0)
+        .sum::<f64>()
+        / (train.len() * config.n_points) as f64)
+        .sqrt();
+    let norm = Normalisation {
+        c_mean,
+        c_scale: safe_scale(c_var.sqrt()),
+        r_mean,
+        r_scale,
+        u_scale,
+        delta_scale: safe_scale(delta_rms),
+    };
+    norm.validate()?;
+    Ok(norm)
+}
+
+/// Farthest-point-sampling order of the first N/δ points, from the shape crate.
+/// T^mid is its first N/δ entries and T^low its first N/δ², because greedy FPS
+/// from the same start point is prefix-consistent (§IV-A).
+pub fn fps_order(c_k: &[[f64; 3]], config: &SpnConfig) -> Result<Vec<usize>> {
+    let points: Vec<Point3<f64>> = c_k.iter().map(|p| Point3::new(p[0], p[1], p[2])).collect();
+    shapeservo_shape::farthest_point_sampling(&points, config.n_mid())
+        .map_err(|e| PredictorError::Sampling(e.to_string()))
+}
+
+/// The three network inputs, each B×9×L (channels T, Λ, Σ; L = N, N/δ, N/δ²).
+#[derive(Debug)]
+pub struct NetInputs {
+    pub high: Tensor,
+    pub mid: Tensor,
+    pub low: Tensor,
+    /// The normalised T^high as B×N×3, for residual prediction and the discriminator.
+    pub t_high: Tensor,
+}
+
+/// Builds T, Λ = 1⊗r_kᵀ and Σ = 1⊗u_kᵀ at three resolutions (§IV-A), normalised.
+pub fn build_inputs(
+    inputs: &[&PredictInput],
+    config: &SpnConfig,
+    norm: &Normalisation,
+    device: Device,
+) -> Result<NetInputs> {
+    let n = config.n_points;
+    let (n_mid, n_low) = (config.n_mid(), config.n_low());
+    let b = inputs.len();
+    if b == 0 {
+        return Err(PredictorError::InvalidInput("empty batch".into()));
+    }
+    let mut high = vec![0f32; b * 9 * n];
+    let mut mid = vec![0f32; b * 9 * n_mid];
+    let mut low = vec![0f32; b * 9 * n_low];
+    let mut t_high = vec![0f32; b * n * 3];
+    for (s, inp) in inputs.iter().enumerate() {
+        inp.validate(n)?;
+        let order = fps_order(&inp.c_k, config)?;
+        let mut row = [0f32; 9];
+        let mut fill = |buf: &mut [f32], len: usize, col: usize, point: &[f64; 3]| {
+            for a in 0..3 {
+                row[a] = ((point[a] - norm.c_mean[a]) / norm.c_scale) as f32;
+                row[3 + a] = ((inp.r_k[a] - norm.r_mean[a]) / norm.r_scale[a]) as f32;
+                row[6 + a] = (inp.u_k[a] / norm.u_scale[a]) as f32;
+            }
+            for (ch, v) in row.iter().enumerate() {
+                buf[(s * 9 + ch) * len + col] = *v;
+            }
+        };
+        for (j, p) in inp.c_k.iter().enumerate() {
+            fill(&mut high, n, j, p);
+            for a in 0..3 {
+                t_high[(s * n + j) * 3 + a] = ((p[a] - norm.c_mean[a]) / norm.c_scale) as f32;
+            }
+        }
+        for (j, &i) in order.iter().take(n_mid).enumerate() {
+            fill(&mut mid, n_mid, j, &inp.c_k[i]);
+        }
+        for (j, &i) in order.iter().take(n_low).enumerate() {
+            fill(&mut low, n_low, j, &inp.c_k[i]);
+        }
+    }
+    let (b, n, n_mid, n_low) = (b as i64, n as i64, n_mid as i64, n_low as i64);
+    let t = |data: &[f32], shape: &[i64]| -> Result<Tensor> {
+        Ok(Tensor::f_from_slice(data)?.f_view(shape)?.f_to_device(device)?)
+    };
+    Ok(NetInputs {
+        high: t(&high, &[b, 9, n])?,
+        mid: t(&mid, &[b, 9, n_mid])?,
+        low: t(&low, &[b, 9, n_low])?,
+        t_high: t(&t_high, &[b, n, 3])?,
+    })
+}
+
+/// The training target in the network's output space M (B×N×3), eq. (57).
+pub fn build_targets(samples: &[&Sample], config: &SpnConfig, norm: &Normalisation, device: Device) -> Result<Tensor> {
+    let n = config.n_points;
+    let mut out = vec![0f32; samples.len() * n * 3];
+    for (s, sample) in samples.iter().enumerate() {
+        sample.validate(n)?;
+        for j in 0..n {
+            for a in 0..3 {
+                let v = if config.residual {
+                    (sample.c_next[j][a] - sample.input.c_k[j][a]) / norm.delta_scale
+                } else {
+                    (sample.c_next[j][a] - norm.c_mean[a]) / norm.c_scale
+                };
+                out[(s * n + j) * 3 + a] = v as f32;
+            }
+        }
+    }
+    Ok(Tensor::f_from_slice(&out)?
+        .f_view([samples.len() as i64, n as i64, 3])?
+        .f_to_device(device)?
+        .f_to_kind(Kind::Float)?)
+}
+
+/// Maps the network output M back to points in metres (inverse of [`build_targets`]).
+pub fn decode_outputs(
+    m: &Tensor,
+    inputs: &[&PredictInput],
+    config: &SpnConfig,
+    norm: &Normalisation,
+) -> Result<Vec<Vec<[f64; 3]>>> {
+    let n = config.n_points;
+    let flat: Vec<f32> = Vec::<f32>::try_from(m.f_to_device(Device::Cpu)?.f_contiguous()?.f_view([-1])?)?;
+    if flat.len() != inputs.len() * n * 3 {
+        return Err(PredictorError::InvalidInput(format!(
+            "network output has {} values, expected {}",
+            flat.len(),
+            inputs.len() * n * 3
+        )));
+    }
+    let mut out = Vec::with_capacity(inputs.len());
+    for (s, inp) in inputs.iter().enumerate() {
+        let mut shape = Vec::with_capacity(n);
+        for j in 0..n {
+            let mut p = [0.0; 3];
+            for a in 0..3 {
+                let v = f64::from(flat[(s * n + j) * 3 + a]);
+                p[a] = if config.residual {
+                    inp.c_k[j][a] + norm.delta_scale * v
+                } else {
+                    norm.c_mean[a] + norm.c_scale * v
+                };
+            }
+            if !finite3(&p) {
+                return Err(PredictorError::NonFinite(format!("point {j} of batch entry {s}")));
+            }
+            shape.push(p);
+        }
+        out.push(shape);
+    }
+    Ok(out)
+}
+
+/// Mean Euclidean distance between corresponding points, m.
+pub fn mean_point_error(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
+    let n = a.len().min(b.len()).max(1) as f64;
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt())
+        .sum::<f64>()
+        / n
+}

@@ -1,0 +1,134 @@
+//! The SPN of Fig. 49: three CMLPs (multi-resolution encoder) and the
+//! discriminator network, as tch modules.
+//!
+//! Parameter names (`high.conv0.weight`, `high.bn0.running_mean`, `head.bias`, ...)
+//! match `python/spn.py`, so both load the same weight file.
+
+use tch::nn::{self, Module, ModuleT};
+use tch::Tensor;
+
+use crate::config::{
+    CMLP_FEATURE_DIM, CMLP_WIDTHS, DISCRIMINATOR_FC_WIDTHS, DISCRIMINATOR_LATENT_DIM, DISCRIMINATOR_WIDTHS,
+    INPUT_CHANNELS,
+};
+
+/// A point-wise MLP of 1×1 convolutions with batch norm and ReLU after each layer.
+#[derive(Debug)]
+struct PointMlp {
+    convs: Vec<nn::Conv1D>,
+    norms: Vec<nn::BatchNorm>,
+}
+
+impl PointMlp {
+    fn new(p: &nn::Path, in_channels: i64, widths: &[i64]) -> Self {
+        let mut convs = Vec::with_capacity(widths.len());
+        let mut norms = Vec::with_capacity(widths.len());
+        let mut c_in = in_channels;
+        for (i, &w) in widths.iter().enumerate() {
+            convs.push(nn::conv1d(p / format!("conv{i}"), c_in, w, 1, Default::default()));
+            norms.push(nn::batch_norm1d(p / format!("bn{i}"), w, Default::default()));
+            c_in = w;
+        }
+        Self { convs, norms }
+    }
+
+    /// Runs all layers on B×C×L and returns the max-pool over L of the layers
+    /// from `first_pooled` on, concatenated (B×Σwidths).
+    fn pooled(&self, x: &Tensor, train: bool, first_pooled: usize) -> Tensor {
+        let mut h = x.shallow_clone();
+        let mut pooled = Vec::with_capacity(self.convs.len());
+        for (i, (conv, bn)) in self.convs.iter().zip(&self.norms).enumerate() {
+            h = bn.forward_t(&conv.forward(&h), train).relu();
+            if i >= first_pooled {
+                pooled.push(h.amax([2].as_slice(), false));
+            }
+        }
+        Tensor::cat(&pooled, 1)
+    }
+}
+
+/// The multi-resolution encoder (§IV-B): one CMLP per resolution, V = [v̄1, v̄2, v̄3]
+/// (B×1920×3), then a 1-D convolution with N output channels gives M (B×N×3).
+#[derive(Debug)]
+pub struct SpnNet {
+    high: PointMlp,
+    mid: PointMlp,
+    low: PointMlp,
+    head: nn::Conv1D,
+}
+
+impl SpnNet {
+    /// Creates the encoder's variables under `p` for N points.
+    pub fn new(p: &nn::Path, n_points: i64) -> Self {
+        Self {
+            high: PointMlp::new(&(p / "high"), INPUT_CHANNELS, &CMLP_WIDTHS),
+            mid: PointMlp::new(&(p / "mid"), INPUT_CHANNELS, &CMLP_WIDTHS),
+            low: PointMlp::new(&(p / "low"), INPUT_CHANNELS, &CMLP_WIDTHS),
+            head: nn::conv1d(p / "head", CMLP_FEATURE_DIM, n_points, 1, Default::default()),
+        }
+    }
+
+    /// v̄_i of one resolution: max-pooled outputs of the last four CMLP layers (B×1920).
+    pub fn cmlp_features(&self, resolution: usize, x: &Tensor, train: bool) -> Tensor {
+        let mlp = match resolution {
+            0 => &self.high,
+            1 => &self.mid,
+            _ => &self.low,
+        };
+        mlp.pooled(x, train, 1)
+    }
+
+    /// The augmented feature matrix V (B×1920×3).
+    pub fn feature_matrix(&self, high: &Tensor, mid: &Tensor, low: &Tensor, train: bool) -> Tensor {
+        let v = [
+            self.cmlp_features(0, high, train),
+            self.cmlp_features(1, mid, train),
+            self.cmlp_features(2, low, train),
+        ];
+        Tensor::stack(&v, 2)
+    }
+
+    /// M (B×N×3) from the three B×9×L inputs; ĉ_{k+1} = vec(M) after de-normalisation.
+    pub fn forward_t(&self, high: &Tensor, mid: &Tensor, low: &Tensor, train: bool) -> Tensor {
+        self.head.forward(&self.feature_matrix(high, mid, low, train))
+    }
+}
+
+/// The discriminator network Ψ (§IV-C) on shapes B×N×3; returns logits B×1
+/// (the sigmoid is folded into the loss for numerical stability).
+#[derive(Debug)]
+pub struct Discriminator {
+    mlp: PointMlp,
+    fc: Vec<nn::Linear>,
+}
+
+impl Discriminator {
+    pub fn new(p: &nn::Path) -> Self {
+        let mlp = PointMlp::new(&(p / "mlp"), 3, &DISCRIMINATOR_WIDTHS);
+        let mut fc = Vec::with_capacity(DISCRIMINATOR_FC_WIDTHS.len());
+        let mut d_in = DISCRIMINATOR_LATENT_DIM;
+        for (i, &w) in DISCRIMINATOR_FC_WIDTHS.iter().enumerate() {
+            fc.push(nn::linear(p / format!("fc{i}"), d_in, w, Default::default()));
+            d_in = w;
+        }
+        Self { mlp, fc }
+    }
+
+    /// The latent vector m (B×1792): max-pool of the last three MLP layers.
+    pub fn latent(&self, shapes: &Tensor, train: bool) -> Tensor {
+        self.mlp.pooled(&shapes.transpose(1, 2), train, 1)
+    }
+
+    /// Logits B×1; Ψ(·) = sigmoid(logits).
+    pub fn logits(&self, shapes: &Tensor, train: bool) -> Tensor {
+        let mut h = self.latent(shapes, train);
+        let last = self.fc.len().saturating_sub(1);
+        for (i, layer) in self.fc.iter().enumerate() {
+            h = layer.forward(&h);
+            if i < last {
+                h = h.relu();
+            }
+        }
+        h
+    }
+}

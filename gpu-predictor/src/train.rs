@@ -1,0 +1,330 @@
+//! Training of the SPN (§IV, §VII-E): 80/20 split, Adam, alternating discriminator
+//! and generator steps on L = ζ_mre·L_mre + ζ_adv·L_adv (eq. (59)), early stopping.
+
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use tch::nn::{self, OptimizerConfig};
+use tch::{Device, Kind, Reduction, Tensor};
+
+use crate::config::SpnConfig;
+use crate::dataset::{build_inputs, build_targets, fit_normalisation, mean_point_error, split, PredictInput, Sample};
+use crate::error::{PredictorError, Result};
+use crate::model::{Discriminator, SpnNet};
+use crate::package::{encode_weights, Canary, ModelPackage, PackageMetadata, TrainingSummary, FORMAT_VERSION};
+use crate::predictor::Predictor;
+
+/// Training settings; the defaults are §VII-E's (Adam, batch 500, lr 1e-4).
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    pub max_epochs: usize,
+    pub batch_size: usize,
+    pub learning_rate: f64,
+    /// ζ_mre of eq. (59); ζ_adv = 1 − ζ_mre. 1.0 turns the discriminator off.
+    pub zeta_mre: f64,
+    /// Stop after this many epochs without a better validation loss.
+    pub patience: usize,
+    pub seed: u64,
+    pub validation_fraction: f64,
+    /// Stop (keeping the best epoch) once this much wall time has passed.
+    pub max_seconds: Option<f64>,
+    pub progress: bool,
+    pub device: Device,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        Self {
+            max_epochs: 200,
+            batch_size: 500,
+            learning_rate: 1e-4,
+            zeta_mre: 0.95,
+            patience: 10,
+            seed: 0,
+            validation_fraction: 0.2,
+            max_seconds: None,
+            progress: false,
+            device: crate::default_device(),
+        }
+    }
+}
+
+impl TrainOptions {
+    fn validate(&self) -> Result<()> {
+        if self.max_epochs == 0 || self.batch_size < 2 {
+            return Err(PredictorError::InvalidConfig("need max_epochs ≥ 1 and batch_size ≥ 2".into()));
+        }
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return Err(PredictorError::InvalidConfig(format!("learning rate {}", self.learning_rate)));
+        }
+        if !(0.0..=1.0).contains(&self.zeta_mre) || self.zeta_mre == 0.0 {
+            return Err(PredictorError::InvalidConfig(format!("zeta_mre {} must be in (0, 1]", self.zeta_mre)));
+        }
+        Ok(())
+    }
+}
+
+/// eq. (57): ‖ĉ_{k+1} − c̄_{k+1}‖ per sample, averaged over the batch. The small
+/// epsilon keeps the gradient of the norm finite at a perfect prediction.
+fn mre_loss(m: &Tensor, target: &Tensor) -> Tensor {
+    ((m - target).square().sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float) + 1e-12)
+        .sqrt()
+        .mean(Kind::Float)
+}
+
+/// The shape the discriminator judges, in normalised c-space (B×N×3).
+fn as_shape(m: &Tensor, t_high: &Tensor, config: &SpnConfig, residual_gain: f64) -> Tensor {
+    if config.residual { t_high + m * residual_gain } else { m.shallow_clone() }
+}
+
+struct Split {
+    high: Tensor,
+    mid: Tensor,
+    low: Tensor,
+    t_high: Tensor,
+    target: Tensor,
+    len: i64,
+}
+
+fn prepare(samples: &[Sample], config: &SpnConfig, norm: &crate::config::Normalisation, device: Device) -> Result<Split> {
+    let inputs: Vec<&PredictInput> = samples.iter().map(|s| &s.input).collect();
+    let refs: Vec<&Sample> = samples.iter().collect();
+    let x = build_inputs(&inputs, config, norm, device)?;
+    Ok(Split {
+        high: x.high,
+        mid: x.mid,
+        low: x.low,
+        t_high: x.t_high,
+        target: build_targets(&refs, config, norm, device)?,
+        len: samples.len() as i64,
+    })
+}
+
+/// Trains an SPN on `samples` and returns the package of the best epoch, with its
+/// metrics and a canary drawn from the validation split.
+pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> Result<ModelPackage> {
+    config.validate()?;
+    options.validate()?;
+    for (i, s) in samples.iter().enumerate() {
+        s.validate(config.n_points)
+            .map_err(|e| PredictorError::InvalidDataset(format!("sample {i}: {e}")))?;
+    }
+    let started = Instant::now();
+    let (train_set, val_set) = split(samples, options.validation_fraction, options.seed)?;
+    if train_set.len() < 2 {
+        return Err(PredictorError::InvalidDataset("fewer than 2 training samples".into()));
+    }
+    let norm = fit_normalisation(&train_set, config)?;
+    let device = options.device;
+    tch::manual_seed(options.seed as i64);
+    let tr = prepare(&train_set, config, &norm, device)?;
+    let va = prepare(&val_set, config, &norm, device)?;
+
+    let vs_g = nn::VarStore::new(device);
+    let net = SpnNet::new(&vs_g.root(), config.n_points as i64);
+    let mut opt_g = nn::Adam::default().build(&vs_g, options.learning_rate)?;
+    let zeta_adv = 1.0 - options.zeta_mre;
+    let vs_d = nn::VarStore::new(device);
+    let disc = Discriminator::new(&vs_d.root());
+    let mut opt_d = nn::Adam::default().build(&vs_d, options.learning_rate)?;
+    let residual_gain = norm.delta_scale / norm.c_scale;
+
+    let batch = options.batch_size as i64;
+    let batches_per_epoch = ((tr.len + batch - 1) / batch) as u64;
+    let bar = if options.progress {
+        ProgressBar::new(options.max_epochs as u64 * batches_per_epoch)
+    } else {
+        ProgressBar::hidden()
+    };
+    if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} batches, {elapsed} {msg}") {
+        bar.set_style(style);
+    }
+
+    let mut train_loss = Vec::new();
+    let mut validation_loss = Vec::new();
+    let mut best: Option<(f64, usize, Vec<u8>)> = None;
+    for epoch in 0..options.max_epochs {
+        let perm = Tensor::randperm(tr.len, (Kind::Int64, device));
+        let mut epoch_loss = 0.0;
+        let mut epoch_batches = 0usize;
+        let mut start = 0;
+        while start < tr.len {
+            let len = batch.min(tr.len - start);
+            // Batch norm needs two samples; a lone trailing sample waits for the next epoch.
+            if len < 2 {
+                break;
+            }
+            let idx = perm.narrow(0, start, len);
+            start += len;
+            let (high, mid, low) = (tr.high.index_select(0, &idx), tr.mid.index_select(0, &idx), tr.low.index_select(0, &idx));
+            let t_high = tr.t_high.index_select(0, &idx);
+            let target = tr.target.index_select(0, &idx);
+            let m = net.forward_t(&high, &mid, &low, true);
+            let l_mre = mre_loss(&m, &target);
+            let loss = if zeta_adv > 0.0 {
+                // Discriminator step on real vs (detached) predicted shapes, eq. (58).
+                let real = as_shape(&target, &t_high, config, residual_gain);
+                let fake = as_shape(&m, &t_high, config, residual_gain);
+                let ones = Tensor::ones([len, 1], (Kind::Float, device));
+                let zeros = Tensor::zeros([len, 1], (Kind::Float, device));
+                let d_real = disc.logits(&real, true);
+                let d_fake = disc.logits(&fake.detach(), true);
+                let l_d = d_real.binary_cross_entropy_with_logits::<Tensor>(&ones, None, None, Reduction::Mean)
+                    + d_fake.binary_cross_entropy_with_logits::<Tensor>(&zeros, None, None, Reduction::Mean);
+                opt_d.backward_step(&l_d);
+                // Generator step: the non-saturating form of eq. (58)'s Φ term.
+                let l_adv = disc
+                    .logits(&fake, true)
+                    .binary_cross_entropy_with_logits::<Tensor>(&ones, None, None, Reduction::Mean);
+                l_mre * options.zeta_mre + l_adv * zeta_adv
+            } else {
+                l_mre
+            };
+            opt_g.zero_grad();
+            let value = loss.f_double_value(&[])?;
+            if !value.is_finite() {
+                return Err(PredictorError::Diverged { epoch, what: format!("training loss {value}") });
+            }
+            loss.backward();
+            opt_g.step();
+            epoch_loss += value;
+            epoch_batches += 1;
+            bar.inc(1);
+        }
+        let val = tch::no_grad(|| -> Result<f64> {
+            let mut sum = 0.0;
+            let mut s = 0;
+            while s < va.len {
+                let len = batch.min(va.len - s);
+                let m = net.forward_t(&va.high.narrow(0, s, len), &va.mid.narrow(0, s, len), &va.low.narrow(0, s, len), false);
+                sum += mre_loss(&m, &va.target.narrow(0, s, len)).f_double_value(&[])? * len as f64;
+                s += len;
+            }
+            Ok(sum / va.len.max(1) as f64)
+        })?;
+        if !val.is_finite() {
+            return Err(PredictorError::Diverged { epoch, what: format!("validation loss {val}") });
+        }
+        train_loss.push(epoch_loss / epoch_batches.max(1) as f64);
+        validation_loss.push(val);
+        bar.set_message(format!("epoch {epoch}: train {:.4} val {val:.4}", epoch_loss / epoch_batches.max(1) as f64));
+        tracing::debug!(epoch, train = epoch_loss / epoch_batches.max(1) as f64, val, "spn epoch");
+        let improved = best.as_ref().is_none_or(|(b, _, _)| val < *b);
+        if improved {
+            best = Some((val, epoch, encode_weights(&vs_g)?));
+        }
+        let best_epoch = best.as_ref().map_or(0, |b| b.1);
+        if epoch - best_epoch >= options.patience {
+            break;
+        }
+        if options.max_seconds.is_some_and(|limit| started.elapsed().as_secs_f64() >= limit) {
+            break;
+        }
+    }
+    bar.finish_and_clear();
+    let (_, best_epoch, weights) =
+        best.ok_or_else(|| PredictorError::InvalidDataset("no epoch completed".into()))?;
+
+    // Package once with a provisional canary, load it back, then pick as canary the
+    // validation sample of median error: representative, not the easiest one.
+    let first = val_set.first().ok_or_else(|| PredictorError::InvalidDataset("empty validation split".into()))?;
+    let mut package = ModelPackage {
+        metadata: PackageMetadata {
+            format_version: FORMAT_VERSION,
+            config: config.clone(),
+            normalisation: norm,
+            training: TrainingSummary {
+                train_samples: train_set.len(),
+                validation_samples: val_set.len(),
+                epochs_run: train_loss.len(),
+                best_epoch,
+                train_loss,
+                validation_loss,
+                validation_mean_point_error_m: 0.0,
+                validation_no_change_error_m: 0.0,
+                seconds: 0.0,
+                seed: options.seed,
+                learning_rate: options.learning_rate,
+                batch_size: options.batch_size,
+                zeta_mre: options.zeta_mre,
+            },
+            canary: Canary { sample: first.clone(), expected_prediction: first.c_next.clone(), expected_error_m: 0.0 },
+            producer: format!("shapeservo-gpu-predictor {}", env!("CARGO_PKG_VERSION")),
+        },
+        weights,
+    };
+    let predictor = Predictor::from_package(&package, device)?;
+    let mut errors = Vec::with_capacity(val_set.len());
+    let mut predictions = Vec::with_capacity(val_set.len());
+    for chunk in val_set.chunks(options.batch_size) {
+        let inputs: Vec<&PredictInput> = chunk.iter().map(|s| &s.input).collect();
+        for (s, p) in chunk.iter().zip(predictor.predict_refs(&inputs)?) {
+            errors.push(mean_point_error(&p, &s.c_next));
+            predictions.push(p);
+        }
+    }
+    let n_val = errors.len().max(1) as f64;
+    let mean_error = errors.iter().sum::<f64>() / n_val;
+    let no_change = val_set.iter().map(|s| mean_point_error(&s.input.c_k, &s.c_next)).sum::<f64>() / n_val;
+    let mut order: Vec<usize> = (0..errors.len()).collect();
+    order.sort_by(|&a, &b| errors[a].total_cmp(&errors[b]));
+    let median = order.get(order.len() / 2).copied().unwrap_or(0);
+    let t = &mut package.metadata;
+    t.training.validation_mean_point_error_m = mean_error;
+    t.training.validation_no_change_error_m = no_change;
+    t.training.seconds = started.elapsed().as_secs_f64();
+    if let (Some(sample), Some(pred)) = (val_set.get(median), predictions.get(median)) {
+        t.canary = Canary { sample: sample.clone(), expected_prediction: pred.clone(), expected_error_m: errors[median] };
+    }
+    tracing::info!(
+        epochs = t.training.epochs_run,
+        best_epoch,
+        val_error_m = mean_error,
+        no_change_m = no_change,
+        "spn trained"
+    );
+    Ok(package)
+}
+
+/// A package with freshly initialised (untrained) weights, for latency benchmarks
+/// and for exercising the plumbing. Its recorded validation error is the error
+/// it makes on `canary`, so it passes its own canary check and nothing more.
+pub fn untrained(config: &SpnConfig, canary: Sample, seed: u64, device: Device) -> Result<ModelPackage> {
+    config.validate()?;
+    canary.validate(config.n_points)?;
+    tch::manual_seed(seed as i64);
+    let vs = nn::VarStore::new(device);
+    let _net = SpnNet::new(&vs.root(), config.n_points as i64);
+    let mut package = ModelPackage {
+        metadata: PackageMetadata {
+            format_version: FORMAT_VERSION,
+            config: config.clone(),
+            normalisation: crate::config::Normalisation::identity(),
+            training: TrainingSummary {
+                train_samples: 0,
+                validation_samples: 0,
+                epochs_run: 0,
+                best_epoch: 0,
+                train_loss: Vec::new(),
+                validation_loss: Vec::new(),
+                validation_mean_point_error_m: 0.0,
+                validation_no_change_error_m: mean_point_error(&canary.input.c_k, &canary.c_next),
+                seconds: 0.0,
+                seed,
+                learning_rate: 0.0,
+                batch_size: 0,
+                zeta_mre: 1.0,
+            },
+            canary: Canary { expected_prediction: canary.c_next.clone(), sample: canary, expected_error_m: 0.0 },
+            producer: format!("shapeservo-gpu-predictor {}", env!("CARGO_PKG_VERSION")),
+        },
+        weights: encode_weights(&vs)?,
+    };
+    let predictor = Predictor::from_package(&package, device)?;
+    let prediction = predictor.predict(&package.metadata.canary.sample.input)?;
+    let err = mean_point_error(&prediction, &package.metadata.canary.sample.c_next);
+    package.metadata.training.validation_mean_point_error_m = err;
+    package.metadata.canary.expected_error_m = err;
+    package.metadata.canary.expected_prediction = prediction;
+    Ok(package)
+}

@@ -1,0 +1,380 @@
+//! Integration tests of the SPN crate on an analytic deformable model: a sagging
+//! curve from a fixed anchor to the gripper, whose sag depends smoothly on the
+//! gripper position (the sim crate's babbling is used by the evaluation example).
+
+use std::sync::OnceLock;
+
+use shapeservo_gpu_predictor::config::{CMLP_FEATURE_DIM, DISCRIMINATOR_LATENT_DIM};
+use shapeservo_gpu_predictor::dataset::{build_inputs, fit_normalisation, split};
+use shapeservo_gpu_predictor::model::{Discriminator, SpnNet};
+use shapeservo_gpu_predictor::package::{decode_weights_into, encode_weights};
+use shapeservo_gpu_predictor::train::untrained;
+use shapeservo_gpu_predictor::*;
+use tch::{nn, Device, Kind, Tensor};
+
+const N: usize = 16;
+
+/// Shape of the sagging curve for a gripper at r: anchor (0,0,0) to r, sag grows
+/// with the slack (1.2 m rest length minus the chord).
+fn curve(r: [f64; 3], n: usize) -> Vec<[f64; 3]> {
+    let chord = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
+    let sag = 0.5 * (1.2 - chord).max(0.0) + 0.05 * r[1];
+    (0..n)
+        .map(|j| {
+            let t = j as f64 / (n - 1) as f64;
+            let bend = (std::f64::consts::PI * t).sin();
+            [t * r[0] + 0.03 * bend * r[1], t * r[1], t * r[2] - sag * bend]
+        })
+        .collect()
+}
+
+/// A contiguous babbling trajectory of the analytic model.
+fn trajectory(samples: usize, seed: u64, n: usize) -> Vec<Sample> {
+    let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    let mut rnd = move || {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    };
+    let dt = 0.1;
+    let mut r = [0.8, 0.0, 0.1];
+    let mut u = [0.0; 3];
+    let mut out = Vec::with_capacity(samples);
+    for _ in 0..samples {
+        for a in 0..3 {
+            u[a] = (0.8 * u[a] + 0.6 * 0.05 * rnd()).clamp(-0.05, 0.05);
+            let lo = [0.6, -0.2, -0.1][a];
+            let hi = [1.0, 0.2, 0.3][a];
+            if r[a] + u[a] * dt < lo {
+                u[a] = u[a].abs();
+            }
+            if r[a] + u[a] * dt > hi {
+                u[a] = -u[a].abs();
+            }
+        }
+        let next = [r[0] + u[0] * dt, r[1] + u[1] * dt, r[2] + u[2] * dt];
+        out.push(Sample { input: PredictInput { c_k: curve(r, n), r_k: r, u_k: u }, c_next: curve(next, n) });
+        r = next;
+    }
+    out
+}
+
+fn quick_options(seed: u64, epochs: usize) -> TrainOptions {
+    TrainOptions {
+        max_epochs: epochs,
+        batch_size: 32,
+        learning_rate: 1e-3,
+        zeta_mre: 0.95,
+        patience: 100,
+        seed,
+        device: Device::Cpu,
+        ..TrainOptions::default()
+    }
+}
+
+/// Two small trained packages (different seeds), trained once per test binary.
+fn packages() -> &'static (Vec<u8>, Vec<u8>, ModelPackage) {
+    static P: OnceLock<(Vec<u8>, Vec<u8>, ModelPackage)> = OnceLock::new();
+    P.get_or_init(|| {
+        let data = trajectory(100, 1, N);
+        let cfg = SpnConfig::new("cable", N);
+        let a = train(&data, &cfg, &quick_options(1, 2)).expect("train a");
+        let b = train(&data, &cfg, &quick_options(2, 2)).expect("train b");
+        (a.to_bytes().expect("bytes a"), b.to_bytes().expect("bytes b"), a)
+    })
+}
+
+fn compat() -> Compatibility {
+    Compatibility { object_kind: "cable".into(), n_points: N }
+}
+
+fn no_warm_up() -> WorkerOptions {
+    WorkerOptions { max_batch: 16, warm_up_iterations: 1 }
+}
+
+#[test]
+fn every_layer_has_the_papers_size() {
+    let vs = nn::VarStore::new(Device::Cpu);
+    let net = SpnNet::new(&vs.root(), 32);
+    let cfg = SpnConfig::new("cable", 32);
+    let data = trajectory(3, 3, 32);
+    let inputs: Vec<&PredictInput> = data.iter().map(|s| &s.input).collect();
+    let x = build_inputs(&inputs, &cfg, &Normalisation::identity(), Device::Cpu).expect("inputs");
+    // N×9, N/δ×9, N/δ²×9 per sample (§IV-A), channels first for 1×1 convolutions.
+    assert_eq!(x.high.size(), vec![3, 9, 32]);
+    assert_eq!(x.mid.size(), vec![3, 9, 16]);
+    assert_eq!(x.low.size(), vec![3, 9, 8]);
+    let v1 = net.cmlp_features(0, &x.high, false);
+    assert_eq!(v1.size(), vec![3, CMLP_FEATURE_DIM]);
+    assert_eq!(CMLP_FEATURE_DIM, 1920);
+    assert_eq!(net.cmlp_features(2, &x.low, false).size(), vec![3, 1920]);
+    assert_eq!(net.feature_matrix(&x.high, &x.mid, &x.low, false).size(), vec![3, 1920, 3]);
+    assert_eq!(net.forward_t(&x.high, &x.mid, &x.low, false).size(), vec![3, 32, 3]);
+    let dvs = nn::VarStore::new(Device::Cpu);
+    let disc = Discriminator::new(&dvs.root());
+    let shapes = Tensor::randn([3, 32, 3], (Kind::Float, Device::Cpu));
+    assert_eq!(DISCRIMINATOR_LATENT_DIM, 1792);
+    assert_eq!(disc.latent(&shapes, false).size(), vec![3, 1792]);
+    assert_eq!(disc.logits(&shapes, false).size(), vec![3, 1]);
+    // Λ and Σ are r_k and u_k tiled over every point.
+    let r0 = x.high.get(0).get(3);
+    let r = Vec::<f32>::try_from(&r0).expect("r row");
+    assert!(r.iter().all(|v| (*v as f64 - data[0].input.r_k[0]).abs() < 1e-6));
+}
+
+#[test]
+fn config_rejects_resolutions_that_do_not_divide() {
+    assert!(SpnConfig::new("cable", 64).validate().is_ok());
+    assert!(SpnConfig::new("cable", 30).validate().is_err());
+    let mut c = SpnConfig::new("cable", 16);
+    c.delta = 1;
+    assert!(c.validate().is_err());
+    assert!(SpnConfig::new("", 16).validate().is_err());
+}
+
+#[test]
+fn split_is_80_20_and_seeded() {
+    let data = trajectory(50, 4, N);
+    let (tr, va) = split(&data, 0.2, 9).expect("split");
+    assert_eq!((tr.len(), va.len()), (40, 10));
+    let (tr2, _) = split(&data, 0.2, 9).expect("split");
+    assert_eq!(tr, tr2);
+    let (tr3, _) = split(&data, 0.2, 10).expect("split");
+    assert_ne!(tr, tr3);
+    assert!(split(&data[..1], 0.2, 0).is_err());
+}
+
+#[test]
+fn normalisation_is_identity_when_off_and_finite_when_on() {
+    let data = trajectory(40, 5, N);
+    let mut cfg = SpnConfig::new("cable", N);
+    cfg.normalise = false;
+    assert_eq!(fit_normalisation(&data, &cfg).expect("norm"), Normalisation::identity());
+    cfg.normalise = true;
+    let norm = fit_normalisation(&data, &cfg).expect("norm");
+    norm.validate().expect("valid");
+    assert!(norm.delta_scale < norm.c_scale, "steps are smaller than the shape");
+}
+
+#[test]
+fn short_training_lowers_the_validation_loss() {
+    let data = trajectory(120, 6, N);
+    let cfg = SpnConfig::new("cable", N);
+    let pkg = train(&data, &cfg, &quick_options(3, 6)).expect("train");
+    let t = &pkg.metadata.training;
+    assert_eq!((t.train_samples, t.validation_samples), (96, 24));
+    assert_eq!(t.validation_loss.len(), t.epochs_run);
+    let first = t.validation_loss[0];
+    let best = t.validation_loss.iter().cloned().fold(f64::INFINITY, f64::min);
+    assert!(best < 0.8 * first, "validation loss {:?}", t.validation_loss);
+    assert!(t.validation_mean_point_error_m.is_finite() && t.validation_mean_point_error_m > 0.0);
+    // The package round-trips and its canary is one of the validation samples.
+    let back = ModelPackage::from_bytes(&pkg.to_bytes().expect("bytes")).expect("parse");
+    assert_eq!(back, pkg);
+    let p = Predictor::from_package(&back, Device::Cpu).expect("load");
+    let err = p.canary_error().expect("canary");
+    assert!((err - pkg.metadata.canary.expected_error_m).abs() < 1e-6);
+}
+
+#[test]
+fn corrupt_wrong_n_and_nan_packages_are_rejected_while_the_old_model_serves() {
+    let (a, _, pkg_a) = packages();
+    let registry = ModelRegistry::start(a, compat(), Device::Cpu, no_warm_up()).expect("start");
+    let handle = registry.handle();
+    let id_a = registry.active_model_id();
+    let input = pkg_a.metadata.canary.sample.input.clone();
+
+    let mut corrupt = a.clone();
+    let mid = corrupt.len() / 2;
+    corrupt[mid] ^= 0x40;
+    assert!(matches!(registry.install(&corrupt), Err(PredictorError::ChecksumMismatch { .. })));
+    assert!(matches!(registry.install(&a[..a.len() - 5]), Err(PredictorError::ChecksumMismatch { .. })));
+
+    let canary32 = trajectory(1, 7, 32).remove(0);
+    let wrong_n = untrained(&SpnConfig::new("cable", 32), canary32, 0, Device::Cpu).expect("pkg32");
+    assert!(matches!(registry.install(&wrong_n.to_bytes().expect("b")), Err(PredictorError::Incompatible(_))));
+    let mut wrong_kind = pkg_a.clone();
+    wrong_kind.metadata.config.object_kind = "sheet".into();
+    assert!(matches!(registry.install(&wrong_kind.to_bytes().expect("b")), Err(PredictorError::Incompatible(_))));
+
+    // Valid checksum, valid metadata, but weights that make NaN.
+    let vs = nn::VarStore::new(Device::Cpu);
+    let _net = SpnNet::new(&vs.root(), N as i64);
+    decode_weights_into(&pkg_a.weights, &vs).expect("decode");
+    let mut bias = vs.variables().remove("head.bias").expect("head bias");
+    let _ = tch::no_grad(|| bias.fill_(f64::NAN));
+    let mut nan_pkg = pkg_a.clone();
+    nan_pkg.weights = encode_weights(&vs).expect("encode");
+    assert!(matches!(registry.install(&nan_pkg.to_bytes().expect("b")), Err(PredictorError::CanaryFailed(_))));
+
+    // A model far worse than its recorded validation error fails the canary too.
+    let mut overclaimed = pkg_a.clone();
+    overclaimed.metadata.training.validation_mean_point_error_m /= 100.0;
+    assert!(matches!(registry.install(&overclaimed.to_bytes().expect("b")), Err(PredictorError::CanaryFailed(_))));
+
+    assert_eq!(registry.active_model_id(), id_a);
+    let p = handle.predict("cell-a", input).expect("still serving");
+    assert_eq!(p.model_id, id_a);
+    assert!(matches!(registry.rollback(), Err(PredictorError::NoPreviousModel)));
+}
+
+#[test]
+fn hot_swap_during_a_stream_of_1000_predictions_loses_none() {
+    let (a, b, pkg_a) = packages();
+    let registry = ModelRegistry::start(a, compat(), Device::Cpu, no_warm_up()).expect("start");
+    let handle = registry.handle();
+    let id_a = registry.active_model_id();
+    let input = pkg_a.metadata.canary.sample.input.clone();
+    let stream = {
+        let handle = handle.clone();
+        std::thread::spawn(move || {
+            let mut ids = Vec::with_capacity(1000);
+            for i in 0..1000 {
+                let p = handle.predict("cell-1", input.clone()).map_err(|e| format!("request {i}: {e}"))?;
+                if p.points.len() != N || p.points.iter().flatten().any(|v| !v.is_finite()) {
+                    return Err(format!("request {i}: bad output"));
+                }
+                ids.push(p.model_id);
+            }
+            Ok::<_, String>(ids)
+        })
+    };
+    std::thread::sleep(std::time::Duration::from_millis(200));
+    let id_b = registry.install(b).expect("install b");
+    let ids = stream.join().expect("stream thread").expect("every prediction succeeds");
+    assert_eq!(ids.len(), 1000);
+    assert_ne!(id_a, id_b);
+    let changes = ids.windows(2).filter(|w| w[0] != w[1]).count();
+    assert_eq!(changes, 1, "the model id changes exactly once");
+    assert_eq!(ids.first(), Some(&id_a));
+    assert_eq!(ids.last(), Some(&id_b));
+
+    // Rollback goes back to A, and again forward to B.
+    assert_eq!(registry.rollback().expect("rollback"), id_a);
+    assert_eq!(handle.active_model_id(), id_a);
+    assert_eq!(registry.rollback().expect("roll forward"), id_b);
+}
+
+#[test]
+fn latest_only_requests_skip_stale_ticks_per_cell() {
+    let (a, _, pkg_a) = packages();
+    let registry = ModelRegistry::start(a, compat(), Device::Cpu, no_warm_up()).expect("start");
+    let handle = registry.handle();
+    let input = pkg_a.metadata.canary.sample.input.clone();
+    let tickets: Vec<Ticket> = (0..50).map(|_| handle.submit("busy", input.clone()).expect("submit")).collect();
+    let other = handle.submit("quiet", input.clone()).expect("submit");
+    let results: Vec<_> = tickets.into_iter().map(Ticket::wait).collect();
+    let superseded = results.iter().filter(|r| matches!(r, Err(PredictorError::Superseded(_)))).count();
+    let ok = results.iter().filter(|r| r.is_ok()).count();
+    assert_eq!(ok + superseded, 50);
+    assert!(superseded > 0, "a slow worker never backlogs");
+    assert!(results.last().is_some_and(|r| r.is_ok()), "the newest request is always answered");
+    assert!(other.wait().is_ok(), "another cell is not starved");
+}
+
+#[test]
+fn batched_prediction_matches_single_predictions() {
+    let (_, _, pkg_a) = packages();
+    let p = Predictor::from_package(pkg_a, Device::Cpu).expect("load");
+    let data = trajectory(5, 11, N);
+    let inputs: Vec<PredictInput> = data.iter().map(|s| s.input.clone()).collect();
+    let batch = p.predict_batch(&inputs).expect("batch");
+    assert_eq!(batch.len(), 5);
+    for (inp, out) in inputs.iter().zip(&batch) {
+        let single = p.predict(inp).expect("single");
+        for (x, y) in single.iter().flatten().zip(out.iter().flatten()) {
+            assert!((x - y).abs() < 1e-5);
+        }
+    }
+    let mut bad = inputs[0].clone();
+    bad.c_k.pop();
+    assert!(matches!(p.predict(&bad), Err(PredictorError::InvalidInput(_))));
+    bad = inputs[0].clone();
+    bad.u_k[1] = f64::NAN;
+    assert!(matches!(p.predict(&bad), Err(PredictorError::InvalidInput(_))));
+}
+
+#[test]
+fn linear_jacobian_recovers_a_linear_model_and_eval_scores_baselines() {
+    // Points that move exactly by J u: the least-squares J_c must be exact.
+    let j: Vec<[f64; 3]> = (0..N * 3).map(|i| [0.1 * (i % 5) as f64, -0.2, 0.05 * (i % 3) as f64]).collect();
+    let mut data = Vec::new();
+    let mut c: Vec<[f64; 3]> = (0..N).map(|i| [i as f64 * 0.01, 0.0, 0.0]).collect();
+    for k in 0..60 {
+        let u = [((k * 7) % 5) as f64 * 0.01 - 0.02, ((k * 3) % 7) as f64 * 0.01 - 0.03, ((k * 11) % 4) as f64 * 0.01 - 0.015];
+        let next: Vec<[f64; 3]> = c
+            .iter()
+            .enumerate()
+            .map(|(p, q)| {
+                let mut q = *q;
+                for a in 0..3 {
+                    q[a] += (0..3).map(|b| j[3 * p + a][b] * u[b]).sum::<f64>();
+                }
+                q
+            })
+            .collect();
+        data.push(Sample { input: PredictInput { c_k: c.clone(), r_k: [0.0; 3], u_k: u }, c_next: next.clone() });
+        c = next;
+    }
+    let lin = LinearJacobian::fit(&data).expect("fit");
+    for (r, row) in j.iter().enumerate() {
+        for (c, value) in row.iter().enumerate() {
+            assert!((lin.jacobian[(r, c)] - value).abs() < 1e-9);
+        }
+    }
+    let (_, _, pkg_a) = packages();
+    let p = Predictor::from_package(pkg_a, Device::Cpu).expect("load");
+    let traj = trajectory(30, 12, N);
+    let lin = LinearJacobian::fit(&trajectory(200, 13, N)).expect("fit");
+    let report = evaluate(&p, &lin, &traj, &[1, 10], 5).expect("eval");
+    assert_eq!(report.rows.len(), 2);
+    let one = &report.rows[0];
+    // One-step "no change" error is the mean step; longer horizons drift further.
+    let step: f64 = traj.iter().step_by(5).map(|s| dataset_step(s)).sum::<f64>() / one.rollouts as f64;
+    assert!((one.no_change_m - step).abs() < 1e-9);
+    assert!(report.rows[1].no_change_m > one.no_change_m);
+    assert!(one.linear_m < one.no_change_m, "J_c beats no change on a smooth model");
+    assert!(report.markdown().contains("| 10 |"));
+    assert!(evaluate(&p, &lin, &traj, &[31], 1).is_err());
+}
+
+fn dataset_step(s: &Sample) -> f64 {
+    shapeservo_gpu_predictor::dataset::mean_point_error(&s.input.c_k, &s.c_next)
+}
+
+#[test]
+fn pytorch_and_torchscript_agree_with_rust_on_the_same_weights() {
+    let (_, _, pkg) = packages();
+    let dir = std::env::temp_dir().join(format!("spn-interop-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp dir");
+    let pkg_path = dir.join("model.spn");
+    pkg.save(&pkg_path).expect("save");
+    let p = Predictor::from_package(pkg, Device::Cpu).expect("load");
+    let data = trajectory(4, 14, N);
+    let inputs: Vec<&PredictInput> = data.iter().map(|s| &s.input).collect();
+    let x = build_inputs(&inputs, &pkg.metadata.config, &pkg.metadata.normalisation, Device::Cpu).expect("in");
+    let m_rust = p.raw_forward(&x);
+    let in_path = dir.join("inputs.npz");
+    Tensor::write_npz(&[("high", &x.high), ("mid", &x.mid), ("low", &x.low)], &in_path).expect("npz");
+
+    let venv = std::env::var("VIRTUAL_ENV").unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv").into());
+    let python = format!("{venv}/bin/python");
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/spn.py");
+    let out_path = dir.join("out.npz");
+    let ts_path = dir.join("model.pt");
+    for args in [
+        vec!["forward", pkg_path.to_str().expect("p"), in_path.to_str().expect("p"), out_path.to_str().expect("p")],
+        vec!["export", pkg_path.to_str().expect("p"), ts_path.to_str().expect("p")],
+    ] {
+        let out = std::process::Command::new(&python).arg(script).args(&args).output().expect("run python");
+        assert!(out.status.success(), "python {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    let m_py = Tensor::read_npz(&out_path).expect("read").into_iter().find(|(n, _)| n == "m").expect("m").1;
+    let diff = (&m_py - &m_rust).abs().max().double_value(&[]);
+    assert!(diff < 1e-5, "PyTorch eager vs Rust: max |Δ| = {diff}");
+    let module = tch::CModule::load(&ts_path).expect("torchscript");
+    let m_ts = tch::no_grad(|| module.forward_ts(&[&x.high, &x.mid, &x.low])).expect("forward");
+    let diff = (&m_ts - &m_rust).abs().max().double_value(&[]);
+    assert!(diff < 1e-5, "TorchScript vs Rust: max |Δ| = {diff}");
+    assert!(m_rust.abs().max().double_value(&[]) > 1e-3, "the comparison is not between zeros");
+    let _ = std::fs::remove_dir_all(&dir);
+}
