@@ -87,6 +87,10 @@ pub(crate) struct Body {
     gripper: Option<Vector3<f64>>,
     /// Recent (gripper move, node displacement) pairs, newest last, for the predictor.
     history: Vec<(Vector3<f64>, Vec<Vector3<f64>>)>,
+    /// L-BFGS correction pairs (s, y, 1/sᵀy) relative to the current factor. They
+    /// outlive a solve: the Hessian changes little between steps, so what was
+    /// learnt about the factor's error stays useful.
+    memory: Vec<(Vec<f64>, Vec<f64>, f64)>,
 }
 
 impl Body {
@@ -148,6 +152,7 @@ impl Body {
             factor_stale: true,
             gripper: None,
             history: Vec::new(),
+            memory: Vec::new(),
         }
     }
 
@@ -157,6 +162,7 @@ impl Body {
         self.place_held(gripper);
         self.gripper = Some(*gripper);
         self.history.clear();
+        self.memory.clear();
     }
 
     /// Warm start for a move of the gripper by `dr`: the node displacement
@@ -465,7 +471,10 @@ impl Body {
         let mut g = vec![0.0; self.n_dof];
         let mut g_prev = vec![0.0; self.n_dof];
         let mut d = vec![0.0; self.n_dof];
-        let mut memory: Vec<(Vec<f64>, Vec<f64>, f64)> = Vec::new();
+        let mut memory = std::mem::take(&mut self.memory);
+        if self.exact_newton || force_exact {
+            memory.clear();
+        }
         let mut last_step: Option<Vec<f64>> = None;
         let mut fresh = false;
         let mut since_factor = 0usize;
@@ -490,6 +499,7 @@ impl Body {
                 }
             }
             if residual <= params.force_tolerance_n {
+                self.memory = memory;
                 return Ok(());
             }
             if stats.iterations >= params.max_iterations {

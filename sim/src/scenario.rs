@@ -369,7 +369,7 @@ impl Default for SolverParams {
         SolverParams {
             force_tolerance_n: 1e-7,
             max_iterations: 200,
-            lbfgs_memory: 8,
+            lbfgs_memory: 16,
             refactor_after_iterations: 12,
             exact_newton_max_work: 2.0e6,
         }
