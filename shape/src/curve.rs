@@ -42,6 +42,10 @@ pub(crate) struct CurveOperator {
     fit: Vec<f64>,
     /// G, N×R row-major.
     rebuild: Vec<f64>,
+    /// vec(Π̄ V), subtracted from every fit (zero without a PCA mean).
+    offset: Vec<f64>,
+    /// The points rebuilt from Π̄ alone, added to every reconstruction.
+    mean_points: Vec<Point3<f64>>,
 }
 
 impl CurveOperator {
@@ -59,6 +63,8 @@ impl CurveOperator {
                     n_points,
                     fit: op.as_slice().to_vec(),
                     rebuild: row_major(&Bm),
+                    offset: vec![0.0; 3 * q],
+                    mean_points: vec![Point3::origin(); n_points],
                 })
             }
             FitMethod::Mls => {
@@ -100,7 +106,36 @@ impl CurveOperator {
                 if fit.iter().any(|x| !x.is_finite()) {
                     return Err(FitError::NonFiniteResult);
                 }
-                Ok(CurveOperator { rows, n_points, fit: fit.as_slice().to_vec(), rebuild: row_major(&rebuild) })
+                // Centred PCA: s = vec((Π − Π̄) V), Π̂ = Π̄ + Π̃ Vᵀ. Π̄ has rows 3j + axis.
+                let mut offset = vec![0.0; 3 * rows];
+                let mut mean_points = vec![Point3::origin(); n_points];
+                if let Some(mean) = spec.pca_mean() {
+                    let pr = 3 * q;
+                    for c in 0..m {
+                        for k in 0..n_points {
+                            let v = V.get(k, c);
+                            for r in 0..pr {
+                                offset[c * pr + r] += mean[k * pr + r] * v;
+                            }
+                        }
+                    }
+                    for (k, p) in mean_points.iter_mut().enumerate() {
+                        for j in 0..q {
+                            let b = Bm[(k, j)];
+                            p.x += b * mean[k * pr + 3 * j];
+                            p.y += b * mean[k * pr + 3 * j + 1];
+                            p.z += b * mean[k * pr + 3 * j + 2];
+                        }
+                    }
+                }
+                Ok(CurveOperator {
+                    rows,
+                    n_points,
+                    fit: fit.as_slice().to_vec(),
+                    rebuild: row_major(&rebuild),
+                    offset,
+                    mean_points,
+                })
             }
         }
     }
@@ -109,7 +144,10 @@ impl CurveOperator {
     #[inline]
     pub(crate) fn apply(&self, points: &[Point3<f64>], out: &mut [f64]) {
         debug_assert_eq!(points.len(), self.n_points);
-        out.fill(0.0);
+        out.copy_from_slice(&self.offset);
+        for s in out.iter_mut() {
+            *s = -*s;
+        }
         // nalgebra stores L column-major: column i (the weights of point i) is contiguous.
         for (col, p) in self.fit.chunks_exact(self.rows).zip(points) {
             for (l, s) in col.iter().zip(out.chunks_exact_mut(3)) {
@@ -123,8 +161,9 @@ impl CurveOperator {
     pub(crate) fn reconstruct(&self, features: &[f64]) -> Vec<Point3<f64>> {
         self.rebuild
             .chunks_exact(self.rows)
-            .map(|g| {
-                let mut p = Point3::origin();
+            .zip(&self.mean_points)
+            .map(|(g, mean)| {
+                let mut p = *mean;
                 for (gr, s) in g.iter().zip(features.chunks_exact(3)) {
                     p.x += gr * s[0];
                     p.y += gr * s[1];

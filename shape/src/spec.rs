@@ -205,6 +205,11 @@ pub struct SpecParams {
     /// V, MLS only. Absent: the first m orthonormal DCT-II vectors (see [`crate::pca`]).
     #[serde(default)]
     pub pca_basis: Option<PcaBasis>,
+    /// Π̄, the mean augmented feature matrix of the calibration shapes (rows × N,
+    /// column-major; rows = 3(n+1) for curves, (n_x+1)(n_y+1) for surfaces), MLS only.
+    /// Present: s = vec((Π − Π̄) V) and Π̂ = Π̄ + Π̃ Vᵀ. Absent: Π̄ = 0.
+    #[serde(default)]
+    pub pca_mean: Option<Vec<f64>>,
     /// Ridge λ added to every normal matrix (λ·I). 0 (default) means a window with too few
     /// weighted points is an error instead.
     #[serde(default)]
@@ -258,6 +263,7 @@ impl FeatureSpec {
                 num_points: 64,
                 normalisation: None,
                 pca_basis: None,
+                pca_mean: None,
                 ridge: 0.0,
                 rigid_template: None,
             },
@@ -272,6 +278,7 @@ impl FeatureSpec {
                 num_points: 64,
                 normalisation: None,
                 pca_basis: None,
+                pca_mean: None,
                 ridge: 0.0,
                 rigid_template: None,
             },
@@ -286,6 +293,7 @@ impl FeatureSpec {
                 num_points: 32,
                 normalisation: Some(NormBox::UNIT),
                 pca_basis: None,
+                pca_mean: None,
                 ridge: 0.0,
                 rigid_template: None,
             },
@@ -300,6 +308,7 @@ impl FeatureSpec {
                 num_points: 32,
                 normalisation: None,
                 pca_basis: None,
+                pca_mean: None,
                 ridge: 0.0,
                 rigid_template: None,
             },
@@ -344,6 +353,10 @@ impl FeatureSpec {
     }
     pub fn pca_basis(&self) -> Option<&PcaBasis> {
         self.params.pca_basis.as_ref()
+    }
+    /// Π̄ (column-major, rows × N), if the PCA is centred.
+    pub fn pca_mean(&self) -> Option<&[f64]> {
+        self.params.pca_mean.as_deref()
     }
     pub fn ridge(&self) -> f64 {
         self.params.ridge
@@ -412,6 +425,16 @@ impl FeatureSpec {
             None => h.u8(0),
         }
         h.f64(p.ridge);
+        match &p.pca_mean {
+            Some(v) => {
+                h.u8(1);
+                h.usize(v.len());
+                for x in v {
+                    h.f64(*x);
+                }
+            }
+            None => h.u8(0),
+        }
         match &p.rigid_template {
             Some(t) => {
                 h.u8(1);
@@ -446,11 +469,14 @@ impl FeatureSpec {
         FeatureSpec::new(params)
     }
 
-    /// Fits the PCA basis of an MLS spec once, on calibration shapes (each N ordered points),
-    /// and returns the spec with it stored. V holds the m leading right singular vectors of
-    /// the stacked augmented features [Π_1; …; Π_K] (eqs. 18, 22), uncentred because the rows
-    /// of Π mix coefficients and axes; each column's sign is fixed so that its entries sum
-    /// to a positive number (or, if they sum to ~0, its largest entry is positive).
+    /// Fits the PCA of an MLS spec once, on calibration shapes (each N ordered points), and
+    /// returns the spec with it stored: Π̄, the mean of their augmented features Π_k
+    /// (eqs. 18, 22), and V, the m leading right singular vectors of the stacked deviations
+    /// [Π_1 − Π̄; …; Π_K − Π̄]. Centring on the calibration mean matrix, not on a mean over
+    /// the rows of one Π (which mix coefficients and axes), keeps the large, basis-dependent
+    /// part of the local coefficients out of the m columns. Each column's sign is fixed so
+    /// that its entries sum to a positive number (or, if they sum to ~0, its largest entry
+    /// is positive).
     ///
     /// For LSM and rigid specs, which have no PCA, this returns the spec unchanged.
     pub fn with_pca_from(&self, shapes: &[Vec<Point3<f64>>]) -> Result<FeatureSpec, FitError> {
@@ -466,20 +492,31 @@ impl FeatureSpec {
         let mut full = self.params.clone();
         full.pca_components = Some(n);
         full.pca_basis = Some(pca::identity(n));
+        full.pca_mean = None;
         let full = FeatureSpec::new(full)?;
         let mut extractor = FeatureExtractor::new(&full)?;
         let rows = full.feature_dim() / n;
-        let mut gram = nalgebra::DMatrix::<f64>::zeros(n, n);
+        let mut pis = Vec::with_capacity(shapes.len());
         let mut pi = vec![0.0; full.feature_dim()];
         for shape in shapes {
             extractor.extract(shape, &mut pi)?;
             // vec(Π) is column-major: column k is pi[rows*k .. rows*(k+1)].
-            let pim = nalgebra::DMatrix::from_column_slice(rows, n, &pi);
-            gram += pim.transpose() * &pim;
+            pis.push(nalgebra::DMatrix::from_column_slice(rows, n, &pi));
+        }
+        let mut mean = nalgebra::DMatrix::<f64>::zeros(rows, n);
+        for p in &pis {
+            mean += p;
+        }
+        mean /= pis.len() as f64;
+        let mut gram = nalgebra::DMatrix::<f64>::zeros(n, n);
+        for p in &pis {
+            let centred = p - &mean;
+            gram += centred.transpose() * &centred;
         }
         let basis = pca::leading_eigenvectors(gram, m)?;
         let mut params = self.params.clone();
         params.pca_basis = Some(basis);
+        params.pca_mean = Some(mean.as_slice().to_vec());
         FeatureSpec::new(params)
     }
 }
@@ -549,6 +586,16 @@ fn validate(p: &SpecParams) -> Result<(), FitError> {
         if let Some(v) = &p.pca_basis {
             v.validate(p.num_points, m)?;
         }
+        if let Some(mean) = &p.pca_mean {
+            let rows = if p.kind == ShapeKind::Surface { q } else { 3 * q };
+            if mean.len() != rows * p.num_points || mean.iter().any(|v| !v.is_finite()) {
+                return bad(format!(
+                    "pca_mean must hold {} finite values ({rows} × N), got {}",
+                    rows * p.num_points,
+                    mean.len()
+                ));
+            }
+        }
         if p.kind.is_curve() && p.ridge == 0.0 {
             // ρ is fixed, so whether every window is solvable is a property of the spec.
             let d = p.support_radius.unwrap_or(1.0);
@@ -562,8 +609,8 @@ fn validate(p: &SpecParams) -> Result<(), FitError> {
                 }
             }
         }
-    } else if p.support_radius.is_some() || p.pca_components.is_some() || p.pca_basis.is_some() {
-        return bad("support_radius, pca_components and pca_basis apply to MLS specs only".into());
+    } else if p.support_radius.is_some() || p.pca_components.is_some() || p.pca_basis.is_some() || p.pca_mean.is_some() {
+        return bad("support_radius, pca_components, pca_basis and pca_mean apply to MLS specs only".into());
     }
     Ok(())
 }

@@ -161,6 +161,7 @@ fn run_one(
         num_points: n_points,
         normalisation: (kind == ShapeKind::Surface).then_some(config.surface_box),
         pca_basis: None,
+        pca_mean: None,
         ridge: 0.0,
         rigid_template: None,
     };

@@ -27,6 +27,9 @@ pub(crate) struct SurfaceFitter {
     support_radius: f64,
     ridge: f64,
     V: Option<PcaBasis>,
+    /// Π̄ (q × N column-major) of a centred PCA, and vec(Π̄ V), subtracted from every fit.
+    mean: Option<Vec<f64>>,
+    offset: Vec<f64>,
     // Scratch, sized once.
     u: Vec<f64>,
     v: Vec<f64>,
@@ -64,6 +67,17 @@ impl SurfaceFitter {
         } else {
             None
         };
+        let mean = if mls { spec.pca_mean().map(<[f64]>::to_vec) } else { None };
+        let mut offset = vec![0.0; if mls { q * V.as_ref().map_or(0, |v| v.cols) } else { 0 }];
+        if let (Some(mean), Some(V)) = (&mean, &V) {
+            for c in 0..V.cols {
+                for k in 0..n {
+                    for l in 0..q {
+                        offset[c * q + l] += mean[k * q + l] * V.get(k, c);
+                    }
+                }
+            }
+        }
         Ok(SurfaceFitter {
             method: spec.method(),
             basis: spec.basis(),
@@ -75,6 +89,8 @@ impl SurfaceFitter {
             support_radius: spec.support_radius().unwrap_or(1.0),
             ridge: spec.ridge(),
             V,
+            mean,
+            offset,
             u: vec![0.0; n],
             v: vec![0.0; n],
             bx: vec![0.0; nx + 1],
@@ -190,7 +206,9 @@ impl SurfaceFitter {
         }
         matmul(&self.weights, &self.outer, &mut self.grams, n, tri);
         matmul(&self.weights, &self.zd, &mut self.rhss, n, q);
-        out.fill(0.0);
+        for (s, o) in out.iter_mut().zip(&self.offset) {
+            *s = -o;
+        }
         for k in 0..n {
             self.gram.copy_from_slice(&self.grams[k * tri..(k + 1) * tri]);
             self.rhs.copy_from_slice(&self.rhss[k * q..(k + 1) * q]);
@@ -227,7 +245,10 @@ impl SurfaceFitter {
             for (k, p) in sites.iter().enumerate() {
                 let (u, v) = self.norm.normalise(p.x, p.y);
                 Self::design_row(self.basis, u, v, &mut bx, &mut by, &mut row);
-                phi.fill(0.0);
+                match &self.mean {
+                    Some(mean) => phi.copy_from_slice(&mean[k * q..(k + 1) * q]),
+                    None => phi.fill(0.0),
+                }
                 for c in 0..m {
                     let vkc = V.get(k, c);
                     for (f, s) in phi.iter_mut().zip(&features[c * q..(c + 1) * q]) {

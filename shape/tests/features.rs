@@ -20,6 +20,7 @@ fn curve_params(kind: ShapeKind, method: FitMethod, basis: BasisKind, order: usi
         num_points: n,
         normalisation: None,
         pca_basis: None,
+        pca_mean: None,
         ridge: 0.0,
         rigid_template: None,
     }
@@ -38,6 +39,7 @@ fn surface_params(method: FitMethod, basis: BasisKind, nx: usize, ny: usize, n: 
         num_points: n,
         normalisation: Some(shapes::SHEET_BOX),
         pca_basis: None,
+        pca_mean: None,
         ridge: 0.0,
         rigid_template: None,
     }

@@ -142,5 +142,5 @@ fn spec_hash_is_stable_and_content_sensitive() {
     assert_eq!(a.spec_hash(), b.spec_hash());
 }
 
-const GOLDEN_CENTERLINE: u64 = 5_624_614_785_327_121_777;
-const GOLDEN_CONTOUR: u64 = 14_429_898_268_431_759_392;
+const GOLDEN_CENTERLINE: u64 = 8_658_283_362_213_232_387;
+const GOLDEN_CONTOUR: u64 = 3_255_062_044_649_545_312;
