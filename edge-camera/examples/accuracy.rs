@@ -122,6 +122,8 @@ fn run(kind: ObjectKind, frames: u64) -> Result<[Stats; 3]> {
     let mut scenario = Scenario::default_for(kind);
     scenario.sample_points = config(kind).shape.num_points();
     let mut source = SimSource::new(&scenario, 0.1, Some(frames))?;
+    // The clear pass has no occluder at all (the scenario's own schedule is off).
+    source.set_occluder(Some(OccluderState::absent()));
     let n = scenario.sample_points;
     let closed = kind == ObjectKind::Loop;
     let mut ex = Extractor::new(config(kind))?;
@@ -130,6 +132,7 @@ fn run(kind: ObjectKind, frames: u64) -> Result<[Stats; 3]> {
     let mut perfect = Fusion::new(fusion_config, registrar)?;
     let mut hold = Fusion::new(fusion_config, registrar)?;
     let mut stats = [Stats::default(), Stats::default(), Stats::default()];
+    let verbose = std::env::var_os("ACCURACY_VERBOSE").is_some();
     let mut k = 0u64;
     // Orientation against the sim's order, fixed by the first clear frame.
     let mut reference: Option<i32> = None;
@@ -149,6 +152,23 @@ fn run(kind: ObjectKind, frames: u64) -> Result<[Stats; 3]> {
                     let o = orientation(&s.points, &truth.points_camera, closed);
                     if *reference.get_or_insert(o) != o {
                         stats[0].order_flips += 1;
+                        if verbose {
+                            eprintln!("{} frame {k}: order flipped, start {:?} {:?}", kind.name(), s.start, s.pixels[0]);
+                        }
+                    }
+                }
+                if verbose {
+                    let errors: Vec<f64> = s.points.iter().map(|p| dense.iter().map(|q| (p - q).norm()).fold(f64::INFINITY, f64::min)).collect();
+                    let (i, worst) = errors.iter().copied().enumerate().fold((0, 0.0), |a, (i, e)| if e > a.1 { (i, e) } else { a });
+                    if worst > 0.02 {
+                        eprintln!(
+                            "{} frame {k}: clear max error {:.1} mm at point {i} (pixel {:?}, visible {}), {:?}",
+                            kind.name(),
+                            worst * 1e3,
+                            s.pixels[i],
+                            s.visible[i],
+                            s.occlusion
+                        );
                     }
                 }
                 stats[0].add_points(&s.points, &dense);
@@ -163,7 +183,12 @@ fn run(kind: ObjectKind, frames: u64) -> Result<[Stats; 3]> {
                     })?;
                 }
             }
-            Extraction::Unusable(_) => stats[0].unusable += 1,
+            Extraction::Unusable(why) => {
+                stats[0].unusable += 1;
+                if verbose {
+                    eprintln!("{} frame {k}: clear frame unusable: {why:?}", kind.name());
+                }
+            }
         }
         if k == 0 {
             k += 1;

@@ -283,36 +283,49 @@ impl Extractor {
         Ok(extracted)
     }
 
-    /// Pixels clearly in front of the object are occluders too (§VII-A's cardboard
-    /// may have any colour; a hand has none we know).
+    /// Pixels clearly in front of the object next to them are occluders too
+    /// (§VII-A's cardboard may have any colour; a hand has none we know). The
+    /// test is local: a pixel is compared with the nearest object depths
+    /// around it (a min filter of the object's depth), so the table in front
+    /// of an object lying on it is not mistaken for an occluder.
     fn mark_depth_occluders(&mut self, frame: &RgbdFrame, near: Roi) {
         let Some(step_m) = self.config.occluder.min_depth_step_m else {
             return;
         };
         let w = frame.width as usize;
-        let lo = (self.config.min_depth_m / frame.depth_scale_m).ceil().max(1.0);
-        let mut samples = Vec::new();
-        for y in near.y0..=near.y1 {
-            for x in near.x0..=near.x1 {
-                let i = y * w + x;
+        let lo = (self.config.min_depth_m / frame.depth_scale_m).ceil().max(1.0) as u16;
+        let step = (step_m / frame.depth_scale_m).round().max(1.0) as u32;
+        let radius = self.config.occluder.adjacency_px + 2;
+        let (rw, rh) = (near.x1 - near.x0 + 1, near.y1 - near.y0 + 1);
+        // Object depth, no-object = MAX, then a separable min filter.
+        let mut depth = vec![u16::MAX; rw * rh];
+        for y in 0..rh {
+            for x in 0..rw {
+                let i = (near.y0 + y) * w + near.x0 + x;
                 let d = frame.depth_mm[i];
-                // Every fourth object pixel is plenty for a median.
-                if self.object.data[i] != 0 && f64::from(d) >= lo && (x + y) % 4 == 0 {
-                    samples.push(d);
+                if self.object.data[i] != 0 && d >= lo {
+                    depth[y * rw + x] = d;
                 }
             }
         }
-        if samples.is_empty() {
-            return;
+        let mut rows = vec![u16::MAX; rw * rh];
+        for y in 0..rh {
+            let src = &depth[y * rw..(y + 1) * rw];
+            for x in 0..rw {
+                let (a, b) = (x.saturating_sub(radius), (x + radius).min(rw - 1));
+                rows[y * rw + x] = src[a..=b].iter().copied().min().unwrap_or(u16::MAX);
+            }
         }
-        let mid = samples.len() / 2;
-        let (_, median, _) = samples.select_nth_unstable(mid);
-        let threshold = f64::from(*median) - step_m / frame.depth_scale_m;
-        for y in near.y0..=near.y1 {
-            for x in near.x0..=near.x1 {
-                let i = y * w + x;
-                let d = f64::from(frame.depth_mm[i]);
-                if d >= lo && d < threshold && self.object.data[i] == 0 && self.marker.data[i] == 0 {
+        for y in 0..rh {
+            let (a, b) = (y.saturating_sub(radius), (y + radius).min(rh - 1));
+            for x in 0..rw {
+                let local = (a..=b).map(|yy| rows[yy * rw + x]).min().unwrap_or(u16::MAX);
+                if local == u16::MAX {
+                    continue;
+                }
+                let i = (near.y0 + y) * w + near.x0 + x;
+                let d = frame.depth_mm[i];
+                if d >= lo && u32::from(d) + step < u32::from(local) && self.object.data[i] == 0 && self.marker.data[i] == 0 {
                     self.occluder.data[i] = 1;
                 }
             }

@@ -163,3 +163,30 @@ fn mostly_hidden_cable_is_too_occluded() {
         other => panic!("{other:?}"),
     }
 }
+
+#[test]
+fn uncoloured_occluder_is_found_by_depth_and_a_table_in_front_is_not() {
+    let mut scene = cable_scene();
+    // A grey board, as grey as the background, 20 cm in front of the cable.
+    scene.rect(280, 100, 350, 400, BACKGROUND, 0.6);
+    let shape = usable(extractor(64).extract(&scene.frame(0)).unwrap());
+    assert_eq!(shape.occlusion.hidden_gaps, 1, "{:?}", shape.occlusion);
+    assert!(shape.visible.iter().any(|v| !v));
+    // Without the depth rule the same gap is only a bridged gap.
+    let mut ex = Extractor::new(ExtractionConfig {
+        shape: ShapeSpec::Centerline { num_points: 64 },
+        occluder: shapeservo_edge_camera::OccluderConfig { min_depth_step_m: None, ..Default::default() },
+        ..ExtractionConfig::default()
+    })
+    .unwrap();
+    let shape = usable(ex.extract(&scene.frame(0)).unwrap());
+    assert_eq!((shape.occlusion.bridged_gaps, shape.occlusion.hidden_gaps), (1, 0));
+
+    // A surface far nearer than the cable's median but not next to it (a table
+    // edge at the bottom of the image) is no occluder.
+    let mut scene = cable_scene();
+    scene.rect(0, 400, 639, 479, BACKGROUND, 0.5);
+    let shape = usable(extractor(64).extract(&scene.frame(0)).unwrap());
+    assert_eq!(shape.occlusion.occluder_px, 0);
+    assert!(shape.is_fully_visible());
+}
