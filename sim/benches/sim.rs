@@ -1,6 +1,8 @@
 //! Criterion benches of the goals in README.md: one quasi-static step of the
 //! 64-node cable and of the 32×32 sheet, and one 640×480 RGB + depth render.
 
+#![allow(clippy::panic)]
+
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};

@@ -70,7 +70,7 @@ impl BandMatrix {
                 let idx = i * w + (j + bw - i);
                 let s = self.data[idx] - dot;
                 if i == j {
-                    if !(s > 0.0) || !s.is_finite() {
+                    if s.is_nan() || s <= 0.0 || s.is_infinite() {
                         return Err((SimError::Factorization { pivot: i }, self));
                     }
                     self.data[idx] = s.sqrt();
@@ -147,6 +147,7 @@ mod tests {
     use super::*;
 
     #[test]
+    #[allow(clippy::needless_range_loop)]
     fn solves_a_banded_spd_system() {
         let n = 40;
         let bw = 5;

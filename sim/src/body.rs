@@ -535,7 +535,7 @@ impl Body {
             }
             two_loop(&g, &memory, factor, &mut d);
             let mut slope: f64 = g.iter().zip(&d).map(|(a, b)| a * b).sum();
-            if !(slope < 0.0) {
+            if slope.is_nan() || slope >= 0.0 {
                 // The correction pairs spoiled the direction: fall back to the factor alone.
                 memory.clear();
                 two_loop(&g, &memory, factor, &mut d);

@@ -521,7 +521,7 @@ fn clip_box(umin: f64, umax: f64, vmin: f64, vmax: f64, width: usize, height: us
     let v0 = vmin.floor().max(0.0);
     let u1 = umax.ceil().min(width as f64 - 1.0);
     let v1 = vmax.ceil().min(height as f64 - 1.0);
-    (u0 <= u1 && v0 <= v1).then(|| (u0 as usize, u1 as usize, v0 as usize, v1 as usize))
+    (u0 <= u1 && v0 <= v1).then_some((u0 as usize, u1 as usize, v0 as usize, v1 as usize))
 }
 
 /// Table plane and back wall, intersected per pixel once per camera.

@@ -107,7 +107,7 @@ pub fn lattice_shape(n: usize) -> (usize, usize) {
     let mut a = 1;
     let mut k = 1;
     while k * k <= n {
-        if n % k == 0 {
+        if n.is_multiple_of(k) {
             a = k;
         }
         k += 1;

@@ -1,5 +1,7 @@
 //! Motor babbling data (§VII-C).
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use shapeservo_sim::{BabbleSample, ObjectKind, OccluderState, Scenario, World, babble};
 
 #[test]

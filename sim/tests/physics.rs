@@ -1,6 +1,8 @@
 //! Quasi-static physics: equilibrium, catenary, smooth response, workspace
 //! walls, and non-convergence reported as an error.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use nalgebra::{DMatrix, Point3, Vector3};
 use shapeservo_sim::{EndCondition, ObjectKind, ObjectParams, Scenario, SimError, World};
 

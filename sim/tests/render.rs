@@ -1,6 +1,8 @@
 //! Camera: depth round trip within the noise model, colours, occlusion ground
 //! truth, edge holes, determinism and rendering from a snapshot.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use nalgebra::{Point3, Vector3};
 use shapeservo_sim::{
     Camera, ObjectKind, ObjectParams, OccluderSchedule, OccluderState, RenderedFrame, Scenario, World,

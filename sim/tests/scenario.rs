@@ -1,6 +1,8 @@
 //! Scenario JSON: defaults validate and round-trip; unknown fields and
 //! non-physical values are rejected with the field named.
 
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
 use shapeservo_sim::{ObjectKind, ObjectParams, Scenario, SimError, World};
 
 #[test]
