@@ -30,28 +30,27 @@ INPUT_CHANNELS = 9
 
 
 class PointMlp(nn.Module):
-    """1x1 convolutions with batch norm and ReLU; max-pools layers 1.. and concatenates."""
+    """Five 1x1 convolutions with batch norm and ReLU; max-pools layers 1-4 and concatenates."""
 
     def __init__(self, in_channels, widths):
         super().__init__()
-        self.layers = len(widths)
+        if len(widths) != 5:
+            raise ValueError("the CMLP has five layers")
         c_in = in_channels
         for i, w in enumerate(widths):
             setattr(self, f"conv{i}", nn.Conv1d(c_in, w, 1))
             setattr(self, f"bn{i}", nn.BatchNorm1d(w))
             c_in = w
-        self.convs = nn.ModuleList([getattr(self, f"conv{i}") for i in range(self.layers)])
-        self.bns = nn.ModuleList([getattr(self, f"bn{i}") for i in range(self.layers)])
 
     def forward(self, x):
-        pooled = []
-        i = 0
-        for conv, bn in zip(self.convs, self.bns):
-            x = torch.relu(bn(conv(x)))
-            if i >= 1:
-                pooled.append(torch.amax(x, dim=2))
-            i += 1
-        return torch.cat(pooled, 1)
+        # Unrolled so that TorchScript can compile it and the parameter names
+        # stay conv{i}/bn{i}, as in src/model.rs.
+        x = torch.relu(self.bn0(self.conv0(x)))
+        x1 = torch.relu(self.bn1(self.conv1(x)))
+        x2 = torch.relu(self.bn2(self.conv2(x1)))
+        x3 = torch.relu(self.bn3(self.conv3(x2)))
+        x4 = torch.relu(self.bn4(self.conv4(x3)))
+        return torch.cat([torch.amax(x1, dim=2), torch.amax(x2, dim=2), torch.amax(x3, dim=2), torch.amax(x4, dim=2)], 1)
 
 
 class SpnNet(nn.Module):
