@@ -68,6 +68,76 @@ pub(crate) fn cholesky_solve_packed(
     Ok(())
 }
 
+/// Two independent [`cholesky_solve_packed`] problems of the same size, interleaved in one
+/// loop so that the CPU overlaps their dependency chains (each alone is latency-bound:
+/// every pivot waits on a square root). On failure, says which one (0 or 1) failed; the
+/// buffers are then unspecified.
+pub(crate) fn cholesky_solve_packed_pair(
+    g: [&mut [f64]; 2],
+    q: usize,
+    b: [&mut [f64]; 2],
+) -> Result<(), usize> {
+    let [g0, g1] = g;
+    let [b0, b1] = b;
+    let max0 = (0..q).map(|i| g0[packed(i, i)]).fold(0.0f64, f64::max);
+    let max1 = (0..q).map(|i| g1[packed(i, i)]).fold(0.0f64, f64::max);
+    if !max0.is_finite() || max0 <= 0.0 {
+        return Err(0);
+    }
+    if !max1.is_finite() || max1 <= 0.0 {
+        return Err(1);
+    }
+    for j in 0..q {
+        let row_j = packed(j, 0);
+        let (mut d0, mut d1) = (g0[row_j + j], g1[row_j + j]);
+        for k in 0..j {
+            d0 -= g0[row_j + k] * g0[row_j + k];
+            d1 -= g1[row_j + k] * g1[row_j + k];
+        }
+        if d0.is_nan() || d0 <= PIVOT_TOL * max0 {
+            return Err(0);
+        }
+        if d1.is_nan() || d1 <= PIVOT_TOL * max1 {
+            return Err(1);
+        }
+        let (inv0, inv1) = (1.0 / d0.sqrt(), 1.0 / d1.sqrt());
+        g0[row_j + j] = inv0;
+        g1[row_j + j] = inv1;
+        for i in (j + 1)..q {
+            let row_i = packed(i, 0);
+            let (mut s0, mut s1) = (g0[row_i + j], g1[row_i + j]);
+            for k in 0..j {
+                s0 -= g0[row_i + k] * g0[row_j + k];
+                s1 -= g1[row_i + k] * g1[row_j + k];
+            }
+            g0[row_i + j] = s0 * inv0;
+            g1[row_i + j] = s1 * inv1;
+        }
+    }
+    for i in 0..q {
+        let row_i = packed(i, 0);
+        let (mut s0, mut s1) = (b0[i], b1[i]);
+        for k in 0..i {
+            s0 -= g0[row_i + k] * b0[k];
+            s1 -= g1[row_i + k] * b1[k];
+        }
+        b0[i] = s0 * g0[row_i + i];
+        b1[i] = s1 * g1[row_i + i];
+    }
+    for i in (0..q).rev() {
+        let (mut s0, mut s1) = (b0[i], b1[i]);
+        for k in (i + 1)..q {
+            let idx = packed(k, i);
+            s0 -= g0[idx] * b0[k];
+            s1 -= g1[idx] * b1[k];
+        }
+        let idx = packed(i, i);
+        b0[i] = s0 * g0[idx];
+        b1[i] = s1 * g1[idx];
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -82,6 +152,27 @@ mod tests {
         for (a, e) in b.iter().zip(x) {
             assert!((a - e).abs() < 1e-12);
         }
+    }
+
+    #[test]
+    fn pair_matches_single_and_reports_the_failing_one() {
+        let g = vec![4.0, 2.0, 5.0, 0.0, 1.0, 3.0];
+        let b = vec![1.0, 2.0, 3.0];
+        let (mut g1, mut b1) = (g.clone(), b.clone());
+        cholesky_solve_packed(&mut g1, 3, &mut b1, "t").unwrap();
+        let (mut ga, mut gb) = (g.clone(), g.clone());
+        let (mut ba, mut bb) = (b.clone(), vec![-1.0, 0.5, 2.0]);
+        cholesky_solve_packed_pair([&mut ga, &mut gb], 3, [&mut ba, &mut bb]).unwrap();
+        assert_eq!(ba, b1);
+        let (mut g2, mut b2) = (g.clone(), vec![-1.0, 0.5, 2.0]);
+        cholesky_solve_packed(&mut g2, 3, &mut b2, "t").unwrap();
+        assert_eq!(bb, b2);
+        let mut singular = vec![1.0, 1.0, 1.0];
+        let mut ok = vec![2.0, 0.0, 2.0];
+        assert_eq!(
+            cholesky_solve_packed_pair([&mut ok, &mut singular], 2, [&mut [1.0, 1.0], &mut [1.0, 1.0]]),
+            Err(1)
+        );
     }
 
     #[test]

@@ -9,7 +9,7 @@
 use crate::basis::BasisKind;
 use crate::curve::mls_weight;
 use crate::error::FitError;
-use crate::linalg::{cholesky_solve_packed, packed};
+use crate::linalg::{cholesky_solve_packed, cholesky_solve_packed_pair, packed};
 use crate::pca;
 use crate::spec::{FeatureSpec, FitMethod, NormBox, PcaBasis};
 use nalgebra::Point3;
@@ -51,6 +51,9 @@ pub(crate) struct SurfaceFitter {
     weighted: Vec<usize>,
     gram: Vec<f64>,
     rhs: Vec<f64>,
+    /// Second node's buffers for the paired solve.
+    gram2: Vec<f64>,
+    rhs2: Vec<f64>,
 }
 
 impl SurfaceFitter {
@@ -96,14 +99,16 @@ impl SurfaceFitter {
             bx: vec![0.0; nx + 1],
             by: vec![0.0; ny + 1],
             D: vec![0.0; n * q],
-            outer: vec![0.0; if mls { n * tri } else { 0 }],
-            zd: vec![0.0; if mls { n * q } else { 0 }],
+            outer: vec![0.0; if mls { n * pad4(tri) } else { 0 }],
+            zd: vec![0.0; if mls { n * pad4(q) } else { 0 }],
             weights: vec![0.0; if mls { n * n } else { 0 }],
-            grams: vec![0.0; if mls { n * tri } else { 0 }],
-            rhss: vec![0.0; if mls { n * q } else { 0 }],
+            grams: vec![0.0; if mls { n * pad4(tri) } else { 0 }],
+            rhss: vec![0.0; if mls { n * pad4(q) } else { 0 }],
             weighted: vec![0; n],
             gram: vec![0.0; tri],
             rhs: vec![0.0; q],
+            gram2: vec![0.0; tri],
+            rhs2: vec![0.0; q],
         })
     }
 
@@ -172,12 +177,14 @@ impl SurfaceFitter {
         let m = V.cols;
         // D_i D_iᵀ and z_i D_i once per frame; each node's DᵀW_kD and DᵀW_k z are then
         // weighted sums of them, all nodes at once as two matrix products.
+        // Rows padded to a multiple of 4 (zeros) so the product needs no ragged column.
         let tri = q * (q + 1) / 2;
+        let (tri_pad, q_pad) = (pad4(tri), pad4(q));
         for (i, row) in self.D.chunks_exact(q).enumerate() {
             let z = points[i].z;
             for a in 0..q {
-                self.zd[i * q + a] = z * row[a];
-                let base = i * tri + packed(a, 0);
+                self.zd[i * q_pad + a] = z * row[a];
+                let base = i * tri_pad + packed(a, 0);
                 let ra = row[a];
                 for (o, rb) in self.outer[base..=base + a].iter_mut().zip(row) {
                     *o = ra * rb;
@@ -204,26 +211,49 @@ impl SurfaceFitter {
         if let (true, Some(node)) = (self.ridge == 0.0, self.weighted.iter().position(|&c| c < q)) {
             return Err(FitError::MlsWindowTooSmall { node, weighted: self.weighted[node], needed: q });
         }
-        matmul(&self.weights, &self.outer, &mut self.grams, n, tri);
-        matmul(&self.weights, &self.zd, &mut self.rhss, n, q);
+        matmul(&self.weights, &self.outer, &mut self.grams, n, tri_pad);
+        matmul(&self.weights, &self.zd, &mut self.rhss, n, q_pad);
         for (s, o) in out.iter_mut().zip(&self.offset) {
             *s = -o;
         }
-        for k in 0..n {
-            self.gram.copy_from_slice(&self.grams[k * tri..(k + 1) * tri]);
-            self.rhs.copy_from_slice(&self.rhss[k * q..(k + 1) * q]);
+        // Nodes two at a time: their Cholesky solves share one loop (step 3).
+        let mut k = 0;
+        while k < n {
+            let pair = k + 1 < n;
+            self.gram.copy_from_slice(&self.grams[k * tri_pad..k * tri_pad + tri]);
+            self.rhs.copy_from_slice(&self.rhss[k * q_pad..k * q_pad + q]);
             for a in 0..q {
                 self.gram[packed(a, a)] += self.ridge;
             }
-            // Step 3: φ(x_k, y_k) = (DᵀWD)⁻¹ DᵀWz, solved, not inverted.
-            cholesky_solve_packed(&mut self.gram, q, &mut self.rhs, "DᵀWD")?;
-            // Steps 4–6: s = vec(Π V), accumulated node by node (eq. 22).
+            if pair {
+                let k2 = k + 1;
+                self.gram2.copy_from_slice(&self.grams[k2 * tri_pad..k2 * tri_pad + tri]);
+                self.rhs2.copy_from_slice(&self.rhss[k2 * q_pad..k2 * q_pad + q]);
+                for a in 0..q {
+                    self.gram2[packed(a, a)] += self.ridge;
+                }
+                // Step 3: φ(x_k, y_k) = (DᵀWD)⁻¹ DᵀWz, solved, not inverted.
+                cholesky_solve_packed_pair([&mut self.gram, &mut self.gram2], q, [&mut self.rhs, &mut self.rhs2])
+                    .map_err(|_| FitError::Singular { context: "DᵀWD" })?;
+            } else {
+                cholesky_solve_packed(&mut self.gram, q, &mut self.rhs, "DᵀWD")?;
+            }
+            // Steps 4–6: s = vec((Π − Π̄) V), accumulated node by node (eq. 22).
             for c in 0..m {
-                let vkc = V.get(k, c);
-                for (s, phi) in out[c * q..(c + 1) * q].iter_mut().zip(&self.rhs) {
-                    *s += vkc * phi;
+                let v1 = V.get(k, c);
+                let seg = &mut out[c * q..(c + 1) * q];
+                if pair {
+                    let v2 = V.get(k + 1, c);
+                    for ((s, p1), p2) in seg.iter_mut().zip(&self.rhs).zip(&self.rhs2) {
+                        *s += v1 * p1 + v2 * p2;
+                    }
+                } else {
+                    for (s, p1) in seg.iter_mut().zip(&self.rhs) {
+                        *s += v1 * p1;
+                    }
                 }
             }
+            k += if pair { 2 } else { 1 };
         }
         Ok(())
     }
@@ -271,6 +301,11 @@ impl SurfaceFitter {
                 .collect())
         }
     }
+}
+
+/// The next multiple of 4.
+fn pad4(x: usize) -> usize {
+    x.div_ceil(4) * 4
 }
 
 /// C = A B for row-major A (n×n), B (n×cols), C (n×cols), with no allocation (a library

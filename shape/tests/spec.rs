@@ -66,6 +66,11 @@ fn invalid_configs_are_rejected() {
         // PCA basis of the wrong shape
         r#"{"kind":"contour","method":"mls","basis":"bernstein","order":4,"support_radius":0.2,"pca_components":1,
             "num_points":64,"pca_basis":{"rows":64,"cols":1,"values":[1.0]}}"#,
+        // PCA mean of the wrong size
+        r#"{"kind":"contour","method":"mls","basis":"bernstein","order":4,"support_radius":0.2,"pca_components":1,
+            "num_points":64,"pca_mean":[0.0, 1.0]}"#,
+        // PCA mean on an LSM spec
+        r#"{"kind":"centerline","method":"lsm","basis":"bernstein","order":5,"num_points":64,"pca_mean":[0.0]}"#,
         // order above MAX_ORDER
         r#"{"kind":"centerline","method":"lsm","basis":"bernstein","order":13,"num_points":640}"#,
     ];
