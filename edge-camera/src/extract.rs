@@ -308,24 +308,33 @@ impl Extractor {
                 }
             }
         }
+        // Nearest object depth within `radius` along rows, then along columns:
+        // two linear scans each way instead of a windowed minimum.
         let mut rows = vec![u16::MAX; rw * rh];
         for y in 0..rh {
-            let src = &depth[y * rw..(y + 1) * rw];
-            for x in 0..rw {
-                let (a, b) = (x.saturating_sub(radius), (x + radius).min(rw - 1));
-                rows[y * rw + x] = src[a..=b].iter().copied().min().unwrap_or(u16::MAX);
+            nearest_within(&depth[y * rw..(y + 1) * rw], &mut rows[y * rw..(y + 1) * rw], radius);
+        }
+        let mut column = vec![u16::MAX; rh];
+        let mut local_col = vec![u16::MAX; rh];
+        let mut local = vec![u16::MAX; rw * rh];
+        for x in 0..rw {
+            for y in 0..rh {
+                column[y] = rows[y * rw + x];
+            }
+            nearest_within(&column, &mut local_col, radius);
+            for y in 0..rh {
+                local[y * rw + x] = local_col[y];
             }
         }
         for y in 0..rh {
-            let (a, b) = (y.saturating_sub(radius), (y + radius).min(rh - 1));
             for x in 0..rw {
-                let local = (a..=b).map(|yy| rows[yy * rw + x]).min().unwrap_or(u16::MAX);
-                if local == u16::MAX {
+                let reference = local[y * rw + x];
+                if reference == u16::MAX {
                     continue;
                 }
                 let i = (near.y0 + y) * w + near.x0 + x;
                 let d = frame.depth_mm[i];
-                if d >= lo && u32::from(d) + step < u32::from(local) && self.object.data[i] == 0 && self.marker.data[i] == 0 {
+                if d >= lo && u32::from(d) + step < u32::from(reference) && self.object.data[i] == 0 && self.marker.data[i] == 0 {
                     self.occluder.data[i] = 1;
                 }
             }
@@ -667,6 +676,33 @@ impl Extractor {
             observed.extend(visible_runs(&vertices, cut_left, cut_right, false));
         }
         Ok(Some(Extraction::Usable(finish(ShapeKind::Surface, all, observed, *report, StartAnchor::Grid))))
+    }
+}
+
+/// For each index, the smaller of the nearest set values (not `u16::MAX`)
+/// to its left and right within `radius`, else `u16::MAX`.
+fn nearest_within(src: &[u16], out: &mut [u16], radius: usize) {
+    let n = src.len();
+    let mut last: Option<usize> = None;
+    for i in 0..n {
+        if src[i] != u16::MAX {
+            last = Some(i);
+        }
+        out[i] = match last {
+            Some(j) if i - j <= radius => src[j],
+            _ => u16::MAX,
+        };
+    }
+    let mut next: Option<usize> = None;
+    for i in (0..n).rev() {
+        if src[i] != u16::MAX {
+            next = Some(i);
+        }
+        if let Some(j) = next
+            && j - i <= radius
+        {
+            out[i] = out[i].min(src[j]);
+        }
     }
 }
 
