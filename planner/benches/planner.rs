@@ -9,8 +9,8 @@ use nalgebra::{DVector, Vector3};
 use shapeservo_planner::config::WorkspaceBounds;
 use shapeservo_planner::{
     Broyden, BroydenConfig, Clock, ControlCore, FeatureSource, Iem, IemConfig, Jacobian,
-    JacobianEstimator, ManualClock, Mpc, MpcConfig, MpcFormulation, Observation, PlannerConfig, Rtm, RtmConfig,
-    TickInput, Ukf, UkfConfig,
+    JacobianEstimator, ManualClock, Mpc, MpcConfig, MpcFormulation, Observation, PlannerConfig,
+    Rtm, RtmConfig, TickInput, Ukf, UkfConfig,
 };
 
 const P: usize = 18;
@@ -18,7 +18,9 @@ const DT: f64 = 0.1;
 
 /// Deterministic pseudo-random numbers in [-1, 1] (no RNG dependency).
 fn lcg(seed: &mut u64) -> f64 {
-    *seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    *seed = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
     ((*seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
 }
 
@@ -67,13 +69,25 @@ fn estimators(c: &mut Criterion) {
         )
     });
     group.bench_function("broyden", |b| {
-        b.iter_batched(|| broyden.clone(), |mut est| black_box(est.update(&data[30].0, &data[30].1)), BatchSize::SmallInput)
+        b.iter_batched(
+            || broyden.clone(),
+            |mut est| black_box(est.update(&data[30].0, &data[30].1)),
+            BatchSize::SmallInput,
+        )
     });
     group.bench_function("iem_w10", |b| {
-        b.iter_batched(|| iem.clone(), |mut est| black_box(est.update(&data[30].0, &data[30].1)), BatchSize::SmallInput)
+        b.iter_batched(
+            || iem.clone(),
+            |mut est| black_box(est.update(&data[30].0, &data[30].1)),
+            BatchSize::SmallInput,
+        )
     });
     group.bench_function("ukf", |b| {
-        b.iter_batched(|| ukf.clone(), |mut est| black_box(est.update(&data[30].0, &data[30].1)), BatchSize::SmallInput)
+        b.iter_batched(
+            || ukf.clone(),
+            |mut est| black_box(est.update(&data[30].0, &data[30].1)),
+            BatchSize::SmallInput,
+        )
     });
     group.finish();
 }
@@ -81,9 +95,14 @@ fn estimators(c: &mut Criterion) {
 fn mpc(c: &mut Criterion) {
     let mut seed = 2;
     let J = jacobian(&mut seed);
-    let targets: Vec<DVector<f64>> = (0..16).map(|_| DVector::from_fn(P, |_, _| lcg(&mut seed) * 0.05)).collect();
+    let targets: Vec<DVector<f64>> = (0..16)
+        .map(|_| DVector::from_fn(P, |_, _| lcg(&mut seed) * 0.05))
+        .collect();
     let s = DVector::from_fn(P, |_, _| lcg(&mut seed) * 0.05);
-    let ws = WorkspaceBounds { min_m: [-0.01; 3], max_m: [0.01; 3] };
+    let ws = WorkspaceBounds {
+        min_m: [-0.01; 3],
+        max_m: [0.01; 3],
+    };
     let mut group = c.benchmark_group("mpc_solve_p18");
     for (horizon, formulation) in [
         (5usize, MpcFormulation::Banded),
@@ -91,15 +110,23 @@ fn mpc(c: &mut Criterion) {
         (5, MpcFormulation::Condensed),
         (15, MpcFormulation::Condensed),
     ] {
-        let cfg = MpcConfig { horizon, formulation, workspace: Some(ws.clone()), ..MpcConfig::default() };
+        let cfg = MpcConfig {
+            horizon,
+            formulation,
+            workspace: Some(ws.clone()),
+            ..MpcConfig::default()
+        };
         let mut mpc = Mpc::new(cfg, P, DT).expect("mpc");
         let r = Vector3::new(0.004, -0.002, 0.0);
         let _ = mpc.solve(&J, &s, &targets[0], &r);
         let mut k = 0;
-        let name = format!("h{horizon}_workspace_{}", match formulation {
-            MpcFormulation::Banded => "banded",
-            MpcFormulation::Condensed => "condensed",
-        });
+        let name = format!(
+            "h{horizon}_workspace_{}",
+            match formulation {
+                MpcFormulation::Banded => "banded",
+                MpcFormulation::Condensed => "condensed",
+            }
+        );
         group.bench_function(name, |b| {
             b.iter(|| {
                 k = (k + 1) % targets.len();

@@ -12,13 +12,23 @@ use shapeservo_planner::{Jacobian, Mpc, MpcConfig, MpcFormulation, PlannerError}
 
 fn main() -> Result<(), PlannerError> {
     let p = 18;
-    let J = Jacobian::from_fn(p, |i, j| ((i * 7 + j * 3) as f64).sin() + if i % 3 == j { 1.0 } else { 0.0 });
+    let J = Jacobian::from_fn(p, |i, j| {
+        ((i * 7 + j * 3) as f64).sin() + if i % 3 == j { 1.0 } else { 0.0 }
+    });
     let s = DVector::from_fn(p, |i, _| (i as f64 * 0.3).sin() * 0.05);
-    let ws = WorkspaceBounds { min_m: [-0.01; 3], max_m: [0.01; 3] };
+    let ws = WorkspaceBounds {
+        min_m: [-0.01; 3],
+        max_m: [0.01; 3],
+    };
     let r = Vector3::new(0.004, -0.002, 0.0);
     for formulation in [MpcFormulation::Banded, MpcFormulation::Condensed] {
         for horizon in [5, 15] {
-            let cfg = MpcConfig { horizon, formulation, workspace: Some(ws.clone()), ..MpcConfig::default() };
+            let cfg = MpcConfig {
+                horizon,
+                formulation,
+                workspace: Some(ws.clone()),
+                ..MpcConfig::default()
+            };
             let mut mpc = Mpc::new(cfg, p, 0.1)?;
             let mut iterations = 0u64;
             let mut times_us = Vec::with_capacity(2000);

@@ -165,7 +165,9 @@ mod tests {
 
     #[test]
     fn analytic_gradient_matches_finite_differences() {
-        let J = jac(5, |i, j| ((i * 3 + j) as f64 * 0.7).sin() + if i == j { 1.5 } else { 0.0 });
+        let J = jac(5, |i, j| {
+            ((i * 3 + j) as f64 * 0.7).sin() + if i == j { 1.5 } else { 0.0 }
+        });
         let x: Vec<f64> = J.as_slice().to_vec();
         let mut g = vec![0.0; x.len()];
         let q0 = q3_with_gradient(&x, 5, 1.0, &mut g);

@@ -9,7 +9,10 @@ use serde::{Deserialize, Serialize};
 use crate::error::PlannerError;
 
 fn invalid(field: &'static str, reason: impl Into<String>) -> PlannerError {
-    PlannerError::InvalidConfig { field, reason: reason.into() }
+    PlannerError::InvalidConfig {
+        field,
+        reason: reason.into(),
+    }
 }
 
 fn positive(field: &'static str, v: f64) -> Result<(), PlannerError> {
@@ -21,7 +24,11 @@ fn positive(field: &'static str, v: f64) -> Result<(), PlannerError> {
 }
 
 fn finite(field: &'static str, v: f64) -> Result<(), PlannerError> {
-    if v.is_finite() { Ok(()) } else { Err(invalid(field, "must be finite")) }
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(invalid(field, "must be finite"))
+    }
 }
 
 /// Receding-time model estimator, eqs. (60), (74), (39), (48).
@@ -91,7 +98,10 @@ impl RtmConfig {
         }
         let sum: f64 = self.weights.iter().sum();
         if (sum - 1.0).abs() > 1e-6 {
-            return Err(invalid("rtm.weights", format!("must sum to 1 (eq. 48), got {sum}")));
+            return Err(invalid(
+                "rtm.weights",
+                format!("must sum to 1 (eq. 48), got {sum}"),
+            ));
         }
         positive("rtm.displacement_scale_m", self.displacement_scale_m)?;
         if !(self.min_step_m.is_finite() && self.min_step_m >= 0.0) {
@@ -121,7 +131,10 @@ pub struct BroydenConfig {
 
 impl Default for BroydenConfig {
     fn default() -> Self {
-        Self { gain: 0.5, min_step_m: 1e-5 }
+        Self {
+            gain: 0.5,
+            min_step_m: 1e-5,
+        }
     }
 }
 
@@ -152,7 +165,12 @@ pub struct IemConfig {
 
 impl Default for IemConfig {
     fn default() -> Self {
-        Self { window: 10, min_samples: 3, rank_tolerance: 1e-9, min_step_m: 1e-5 }
+        Self {
+            window: 10,
+            min_samples: 3,
+            rank_tolerance: 1e-9,
+            min_step_m: 1e-5,
+        }
     }
 }
 
@@ -347,10 +365,16 @@ impl MpcConfig {
             finite("mpc.velocity_max_mps", self.velocity_max_mps[i])?;
             // Zero must be feasible so that holding still is always a valid action.
             if !(self.velocity_min_mps[i] <= 0.0 && self.velocity_max_mps[i] >= 0.0) {
-                return Err(invalid("mpc.velocity_min_mps", "need min <= 0 <= max on every axis"));
+                return Err(invalid(
+                    "mpc.velocity_min_mps",
+                    "need min <= 0 <= max on every axis",
+                ));
             }
             if self.velocity_min_mps[i] >= self.velocity_max_mps[i] {
-                return Err(invalid("mpc.velocity_max_mps", "must exceed velocity_min_mps"));
+                return Err(invalid(
+                    "mpc.velocity_max_mps",
+                    "must exceed velocity_min_mps",
+                ));
             }
         }
         if let Some(ws) = &self.workspace {
@@ -358,7 +382,10 @@ impl MpcConfig {
                 finite("mpc.workspace.min_m", ws.min_m[i])?;
                 finite("mpc.workspace.max_m", ws.max_m[i])?;
                 if ws.min_m[i] >= ws.max_m[i] {
-                    return Err(invalid("mpc.workspace", "min_m must be below max_m on every axis"));
+                    return Err(invalid(
+                        "mpc.workspace",
+                        "min_m must be below max_m on every axis",
+                    ));
                 }
             }
         }
@@ -389,7 +416,12 @@ pub struct ExplorationConfig {
 
 impl Default for ExplorationConfig {
     fn default() -> Self {
-        Self { step_m: 0.005, speed_mps: 0.01, position_tolerance_m: 2e-4, max_ticks: 600 }
+        Self {
+            step_m: 0.005,
+            speed_mps: 0.01,
+            position_tolerance_m: 2e-4,
+            max_ticks: 600,
+        }
     }
 }
 
@@ -398,9 +430,15 @@ impl ExplorationConfig {
     pub fn validate(&self) -> Result<(), PlannerError> {
         positive("exploration.step_m", self.step_m)?;
         positive("exploration.speed_mps", self.speed_mps)?;
-        positive("exploration.position_tolerance_m", self.position_tolerance_m)?;
+        positive(
+            "exploration.position_tolerance_m",
+            self.position_tolerance_m,
+        )?;
         if self.position_tolerance_m >= self.step_m {
-            return Err(invalid("exploration.position_tolerance_m", "must be below step_m"));
+            return Err(invalid(
+                "exploration.position_tolerance_m",
+                "must be below step_m",
+            ));
         }
         if self.max_ticks == 0 {
             return Err(invalid("exploration.max_ticks", "must be >= 1"));
@@ -450,7 +488,10 @@ impl ControlConfig {
         positive("control.done_threshold", self.done_threshold)?;
         positive("control.command_validity_s", self.command_validity_s)?;
         if self.command_validity_s < self.period_s {
-            return Err(invalid("control.command_validity_s", "must be at least period_s"));
+            return Err(invalid(
+                "control.command_validity_s",
+                "must be at least period_s",
+            ));
         }
         Ok(())
     }

@@ -38,7 +38,9 @@ pub struct MonotonicClock {
 impl MonotonicClock {
     /// Starts at zero now.
     pub fn new() -> Self {
-        Self { origin: Instant::now() }
+        Self {
+            origin: Instant::now(),
+        }
     }
 }
 
@@ -72,7 +74,10 @@ impl ManualClock {
     }
     /// Sets the time.
     pub fn set(&self, to: Duration) {
-        self.nanos.store(u64::try_from(to.as_nanos()).unwrap_or(u64::MAX), Ordering::SeqCst);
+        self.nanos.store(
+            u64::try_from(to.as_nanos()).unwrap_or(u64::MAX),
+            Ordering::SeqCst,
+        );
     }
 }
 
@@ -317,7 +322,6 @@ pub struct ControlCore<C: Clock> {
     /// Open-loop prediction for T1.
     open_loop: Option<DVector<f64>>,
     target: Option<DVector<f64>>,
-    last_velocity: Vector3<f64>,
 }
 
 impl<C: Clock> std::fmt::Debug for ControlCore<C> {
@@ -376,7 +380,6 @@ impl<C: Clock> ControlCore<C> {
             previous: None,
             open_loop: None,
             target: None,
-            last_velocity: Vector3::zeros(),
         })
     }
 
@@ -426,9 +429,26 @@ impl<C: Clock> ControlCore<C> {
             && input.target.iter().all(|v| v.is_finite());
         if !inputs_ok {
             self.counters.rejected_inputs += 1;
-            tracing::warn!(tick = k, "rejected robot position or target; commanding zero");
+            tracing::warn!(
+                tick = k,
+                "rejected robot position or target; commanding zero"
+            );
             let feedback = FeedbackKind::None;
-            return self.finish(k, started, Vector3::zeros(), feedback, None, r, input.target, true, None, None, timings, None, None);
+            return self.finish(
+                k,
+                started,
+                Vector3::zeros(),
+                feedback,
+                None,
+                r,
+                input.target,
+                true,
+                None,
+                None,
+                timings,
+                None,
+                None,
+            );
         }
 
         // Target change leaves Done.
@@ -456,7 +476,11 @@ impl<C: Clock> ControlCore<C> {
                 } else if secs(age) > cfg.max_observation_age_s {
                     self.counters.late_observations += 1;
                     FeedbackKind::DeadReckonedLate
-                } else if self.last_real.as_ref().is_some_and(|(_, _, t)| obs.captured_at <= *t) {
+                } else if self
+                    .last_real
+                    .as_ref()
+                    .is_some_and(|(_, _, t)| obs.captured_at <= *t)
+                {
                     FeedbackKind::DeadReckonedRepeated
                 } else {
                     match obs.source {
@@ -474,26 +498,47 @@ impl<C: Clock> ControlCore<C> {
         };
 
         // Advance the open-loop prediction used by T1.
-        if let (Some(open), Some((_, r_prev)), Some(est)) =
-            (self.open_loop.as_mut(), self.previous.as_ref(), self.estimator.as_ref())
-        {
+        if let (Some(open), Some((_, r_prev)), Some(est)) = (
+            self.open_loop.as_mut(),
+            self.previous.as_ref(),
+            self.estimator.as_ref(),
+        ) {
             *open += est.jacobian() * (r - r_prev);
         }
 
         // Features of this tick: real, or dead reckoning ŝ_k = s_{k−1} + Ĵ_{k−1}Δr.
         let s_k: Option<DVector<f64>> = if feedback.is_real() {
             let Some(obs) = input.observation else {
-                return self.finish(k, started, Vector3::zeros(), FeedbackKind::None, None, r, input.target, true, None, None, timings, None, None);
+                return self.finish(
+                    k,
+                    started,
+                    Vector3::zeros(),
+                    FeedbackKind::None,
+                    None,
+                    r,
+                    input.target,
+                    true,
+                    None,
+                    None,
+                    timings,
+                    None,
+                    None,
+                );
             };
             self.counters.real_observations += 1;
             let s = obs.features.clone();
             let estimator_started = self.clock.now();
-            if let (Some((s_prev, r_prev, _)), Some(est)) = (self.last_real.as_ref(), self.estimator.as_mut()) {
+            if let (Some((s_prev, r_prev, _)), Some(est)) =
+                (self.last_real.as_ref(), self.estimator.as_mut())
+            {
                 let ds = &s - s_prev;
                 let dr = r - r_prev;
                 t2 = Some((&ds - est.jacobian() * dr).norm());
-                let may_update = feedback == FeedbackKind::Observed || cfg.update_jacobian_from_filled;
-                if may_update && matches!(self.phase, Phase::Servoing | Phase::Done | Phase::BlindStop) {
+                let may_update =
+                    feedback == FeedbackKind::Observed || cfg.update_jacobian_from_filled;
+                if may_update
+                    && matches!(self.phase, Phase::Servoing | Phase::Done | Phase::BlindStop)
+                {
                     match est.update(&ds, &dr) {
                         Ok(report) => {
                             estimator_outcome = Some(report.outcome);
@@ -541,8 +586,26 @@ impl<C: Clock> ControlCore<C> {
             if self.phase == Phase::Servoing && blind {
                 self.phase = Phase::BlindStop;
             }
-            let fb = if feedback.is_real() { feedback } else { FeedbackKind::None };
-            return self.finish(k, started, Vector3::zeros(), fb, None, r, input.target, true, None, None, timings, t1, t2);
+            let fb = if feedback.is_real() {
+                feedback
+            } else {
+                FeedbackKind::None
+            };
+            return self.finish(
+                k,
+                started,
+                Vector3::zeros(),
+                fb,
+                None,
+                r,
+                input.target,
+                true,
+                None,
+                None,
+                timings,
+                t1,
+                t2,
+            );
         };
 
         let mut velocity = Vector3::zeros();
@@ -570,7 +633,9 @@ impl<C: Clock> ControlCore<C> {
             };
             match step.and_then(|st| match st {
                 ExplorationStep::Move(v) => Ok((Some(v), None)),
-                ExplorationStep::Done(j0) => build_estimator(&self.config.estimator, j0).map(|e| (None, Some(e))),
+                ExplorationStep::Done(j0) => {
+                    build_estimator(&self.config.estimator, j0).map(|e| (None, Some(e)))
+                }
             }) {
                 Ok((Some(v), _)) => velocity = v,
                 Ok((None, Some(est))) => {
@@ -626,7 +691,21 @@ impl<C: Clock> ControlCore<C> {
         }
 
         self.previous = Some((s.clone(), r));
-        self.finish(k, started, velocity, feedback, Some(s), r, input.target, fallback, estimator_outcome, mpc_status, timings, t1, t2)
+        self.finish(
+            k,
+            started,
+            velocity,
+            feedback,
+            Some(s),
+            r,
+            input.target,
+            fallback,
+            estimator_outcome,
+            mpc_status,
+            timings,
+            t1,
+            t2,
+        )
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -647,13 +726,27 @@ impl<C: Clock> ControlCore<C> {
         t2: Option<f64>,
     ) -> TickOutput {
         // Last line of defence: a non-finite command is never sent.
-        let velocity = if velocity.iter().all(|v| v.is_finite()) { velocity } else { Vector3::zeros() };
-        self.last_velocity = velocity;
-        let error_norm = s.as_ref().filter(|s| s.len() == target.len()).map(|s| (target - s).norm());
+        let velocity = if velocity.iter().all(|v| v.is_finite()) {
+            velocity
+        } else {
+            Vector3::zeros()
+        };
+        let fallback = fallback || self.phase == Phase::Failed;
+        let error_norm = s
+            .as_ref()
+            .filter(|s| s.len() == target.len())
+            .map(|s| (target - s).norm());
         let conditioning = self.jacobian().map(analyse);
         let q3 = conditioning.as_ref().map(|c| c.q3);
         let (jacobian_norm, sv) = match (self.jacobian(), &conditioning) {
-            (Some(j), Some(c)) => (j.norm(), [c.singular_values[0], c.singular_values[1], c.singular_values[2]]),
+            (Some(j), Some(c)) => (
+                j.norm(),
+                [
+                    c.singular_values[0],
+                    c.singular_values[1],
+                    c.singular_values[2],
+                ],
+            ),
             _ => (0.0, [0.0; 3]),
         };
         timings.total_s = secs(self.clock.now().saturating_sub(started));
@@ -671,16 +764,28 @@ impl<C: Clock> ControlCore<C> {
             counters: self.counters,
             mpc_stats: self.mpc.stats(),
         };
-        let finite_or_empty = |v: &[f64]| if v.iter().all(|x| x.is_finite()) { v.to_vec() } else { Vec::new() };
+        let finite_or_empty = |v: &[f64]| {
+            if v.iter().all(|x| x.is_finite()) {
+                v.to_vec()
+            } else {
+                Vec::new()
+            }
+        };
         let log = TickLog {
             tick: k,
             time_s: secs(started),
             phase: self.phase,
             feedback,
-            s: s.as_ref().map(|s| finite_or_empty(s.as_slice())).unwrap_or_default(),
+            s: s.as_ref()
+                .map(|s| finite_or_empty(s.as_slice()))
+                .unwrap_or_default(),
             s_target: finite_or_empty(target.as_slice()),
             u: [velocity[0], velocity[1], velocity[2]],
-            r: if r.iter().all(|v| v.is_finite()) { [r[0], r[1], r[2]] } else { [0.0; 3] },
+            r: if r.iter().all(|v| v.is_finite()) {
+                [r[0], r[1], r[2]]
+            } else {
+                [0.0; 3]
+            },
             jacobian_norm,
             jacobian_singular_values: sv,
             q3,
@@ -691,6 +796,13 @@ impl<C: Clock> ControlCore<C> {
             mpc,
             timings,
         };
-        TickOutput { command: Command { velocity_mps: velocity, valid_until }, status, log }
+        TickOutput {
+            command: Command {
+                velocity_mps: velocity,
+                valid_until,
+            },
+            status,
+            log,
+        }
     }
 }

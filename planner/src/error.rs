@@ -58,6 +58,10 @@ pub(crate) fn ensure_dim(
     if got == expected {
         Ok(())
     } else {
-        Err(PlannerError::Dimension { what, expected, got })
+        Err(PlannerError::Dimension {
+            what,
+            expected,
+            got,
+        })
     }
 }

@@ -20,8 +20,8 @@ pub mod mpc;
 
 pub use conditioning::{Conditioning, Q3_CAP, manipulability_q3};
 pub use config::{
-    BroydenConfig, ControlConfig, EstimatorConfig, ExplorationConfig, IemConfig, MpcConfig, MpcFormulation,
-    PlannerConfig, RtmConfig, UkfConfig,
+    BroydenConfig, ControlConfig, EstimatorConfig, ExplorationConfig, IemConfig, MpcConfig,
+    MpcFormulation, PlannerConfig, RtmConfig, UkfConfig,
 };
 pub use control::{
     Clock, Command, ControlCore, Counters, FeatureSource, FeedbackKind, ManualClock,
@@ -29,7 +29,7 @@ pub use control::{
 };
 pub use error::PlannerError;
 pub use estimator::{
-    Broyden, Exploration, ExplorationStep, Iem, Jacobian, JacobianEstimator, KeepReason, Rtm,
-    Ukf, UpdateOutcome, UpdateReport, build_estimator,
+    Broyden, Exploration, ExplorationStep, Iem, Jacobian, JacobianEstimator, KeepReason, Rtm, Ukf,
+    UpdateOutcome, UpdateReport, build_estimator,
 };
 pub use mpc::{Mpc, MpcOutcome, MpcSolveStatus, MpcStats};

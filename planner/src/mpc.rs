@@ -15,8 +15,7 @@
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus,
-    SupportedConeT,
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
 use nalgebra::{DVector, Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -125,7 +124,11 @@ impl Mpc {
     pub fn new(config: MpcConfig, feature_dim: usize, period_s: f64) -> Result<Self, PlannerError> {
         config.validate()?;
         if feature_dim == 0 {
-            return Err(PlannerError::Dimension { what: "feature_dim", expected: 1, got: 0 });
+            return Err(PlannerError::Dimension {
+                what: "feature_dim",
+                expected: 1,
+                got: 0,
+            });
         }
         if !(period_s.is_finite() && period_s > 0.0) {
             return Err(PlannerError::InvalidConfig {
@@ -146,7 +149,9 @@ impl Mpc {
             MpcFormulation::Condensed => {
                 Self::condensed_structure(h, m, with_ws, period_s, velocity_scale)
             }
-            MpcFormulation::Banded => Self::banded_structure(h, m, with_ws, period_s, velocity_scale),
+            MpcFormulation::Banded => {
+                Self::banded_structure(h, m, with_ws, period_s, velocity_scale)
+            }
         };
         let nnz = P_pattern.nzval.len();
         Ok(Self {
@@ -366,8 +371,15 @@ impl Mpc {
         // normalising the largest diagonal entry of P to one keeps P well
         // above Clarabel's static KKT regularisation (1e-8) whatever the
         // feature units.
-        let diag_max = self.P_diagonal.iter().fold(0.0f64, |m, &i| m.max(self.P_values[i]));
-        let cost_scale = if diag_max > 0.0 && diag_max.is_finite() { 1.0 / diag_max } else { 1.0 };
+        let diag_max = self
+            .P_diagonal
+            .iter()
+            .fold(0.0f64, |m, &i| m.max(self.P_values[i]));
+        let cost_scale = if diag_max > 0.0 && diag_max.is_finite() {
+            1.0 / diag_max
+        } else {
+            1.0
+        };
         for v in self.P_values.iter_mut() {
             *v *= cost_scale;
         }
@@ -401,7 +413,11 @@ impl Mpc {
                 lo = lo.max((ws.min_m[a] - r[a]) / self.period_s);
                 hi = hi.min((ws.max_m[a] - r[a]) / self.period_s);
             }
-            out[a] = if lo <= hi && u[a].is_finite() { u[a].clamp(lo, hi) } else { 0.0 };
+            out[a] = if lo <= hi && u[a].is_finite() {
+                u[a].clamp(lo, hi)
+            } else {
+                0.0
+            };
         }
         out
     }
@@ -466,9 +482,9 @@ impl Mpc {
         let status = match sol.status {
             SolverStatus::Solved if finite => MpcSolveStatus::Solved,
             SolverStatus::AlmostSolved if finite => MpcSolveStatus::AlmostSolved,
-            SolverStatus::MaxIterations | SolverStatus::MaxTime | SolverStatus::InsufficientProgress => {
-                MpcSolveStatus::LimitReached
-            }
+            SolverStatus::MaxIterations
+            | SolverStatus::MaxTime
+            | SolverStatus::InsufficientProgress => MpcSolveStatus::LimitReached,
             SolverStatus::PrimalInfeasible
             | SolverStatus::DualInfeasible
             | SolverStatus::AlmostPrimalInfeasible

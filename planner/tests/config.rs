@@ -16,7 +16,9 @@ fn defaults_are_valid_and_follow_the_paper() {
     assert_eq!(cfg.mpc.horizon, 5);
     assert_eq!(cfg.mpc.velocity_max_mps, [0.01; 3]);
     assert_eq!(cfg.mpc.velocity_min_mps, [-0.01; 3]);
-    let EstimatorConfig::Rtm(rtm) = &cfg.estimator else { panic!("default estimator is RTM") };
+    let EstimatorConfig::Rtm(rtm) = &cfg.estimator else {
+        panic!("default estimator is RTM")
+    };
     assert_eq!(rtm.window, 10);
     approx::assert_relative_eq!(rtm.weights.iter().sum::<f64>(), 1.0, epsilon = 1e-12);
 }
@@ -37,7 +39,9 @@ fn empty_and_partial_files_fill_in_defaults() {
     assert_eq!(cfg.control.period_s, 0.05);
     assert_eq!(cfg.mpc.horizon, 15);
     assert!(cfg.mpc.workspace.is_some());
-    let EstimatorConfig::Rtm(rtm) = cfg.estimator else { panic!() };
+    let EstimatorConfig::Rtm(rtm) = cfg.estimator else {
+        panic!()
+    };
     assert_eq!(rtm.window, 20);
     assert_eq!(rtm.weights, RtmConfig::default().weights);
 }
@@ -58,7 +62,13 @@ fn every_estimator_kind_parses() {
 
 #[test]
 fn config_round_trips_through_json() {
-    let cfg = PlannerConfig { mpc: MpcConfig { horizon: 15, ..MpcConfig::default() }, ..PlannerConfig::default() };
+    let cfg = PlannerConfig {
+        mpc: MpcConfig {
+            horizon: 15,
+            ..MpcConfig::default()
+        },
+        ..PlannerConfig::default()
+    };
     let json = serde_json::to_string_pretty(&cfg).unwrap();
     assert_eq!(parse(&json).unwrap(), cfg);
 }

@@ -8,8 +8,8 @@ use std::time::Duration;
 use common::{NonlinearPlant, rng};
 use nalgebra::{DVector, Vector3};
 use shapeservo_planner::{
-    Clock, ControlCore, EstimatorConfig, ExplorationConfig, FeatureSource, FeedbackKind,
-    Jacobian, ManualClock, Observation, Phase, PlannerConfig, RtmConfig, TickInput, TickOutput,
+    Clock, ControlCore, EstimatorConfig, ExplorationConfig, FeatureSource, FeedbackKind, Jacobian,
+    ManualClock, Observation, Phase, PlannerConfig, RtmConfig, TickInput, TickOutput,
 };
 
 const DT: f64 = 0.1;
@@ -37,7 +37,13 @@ impl Rig {
         // A demonstrated, hence reachable, target.
         let target = plant.features(&(plant.r0 + Vector3::new(0.02, -0.015, 0.01)));
         let r = plant.r0;
-        Self { plant, clock, core, r, target }
+        Self {
+            plant,
+            clock,
+            core,
+            r,
+            target,
+        }
     }
 
     fn with_true_jacobian(config: PlannerConfig, seed: u64) -> Self {
@@ -47,7 +53,11 @@ impl Rig {
     }
 
     fn observation(&self, source: FeatureSource) -> Observation {
-        Observation { features: self.plant.features(&self.r), captured_at: self.clock.now(), source }
+        Observation {
+            features: self.plant.features(&self.r),
+            captured_at: self.clock.now(),
+            source,
+        }
     }
 
     /// One tick with `obs`; applies the command and advances time.
@@ -58,7 +68,12 @@ impl Rig {
             target: &self.target,
             predictor_alive: true,
         });
-        assert!(out.command.velocity_mps.iter().all(|v| v.is_finite() && v.abs() <= 0.01 + 1e-12));
+        assert!(
+            out.command
+                .velocity_mps
+                .iter()
+                .all(|v| v.is_finite() && v.abs() <= 0.01 + 1e-12)
+        );
         assert!(out.command.valid_until > self.clock.now());
         self.r += out.command.velocity_mps * DT;
         self.clock.advance(Duration::from_secs_f64(DT));
@@ -86,15 +101,25 @@ fn missing_late_stale_repeated_and_orphaned_observations_fall_back_within_one_ti
     let cases: Vec<(Option<Observation>, bool, FeedbackKind)> = vec![
         (None, true, FeedbackKind::DeadReckonedMissing),
         (
-            Some(Observation { captured_at: rig.clock.now().saturating_sub(Duration::from_millis(400)), ..rig.observation(FeatureSource::FullyVisible) }),
+            Some(Observation {
+                captured_at: rig.clock.now().saturating_sub(Duration::from_millis(400)),
+                ..rig.observation(FeatureSource::FullyVisible)
+            }),
             true,
             FeedbackKind::DeadReckonedLate,
         ),
-        (Some(rig.observation(FeatureSource::FilledFromStaleHold)), true, FeedbackKind::DeadReckonedStaleHold),
-        (Some(rig.observation(FeatureSource::FilledFromFreshPrediction)), false, FeedbackKind::DeadReckonedPredictorDown),
+        (
+            Some(rig.observation(FeatureSource::FilledFromStaleHold)),
+            true,
+            FeedbackKind::DeadReckonedStaleHold,
+        ),
+        (
+            Some(rig.observation(FeatureSource::FilledFromFreshPrediction)),
+            false,
+            FeedbackKind::DeadReckonedPredictorDown,
+        ),
     ];
     for (obs, alive, expected) in cases {
-        let J_before = rig.core.jacobian().unwrap().clone();
         let r_before = rig.r;
         let (s_prev, r_prev) = {
             let out = rig.step_visible();
@@ -122,10 +147,13 @@ fn missing_late_stale_repeated_and_orphaned_observations_fall_back_within_one_ti
         assert!(out.command.velocity_mps.iter().all(|v| v.is_finite()));
         // ŝ_k = s_{k−1} + Ĵ_{k−1}·Δr, and no Jacobian update from it.
         let expected_s = &s_prev + &J_mid * (rig.r - r_prev);
-        approx::assert_relative_eq!(DVector::from_vec(out.log.s.clone()), expected_s, epsilon = 1e-12);
+        approx::assert_relative_eq!(
+            DVector::from_vec(out.log.s.clone()),
+            expected_s,
+            epsilon = 1e-12
+        );
         assert_eq!(rig.core.jacobian().unwrap(), &J_mid);
         assert_eq!(out.status.estimator, None);
-        let _ = J_before;
         rig.r += out.command.velocity_mps * DT;
         rig.clock.advance(Duration::from_secs_f64(DT));
     }
@@ -153,10 +181,16 @@ fn nan_and_wrong_dimension_features_are_rejected_and_counted() {
     let out = rig.step(Some(&nan));
     assert_eq!(out.status.feedback, FeedbackKind::DeadReckonedRejected);
     assert!(out.status.fallback);
-    let short = Observation { features: DVector::zeros(11), ..rig.observation(FeatureSource::FullyVisible) };
+    let short = Observation {
+        features: DVector::zeros(11),
+        ..rig.observation(FeatureSource::FullyVisible)
+    };
     let out = rig.step(Some(&short));
     assert_eq!(out.status.feedback, FeedbackKind::DeadReckonedRejected);
-    let inf = Observation { features: DVector::from_element(12, f64::INFINITY), ..rig.observation(FeatureSource::FullyVisible) };
+    let inf = Observation {
+        features: DVector::from_element(12, f64::INFINITY),
+        ..rig.observation(FeatureSource::FullyVisible)
+    };
     rig.step(Some(&inf));
     assert_eq!(rig.core.counters().rejected_observations, 3);
     assert_eq!(rig.core.jacobian().unwrap(), &J);
@@ -228,7 +262,9 @@ fn done_holds_still_until_the_target_changes() {
         assert_eq!(out.command.velocity_mps, Vector3::zeros());
     }
     assert_eq!(rig.r, r_done);
-    rig.target = rig.plant.features(&(rig.plant.r0 - Vector3::new(0.01, 0.0, 0.01)));
+    rig.target = rig
+        .plant
+        .features(&(rig.plant.r0 - Vector3::new(0.01, 0.0, 0.01)));
     let out = rig.step_visible();
     assert_eq!(out.status.phase, Phase::Servoing);
     assert!(out.command.velocity_mps.norm() > 0.0);
@@ -261,7 +297,9 @@ fn closed_loop_converges_on_a_nonlinear_plant_through_a_blind_interval() {
         }
     }
     assert!(t1_seen);
-    let Some(k) = done_at else { panic!("no convergence: error {} from {e0}", rig.error()) };
+    let Some(k) = done_at else {
+        panic!("no convergence: error {} from {e0}", rig.error())
+    };
     assert!(rig.error() < 1e-3, "error {}", rig.error());
     assert!(k < 200, "took {k} ticks");
     assert_eq!(rig.core.counters().dead_reckoned, 15);
@@ -279,7 +317,10 @@ fn closed_loop_converges_after_exploration_with_each_estimator() {
     for estimator in estimators {
         let mut cfg = config();
         cfg.estimator = estimator.clone();
-        cfg.exploration = Some(ExplorationConfig { step_m: 0.003, ..ExplorationConfig::default() });
+        cfg.exploration = Some(ExplorationConfig {
+            step_m: 0.003,
+            ..ExplorationConfig::default()
+        });
         let mut rig = Rig::new(cfg, None, 6);
         let mut explored = 0;
         let mut done = false;
@@ -299,8 +340,15 @@ fn closed_loop_converges_after_exploration_with_each_estimator() {
             // shows going ill-conditioned: MPC moves along nearly straight
             // lines, the window's displacements lose rank and the minimum-norm
             // fit loses columns. It is only required to stay safe here.
-            let q3 = rig.core.jacobian().map(shapeservo_planner::manipulability_q3);
-            assert!(q3.is_some_and(|q| q > 1e6), "iem: done={done} error={:.3e} q3={q3:?}", rig.error());
+            let q3 = rig
+                .core
+                .jacobian()
+                .map(shapeservo_planner::manipulability_q3);
+            assert!(
+                q3.is_some_and(|q| q > 1e6),
+                "iem: done={done} error={:.3e} q3={q3:?}",
+                rig.error()
+            );
         } else {
             assert!(done, "{estimator:?}: no convergence, error {}", rig.error());
         }

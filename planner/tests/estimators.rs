@@ -25,18 +25,28 @@ fn estimators(j0: &Jacobian) -> Vec<Box<dyn JacobianEstimator>> {
 }
 
 /// Drives `est` with random saturated-size steps on a linear plant.
-fn drive(est: &mut dyn JacobianEstimator, plant: &LinearPlant, ticks: usize, noise: f64, seed: u64) {
+fn drive(
+    est: &mut dyn JacobianEstimator,
+    plant: &LinearPlant,
+    ticks: usize,
+    noise: f64,
+    seed: u64,
+) {
     let mut g = rng(seed);
     let mut r = plant.r0;
     let mut s = plant.features(&r);
     for _ in 0..ticks {
         let dr = random_step(&mut g, 0.001);
         r += dr;
-        let s_new = plant.features(&r)
-            + DVector::from_fn(s.len(), |_, _| g.random_range(-noise..=noise));
+        let s_new =
+            plant.features(&r) + DVector::from_fn(s.len(), |_, _| g.random_range(-noise..=noise));
         est.update(&(&s_new - &s), &dr).unwrap();
         s = s_new;
-        assert!(est.jacobian().iter().all(|v| v.is_finite()), "{} produced a non-finite Ĵ", est.name());
+        assert!(
+            est.jacobian().iter().all(|v| v.is_finite()),
+            "{} produced a non-finite Ĵ",
+            est.name()
+        );
     }
 }
 
@@ -45,7 +55,11 @@ fn rtm_converges_to_the_true_jacobian_on_a_linear_plant() {
     let mut g = rng(1);
     let p = 18;
     let J = random_jacobian(&mut g, p);
-    let plant = LinearPlant { s0: DVector::zeros(p), J: J.clone(), r0: Vector3::zeros() };
+    let plant = LinearPlant {
+        s0: DVector::zeros(p),
+        J: J.clone(),
+        r0: Vector3::zeros(),
+    };
     // Start 40 % off.
     let j0 = &J + random_jacobian(&mut g, p) * 0.4 * (J.norm() / random_jacobian(&mut g, p).norm());
     let mut rtm = Rtm::new(RtmConfig::default(), j0.clone()).unwrap();
@@ -61,7 +75,11 @@ fn rtm_converges_with_measurement_noise() {
     let mut g = rng(3);
     let p = 12;
     let J = random_jacobian(&mut g, p);
-    let plant = LinearPlant { s0: DVector::zeros(p), J: J.clone(), r0: Vector3::zeros() };
+    let plant = LinearPlant {
+        s0: DVector::zeros(p),
+        J: J.clone(),
+        r0: Vector3::zeros(),
+    };
     let j0 = &J * 0.6;
     let mut rtm = Rtm::new(RtmConfig::default(), j0).unwrap();
     // Noise of 2 % of a typical feature step.
@@ -75,7 +93,11 @@ fn every_baseline_converges_on_a_linear_plant() {
     let mut g = rng(5);
     let p = 12;
     let J = random_jacobian(&mut g, p);
-    let plant = LinearPlant { s0: DVector::zeros(p), J: J.clone(), r0: Vector3::zeros() };
+    let plant = LinearPlant {
+        s0: DVector::zeros(p),
+        J: J.clone(),
+        r0: Vector3::zeros(),
+    };
     for mut est in estimators(&(&J * 0.7)) {
         drive(est.as_mut(), &plant, 200, 0.0, 6);
         let e = relative_error(est.jacobian(), &J);
@@ -92,7 +114,11 @@ fn rtm_keeps_q3_bounded_where_least_squares_goes_ill_conditioned() {
     let p = 12;
     let J = random_jacobian(&mut g, p);
     let q3_true = manipulability_q3(&J);
-    let plant = LinearPlant { s0: DVector::zeros(p), J: J.clone(), r0: Vector3::zeros() };
+    let plant = LinearPlant {
+        s0: DVector::zeros(p),
+        J: J.clone(),
+        r0: Vector3::zeros(),
+    };
     let mut rtm = Rtm::new(RtmConfig::default(), J.clone()).unwrap();
     let mut iem = Iem::new(IemConfig::default(), J.clone()).unwrap();
     let mut r = plant.r0;
@@ -110,8 +136,14 @@ fn rtm_keeps_q3_bounded_where_least_squares_goes_ill_conditioned() {
         rtm_q3_max = rtm_q3_max.max(manipulability_q3(rtm.jacobian()));
     }
     let iem_q3 = manipulability_q3(iem.jacobian());
-    assert!(rtm_q3_max < 3.0 * q3_true, "RTM Q3 {rtm_q3_max} vs true {q3_true}");
-    assert!(iem_q3 > 1e6 * q3_true, "IEM Q3 {iem_q3} should be ill-conditioned");
+    assert!(
+        rtm_q3_max < 3.0 * q3_true,
+        "RTM Q3 {rtm_q3_max} vs true {q3_true}"
+    );
+    assert!(
+        iem_q3 > 1e6 * q3_true,
+        "IEM Q3 {iem_q3} should be ill-conditioned"
+    );
     assert!(iem.jacobian().iter().all(|v| v.is_finite()));
 }
 
@@ -123,8 +155,14 @@ fn bad_inputs_are_errors_and_leave_the_estimate_unchanged() {
         let before = est.jacobian().clone();
         let nan = DVector::from_element(6, f64::NAN);
         assert!(est.update(&nan, &Vector3::new(0.001, 0.0, 0.0)).is_err());
-        assert!(est.update(&DVector::zeros(5), &Vector3::new(0.001, 0.0, 0.0)).is_err());
-        assert!(est.update(&DVector::zeros(6), &Vector3::new(f64::INFINITY, 0.0, 0.0)).is_err());
+        assert!(
+            est.update(&DVector::zeros(5), &Vector3::new(0.001, 0.0, 0.0))
+                .is_err()
+        );
+        assert!(
+            est.update(&DVector::zeros(6), &Vector3::new(f64::INFINITY, 0.0, 0.0))
+                .is_err()
+        );
         assert_eq!(est.jacobian(), &before, "{}", est.name());
     }
 }
@@ -133,8 +171,15 @@ fn bad_inputs_are_errors_and_leave_the_estimate_unchanged() {
 fn no_motion_keeps_the_previous_estimate() {
     let J = random_jacobian(&mut rng(11), 6);
     for mut est in estimators(&J) {
-        let report = est.update(&DVector::from_element(6, 0.01), &Vector3::zeros()).unwrap();
-        assert_eq!(report.outcome, UpdateOutcome::Kept(KeepReason::NoMotion), "{}", est.name());
+        let report = est
+            .update(&DVector::from_element(6, 0.01), &Vector3::zeros())
+            .unwrap();
+        assert_eq!(
+            report.outcome,
+            UpdateOutcome::Kept(KeepReason::NoMotion),
+            "{}",
+            est.name()
+        );
         assert_eq!(est.jacobian(), &J);
     }
 }
@@ -152,8 +197,17 @@ fn overflowing_data_keeps_the_last_good_estimate() {
         let good = est.jacobian().clone();
         let huge = DVector::from_element(6, 1e308);
         let report = est.update(&huge, &Vector3::new(0.001, 0.0, 0.0)).unwrap();
-        let expected = if est.name() == "ukf" { KeepReason::Outlier } else { KeepReason::NumericalFailure };
-        assert_eq!(report.outcome, UpdateOutcome::Kept(expected), "{}", est.name());
+        let expected = if est.name() == "ukf" {
+            KeepReason::Outlier
+        } else {
+            KeepReason::NumericalFailure
+        };
+        assert_eq!(
+            report.outcome,
+            UpdateOutcome::Kept(expected),
+            "{}",
+            est.name()
+        );
         assert_eq!(est.jacobian(), &good, "{}", est.name());
         assert!(est.jacobian().iter().all(|v| v.is_finite()));
     }
@@ -163,7 +217,10 @@ fn overflowing_data_keeps_the_last_good_estimate() {
 fn rtm_respects_its_iteration_bound() {
     let mut g = rng(15);
     let J = random_jacobian(&mut g, 18);
-    let config = RtmConfig { max_iterations: 2, ..RtmConfig::default() };
+    let config = RtmConfig {
+        max_iterations: 2,
+        ..RtmConfig::default()
+    };
     let mut rtm = Rtm::new(config, &J * 0.5).unwrap();
     let dr = Vector3::new(0.001, -0.0005, 0.0002);
     let report = rtm.update(&(&J * dr), &dr).unwrap();

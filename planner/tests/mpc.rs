@@ -16,11 +16,19 @@ const DT: f64 = 0.1;
 /// Defaults with a generous time limit: the shared test machine can be
 /// heavily loaded, and these tests check accuracy, not latency.
 fn base() -> MpcConfig {
-    MpcConfig { solver_time_limit_s: 1.0, ..MpcConfig::default() }
+    MpcConfig {
+        solver_time_limit_s: 1.0,
+        ..MpcConfig::default()
+    }
 }
 
 /// H and q of eq. (43) built literally from Kronecker products (eq. 35, 42).
-fn dense_qp(cfg: &MpcConfig, J: &Jacobian, s: &DVector<f64>, target: &DVector<f64>) -> (DMatrix<f64>, DVector<f64>) {
+fn dense_qp(
+    cfg: &MpcConfig,
+    J: &Jacobian,
+    s: &DVector<f64>,
+    target: &DVector<f64>,
+) -> (DMatrix<f64>, DVector<f64>) {
     let h = cfg.horizon;
     let p = J.nrows();
     let L = DMatrix::from_fn(h, h, |i, j| if j <= i { 1.0 } else { 0.0 });
@@ -60,7 +68,12 @@ fn constraints(cfg: &MpcConfig, r: &Vector3<f64>) -> (DMatrix<f64>, DVector<f64>
 }
 
 /// Accelerated projected gradient on the box (saturation only).
-fn projected_gradient(H: &DMatrix<f64>, q: &DVector<f64>, lo: &DVector<f64>, hi: &DVector<f64>) -> DVector<f64> {
+fn projected_gradient(
+    H: &DMatrix<f64>,
+    q: &DVector<f64>,
+    lo: &DVector<f64>,
+    hi: &DVector<f64>,
+) -> DVector<f64> {
     let step = 1.0 / H.clone().symmetric_eigen().eigenvalues.max();
     let clip = |x: DVector<f64>| DVector::from_fn(x.len(), |i, _| x[i].clamp(lo[i], hi[i]));
     let mut x = DVector::zeros(q.len());
@@ -80,7 +93,13 @@ fn projected_gradient(H: &DMatrix<f64>, q: &DVector<f64>, lo: &DVector<f64>, hi:
 }
 
 /// Dense ADMM for min ½xᵀHx + qᵀx s.t. lo ≤ Mx ≤ hi.
-fn admm(H: &DMatrix<f64>, q: &DVector<f64>, M: &DMatrix<f64>, lo: &DVector<f64>, hi: &DVector<f64>) -> DVector<f64> {
+fn admm(
+    H: &DMatrix<f64>,
+    q: &DVector<f64>,
+    M: &DMatrix<f64>,
+    lo: &DVector<f64>,
+    hi: &DVector<f64>,
+) -> DVector<f64> {
     let n = q.len();
     let rho = 1.0;
     let sigma = 1e-9;
@@ -116,8 +135,16 @@ fn instance(seed: u64, p: usize) -> (Jacobian, DVector<f64>, DVector<f64>) {
 
 #[test]
 fn matches_a_projected_gradient_reference_with_saturation_active() {
-    for ((seed, horizon), formulation) in [(1, 5), (2, 15), (3, 8)].into_iter().flat_map(|c| FORMULATIONS.map(|f| (c, f))) {
-        let cfg = MpcConfig { horizon, formulation, input_weight: 0.05, ..base() };
+    for ((seed, horizon), formulation) in [(1, 5), (2, 15), (3, 8)]
+        .into_iter()
+        .flat_map(|c| FORMULATIONS.map(|f| (c, f)))
+    {
+        let cfg = MpcConfig {
+            horizon,
+            formulation,
+            input_weight: 0.05,
+            ..base()
+        };
         let (J, s, target) = instance(seed, 12);
         let mut mpc = Mpc::new(cfg.clone(), 12, DT).unwrap();
         let out = mpc.solve(&J, &s, &target, &Vector3::zeros()).unwrap();
@@ -128,18 +155,37 @@ fn matches_a_projected_gradient_reference_with_saturation_active() {
         let active = reference.iter().filter(|v| v.abs() > 0.01 - 1e-9).count();
         assert!(active > 0, "the case must have active saturation");
         let diff = (&out.inputs - &reference).amax();
-        assert!(diff < 1e-6, "{formulation:?} h={horizon}: |ū − ū_ref|∞ = {diff}");
+        assert!(
+            diff < 1e-6,
+            "{formulation:?} h={horizon}: |ū − ū_ref|∞ = {diff}"
+        );
         let f = |x: &DVector<f64>| 0.5 * x.dot(&(&H * x)) + q.dot(x);
         approx::assert_relative_eq!(f(&out.inputs), f(&reference), max_relative = 1e-8);
-        approx::assert_relative_eq!(out.velocity, Vector3::new(reference[0], reference[1], reference[2]), epsilon = 1e-8);
+        approx::assert_relative_eq!(
+            out.velocity,
+            Vector3::new(reference[0], reference[1], reference[2]),
+            epsilon = 1e-8
+        );
     }
 }
 
 #[test]
 fn matches_an_admm_reference_with_workspace_active() {
-    let ws = WorkspaceBounds { min_m: [-0.002, -0.003, -0.001], max_m: [0.002, 0.0025, 0.004] };
-    for ((seed, horizon), formulation) in [(4, 5), (5, 15)].into_iter().flat_map(|c| FORMULATIONS.map(|f| (c, f))) {
-        let cfg = MpcConfig { horizon, formulation, input_weight: 0.05, workspace: Some(ws.clone()), ..base() };
+    let ws = WorkspaceBounds {
+        min_m: [-0.002, -0.003, -0.001],
+        max_m: [0.002, 0.0025, 0.004],
+    };
+    for ((seed, horizon), formulation) in [(4, 5), (5, 15)]
+        .into_iter()
+        .flat_map(|c| FORMULATIONS.map(|f| (c, f)))
+    {
+        let cfg = MpcConfig {
+            horizon,
+            formulation,
+            input_weight: 0.05,
+            workspace: Some(ws.clone()),
+            ..base()
+        };
         let (J, s, target) = instance(seed, 18);
         let r = Vector3::new(0.001, -0.002, 0.0);
         let mut mpc = Mpc::new(cfg.clone(), 18, DT).unwrap();
@@ -152,9 +198,15 @@ fn matches_an_admm_reference_with_workspace_active() {
         let ws_active = (3 * horizon..6 * horizon)
             .filter(|&i| positions[i] < lo[i] + 1e-9 || positions[i] > hi[i] - 1e-9)
             .count();
-        assert!(ws_active > 0, "the case must have an active workspace bound");
+        assert!(
+            ws_active > 0,
+            "the case must have an active workspace bound"
+        );
         let diff = (&out.inputs - &reference).amax();
-        assert!(diff < 1e-6, "{formulation:?} h={horizon}: |ū − ū_ref|∞ = {diff}");
+        assert!(
+            diff < 1e-6,
+            "{formulation:?} h={horizon}: |ū − ū_ref|∞ = {diff}"
+        );
         let f = |x: &DVector<f64>| 0.5 * x.dot(&(&H * x)) + q.dot(x);
         approx::assert_relative_eq!(f(&out.inputs), f(&reference), max_relative = 1e-8);
     }
@@ -162,46 +214,79 @@ fn matches_an_admm_reference_with_workspace_active() {
 
 #[test]
 fn constraints_hold_in_every_predicted_step() {
-    let ws = WorkspaceBounds { min_m: [-0.01, -0.01, -0.01], max_m: [0.01, 0.004, 0.01] };
+    let ws = WorkspaceBounds {
+        min_m: [-0.01, -0.01, -0.01],
+        max_m: [0.01, 0.004, 0.01],
+    };
     for formulation in FORMULATIONS {
-    let cfg = MpcConfig { horizon: 10, formulation, input_weight: 1e-4, workspace: Some(ws.clone()), ..base() };
-    let mut mpc = Mpc::new(cfg.clone(), 12, DT).unwrap();
-    for seed in 0..20 {
-        let (J, s, target) = instance(100 + seed, 12);
-        let mut g = rng(seed);
-        let r = Vector3::new(g.random_range(-0.01..0.01), g.random_range(-0.01..0.004), g.random_range(-0.01..0.01));
-        let out = mpc.solve(&J, &s, &target, &r).unwrap();
-        assert_eq!(out.status, MpcSolveStatus::Solved, "seed {seed}: {} iterations, {} s", out.iterations, out.solve_time_s);
-        let tol = 1e-9;
-        for (i, u) in out.inputs.iter().enumerate() {
-            assert!(*u >= cfg.velocity_min_mps[i % 3] - tol && *u <= cfg.velocity_max_mps[i % 3] + tol);
-        }
-        for pos in mpc.predict_positions(&r, &out.inputs) {
+        let cfg = MpcConfig {
+            horizon: 10,
+            formulation,
+            input_weight: 1e-4,
+            workspace: Some(ws.clone()),
+            ..base()
+        };
+        let mut mpc = Mpc::new(cfg.clone(), 12, DT).unwrap();
+        for seed in 0..20 {
+            let (J, s, target) = instance(100 + seed, 12);
+            let mut g = rng(seed);
+            let r = Vector3::new(
+                g.random_range(-0.01..0.01),
+                g.random_range(-0.01..0.004),
+                g.random_range(-0.01..0.01),
+            );
+            let out = mpc.solve(&J, &s, &target, &r).unwrap();
+            assert_eq!(
+                out.status,
+                MpcSolveStatus::Solved,
+                "seed {seed}: {} iterations, {} s",
+                out.iterations,
+                out.solve_time_s
+            );
+            let tol = 1e-9;
+            for (i, u) in out.inputs.iter().enumerate() {
+                assert!(
+                    *u >= cfg.velocity_min_mps[i % 3] - tol
+                        && *u <= cfg.velocity_max_mps[i % 3] + tol
+                );
+            }
+            for pos in mpc.predict_positions(&r, &out.inputs) {
+                for a in 0..3 {
+                    assert!(
+                        pos[a] >= ws.min_m[a] - tol && pos[a] <= ws.max_m[a] + tol,
+                        "seed {seed}: {pos:?}"
+                    );
+                }
+            }
+            assert_eq!(mpc.predict_features(&J, &s, &out.inputs).len(), cfg.horizon);
+            // The applied first step is inside the exact bounds, not just within tolerance.
+            let next = r + out.velocity * DT;
             for a in 0..3 {
-                assert!(pos[a] >= ws.min_m[a] - tol && pos[a] <= ws.max_m[a] + tol, "seed {seed}: {pos:?}");
+                assert!(next[a] >= ws.min_m[a] && next[a] <= ws.max_m[a]);
+                assert!(out.velocity[a].abs() <= 0.01);
             }
         }
-        assert_eq!(mpc.predict_features(&J, &s, &out.inputs).len(), cfg.horizon);
-        // The applied first step is inside the exact bounds, not just within tolerance.
-        let next = r + out.velocity * DT;
-        for a in 0..3 {
-            assert!(next[a] >= ws.min_m[a] && next[a] <= ws.max_m[a]);
-            assert!(out.velocity[a].abs() <= 0.01);
-        }
-    }
-    assert_eq!(mpc.stats().solved, 20);
+        assert_eq!(mpc.stats().solved, 20);
     }
 }
 
 #[test]
 fn condensed_and_banded_formulations_agree() {
-    let ws = WorkspaceBounds { min_m: [-0.003; 3], max_m: [0.003; 3] };
+    let ws = WorkspaceBounds {
+        min_m: [-0.003; 3],
+        max_m: [0.003; 3],
+    };
     for seed in 0..10 {
         let (J, s, target) = instance(200 + seed, 18);
         let r = Vector3::new(0.001, 0.0, -0.002);
         let mut outs = Vec::new();
         for formulation in FORMULATIONS {
-            let cfg = MpcConfig { horizon: 15, formulation, workspace: Some(ws.clone()), ..base() };
+            let cfg = MpcConfig {
+                horizon: 15,
+                formulation,
+                workspace: Some(ws.clone()),
+                ..base()
+            };
             let mut mpc = Mpc::new(cfg, 18, DT).unwrap();
             let out = mpc.solve(&J, &s, &target, &r).unwrap();
             assert_eq!(out.status, MpcSolveStatus::Solved);
@@ -216,11 +301,22 @@ fn condensed_and_banded_formulations_agree() {
 fn closed_loop_motion_never_crosses_an_active_workspace_bound() {
     let p = 12;
     let mut g = rng(21);
-    let plant = LinearPlant { s0: DVector::zeros(p), J: random_jacobian(&mut g, p), r0: Vector3::zeros() };
+    let plant = LinearPlant {
+        s0: DVector::zeros(p),
+        J: random_jacobian(&mut g, p),
+        r0: Vector3::zeros(),
+    };
     // The target lies 3 cm out along +x; the workspace stops at 1 cm.
     let target = plant.features(&Vector3::new(0.03, 0.01, -0.005));
-    let ws = WorkspaceBounds { min_m: [-0.05, -0.05, -0.05], max_m: [0.01, 0.05, 0.05] };
-    let cfg = MpcConfig { horizon: 5, workspace: Some(ws.clone()), ..base() };
+    let ws = WorkspaceBounds {
+        min_m: [-0.05, -0.05, -0.05],
+        max_m: [0.01, 0.05, 0.05],
+    };
+    let cfg = MpcConfig {
+        horizon: 5,
+        workspace: Some(ws.clone()),
+        ..base()
+    };
     let mut mpc = Mpc::new(cfg, p, DT).unwrap();
     let mut r = Vector3::zeros();
     let mut max_x: f64 = 0.0;
@@ -238,29 +334,47 @@ fn closed_loop_motion_never_crosses_an_active_workspace_bound() {
 
 #[test]
 fn infeasible_start_gives_zero_and_is_counted() {
-    let ws = WorkspaceBounds { min_m: [0.0; 3], max_m: [0.1; 3] };
-    let cfg = MpcConfig { workspace: Some(ws), ..base() };
+    let ws = WorkspaceBounds {
+        min_m: [0.0; 3],
+        max_m: [0.1; 3],
+    };
+    let cfg = MpcConfig {
+        workspace: Some(ws),
+        ..base()
+    };
     let (J, s, target) = instance(7, 6);
     let mut mpc = Mpc::new(cfg, 6, DT).unwrap();
     // 5 cm outside: no saturated step can come back in one tick.
-    let out = mpc.solve(&J, &s, &target, &Vector3::new(0.15, 0.05, 0.05)).unwrap();
+    let out = mpc
+        .solve(&J, &s, &target, &Vector3::new(0.15, 0.05, 0.05))
+        .unwrap();
     assert_eq!(out.status, MpcSolveStatus::Infeasible);
     assert_eq!(out.velocity, Vector3::zeros());
     assert_eq!(mpc.stats().infeasible, 1);
     // The same solver recovers on the next feasible tick.
-    let out = mpc.solve(&J, &s, &target, &Vector3::new(0.05, 0.05, 0.05)).unwrap();
+    let out = mpc
+        .solve(&J, &s, &target, &Vector3::new(0.05, 0.05, 0.05))
+        .unwrap();
     assert_eq!(out.status, MpcSolveStatus::Solved);
 }
 
 #[test]
 fn iteration_limit_gives_a_clipped_safe_action_and_is_counted() {
-    let cfg = MpcConfig { horizon: 15, solver_max_iterations: 1, ..base() };
+    let cfg = MpcConfig {
+        horizon: 15,
+        solver_max_iterations: 1,
+        ..base()
+    };
     let (J, s, target) = instance(8, 12);
     let mut mpc = Mpc::new(cfg, 12, DT).unwrap();
     let out = mpc.solve(&J, &s, &target, &Vector3::zeros()).unwrap();
     assert_eq!(out.status, MpcSolveStatus::LimitReached);
     assert!(out.status.is_fallback());
-    assert!(out.velocity.iter().all(|v| v.is_finite() && v.abs() <= 0.01));
+    assert!(
+        out.velocity
+            .iter()
+            .all(|v| v.is_finite() && v.abs() <= 0.01)
+    );
     assert_eq!(mpc.stats().limit_reached, 1);
 }
 
@@ -269,12 +383,24 @@ fn bad_inputs_are_rejected() {
     let (J, s, target) = instance(9, 6);
     let mut mpc = Mpc::new(base(), 6, DT).unwrap();
     let r = Vector3::zeros();
-    assert!(matches!(mpc.solve(&J, &DVector::zeros(5), &target, &r), Err(PlannerError::Dimension { .. })));
-    assert!(matches!(mpc.solve(&Jacobian::zeros(5), &s, &target, &r), Err(PlannerError::Dimension { .. })));
+    assert!(matches!(
+        mpc.solve(&J, &DVector::zeros(5), &target, &r),
+        Err(PlannerError::Dimension { .. })
+    ));
+    assert!(matches!(
+        mpc.solve(&Jacobian::zeros(5), &s, &target, &r),
+        Err(PlannerError::Dimension { .. })
+    ));
     let mut nan = s.clone();
     nan[2] = f64::NAN;
-    assert!(matches!(mpc.solve(&J, &nan, &target, &r), Err(PlannerError::NonFinite { .. })));
-    assert!(matches!(mpc.solve(&J, &s, &target, &Vector3::new(f64::NAN, 0.0, 0.0)), Err(PlannerError::NonFinite { .. })));
+    assert!(matches!(
+        mpc.solve(&J, &nan, &target, &r),
+        Err(PlannerError::NonFinite { .. })
+    ));
+    assert!(matches!(
+        mpc.solve(&J, &s, &target, &Vector3::new(f64::NAN, 0.0, 0.0)),
+        Err(PlannerError::NonFinite { .. })
+    ));
     assert_eq!(mpc.stats().solves, 0);
 }
 

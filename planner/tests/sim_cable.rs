@@ -51,8 +51,16 @@ fn sim_cable_reaches_a_demonstrated_target_through_a_blind_interval() {
     // Stay 5 mm inside the sim's own workspace box.
     let g = &scenario.gripper;
     cfg.mpc.workspace = Some(WorkspaceBounds {
-        min_m: [g.workspace_min_m[0] + 0.005, g.workspace_min_m[1] + 0.005, g.workspace_min_m[2] + 0.005],
-        max_m: [g.workspace_max_m[0] - 0.005, g.workspace_max_m[1] - 0.005, g.workspace_max_m[2] - 0.005],
+        min_m: [
+            g.workspace_min_m[0] + 0.005,
+            g.workspace_min_m[1] + 0.005,
+            g.workspace_min_m[2] + 0.005,
+        ],
+        max_m: [
+            g.workspace_max_m[0] - 0.005,
+            g.workspace_max_m[1] - 0.005,
+            g.workspace_max_m[2] - 0.005,
+        ],
     });
     let clock = ManualClock::new();
     let mut core = ControlCore::new(cfg, p, clock.clone(), None).unwrap();
@@ -87,12 +95,20 @@ fn sim_cable_reaches_a_demonstrated_target_through_a_blind_interval() {
             break;
         }
         let report = world.step(out.command.velocity_mps, DT).unwrap();
-        assert!(report.workspace_violation.is_none(), "tick {k}: {:?}", report.workspace_violation);
+        assert!(
+            report.workspace_violation.is_none(),
+            "tick {k}: {:?}",
+            report.workspace_violation
+        );
         clock.advance(Duration::from_secs_f64(DT));
     }
     let error = (&target - features(&world, &mut extractor)).norm();
     assert_eq!(blind_ticks, 15);
-    let Some(k) = done_at else { panic!("no convergence: error {error:.3e} from {e0:.3e}") };
+    let Some(k) = done_at else {
+        panic!("no convergence: error {error:.3e} from {e0:.3e}")
+    };
     assert!(error < 0.05 * e0);
-    eprintln!("sim cable: done at tick {k} ({servo_ticks} servo ticks), error {error:.2e} from {e0:.2e}");
+    eprintln!(
+        "sim cable: done at tick {k} ({servo_ticks} servo ticks), error {error:.2e} from {e0:.2e}"
+    );
 }

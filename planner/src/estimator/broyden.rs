@@ -18,7 +18,10 @@ impl Broyden {
     pub fn new(config: BroydenConfig, j0: Jacobian) -> Result<Self, PlannerError> {
         config.validate()?;
         check_jacobian(&j0, j0.nrows())?;
-        Ok(Self { config, jacobian: j0 })
+        Ok(Self {
+            config,
+            jacobian: j0,
+        })
     }
 }
 

@@ -53,7 +53,11 @@ impl Exploration {
             });
         }
         if feature_dim == 0 {
-            return Err(PlannerError::Dimension { what: "feature_dim", expected: 1, got: 0 });
+            return Err(PlannerError::Dimension {
+                what: "feature_dim",
+                expected: 1,
+                got: 0,
+            });
         }
         ensure_finite(start.iter(), "exploration start")?;
         let mut waypoints = vec![start];
@@ -135,9 +139,16 @@ impl Exploration {
     fn finish(&mut self) -> Result<ExplorationStep, PlannerError> {
         let n = self.samples.len();
         let p = self.feature_dim;
-        let r_mean = self.samples.iter().fold(Vector3::zeros(), |a, (r, _)| a + r) / n as f64;
-        let s_mean =
-            self.samples.iter().fold(DVector::zeros(p), |a, (_, s)| a + s) / n as f64;
+        let r_mean = self
+            .samples
+            .iter()
+            .fold(Vector3::zeros(), |a, (r, _)| a + r)
+            / n as f64;
+        let s_mean = self
+            .samples
+            .iter()
+            .fold(DVector::zeros(p), |a, (_, s)| a + s)
+            / n as f64;
         let mut R = Matrix3::zeros();
         let mut SR = DMatrix::zeros(p, 3);
         for (r, s) in &self.samples {
@@ -169,7 +180,9 @@ mod tests {
     #[test]
     fn recovers_a_linear_plant_and_respects_the_speed() {
         let p = 5;
-        let J_true = Jacobian::from_fn(p, |i, j| (i as f64 + 1.0) * 10.0 - j as f64 * 7.0 + if i == j { 30.0 } else { 0.0 });
+        let J_true = Jacobian::from_fn(p, |i, j| {
+            (i as f64 + 1.0) * 10.0 - j as f64 * 7.0 + if i == j { 30.0 } else { 0.0 }
+        });
         let s0 = DVector::from_fn(p, |i, _| i as f64);
         let r0 = Vector3::new(0.4, -0.1, 0.3);
         let cfg = ExplorationConfig::default();
@@ -196,7 +209,10 @@ mod tests {
 
     #[test]
     fn gives_up_after_max_ticks_without_observations() {
-        let cfg = ExplorationConfig { max_ticks: 20, ..ExplorationConfig::default() };
+        let cfg = ExplorationConfig {
+            max_ticks: 20,
+            ..ExplorationConfig::default()
+        };
         let mut ex = Exploration::new(cfg, 0.1, 3, Vector3::zeros()).unwrap();
         let r = Vector3::zeros();
         let mut last = Ok(ExplorationStep::Move(Vector3::zeros()));
@@ -208,9 +224,13 @@ mod tests {
 
     #[test]
     fn rejects_bad_features() {
-        let mut ex = Exploration::new(ExplorationConfig::default(), 0.1, 3, Vector3::zeros()).unwrap();
+        let mut ex =
+            Exploration::new(ExplorationConfig::default(), 0.1, 3, Vector3::zeros()).unwrap();
         let r = Vector3::zeros();
         assert!(ex.step(&r, Some(&DVector::from_element(2, 0.0))).is_err());
-        assert!(ex.step(&r, Some(&DVector::from_element(3, f64::NAN))).is_err());
+        assert!(
+            ex.step(&r, Some(&DVector::from_element(3, f64::NAN)))
+                .is_err()
+        );
     }
 }

@@ -32,7 +32,11 @@ impl Iem {
     pub fn new(config: IemConfig, j0: Jacobian) -> Result<Self, PlannerError> {
         config.validate()?;
         check_jacobian(&j0, j0.nrows())?;
-        Ok(Self { window: VecDeque::with_capacity(config.window), config, jacobian: j0 })
+        Ok(Self {
+            window: VecDeque::with_capacity(config.window),
+            config,
+            jacobian: j0,
+        })
     }
 }
 

@@ -49,7 +49,12 @@ pub(crate) fn minimise(
     let mut g = vec![0.0; n];
     let mut fx = f(&x, &mut g);
     if !fx.is_finite() || g.iter().any(|v| !v.is_finite()) {
-        return Minimum { x, f: fx, iterations: 0, hit_limit: false };
+        return Minimum {
+            x,
+            f: fx,
+            iterations: 0,
+            hit_limit: false,
+        };
     }
     let mut history: VecDeque<(Vec<f64>, Vec<f64>, f64)> = VecDeque::with_capacity(limits.memory);
     let mut direction = vec![0.0; n];
@@ -60,10 +65,20 @@ pub(crate) fn minimise(
     loop {
         let g_norm = dot(&g, &g).sqrt();
         if g_norm <= limits.gradient_tolerance {
-            return Minimum { x, f: fx, iterations, hit_limit: false };
+            return Minimum {
+                x,
+                f: fx,
+                iterations,
+                hit_limit: false,
+            };
         }
         if iterations >= limits.max_iterations || Instant::now() >= limits.deadline {
-            return Minimum { x, f: fx, iterations, hit_limit: true };
+            return Minimum {
+                x,
+                f: fx,
+                iterations,
+                hit_limit: true,
+            };
         }
         iterations += 1;
 
@@ -135,7 +150,12 @@ pub(crate) fn minimise(
                 fx = f_new;
                 accepted = true;
                 if decrease <= limits.relative_decrease * fx.abs() {
-                    return Minimum { x, f: fx, iterations, hit_limit: false };
+                    return Minimum {
+                        x,
+                        f: fx,
+                        iterations,
+                        hit_limit: false,
+                    };
                 }
                 break;
             }
@@ -143,7 +163,12 @@ pub(crate) fn minimise(
         }
         if !accepted {
             // No decrease found along the direction: x is as good as we get.
-            return Minimum { x, f: fx, iterations, hit_limit: false };
+            return Minimum {
+                x,
+                f: fx,
+                iterations,
+                hit_limit: false,
+            };
         }
     }
 }
@@ -168,7 +193,10 @@ mod tests {
             g[1] = 200.0 * (b - a * a);
             (1.0 - a).powi(2) + 100.0 * (b - a * a).powi(2)
         });
-        assert!((m.x[0] - 1.0).abs() < 1e-5 && (m.x[1] - 1.0).abs() < 1e-5, "{m:?}");
+        assert!(
+            (m.x[0] - 1.0).abs() < 1e-5 && (m.x[1] - 1.0).abs() < 1e-5,
+            "{m:?}"
+        );
     }
 
     #[test]

@@ -60,10 +60,18 @@ pub struct UpdateReport {
 
 impl UpdateReport {
     pub(crate) fn kept(reason: KeepReason) -> Self {
-        Self { outcome: UpdateOutcome::Kept(reason), iterations: 0, hit_limit: false }
+        Self {
+            outcome: UpdateOutcome::Kept(reason),
+            iterations: 0,
+            hit_limit: false,
+        }
     }
     pub(crate) fn updated(iterations: u32, hit_limit: bool) -> Self {
-        Self { outcome: UpdateOutcome::Updated, iterations, hit_limit }
+        Self {
+            outcome: UpdateOutcome::Updated,
+            iterations,
+            hit_limit,
+        }
     }
 }
 

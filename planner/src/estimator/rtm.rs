@@ -247,17 +247,27 @@ mod tests {
         let p = 4;
         let mut rtm = Rtm::new(
             RtmConfig::default(),
-            Jacobian::from_fn(p, |i, j| 1.0 + (i as f64) * 0.3 - (j as f64) * 0.2 + if i == j { 2.0 } else { 0.0 }),
+            Jacobian::from_fn(p, |i, j| {
+                1.0 + (i as f64) * 0.3 - (j as f64) * 0.2 + if i == j { 2.0 } else { 0.0 }
+            }),
         )
         .unwrap();
         for k in 0..5 {
-            let u = Vector3::new((k as f64).sin(), (k as f64 * 1.3).cos(), 0.5 - k as f64 * 0.1);
+            let u = Vector3::new(
+                (k as f64).sin(),
+                (k as f64 * 1.3).cos(),
+                0.5 - k as f64 * 0.1,
+            );
             let ds = DVector::from_fn(p, |i, _| (i as f64 + k as f64).cos());
             rtm.window.push_front((ds, u));
         }
         let stats = rtm.stats(p);
         let J_prev: Vec<f64> = rtm.jacobian.iter().copied().collect();
-        let x: Vec<f64> = J_prev.iter().enumerate().map(|(i, v)| v + 0.1 * (i as f64).sin()).collect();
+        let x: Vec<f64> = J_prev
+            .iter()
+            .enumerate()
+            .map(|(i, v)| v + 0.1 * (i as f64).sin())
+            .collect();
         let mu = [0.6, 0.3, 0.1];
         let mut g = vec![0.0; x.len()];
         objective(&x, &mut g, p, mu, &stats, &J_prev);
@@ -281,7 +291,8 @@ mod tests {
         let mut rtm = Rtm::new(RtmConfig::default(), Jacobian::identity(p)).unwrap();
         for k in 0..4 {
             let u = Vector3::new(k as f64, 1.0, -0.5 * k as f64);
-            rtm.window.push_front((DVector::from_fn(p, |i, _| (i + k) as f64), u));
+            rtm.window
+                .push_front((DVector::from_fn(p, |i, _| (i + k) as f64), u));
         }
         let stats = rtm.stats(p);
         let J = Jacobian::from_fn(p, |i, j| (i as f64) - (j as f64) * 0.5);
@@ -298,4 +309,3 @@ mod tests {
         approx::assert_relative_eq!(f, direct, max_relative = 1e-10);
     }
 }
-

@@ -5,7 +5,9 @@
 //! w ~ N(0, q·E). Measurement model: Δs = J̃·(Δr / scale) + v, v ~ N(0, r·E).
 //! Each update draws 2n+1 scaled sigma points (Van der Merwe: α, β, κ) from
 //! the predicted covariance, pushes them through the measurement model and
-//! applies the standard UKF gain. The measurement model is linear in x, so
+//! applies the standard UKF gain. A measurement whose normalised innovation
+//! νᵀS⁻¹ν exceeds `innovation_gate` is rejected as an outlier. The
+//! measurement model is linear in x, so
 //! the filter equals a Kalman filter up to rounding; it is kept in unscented
 //! form to match the baseline it reproduces.
 
@@ -33,7 +35,11 @@ impl Ukf {
         check_jacobian(&j0, j0.nrows())?;
         let n = 3 * j0.nrows();
         let P = DMatrix::identity(n, n) * config.initial_variance;
-        Ok(Self { config, jacobian: j0, P })
+        Ok(Self {
+            config,
+            jacobian: j0,
+            P,
+        })
     }
 
     /// State covariance, for inspection.

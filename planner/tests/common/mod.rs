@@ -13,7 +13,9 @@ pub fn rng(seed: u64) -> ChaCha8Rng {
 /// A p×3 Jacobian with entries uniform in [-1, 1] plus a diagonal boost,
 /// so that it is comfortably full rank.
 pub fn random_jacobian(rng: &mut ChaCha8Rng, p: usize) -> Jacobian {
-    Jacobian::from_fn(p, |i, j| rng.random_range(-1.0..1.0) + if i % 3 == j { 1.0 } else { 0.0 })
+    Jacobian::from_fn(p, |i, j| {
+        rng.random_range(-1.0..1.0) + if i % 3 == j { 1.0 } else { 0.0 }
+    })
 }
 
 pub fn random_step(rng: &mut ChaCha8Rng, max_m: f64) -> Vector3<f64> {
@@ -64,7 +66,14 @@ impl NonlinearPlant {
             phase.push(rng.random_range(0.0..std::f64::consts::TAU));
             offset.push(rng.random_range(-0.1..0.1));
         }
-        Self { a, b, phase, offset, r0: Vector3::new(0.45, 0.0, 0.3), length_m: 0.1 }
+        Self {
+            a,
+            b,
+            phase,
+            offset,
+            r0: Vector3::new(0.45, 0.0, 0.3),
+            length_m: 0.1,
+        }
     }
 
     pub fn features(&self, r: &Vector3<f64>) -> DVector<f64> {
