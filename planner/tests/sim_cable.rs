@@ -44,8 +44,10 @@ fn sim_cable_reaches_a_demonstrated_target_through_a_blind_interval() {
     move_by(&mut world, -offset);
     let e0 = (&target - &s_start).norm();
 
-    let mut cfg = PlannerConfig::default();
-    cfg.exploration = Some(ExplorationConfig::default());
+    let mut cfg = PlannerConfig {
+        exploration: Some(ExplorationConfig::default()),
+        ..PlannerConfig::default()
+    };
     cfg.control.done_threshold = 0.05 * e0;
     cfg.mpc.solver_time_limit_s = 1.0;
     // Stay 5 mm inside the sim's own workspace box.
