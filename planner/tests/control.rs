@@ -354,3 +354,22 @@ fn closed_loop_converges_after_exploration_with_each_estimator() {
         }
     }
 }
+
+#[test]
+fn filled_from_a_fresh_prediction_is_used_as_is_and_may_update_the_jacobian() {
+    for update_from_filled in [true, false] {
+        let mut cfg = config();
+        cfg.control.update_jacobian_from_filled = update_from_filled;
+        let mut rig = Rig::with_true_jacobian(cfg, 8);
+        for _ in 0..3 {
+            rig.step_visible();
+        }
+        let obs = rig.observation(FeatureSource::FilledFromFreshPrediction);
+        let out = rig.step(Some(&obs));
+        assert_eq!(out.status.feedback, FeedbackKind::Filled);
+        assert!(!out.status.fallback);
+        assert_eq!(out.log.s, obs.features.as_slice().to_vec());
+        assert_eq!(out.status.estimator.is_some(), update_from_filled);
+        assert!(out.log.t2.is_some());
+    }
+}
