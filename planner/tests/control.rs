@@ -373,3 +373,10 @@ fn filled_from_a_fresh_prediction_is_used_as_is_and_may_update_the_jacobian() {
         assert!(out.log.t2.is_some());
     }
 }
+
+#[test]
+fn control_core_can_move_to_another_thread() {
+    fn assert_send<T: Send>() {}
+    assert_send::<ControlCore<shapeservo_planner::MonotonicClock>>();
+    assert_send::<ControlCore<ManualClock>>();
+}
