@@ -22,7 +22,8 @@ enum Engine {
 ///
 /// Feature layout (the planner and predictor rely on it):
 /// - curve LSM: s = [p_0ᵀ, …, p_nᵀ]ᵀ, p_j ∈ R³ (eq. 65), so s[3j + axis];
-/// - curve MLS: s = vec(Π̃), Π̃ ∈ R^{3(n+1)×m} column-major, so s[3(n+1)c + 3j + axis];
+/// - curve MLS: s = vec(Π̃), Π̃ = (Π − Π̄)V ∈ R^{3(n+1)×m} column-major (Π̄ = 0 unless the
+///   spec stores a PCA mean), so s[3(n+1)c + 3j + axis];
 /// - surface LSM: s = [q_00, q_01, …, q_{n_x n_y}] (eq. 80), index j(n_y+1)+l;
 /// - surface MLS: s = vec(Π̃), Π̃ ∈ R^{(n_x+1)(n_y+1)×m} column-major;
 /// - rigid: s = [a_0ᵀ, …, a_nᵀ]ᵀ, the anchor means.
@@ -60,8 +61,8 @@ impl FeatureExtractor {
     }
 
     /// Fits N ordered points (equidistant along the curve for curves; any order for
-    /// surfaces) into `features_out` (length p). Does not allocate. On error the content of
-    /// `features_out` is unspecified but finite-or-untouched is not promised: do not use it.
+    /// surfaces) into `features_out` (length p). Does not allocate. After an error the
+    /// content of `features_out` is unspecified: do not use it.
     pub fn extract(&mut self, points: &[Point3<f64>], features_out: &mut [f64]) -> Result<(), FitError> {
         let n = self.spec.num_points();
         if points.len() != n {
