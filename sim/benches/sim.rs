@@ -1,11 +1,17 @@
 //! Criterion benches of the goals in README.md: one quasi-static step of the
 //! 64-node cable and of the 32×32 sheet, and one 640×480 RGB + depth render.
+//! Each is measured twice: `wall/…` in wall time and `cpu/…` in the CPU time
+//! of the benchmarking thread (see cpu_clock.rs).
 
 #![allow(clippy::panic)]
 
 use std::hint::black_box;
 
+mod cpu_clock;
+
+use criterion::measurement::Measurement;
 use criterion::{Criterion, criterion_group, criterion_main};
+use cpu_clock::ThreadCpu;
 use nalgebra::Vector3;
 use shapeservo_sim::{Camera, ObjectKind, Scenario, World};
 
@@ -16,7 +22,7 @@ fn velocity(k: u64) -> Vector3<f64> {
     Vector3::new(0.01 * phase.cos(), 0.01 * phase.sin(), 0.01 * (2.0 * phase).sin())
 }
 
-fn bench_step(c: &mut Criterion, kind: ObjectKind, name: &str) {
+fn bench_step<M: Measurement + 'static>(c: &mut Criterion<M>, kind: ObjectKind, name: &str) {
     let scenario = Scenario::default_for(kind);
     let mut world = match World::new(&scenario) {
         Ok(w) => w,
@@ -34,13 +40,13 @@ fn bench_step(c: &mut Criterion, kind: ObjectKind, name: &str) {
     });
 }
 
-fn steps(c: &mut Criterion) {
-    bench_step(c, ObjectKind::Cable, "step_cable_64_nodes");
-    bench_step(c, ObjectKind::Loop, "step_loop_64_nodes");
-    bench_step(c, ObjectKind::Sheet, "step_sheet_32x32_nodes");
+fn steps<M: Measurement + 'static>(c: &mut Criterion<M>, clock: &str) {
+    bench_step(c, ObjectKind::Cable, &format!("{clock}/step_cable_64_nodes"));
+    bench_step(c, ObjectKind::Loop, &format!("{clock}/step_loop_64_nodes"));
+    bench_step(c, ObjectKind::Sheet, &format!("{clock}/step_sheet_32x32_nodes"));
 }
 
-fn render(c: &mut Criterion) {
+fn render<M: Measurement + 'static>(c: &mut Criterion<M>, clock: &str) {
     for kind in [ObjectKind::Cable, ObjectKind::Sheet] {
         let scenario = Scenario::default_for(kind);
         let mut world = match World::new(&scenario) {
@@ -56,7 +62,7 @@ fn render(c: &mut Criterion) {
             Err(e) => panic!("camera: {e}"),
         };
         let occluder = world.occluder_state().clone();
-        c.bench_function(&format!("render_640x480_rgbd_{}", kind.name()), |b| {
+        c.bench_function(&format!("{clock}/render_640x480_rgbd_{}", kind.name()), |b| {
             b.iter(|| match camera.render(&world, &occluder) {
                 Ok(frame) => black_box(frame),
                 Err(e) => panic!("render: {e}"),
@@ -65,5 +71,20 @@ fn render(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, steps, render);
-criterion_main!(benches);
+fn wall(c: &mut Criterion) {
+    steps(c, "wall");
+    render(c, "wall");
+}
+
+fn cpu(c: &mut Criterion<ThreadCpu>) {
+    steps(c, "cpu");
+    render(c, "cpu");
+}
+
+criterion_group!(wall_clock, wall);
+criterion_group! {
+    name = cpu_clock_group;
+    config = Criterion::default().with_measurement(ThreadCpu);
+    targets = cpu
+}
+criterion_main!(cpu_clock_group, wall_clock);
