@@ -7,6 +7,9 @@
 //! - occluded + hold prior: the same occluder, no predictions, so each frame
 //!   is filled from the last fused shape.
 //!
+//! Both occluded cases run twice: with this crate's `NearestPointRegistrar`
+//! and with the shape crate's `register_to_prior` (`ShapeRegistrar`).
+//!
 //! The point error is each point's distance to the true shape (a dense sample
 //! of the object). The order check counts frames whose ordering disagrees with
 //! the ground truth's (cable: which end comes first; loop: direction).
@@ -17,8 +20,9 @@ use anyhow::{Context, Result, bail};
 use nalgebra::{Point3, Vector3};
 use shapeservo_edge_camera::{
     Extraction, ExtractionConfig, Extractor, FilledFrom, FrameSource, FusedShape, Fusion, FusionConfig, FusionOutcome, HsvRange,
-    NearestPointRegistrar, Prediction, ShapeSpec, SimSource,
+    NearestPointRegistrar, Prediction, Registrar, ShapeRegistrar, ShapeSpec, SimSource,
 };
+use shapeservo_shape::{Alignment, RegistrationParams};
 use shapeservo_sim::{ObjectKind, OccluderState, Scenario};
 
 /// The sim's object colour (blue, H ≈ 224°, S ≈ 0.83) under shading 0.55–1.0.
@@ -118,7 +122,37 @@ fn config(kind: ObjectKind) -> ExtractionConfig {
     ExtractionConfig { shape, object: SIM_OBJECT, marker: Some(SIM_MARKER), min_object_px: 150, surface_offset_m, ..ExtractionConfig::default() }
 }
 
-fn run(kind: ObjectKind, frames: u64) -> Result<[Stats; 3]> {
+struct Ctx<'a> {
+    seq: u64,
+    timestamp_ns: u64,
+    hidden: f64,
+    kind: ObjectKind,
+    closed: bool,
+    reference: Option<i32>,
+    truth: &'a [Point3<f64>],
+    dense: &'a [Point3<f64>],
+}
+
+fn record<R: Registrar>(fusion: &mut Fusion<R>, st: &mut Stats, extraction: &Extraction, ctx: &Ctx<'_>) -> Result<()> {
+    st.hidden_fraction_sum += ctx.hidden;
+    match fusion.fuse(ctx.seq, ctx.timestamp_ns, extraction)? {
+        FusionOutcome::Fused(f) => {
+            st.filled[match f.filled_from {
+                FilledFrom::None => 0,
+                FilledFrom::Prediction { .. } => 1,
+                FilledFrom::Hold => 2,
+            }] += 1;
+            if ctx.kind != ObjectKind::Sheet && ctx.reference.is_some_and(|r| orientation(&f.points, ctx.truth, ctx.closed) != r) {
+                st.order_flips += 1;
+            }
+            st.add_points(&f.points, ctx.dense);
+        }
+        FusionOutcome::Unusable(_) => st.unusable += 1,
+    }
+    Ok(())
+}
+
+fn run(kind: ObjectKind, frames: u64) -> Result<[Stats; 5]> {
     let mut scenario = Scenario::default_for(kind);
     scenario.sample_points = config(kind).shape.num_points();
     let mut source = SimSource::new(&scenario, 0.1, Some(frames))?;
@@ -131,7 +165,12 @@ fn run(kind: ObjectKind, frames: u64) -> Result<[Stats; 3]> {
     let registrar = NearestPointRegistrar { match_radius_m: 0.015, ..NearestPointRegistrar::default() };
     let mut perfect = Fusion::new(fusion_config, registrar)?;
     let mut hold = Fusion::new(fusion_config, registrar)?;
-    let mut stats = [Stats::default(), Stats::default(), Stats::default()];
+    let shape_registrar = ShapeRegistrar {
+        params: RegistrationParams { gate_m: 0.01, alignment: Alignment::Translation, ..RegistrationParams::default() },
+    };
+    let mut perfect_shape = Fusion::new(fusion_config, shape_registrar)?;
+    let mut hold_shape = Fusion::new(fusion_config, shape_registrar)?;
+    let mut stats: [Stats; 5] = Default::default();
     let verbose = std::env::var_os("ACCURACY_VERBOSE").is_some();
     let mut k = 0u64;
     // Orientation against the sim's order, fixed by the first clear frame.
@@ -174,13 +213,15 @@ fn run(kind: ObjectKind, frames: u64) -> Result<[Stats; 3]> {
                 stats[0].add_points(&s.points, &dense);
                 // The first clear frame seeds the hold prior.
                 if k == 0 {
-                    hold.seed(FusedShape {
+                    let seed = FusedShape {
                         seq: frame.seq,
                         timestamp_ns: frame.timestamp_ns,
                         points: s.points.clone(),
                         visible: s.visible.clone(),
                         filled_from: FilledFrom::None,
-                    })?;
+                    };
+                    hold.seed(seed.clone())?;
+                    hold_shape.seed(seed)?;
                 }
             }
             Extraction::Unusable(why) => {
@@ -204,25 +245,14 @@ fn run(kind: ObjectKind, frames: u64) -> Result<[Stats; 3]> {
         if reference == Some(-1) {
             prior.reverse();
         }
-        perfect.offer_prediction(Prediction { model_id: "ground-truth".into(), seq: frame.seq, points: prior, received_at_ns: frame.timestamp_ns })?;
-        for (which, fusion) in [(1usize, &mut perfect), (2usize, &mut hold)] {
-            let st = &mut stats[which];
-            st.hidden_fraction_sum += hidden;
-            match fusion.fuse(frame.seq, frame.timestamp_ns, &extraction)? {
-                FusionOutcome::Fused(f) => {
-                    st.filled[match f.filled_from {
-                        FilledFrom::None => 0,
-                        FilledFrom::Prediction { .. } => 1,
-                        FilledFrom::Hold => 2,
-                    }] += 1;
-                    if kind != ObjectKind::Sheet && reference.is_some_and(|r| orientation(&f.points, &truth.points_camera, closed) != r) {
-                        st.order_flips += 1;
-                    }
-                    st.add_points(&f.points, &dense);
-                }
-                FusionOutcome::Unusable(_) => st.unusable += 1,
-            }
-        }
+        let offered = Prediction { model_id: "ground-truth".into(), seq: frame.seq, points: prior, received_at_ns: frame.timestamp_ns };
+        perfect.offer_prediction(offered.clone())?;
+        perfect_shape.offer_prediction(offered)?;
+        let ctx = Ctx { seq: frame.seq, timestamp_ns: frame.timestamp_ns, hidden, kind, closed, reference, truth: &truth.points_camera, dense: &dense };
+        record(&mut perfect, &mut stats[1], &extraction, &ctx)?;
+        record(&mut hold, &mut stats[2], &extraction, &ctx)?;
+        record(&mut perfect_shape, &mut stats[3], &extraction, &ctx)?;
+        record(&mut hold_shape, &mut stats[4], &extraction, &ctx)?;
         k += 1;
     }
     Ok(stats)
@@ -241,7 +271,14 @@ fn main() -> Result<()> {
     println!("|---|---|---|---|---|---|---|---|");
     for kind in [ObjectKind::Cable, ObjectKind::Loop, ObjectKind::Sheet] {
         let stats = run(kind, frames)?;
-        for (stat, case) in stats.iter().zip(["clear", "30% occluded, perfect prior", "30% occluded, hold prior"]) {
+        let cases = [
+            "clear",
+            "occluded, perfect prior",
+            "occluded, hold prior",
+            "occluded, perfect, shape reg.",
+            "occluded, hold, shape reg.",
+        ];
+        for (stat, case) in stats.iter().zip(cases) {
             println!("{}", stat.row(&format!("{} {case}", kind.name())));
         }
     }

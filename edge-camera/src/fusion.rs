@@ -8,7 +8,7 @@
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::extract::{Extraction, ObservedRun, RegistrationInput, Unusable};
+use crate::extract::{Extraction, ObservedRun, RegistrationInput, ShapeKind, Unusable};
 use crate::CameraError;
 
 /// Where the hidden points of an observation came from.
@@ -140,6 +140,32 @@ impl Registrar for NearestPointRegistrar {
             points[i] = prior[i] + sum / weight;
         }
         Ok(Registered { points, visible })
+    }
+}
+
+/// The shape crate's `register_to_prior` (translation or rigid ICP against
+/// the prior, visibility gate, monotone ordering check) as a [`Registrar`].
+/// The observed order is set from the shape kind: open for a centerline,
+/// closed for a contour, unordered for a surface.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShapeRegistrar {
+    pub params: shapeservo_shape::RegistrationParams,
+}
+
+impl Registrar for ShapeRegistrar {
+    fn register(&self, observation: &RegistrationInput<'_>, prior: &[Point3<f64>]) -> Result<Registered, CameraError> {
+        use shapeservo_shape::ObservedOrder;
+        let observed: Vec<Point3<f64>> = observation.observed.iter().flat_map(|run| run.points.iter().copied()).collect();
+        let mut params = self.params;
+        params.observed_order = match observation.kind {
+            ShapeKind::Centerline => ObservedOrder::Open,
+            ShapeKind::Contour => ObservedOrder::Closed,
+            ShapeKind::Surface => ObservedOrder::Unordered,
+        };
+        let r = shapeservo_shape::register_to_prior(&observed, prior, &params)
+            .map_err(|e| CameraError::Registration(e.to_string()))?;
+        Ok(Registered { points: r.fused, visible: r.visible })
     }
 }
 

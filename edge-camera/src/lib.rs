@@ -26,7 +26,7 @@ pub use extract::{
 pub use frame::{FrameMeta, FrameSource, Intrinsics, RgbdFrame};
 pub use fusion::{
     FilledFrom, FusedShape, Fusion, FusionConfig, FusionOutcome, FusionUnusable, NearestPointRegistrar, Prediction,
-    Registered, Registrar,
+    Registered, Registrar, ShapeRegistrar,
 };
 pub use mask::HsvRange;
 pub use replay::{RecordingWriter, ReplaySource};

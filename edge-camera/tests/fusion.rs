@@ -147,3 +147,22 @@ fn invalid_fusion_config_is_rejected() {
     assert_eq!(parsed.num_points, 32);
     assert!(parsed.validate().is_ok());
 }
+
+#[test]
+fn shape_crate_registrar_fills_from_a_shifted_prediction() {
+    use shapeservo_edge_camera::ShapeRegistrar;
+    use shapeservo_shape::{Alignment, RegistrationParams};
+    let registrar = ShapeRegistrar {
+        params: RegistrationParams { gate_m: 0.01, alignment: Alignment::Translation, ..RegistrationParams::default() },
+    };
+    let mut f = Fusion::new(FusionConfig { num_points: N, ..FusionConfig::default() }, registrar).unwrap();
+    // A prediction 8 mm off: the translation alignment takes it back onto the seen part.
+    let shifted: Vec<_> = truth().iter().map(|p| p + Vector3::new(0.008, -0.004, 0.0)).collect();
+    f.offer_prediction(prediction(1, 0, shifted)).unwrap();
+    let out = fused(f.fuse(1, 0, &extract(&occluded_scene(), 1)).unwrap());
+    assert!(matches!(out.filled_from, FilledFrom::Prediction { .. }));
+    let hidden = out.visible.iter().filter(|v| !**v).count();
+    assert!(hidden > 0 && hidden < N / 2, "{hidden} hidden");
+    let max = max_error(&out.points, &truth());
+    assert!(max < 0.006, "max error {max} m");
+}
