@@ -51,6 +51,9 @@ pub enum CameraError {
     /// The registrar could not register the observation to its prior.
     #[error("registration failed: {0}")]
     Registration(String),
+    /// Errors from the simulator behind `SimSource`.
+    #[error("simulator: {0}")]
+    Sim(String),
     /// Errors from the RealSense SDK.
     #[error("realsense: {0}")]
     RealSense(String),

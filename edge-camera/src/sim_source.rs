@@ -8,7 +8,7 @@ use crate::frame::{FrameMeta, FrameSource, Intrinsics, RgbdFrame};
 use crate::CameraError;
 
 fn sim_err(e: shapeservo_sim::SimError) -> CameraError {
-    CameraError::InvalidFrame(format!("simulator: {e}"))
+    CameraError::Sim(e.to_string())
 }
 
 /// What the simulator knows about the last frame.
