@@ -1,1 +1,252 @@
-fn main() {}
+//! `shapeservo`: the user's front door to the system.
+
+use std::io::Write;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use shapeservo_protocol::session::{Mode, ZenohArgs};
+use shapeservo_protocol::{EmergencyStop, Header, MessageKind, NodeId, RobotId, encode, keys};
+
+#[derive(Debug, Parser)]
+#[command(name = "shapeservo", version, about = "Shape servoing of deformable objects over Zenoh")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run a Zenoh router for a multi-machine setup.
+    Router {
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
+    /// Look at live keys: list, echo, hz.
+    Topic {
+        #[command(subcommand)]
+        command: TopicCommand,
+    },
+    /// Fit a shape: features, reconstruction and fitting error as JSON.
+    ///
+    /// Reads the points from stdin as `[[x, y, z], ...]`. Curves are resampled to the
+    /// spec's N points first.
+    Fit {
+        /// A feature spec (JSON). Without it, --table3 picks the paper's defaults.
+        #[arg(long, value_name = "SPEC.json", conflicts_with = "table3")]
+        spec: Option<std::path::PathBuf>,
+        /// Use the Table 3 defaults for centerline, contour, surface or rigid.
+        #[arg(long, value_name = "KIND")]
+        table3: Option<String>,
+        /// Print the spec (as a starting point for a spec file) instead of fitting.
+        #[arg(long)]
+        print_spec: bool,
+    },
+    /// Robot safety commands.
+    Robot {
+        #[command(subcommand)]
+        command: RobotCommand,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum TopicCommand {
+    /// List the keys that carry data now, and the live nodes behind them.
+    List {
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+        /// How long to listen for data, seconds.
+        #[arg(long, default_value_t = 2.0)]
+        listen_s: f64,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print every message on KEY as a JSON line.
+    Echo {
+        /// A shapeservo key, e.g. shapeservo/cell1/planner/command (wildcards allowed).
+        key: String,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+        /// Stop after this many messages.
+        #[arg(short = 'n', long)]
+        count: Option<u64>,
+        /// Stop when nothing arrives for this many seconds.
+        #[arg(long)]
+        timeout_s: Option<f64>,
+    },
+    /// Print the rate of KEY and the gaps between messages, once a second.
+    Hz {
+        key: String,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+        /// Number of messages the statistics are computed over.
+        #[arg(long, default_value_t = 100)]
+        window: usize,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        duration_s: Option<f64>,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum RobotCommand {
+    /// Engage the emergency stop of ROBOT (latched until `robot release`).
+    Stop {
+        #[arg(long, default_value = "robot")]
+        robot: RobotId,
+        #[arg(long, default_value = "operator requested stop")]
+        reason: String,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
+    /// Release the emergency-stop latch of ROBOT.
+    Release {
+        #[arg(long, default_value = "robot")]
+        robot: RobotId,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
+}
+
+fn seconds(s: f64, what: &str) -> anyhow::Result<Duration> {
+    Duration::try_from_secs_f64(s).with_context(|| format!("{what} must be a non-negative number of seconds, got {s}"))
+}
+
+async fn open(zenoh: &ZenohArgs) -> anyhow::Result<zenoh::Session> {
+    Ok(zenoh.open().await?)
+}
+
+async fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Router { mut zenoh } => {
+            zenoh.mode = Some(Mode::Router);
+            if zenoh.listen.is_empty() && zenoh.config.is_none() {
+                zenoh.listen = vec!["tcp/0.0.0.0:7447".into()];
+            }
+            let session = open(&zenoh).await?;
+            tracing::info!(zid = %session.zid(), "router running; Ctrl-C to stop");
+            tokio::signal::ctrl_c().await.context("waiting for Ctrl-C")?;
+            session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+            Ok(())
+        }
+        Command::Topic { command } => topic(command).await,
+        Command::Fit { spec, table3, print_spec } => fit(spec, table3, print_spec),
+        Command::Robot { command } => robot(command).await,
+    }
+}
+
+fn fit(
+    spec: Option<std::path::PathBuf>,
+    table3: Option<String>,
+    print_spec: bool,
+) -> anyhow::Result<()> {
+    use shapeservo_deploy::fit;
+    let spec = match (spec, table3) {
+        (Some(path), _) => {
+            let text = std::fs::read_to_string(&path)
+                .with_context(|| format!("cannot read {}", path.display()))?;
+            fit::parse_spec(&text).with_context(|| format!("in {}", path.display()))?
+        }
+        (None, Some(kind)) => fit::table3(&kind)?,
+        (None, None) => anyhow::bail!("give --spec SPEC.json or --table3 KIND"),
+    };
+    if print_spec {
+        println!("{}", serde_json::to_string_pretty(&spec)?);
+        return Ok(());
+    }
+    let mut text = String::new();
+    std::io::Read::read_to_string(&mut std::io::stdin(), &mut text).context("reading stdin")?;
+    let points = fit::parse_points(&text)?;
+    println!("{}", serde_json::to_string_pretty(&fit::fit(&spec, &points)?)?);
+    Ok(())
+}
+
+async fn topic(command: TopicCommand) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout();
+    match command {
+        TopicCommand::List { zenoh, listen_s, json } => {
+            let session = open(&zenoh).await?;
+            let listing = shapeservo_deploy::topic::list(&session, seconds(listen_s, "--listen-s")?).await?;
+            if json {
+                writeln!(stdout, "{}", serde_json::to_string_pretty(&listing)?)?;
+            } else {
+                for t in &listing.topics {
+                    writeln!(
+                        stdout,
+                        "{}  [{}]  publishers: {}",
+                        t.key,
+                        t.kind.as_deref().unwrap_or("not a shapeservo message"),
+                        t.publishers.join(", ")
+                    )?;
+                }
+                if listing.topics.is_empty() {
+                    writeln!(stdout, "(no data published in {listen_s} s)")?;
+                }
+                writeln!(stdout, "nodes alive:")?;
+                for n in &listing.nodes {
+                    writeln!(stdout, "  {n}")?;
+                }
+            }
+            Ok(())
+        }
+        TopicCommand::Echo { key, zenoh, count, timeout_s } => {
+            shapeservo_deploy::topic::resolve_key(&key)?;
+            let timeout = timeout_s.map(|t| seconds(t, "--timeout-s")).transpose()?;
+            let session = open(&zenoh).await?;
+            shapeservo_deploy::topic::echo(&session, &key, count, timeout, &mut stdout).await?;
+            Ok(())
+        }
+        TopicCommand::Hz { key, zenoh, window, duration_s } => {
+            shapeservo_deploy::topic::resolve_key(&key)?;
+            let duration = duration_s.map(|t| seconds(t, "--duration-s")).transpose()?;
+            let session = open(&zenoh).await?;
+            shapeservo_deploy::topic::hz(&session, &key, window, duration, &mut stdout).await?;
+            Ok(())
+        }
+    }
+}
+
+async fn robot(command: RobotCommand) -> anyhow::Result<()> {
+    let (robot, engage, reason, zenoh) = match command {
+        RobotCommand::Stop { robot, reason, zenoh } => (robot, true, reason, zenoh),
+        RobotCommand::Release { robot, zenoh } => (robot, false, "operator released stop".into(), zenoh),
+    };
+    let session = open(&zenoh).await?;
+    let msg = EmergencyStop {
+        header: Header::new(MessageKind::EmergencyStop, 0, NodeId::new("operator-cli")?),
+        engage,
+        reason,
+    };
+    let key = keys::estop(&zenoh.cell, &robot)?;
+    session
+        .put(&key, encode(&msg)?)
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .priority(zenoh::qos::Priority::RealTime)
+        .express(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot publish on {key}: {e}"))?;
+    // Give the put time to leave before the session closes.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    println!("{} sent to {key}", if engage { "emergency stop" } else { "release" });
+    Ok(())
+}
+
+#[tokio::main]
+async fn main() -> std::process::ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match run(Cli::parse()).await {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -1,1 +1,58 @@
-//! Integration tests across nodes live in tests/.
+//! Helpers for tests that run several Zenoh sessions on loopback. Every session uses
+//! `tcp/127.0.0.1:<free port>` with multicast scouting off, so tests run in parallel and
+//! never reach beyond this machine; every await is bounded by a timeout.
+
+use std::future::Future;
+use std::time::Duration;
+
+use shapeservo_protocol::CellId;
+use shapeservo_protocol::session::{Mode, ZenohArgs};
+
+/// The bound for any single await in a test.
+pub const STEP_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// Awaits `fut`, failing the test with `what` if it takes longer than `STEP_TIMEOUT`.
+pub async fn within<T>(what: &str, fut: impl Future<Output = T>) -> T {
+    match tokio::time::timeout(STEP_TIMEOUT, fut).await {
+        Ok(v) => v,
+        Err(_) => panic!("timed out after {STEP_TIMEOUT:?}: {what}"),
+    }
+}
+
+/// A TCP port on 127.0.0.1 that was free a moment ago.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .unwrap_or_else(|e| panic!("no free loopback port: {e}"))
+}
+
+pub fn endpoint(port: u16) -> String {
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// Options for a peer on loopback that listens on `listen` and connects to `connect`.
+pub fn peer_args(cell: &str, listen: Option<u16>, connect: &[u16]) -> ZenohArgs {
+    ZenohArgs::loopback(
+        CellId::new(cell).unwrap_or_else(|e| panic!("{e}")),
+        Mode::Peer,
+        listen.map(endpoint).into_iter().collect(),
+        connect.iter().copied().map(endpoint).collect(),
+    )
+}
+
+/// Opens a peer session, bounded by the step timeout.
+pub async fn open_peer(cell: &str, listen: Option<u16>, connect: &[u16]) -> zenoh::Session {
+    let args = peer_args(cell, listen, connect);
+    within("open zenoh session", args.open())
+        .await
+        .unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// Two peers linked over loopback: the first listens, the second connects to it.
+pub async fn linked_pair(cell: &str) -> (zenoh::Session, zenoh::Session) {
+    let port = free_port();
+    let a = open_peer(cell, Some(port), &[]).await;
+    let b = open_peer(cell, None, &[port]).await;
+    (a, b)
+}

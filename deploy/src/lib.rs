@@ -1,0 +1,6 @@
+//! The `shapeservo` command's building blocks, kept apart from `main.rs` so they can be
+//! tested without a terminal.
+
+pub mod fit;
+pub mod hz;
+pub mod topic;

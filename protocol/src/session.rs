@@ -1,0 +1,191 @@
+//! The Zenoh options every node shares, and the one place they become a `zenoh::Config`.
+
+use std::path::PathBuf;
+
+use crate::ids::CellId;
+
+/// Zenoh's session modes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Mode {
+    Peer,
+    Client,
+    Router,
+}
+
+impl Mode {
+    fn as_str(self) -> &'static str {
+        match self {
+            Mode::Peer => "peer",
+            Mode::Client => "client",
+            Mode::Router => "router",
+        }
+    }
+}
+
+/// Command-line options shared by every node and tool.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ZenohArgs {
+    /// A Zenoh configuration file (JSON5); the flags below override it.
+    #[arg(long, value_name = "FILE.json5", env = "SHAPESERVO_ZENOH_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// Endpoints to connect to, e.g. tcp/192.168.1.10:7447 (repeat or comma-separate).
+    #[arg(short = 'e', long, value_delimiter = ',', env = "SHAPESERVO_CONNECT")]
+    pub connect: Vec<String>,
+    /// Endpoints to listen on, e.g. tcp/0.0.0.0:7447 (repeat or comma-separate).
+    #[arg(short = 'l', long, value_delimiter = ',', env = "SHAPESERVO_LISTEN")]
+    pub listen: Vec<String>,
+    /// Session mode; the config file's, or peer, when absent.
+    #[arg(long, value_enum, env = "SHAPESERVO_MODE")]
+    pub mode: Option<Mode>,
+    /// Disable multicast scouting (use on shared lab networks and on one machine).
+    #[arg(long, env = "SHAPESERVO_NO_MULTICAST_SCOUTING")]
+    pub no_multicast_scouting: bool,
+    /// The workcell this node belongs to.
+    #[arg(long, default_value = "cell1", env = "SHAPESERVO_CELL")]
+    pub cell: CellId,
+}
+
+impl ZenohArgs {
+    /// Options for a session on loopback only, as tests and the one-machine demo use.
+    pub fn loopback(cell: CellId, mode: Mode, listen: Vec<String>, connect: Vec<String>) -> Self {
+        Self {
+            config: None,
+            connect,
+            listen,
+            mode: Some(mode),
+            no_multicast_scouting: true,
+            cell,
+        }
+    }
+
+    /// Builds the session configuration. Nodes that start before their peers or router
+    /// keep retrying in the background instead of exiting.
+    pub fn zenoh_config(&self) -> Result<zenoh::Config, SessionError> {
+        let mut config = match &self.config {
+            Some(path) => {
+                let text = std::fs::read_to_string(path).map_err(|e| SessionError::ReadConfig {
+                    path: path.clone(),
+                    reason: e.to_string(),
+                })?;
+                zenoh::Config::from_json5(&text).map_err(|e| SessionError::ParseConfig {
+                    path: path.clone(),
+                    reason: e.to_string(),
+                })?
+            }
+            None => zenoh::Config::default(),
+        };
+        let mode = self.mode.unwrap_or(Mode::Peer);
+        if self.mode.is_some() || self.config.is_none() {
+            set(&mut config, "mode", &json_string(mode.as_str()))?;
+        }
+        if !self.connect.is_empty() {
+            set(&mut config, "connect/endpoints", &json_list(&self.connect))?;
+        }
+        if !self.listen.is_empty() {
+            set(&mut config, "listen/endpoints", &json_list(&self.listen))?;
+        }
+        if self.no_multicast_scouting {
+            set(&mut config, "scouting/multicast/enabled", "false")?;
+        }
+        // Retry forever: a node that starts before its router waits for it. Peers and
+        // routers connect in the background; a client has nothing to do without its
+        // router, so it retries before `open` returns.
+        set(&mut config, "connect/timeout_ms", "-1")?;
+        let exit_on_failure = matches!(mode, Mode::Client);
+        set(&mut config, "connect/exit_on_failure", if exit_on_failure { "true" } else { "false" })?;
+        set(&mut config, "connect/retry/period_init_ms", "250")?;
+        set(&mut config, "connect/retry/period_max_ms", "2000")?;
+        Ok(config)
+    }
+
+    /// Opens the session described by these options.
+    pub async fn open(&self) -> Result<zenoh::Session, SessionError> {
+        let config = self.zenoh_config()?;
+        zenoh::open(config)
+            .await
+            .map_err(|e| SessionError::Open(e.to_string()))
+    }
+}
+
+fn set(config: &mut zenoh::Config, key: &str, value: &str) -> Result<(), SessionError> {
+    config
+        .insert_json5(key, value)
+        .map_err(|e| SessionError::Option {
+            key: key.to_owned(),
+            value: value.to_owned(),
+            reason: e.to_string(),
+        })
+}
+
+fn json_string(s: &str) -> String {
+    serde_json::Value::String(s.to_owned()).to_string()
+}
+
+fn json_list(items: &[String]) -> String {
+    serde_json::Value::Array(items.iter().cloned().map(serde_json::Value::String).collect())
+        .to_string()
+}
+
+/// Why a session could not be configured or opened.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum SessionError {
+    #[error("cannot read Zenoh config {path:?}: {reason}")]
+    ReadConfig { path: PathBuf, reason: String },
+    #[error("invalid Zenoh config {path:?}: {reason}")]
+    ParseConfig { path: PathBuf, reason: String },
+    #[error("invalid Zenoh option {key} = {value}: {reason}")]
+    Option {
+        key: String,
+        value: String,
+        reason: String,
+    },
+    #[error("cannot open Zenoh session: {0}")]
+    Open(String),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args() -> ZenohArgs {
+        ZenohArgs::loopback(
+            CellId::new("c").unwrap(),
+            Mode::Peer,
+            vec!["tcp/127.0.0.1:0".into()],
+            vec!["tcp/127.0.0.1:7447".into()],
+        )
+    }
+
+    #[test]
+    fn flags_become_one_config() {
+        let config = args().zenoh_config().unwrap();
+        let json = format!("{config}");
+        assert!(json.contains("tcp/127.0.0.1:7447"), "{json}");
+        assert!(json.contains("tcp/127.0.0.1:0"), "{json}");
+    }
+
+    #[test]
+    fn bad_endpoint_is_a_clear_error() {
+        let mut a = args();
+        a.connect = vec!["not an endpoint".into()];
+        let err = a.zenoh_config().unwrap_err();
+        assert!(matches!(err, SessionError::Option { .. }), "{err}");
+    }
+
+    #[test]
+    fn missing_config_file_is_a_clear_error() {
+        let mut a = args();
+        a.config = Some(PathBuf::from("/nonexistent/zenoh.json5"));
+        assert!(matches!(a.zenoh_config(), Err(SessionError::ReadConfig { .. })));
+    }
+
+    #[test]
+    fn reference_config_parses() {
+        let mut a = args();
+        a.config = Some(PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/zenoh/peer.json5")));
+        a.mode = None;
+        a.connect.clear();
+        a.listen.clear();
+        a.zenoh_config().unwrap();
+    }
+}
