@@ -232,6 +232,18 @@ pub enum DriverConfig {
     },
     /// A Universal Robots arm over RTDE.
     UrRtde(RtdeConfig),
+    /// The gripper of a `shapeservo-sim` world. The scenario comes from
+    /// `scenario_file` (a sim `Scenario` JSON file), or else the sim's
+    /// default scenario for `object`; the node's `--scenario` flag overrides
+    /// both.
+    Sim {
+        /// Path of a scenario JSON file.
+        #[serde(default)]
+        scenario_file: Option<std::path::PathBuf>,
+        /// Object whose default scenario is used when no file is given.
+        #[serde(default)]
+        object: Option<shapeservo_sim::ObjectKind>,
+    },
 }
 
 /// The robot edge node's whole configuration file.
@@ -271,6 +283,9 @@ impl EdgeConfig {
                 Ok(())
             }
             DriverConfig::UrRtde(rtde) => rtde.validate(),
+            // Whether a scenario is given at all is checked where the driver is
+            // built, because the command line may supply it.
+            DriverConfig::Sim { .. } => Ok(()),
         }
     }
 }

@@ -6,7 +6,9 @@ use serde::{Deserialize, Serialize};
 use crate::config::SafetyConfig;
 use crate::driver::RobotDriver;
 use crate::error::RobotError;
-use crate::governor::{SafetyCounters, SafetyEvent, SafetyGovernor, VelocityCommand};
+use crate::governor::{
+    PayloadFault, Rejection, SafetyCounters, SafetyEvent, SafetyGovernor, VelocityCommand,
+};
 
 /// What the node publishes after each tick.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -102,6 +104,23 @@ impl<D: RobotDriver> RobotEdge<D> {
         error.to_string()
     }
 
+    /// Offers a command to the governor outside a tick, at edge time
+    /// `now_s` (its receipt time). Several commands may be offered between
+    /// ticks; the last accepted one is in force at the next tick.
+    pub fn offer(&mut self, now_s: f64, command: &VelocityCommand) -> Result<(), Rejection> {
+        self.governor.offer(now_s, command)
+    }
+
+    /// Counts a command payload refused before it became a command.
+    pub fn record_payload_fault(&mut self, fault: PayloadFault) {
+        self.governor.record_payload_fault(fault);
+    }
+
+    /// Counts a command refused on receipt for its sender.
+    pub fn record_unauthorised(&mut self) {
+        self.governor.record_unauthorised();
+    }
+
     /// Latches the emergency stop and stops the driver at once, without
     /// waiting for the next tick.
     pub fn engage_estop(&mut self) -> Result<(), RobotError> {
@@ -122,6 +141,11 @@ impl<D: RobotDriver> RobotEdge<D> {
     /// The driver.
     pub fn driver(&self) -> &D {
         &self.driver
+    }
+
+    /// Gives the driver back.
+    pub fn into_driver(self) -> D {
+        self.driver
     }
 
     /// The driver, mutably (for driver-specific operations such as a link

@@ -78,6 +78,32 @@ pub enum RobotError {
     /// A driver was asked to move with a non-finite velocity or time step.
     #[error("non-finite value in {0}")]
     NonFinite(&'static str),
+
+    /// A file named in the configuration could not be read.
+    #[error("cannot read {path}: {source}")]
+    ReadFile {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The operating system's error.
+        #[source]
+        source: std::io::Error,
+    },
+
+    /// Zenoh refused an operation (declare, put, liveliness).
+    #[error("zenoh: {0}")]
+    Transport(String),
+
+    /// A key expression could not be built.
+    #[error(transparent)]
+    Key(#[from] shapeservo_protocol::keys::KeyError),
+
+    /// A message could not be encoded (it would not pass the peer's checks).
+    #[error(transparent)]
+    Encode(#[from] shapeservo_protocol::EncodeError),
+
+    /// A blocking driver call could not be run or panicked.
+    #[error("driver task failed: {0}")]
+    Task(String),
 }
 
 impl RobotError {

@@ -86,6 +86,19 @@ impl std::fmt::Display for Rejection {
     }
 }
 
+/// Why a payload was refused before it could become a [`VelocityCommand`]:
+/// the wire codec checks dimension and finiteness too, so a node that decodes
+/// commands reports those refusals here to keep one set of counters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PayloadFault {
+    /// A NaN or infinity in the velocity or the deadline.
+    NonFinite,
+    /// A velocity without exactly 3 entries.
+    WrongDimension,
+    /// Not a decodable command at all.
+    Undecodable,
+}
+
 /// Something the governor did or saw, reported once in the tick it happened.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum SafetyEvent {
@@ -95,6 +108,9 @@ pub enum SafetyEvent {
     RejectedNonFinite,
     /// A command was rejected for having the wrong dimension.
     RejectedWrongDimension,
+    /// A payload on the command key could not be decoded at all (garbage,
+    /// truncated, another message kind, unknown protocol version).
+    RejectedUndecodable,
     /// A command from a sender other than the allowed one was ignored.
     Unauthorised,
     /// A command reached its `valid_until_s` (or arrived past it).
@@ -136,6 +152,9 @@ pub struct SafetyCounters {
     pub rejected_non_finite: u64,
     /// Commands rejected for a wrong dimension.
     pub rejected_wrong_dimension: u64,
+    /// Payloads on the command key that could not be decoded at all.
+    #[serde(default)]
+    pub rejected_undecodable: u64,
     /// Commands from a sender that is not allowed.
     pub unauthorised: u64,
     /// Commands that expired, on arrival or while active.
@@ -166,7 +185,7 @@ impl SafetyCounters {
     /// Total commands rejected for their content (not counting unauthorised,
     /// e-stop-dropped or expired ones).
     pub fn rejected(&self) -> u64 {
-        self.rejected_non_finite + self.rejected_wrong_dimension
+        self.rejected_non_finite + self.rejected_wrong_dimension + self.rejected_undecodable
     }
 }
 
@@ -288,6 +307,38 @@ impl SafetyGovernor {
         self.counters.driver_faults += 1;
         self.pending.push(SafetyEvent::DriverFault);
         self.last_velocity_mps = Vector3::zeros();
+    }
+
+    /// Counts a command payload that was refused before it reached
+    /// [`offer`](Self::offer). The active command is untouched: a bad
+    /// payload never changes what the robot does.
+    pub fn record_payload_fault(&mut self, fault: PayloadFault) {
+        let (counter, event) = match fault {
+            PayloadFault::NonFinite => {
+                (&mut self.counters.rejected_non_finite, SafetyEvent::RejectedNonFinite)
+            }
+            PayloadFault::WrongDimension => {
+                (&mut self.counters.rejected_wrong_dimension, SafetyEvent::RejectedWrongDimension)
+            }
+            PayloadFault::Undecodable => {
+                (&mut self.counters.rejected_undecodable, SafetyEvent::RejectedUndecodable)
+            }
+        };
+        *counter += 1;
+        self.pending.push(event);
+    }
+
+    /// Counts a command from a sender that is not allowed, refused before it
+    /// reached [`offer`](Self::offer) (the node checks the sender on receipt,
+    /// so that a flood from elsewhere cannot crowd out the planner's commands).
+    pub fn record_unauthorised(&mut self) {
+        self.counters.unauthorised += 1;
+        self.pending.push(SafetyEvent::Unauthorised);
+    }
+
+    /// Time of the last tick, if any; offers must not be stamped earlier.
+    pub fn last_tick_s(&self) -> Option<f64> {
+        self.last_now_s
     }
 
     /// Checks a command and, if it passes, makes it the active one. Checks in

@@ -9,6 +9,8 @@
 //!   acceleration, deadlines, watchdog, emergency stop, access control; pure
 //!   and clock-injectable.
 //! - [`RobotEdge`]: one tick = latest command → governor → driver → status.
+//! - [`node::run_node`]: the node on Zenoh with the `shapeservo-protocol`
+//!   messages; the `edge-robot` binary runs it.
 //! - `testing` (feature `testing`): a protocol-level RTDE server for tests.
 //!
 //! See README.md for the safety table and the UR set-up.
@@ -19,6 +21,7 @@ pub mod driver;
 pub mod edge;
 pub mod error;
 pub mod governor;
+pub mod node;
 pub mod rtde;
 pub mod sim;
 #[cfg(any(test, feature = "testing"))]
@@ -30,6 +33,7 @@ pub use driver::{KinematicDriver, RobotDriver};
 pub use edge::{RobotEdge, RobotStatus};
 pub use error::RobotError;
 pub use sim::SimDriver;
+pub use node::{EdgeDriver, NodeConfig, NodeDriver, NodeExit, run_node};
 pub use governor::{
-    GovernorOutput, Rejection, SafetyCounters, SafetyEvent, SafetyGovernor, VelocityCommand,
+    GovernorOutput, PayloadFault, Rejection, SafetyCounters, SafetyEvent, SafetyGovernor, VelocityCommand,
 };

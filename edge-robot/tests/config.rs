@@ -2,7 +2,7 @@
 //! refused with a message naming it.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use shapeservo_edge_robot::{DriverConfig, EdgeConfig, RobotError};
+use shapeservo_edge_robot::{DriverConfig, EdgeConfig, NodeConfig, NodeDriver, RobotDriver, RobotError};
 
 const EXAMPLE: &str = include_str!("../config/edge-robot.example.json");
 
@@ -101,4 +101,87 @@ fn config_round_trips_through_json() {
     let config = EdgeConfig::from_json_str(EXAMPLE).unwrap();
     let text = serde_json::to_string_pretty(&config).unwrap();
     assert_eq!(EdgeConfig::from_json_str(&text).unwrap(), config);
+}
+
+const NODE_SIM_EXAMPLE: &str = include_str!("../config/edge-robot.node.sim.json");
+const NODE_UR_EXAMPLE: &str = include_str!("../config/edge-robot.node.ur.json");
+
+#[test]
+fn shipped_node_examples_are_valid() {
+    let sim = NodeConfig::from_json_str(NODE_SIM_EXAMPLE).unwrap();
+    assert_eq!(sim.rate_hz, 10.0);
+    assert_eq!(sim.allowed_planner.as_ref().map(|p| p.as_str()), Some("planner"));
+    assert_eq!(sim.effective_safety().allowed_sender.as_deref(), Some("planner"));
+    assert!(matches!(sim.driver, DriverConfig::Sim { object: Some(_), scenario_file: None }));
+    // The sim example builds its world, and its gripper starts inside the governor's box.
+    let mut driver = NodeDriver::build(&sim.driver, None).unwrap();
+    let r = driver.read_position().unwrap();
+    assert!(sim.safety.workspace.contains(&r, 0.0), "{r:?}");
+
+    let ur = NodeConfig::from_json_str(NODE_UR_EXAMPLE).unwrap();
+    assert_eq!(ur.robot.as_str(), "ur5");
+    assert!(matches!(ur.driver, DriverConfig::UrRtde(_)));
+}
+
+fn node_with(edit: impl FnOnce(&mut serde_json::Value)) -> Result<NodeConfig, RobotError> {
+    let mut v: serde_json::Value = serde_json::from_str(NODE_SIM_EXAMPLE).unwrap();
+    edit(&mut v);
+    NodeConfig::from_json_str(&v.to_string())
+}
+
+fn node_invalid(edit: impl FnOnce(&mut serde_json::Value), needle: &str) {
+    match node_with(edit) {
+        Ok(c) => panic!("accepted an invalid node config: {c:?}"),
+        Err(e) => assert!(e.to_string().contains(needle), "error `{e}` does not mention `{needle}`"),
+    }
+}
+
+#[test]
+fn node_config_defaults_apply() {
+    let c = node_with(|v| {
+        let o = v.as_object_mut().unwrap();
+        for k in ["robot", "node_id", "rate_hz", "allowed_planner", "allowed_operator"] {
+            o.remove(k);
+        }
+    })
+    .unwrap();
+    assert_eq!(c.robot.as_str(), "robot");
+    assert_eq!(c.node_id.as_str(), "edge-robot");
+    assert_eq!(c.rate_hz, 10.0);
+    assert_eq!(c.allowed_planner, None);
+    assert_eq!(c.effective_safety().allowed_sender, None);
+}
+
+#[test]
+fn invalid_node_configs_are_refused() {
+    node_invalid(|v| v["rate_hz"] = 20.0.into(), "does not match safety.tick_period_s");
+    node_invalid(|v| v["rate_hz"] = 0.0.into(), "rate_hz");
+    node_invalid(|v| v["rate_hz"] = (-5.0).into(), "rate_hz");
+    node_invalid(|v| v["robot"] = "a/b".into(), "robot id");
+    node_invalid(|v| v["node_id"] = "".into(), "node id");
+    node_invalid(|v| v["allowed_planner"] = "plan*".into(), "node id");
+    node_invalid(|v| v["speed"] = 1.into(), "unknown field");
+    node_invalid(|v| v["safety"]["allowed_sender"] = "other".into(), "disagree");
+    node_invalid(|v| v["driver"] = serde_json::json!({"kind": "sim", "objekt": "cable"}), "unknown field");
+    node_invalid(|v| v["safety"]["watchdog_period_s"] = 0.01.into(), "watchdog");
+    // Agreeing duplicates are fine.
+    node_with(|v| v["safety"]["allowed_sender"] = "planner".into()).unwrap();
+}
+
+#[test]
+fn sim_driver_needs_a_scenario_and_reads_files() {
+    let c = node_with(|v| v["driver"] = serde_json::json!({"kind": "sim"})).unwrap();
+    let err = NodeDriver::build(&c.driver, None).unwrap_err();
+    assert!(err.to_string().contains("needs a scenario"), "{err}");
+    let missing = std::path::Path::new("/nonexistent/scenario.json");
+    assert!(matches!(NodeDriver::build(&c.driver, Some(missing)), Err(RobotError::ReadFile { .. })));
+    // A scenario file written by the sim crate is read back.
+    let dir = std::env::temp_dir().join(format!("edge-robot-scenario-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("plate.json");
+    let scenario = shapeservo_sim::Scenario::default_for(shapeservo_sim::ObjectKind::Plate);
+    std::fs::write(&path, scenario.to_json_string().unwrap()).unwrap();
+    let driver = NodeDriver::build(&c.driver, Some(&path)).unwrap();
+    assert!(matches!(driver, NodeDriver::Sim(_)));
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -1,0 +1,908 @@
+//! The robot edge node on Zenoh: commands and emergency stops in, robot
+//! state (and, with the sim driver, world state) out, one tick at a fixed
+//! rate.
+//!
+//! The wire side trusts nothing it receives. Each payload on the command key
+//! is decoded with the protocol codec; a payload that fails (garbage, NaN,
+//! wrong dimension, another message) is logged, counted in the governor's
+//! counters and dropped. A command from a sender other than the configured
+//! planner is counted and dropped on receipt, before it can take a place in
+//! the queue. Everything that remains still goes through the
+//! [`SafetyGovernor`](crate::SafetyGovernor), which repeats every check.
+//!
+//! Time: a command's `valid_until_ns` is a wall-clock deadline set by the
+//! planner. It is mapped once, on receipt, onto the edge's monotonic clock as
+//! `now_edge + (valid_until_ns − now_wall)`, so later wall-clock jumps on
+//! the edge cannot extend a command. The mapping trusts the two machines'
+//! wall clocks to agree (NTP or PTP); the watchdog bounds motion whatever
+//! they say.
+//!
+//! Driver calls may block (an RTDE read waits up to `io_timeout_s`; a sim
+//! step solves an equilibrium), so each runs on tokio's blocking pool and
+//! never on the thread that serves Zenoh callbacks.
+
+use std::future::Future;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+use shapeservo_protocol as protocol;
+use shapeservo_protocol::keys::{self, Role};
+use shapeservo_protocol::{CellId, DecodeError, Header, MessageKind, NodeId, RobotId};
+use shapeservo_sim::{ObjectKind, Scenario, StepReport, World};
+use tokio::sync::mpsc;
+use zenoh::qos::{CongestionControl, Priority, Reliability};
+
+use crate::clock::{Clock, MonotonicClock};
+use crate::config::{DriverConfig, EdgeConfig, SafetyConfig};
+use crate::driver::{KinematicDriver, RobotDriver};
+use crate::edge::{RobotEdge, RobotStatus};
+use crate::error::RobotError;
+use crate::governor::{PayloadFault, SafetyCounters, SafetyEvent, VelocityCommand};
+use crate::rtde::UrRtdeDriver;
+use crate::sim::SimDriver;
+
+fn default_robot() -> RobotId {
+    // "robot" is the default of the operator CLI's `--robot` too.
+    RobotId::new("robot").unwrap_or_else(|_| unreachable!("\"robot\" is a valid id"))
+}
+
+fn default_node_id() -> NodeId {
+    NodeId::new("edge-robot").unwrap_or_else(|_| unreachable!("\"edge-robot\" is a valid id"))
+}
+
+fn default_rate_hz() -> f64 {
+    10.0
+}
+
+/// The node's configuration file (`edge-robot.json`): who it is, how fast it
+/// ticks, whom it obeys, and the library's safety and driver sections.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NodeConfig {
+    /// The robot's id in keys (`shapeservo/{cell}/robot/{robot}/…`).
+    #[serde(default = "default_robot")]
+    pub robot: RobotId,
+    /// This node's id in liveliness tokens and message headers.
+    #[serde(default = "default_node_id")]
+    pub node_id: NodeId,
+    /// Tick rate (Hz). Must equal 1 / `safety.tick_period_s`, because the
+    /// governor holds each velocity for exactly one tick.
+    #[serde(default = "default_rate_hz")]
+    pub rate_hz: f64,
+    /// When set, only velocity commands whose `header.sender` is this node
+    /// are obeyed; others are counted as unauthorised and dropped.
+    #[serde(default)]
+    pub allowed_planner: Option<NodeId>,
+    /// When set, only this sender may release the emergency stop. Engaging
+    /// it is open to every sender: stopping is never access-controlled.
+    #[serde(default)]
+    pub allowed_operator: Option<NodeId>,
+    /// Safety limits of the governor.
+    pub safety: SafetyConfig,
+    /// Driver selection and settings.
+    pub driver: DriverConfig,
+}
+
+impl NodeConfig {
+    /// Parses JSON and validates it.
+    pub fn from_json_str(text: &str) -> Result<Self, RobotError> {
+        let config: Self = serde_json::from_str(text)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Reads, parses and validates a file.
+    pub fn from_file(path: &Path) -> Result<Self, RobotError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| RobotError::ReadFile { path: path.to_owned(), source })?;
+        Self::from_json_str(&text)
+    }
+
+    /// Checks every value, including the library sections.
+    pub fn validate(&self) -> Result<(), RobotError> {
+        self.edge_config().validate()?;
+        if !self.rate_hz.is_finite() || self.rate_hz <= 0.0 || self.rate_hz > 1000.0 {
+            return Err(RobotError::InvalidConfig(format!(
+                "rate_hz must be within (0, 1000], got {}",
+                self.rate_hz
+            )));
+        }
+        let product = self.rate_hz * self.safety.tick_period_s;
+        if (product - 1.0).abs() > 1e-6 {
+            return Err(RobotError::InvalidConfig(format!(
+                "rate_hz {} does not match safety.tick_period_s {} (expected {} s)",
+                self.rate_hz,
+                self.safety.tick_period_s,
+                1.0 / self.rate_hz
+            )));
+        }
+        if let (Some(planner), Some(sender)) = (&self.allowed_planner, &self.safety.allowed_sender)
+            && planner.as_str() != sender
+        {
+            return Err(RobotError::InvalidConfig(format!(
+                "allowed_planner {planner} and safety.allowed_sender {sender} disagree"
+            )));
+        }
+        Ok(())
+    }
+
+    /// The safety limits with the node's access control folded in.
+    pub fn effective_safety(&self) -> SafetyConfig {
+        let mut safety = self.safety.clone();
+        if let Some(planner) = &self.allowed_planner {
+            safety.allowed_sender = Some(planner.to_string());
+        }
+        safety
+    }
+
+    /// The library's view of this configuration.
+    pub fn edge_config(&self) -> EdgeConfig {
+        EdgeConfig { safety: self.effective_safety(), driver: self.driver.clone() }
+    }
+
+    /// Who may command: `allowed_planner`, or else `safety.allowed_sender`.
+    fn allowed_sender(&self) -> Option<String> {
+        self.effective_safety().allowed_sender
+    }
+
+    fn tick_period(&self) -> Result<Duration, RobotError> {
+        Duration::try_from_secs_f64(self.safety.tick_period_s).map_err(|e| {
+            RobotError::InvalidConfig(format!("tick_period_s is not a duration: {e}"))
+        })
+    }
+}
+
+/// A driver the node can run: a [`RobotDriver`] that can move to the
+/// blocking pool, and optionally expose a simulated world to publish.
+pub trait EdgeDriver: RobotDriver + Send + 'static {
+    /// The simulated world and the report of its last step, for drivers
+    /// that host one.
+    fn sim_world(&self) -> Option<(&World, Option<&StepReport>)> {
+        None
+    }
+}
+
+impl EdgeDriver for KinematicDriver {}
+
+impl EdgeDriver for SimDriver {
+    fn sim_world(&self) -> Option<(&World, Option<&StepReport>)> {
+        Some((self.world(), self.last_report()))
+    }
+}
+
+impl<C: Clock + 'static> EdgeDriver for UrRtdeDriver<C> {}
+
+/// The driver chosen by a [`DriverConfig`].
+#[derive(Debug)]
+pub enum NodeDriver {
+    /// Ideal integrator.
+    Kinematic(KinematicDriver),
+    /// Simulated world.
+    Sim(Box<SimDriver>),
+    /// Universal Robots arm over RTDE.
+    UrRtde(Box<UrRtdeDriver<MonotonicClock>>),
+}
+
+impl NodeDriver {
+    /// Builds the driver of `config`. For the sim driver, `scenario_override`
+    /// (the `--scenario` flag) wins over the file's `scenario_file`, which
+    /// wins over `object`. Connecting to a UR blocks for the handshake.
+    pub fn build(config: &DriverConfig, scenario_override: Option<&Path>) -> Result<Self, RobotError> {
+        match config {
+            DriverConfig::Kinematic { initial_position_m } => Ok(NodeDriver::Kinematic(
+                KinematicDriver::new(nalgebra::Vector3::from(*initial_position_m))?,
+            )),
+            DriverConfig::UrRtde(rtde) => Ok(NodeDriver::UrRtde(Box::new(UrRtdeDriver::connect(
+                rtde.clone(),
+                MonotonicClock::new(),
+            )?))),
+            DriverConfig::Sim { scenario_file, object } => {
+                let scenario = sim_scenario(scenario_override, scenario_file.as_deref(), *object)?;
+                Ok(NodeDriver::Sim(Box::new(SimDriver::from_scenario(&scenario)?)))
+            }
+        }
+    }
+}
+
+fn sim_scenario(
+    cli: Option<&Path>,
+    file: Option<&Path>,
+    object: Option<ObjectKind>,
+) -> Result<Scenario, RobotError> {
+    if let Some(path) = cli.or(file) {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| RobotError::ReadFile { path: PathBuf::from(path), source })?;
+        return Ok(Scenario::from_json_str(&text)?);
+    }
+    match object {
+        Some(kind) => Ok(Scenario::default_for(kind)),
+        None => Err(RobotError::InvalidConfig(
+            "the sim driver needs a scenario: --scenario FILE, driver.scenario_file or driver.object"
+                .into(),
+        )),
+    }
+}
+
+impl RobotDriver for NodeDriver {
+    fn read_position(&mut self) -> Result<nalgebra::Vector3<f64>, RobotError> {
+        match self {
+            NodeDriver::Kinematic(d) => d.read_position(),
+            NodeDriver::Sim(d) => d.read_position(),
+            NodeDriver::UrRtde(d) => d.read_position(),
+        }
+    }
+
+    fn apply_velocity(&mut self, u_mps: &nalgebra::Vector3<f64>, dt_s: f64) -> Result<(), RobotError> {
+        match self {
+            NodeDriver::Kinematic(d) => d.apply_velocity(u_mps, dt_s),
+            NodeDriver::Sim(d) => d.apply_velocity(u_mps, dt_s),
+            NodeDriver::UrRtde(d) => d.apply_velocity(u_mps, dt_s),
+        }
+    }
+
+    fn stop(&mut self) -> Result<(), RobotError> {
+        match self {
+            NodeDriver::Kinematic(d) => d.stop(),
+            NodeDriver::Sim(d) => d.stop(),
+            NodeDriver::UrRtde(d) => d.stop(),
+        }
+    }
+}
+
+impl EdgeDriver for NodeDriver {
+    fn sim_world(&self) -> Option<(&World, Option<&StepReport>)> {
+        match self {
+            NodeDriver::Sim(d) => d.sim_world(),
+            NodeDriver::Kinematic(_) | NodeDriver::UrRtde(_) => None,
+        }
+    }
+}
+
+/// What [`run_node`] hands back when it stops.
+#[derive(Debug)]
+pub struct NodeExit<D> {
+    /// The driver, stopped.
+    pub driver: D,
+    /// Ticks run.
+    pub ticks: u64,
+    /// The governor's totals.
+    pub counters: SafetyCounters,
+    /// Commands dropped because the queue between Zenoh and the tick loop
+    /// was full (a flood from an allowed sender).
+    pub queue_overflows: u64,
+}
+
+/// The wire-side mapping of the library's counters (the protocol has
+/// coarser categories).
+pub fn protocol_counters(counters: &SafetyCounters, clamped_ticks: u64) -> protocol::SafetyCounters {
+    protocol::SafetyCounters {
+        clamped: clamped_ticks,
+        expired: counters.expired,
+        rejected: counters.rejected(),
+        watchdog: counters.watchdog_trips,
+        unauthorised: counters.unauthorised,
+        estops: counters.estop_engaged,
+    }
+}
+
+/// Whether a library event means the safety layer cut the command.
+fn is_clamp(event: SafetyEvent) -> bool {
+    matches!(
+        event,
+        SafetyEvent::SpeedClamped
+            | SafetyEvent::WorkspaceClamped
+            | SafetyEvent::AccelLimited
+            | SafetyEvent::DeadlineBraking
+            | SafetyEvent::LimitConflict
+    )
+}
+
+/// Maps one tick's library events onto the protocol's, each at most once, in
+/// a fixed order. Events with no wire counterpart (accepted, reset, clock and
+/// driver faults, which show in the mode) are left out.
+pub fn protocol_events(events: &[SafetyEvent], sim_wall_contact: bool) -> Vec<protocol::SafetyEvent> {
+    use protocol::SafetyEvent as P;
+    let has = |f: &dyn Fn(SafetyEvent) -> bool| events.iter().any(|e| f(*e));
+    let mut out = Vec::new();
+    let mut push = |on: bool, e: P| {
+        if on {
+            out.push(e);
+        }
+    };
+    push(has(&is_clamp), P::Clamped);
+    push(has(&|e| e == SafetyEvent::Expired), P::Expired);
+    push(
+        has(&|e| {
+            matches!(
+                e,
+                SafetyEvent::RejectedNonFinite
+                    | SafetyEvent::RejectedWrongDimension
+                    | SafetyEvent::RejectedUndecodable
+            )
+        }),
+        P::Rejected,
+    );
+    push(has(&|e| e == SafetyEvent::WatchdogTrip), P::Watchdog);
+    push(has(&|e| e == SafetyEvent::Unauthorised), P::Unauthorised);
+    push(has(&|e| e == SafetyEvent::EStopEngaged), P::EmergencyStop);
+    push(has(&|e| e == SafetyEvent::WorkspaceClamped) || sim_wall_contact, P::WorkspaceContact);
+    out
+}
+
+/// The mode a status reports: the latch first, then a driver fault, then
+/// whether a command is being followed.
+pub fn protocol_mode(status: &RobotStatus) -> protocol::RobotMode {
+    if status.estop_engaged {
+        protocol::RobotMode::EmergencyStopped
+    } else if status.driver_fault.is_some() {
+        protocol::RobotMode::Disconnected
+    } else if status.applied_command_seq.is_some() {
+        protocol::RobotMode::Running
+    } else {
+        protocol::RobotMode::Idle
+    }
+}
+
+/// Maps a wall-clock deadline onto the edge clock, given both clocks read at
+/// the same moment.
+pub fn deadline_on_edge_clock(valid_until_ns: u64, now_wall_ns: u64, now_edge_s: f64) -> f64 {
+    let remaining_ns = i128::from(valid_until_ns) - i128::from(now_wall_ns);
+    now_edge_s + remaining_ns as f64 * 1e-9
+}
+
+/// Which counter a decode failure of a command belongs to.
+pub fn payload_fault(error: &DecodeError) -> PayloadFault {
+    match error {
+        DecodeError::NonFinite { .. } => PayloadFault::NonFinite,
+        DecodeError::DimensionMismatch { .. } => PayloadFault::WrongDimension,
+        _ => PayloadFault::Undecodable,
+    }
+}
+
+/// Turns a decoded wire command into the governor's input.
+pub fn governor_command(
+    command: &protocol::VelocityCommand,
+    now_wall_ns: u64,
+    now_edge_s: f64,
+) -> VelocityCommand {
+    VelocityCommand {
+        seq: command.header.seq,
+        sender: command.header.sender.to_string(),
+        velocity_mps: command.velocity_mps.clone(),
+        valid_until_s: deadline_on_edge_clock(command.valid_until_ns, now_wall_ns, now_edge_s),
+    }
+}
+
+/// Refusals counted in the Zenoh callbacks, folded into the governor at the
+/// next tick. Atomics, so that a flood of bad payloads costs a counter
+/// increment each and never queues.
+#[derive(Debug, Default)]
+struct Intake {
+    non_finite: AtomicU64,
+    wrong_dimension: AtomicU64,
+    undecodable: AtomicU64,
+    unauthorised: AtomicU64,
+    overflow: AtomicU64,
+    /// An engage request found the e-stop queue full; engage anyway.
+    engage_pending: AtomicBool,
+}
+
+impl Intake {
+    fn count_fault(&self, fault: PayloadFault) {
+        let counter = match fault {
+            PayloadFault::NonFinite => &self.non_finite,
+            PayloadFault::WrongDimension => &self.wrong_dimension,
+            PayloadFault::Undecodable => &self.undecodable,
+        };
+        counter.fetch_add(1, Ordering::Relaxed);
+    }
+
+    fn fold_into<D: RobotDriver>(&self, edge: &mut RobotEdge<D>) {
+        let faults = [
+            (&self.non_finite, PayloadFault::NonFinite),
+            (&self.wrong_dimension, PayloadFault::WrongDimension),
+            (&self.undecodable, PayloadFault::Undecodable),
+        ];
+        for (counter, fault) in faults {
+            for _ in 0..counter.swap(0, Ordering::Relaxed) {
+                edge.record_payload_fault(fault);
+            }
+        }
+        for _ in 0..self.unauthorised.swap(0, Ordering::Relaxed) {
+            edge.record_unauthorised();
+        }
+    }
+}
+
+/// A command as received: the governor's input and its receipt time on the
+/// edge clock.
+#[derive(Debug)]
+struct Received {
+    received_s: f64,
+    command: VelocityCommand,
+}
+
+#[derive(Debug)]
+struct StopRequest {
+    engage: bool,
+    sender: NodeId,
+    reason: String,
+}
+
+const COMMAND_QUEUE: usize = 64;
+const ESTOP_QUEUE: usize = 16;
+
+/// Runs `edge` on `session` for workcell `cell` until `shutdown` resolves,
+/// then stops the driver and returns it.
+///
+/// Subscribes to `keys::command(cell)` and `keys::estop(cell, robot)`,
+/// ticks at `config.rate_hz` (missed ticks are skipped, never bunched), and
+/// publishes `RobotState` on `keys::robot_state(cell, robot)` every tick
+/// and, for a driver with a sim world, `WorldState` on `keys::world(cell)`.
+/// Declares the liveliness token `keys::alive(cell, Robot, node_id)`.
+///
+/// Fails only on set-up (declarations) or if a driver call panics; every
+/// bad message and every driver fault is handled and reported instead.
+pub async fn run_node<D: EdgeDriver>(
+    session: &zenoh::Session,
+    cell: &CellId,
+    config: &NodeConfig,
+    driver: D,
+    shutdown: impl Future<Output = ()>,
+) -> Result<NodeExit<D>, RobotError> {
+    config.validate()?;
+    let period = config.tick_period()?;
+    let edge = RobotEdge::new(driver, config.effective_safety())?;
+    let clock = MonotonicClock::new();
+    let intake = Arc::new(Intake::default());
+    let transport = |e: zenoh::Error| RobotError::Transport(e.to_string());
+
+    let (command_tx, mut command_rx) = mpsc::channel::<Received>(COMMAND_QUEUE);
+    let command_key = keys::command(cell)?;
+    let command_sub = {
+        let intake = intake.clone();
+        let clock = clock.clone();
+        let allowed = config.allowed_sender();
+        let key = command_key.clone();
+        session
+            .declare_subscriber(&command_key)
+            .callback(move |sample| {
+                let bytes = sample.payload().to_bytes();
+                let (now_wall_ns, now_edge_s) = (protocol::now_ns(), clock.now_s());
+                match protocol::decode::<protocol::VelocityCommand>(&bytes) {
+                    Err(error) => {
+                        tracing::warn!(%key, %error, len = bytes.len(), "rejected command payload");
+                        intake.count_fault(payload_fault(&error));
+                    }
+                    Ok(msg) if allowed.as_deref().is_some_and(|a| a != msg.header.sender.as_str()) => {
+                        tracing::warn!(%key, sender = %msg.header.sender, "command from a sender that is not the allowed planner");
+                        intake.unauthorised.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Ok(msg) => {
+                        let command = governor_command(&msg, now_wall_ns, now_edge_s);
+                        if command_tx.try_send(Received { received_s: now_edge_s, command }).is_err() {
+                            intake.overflow.fetch_add(1, Ordering::Relaxed);
+                            tracing::warn!(%key, "command queue full; command dropped");
+                        }
+                    }
+                }
+            })
+            .await
+            .map_err(transport)?
+    };
+
+    let (estop_tx, mut estop_rx) = mpsc::channel::<StopRequest>(ESTOP_QUEUE);
+    let estop_key = keys::estop(cell, &config.robot)?;
+    let estop_sub = {
+        let intake = intake.clone();
+        let key = estop_key.clone();
+        session
+            .declare_subscriber(&estop_key)
+            .callback(move |sample| {
+                let bytes = sample.payload().to_bytes();
+                match protocol::decode::<protocol::EmergencyStop>(&bytes) {
+                    Err(error) => {
+                        tracing::warn!(%key, %error, "undecodable emergency-stop payload dropped");
+                    }
+                    Ok(msg) => {
+                        let engage = msg.engage;
+                        let request = StopRequest { engage, sender: msg.header.sender, reason: msg.reason };
+                        if estop_tx.try_send(request).is_err() && engage {
+                            intake.engage_pending.store(true, Ordering::SeqCst);
+                        }
+                    }
+                }
+            })
+            .await
+            .map_err(transport)?
+    };
+
+    let state_pub = session
+        .declare_publisher(keys::robot_state(cell, &config.robot)?)
+        .reliability(Reliability::Reliable)
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::DataHigh)
+        .express(true)
+        .await
+        .map_err(transport)?;
+    let world_pub = session
+        .declare_publisher(keys::world(cell)?)
+        .reliability(Reliability::Reliable)
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::DataHigh)
+        .await
+        .map_err(transport)?;
+    let token = session
+        .liveliness()
+        .declare_token(keys::alive(cell, Role::Robot, &config.node_id)?)
+        .await
+        .map_err(transport)?;
+
+    tracing::info!(
+        %cell, robot = %config.robot, node = %config.node_id, rate_hz = config.rate_hz,
+        allowed_planner = ?config.allowed_sender(), "robot edge node running"
+    );
+
+    let mut ctx = Loop {
+        edge: Some(edge),
+        node_id: config.node_id.clone(),
+        robot: config.robot.clone(),
+        allowed_operator: config.allowed_operator.clone(),
+        last_position_m: None,
+        clamped_ticks: 0,
+        ticks: 0,
+    };
+    let mut interval = tokio::time::interval(period);
+    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    tokio::pin!(shutdown);
+
+    let outcome: Result<(), RobotError> = async {
+        loop {
+            // Biased: shutdown first, then the tick (so that no flood on a
+            // key can starve the control loop), then stops, then commands.
+            tokio::select! {
+                biased;
+                () = &mut shutdown => return Ok(()),
+                _ = interval.tick() => {
+                    let now_s = clock.now_s();
+                    if intake.engage_pending.swap(false, Ordering::SeqCst) {
+                        ctx.engage("e-stop queue overflow").await?;
+                    }
+                    let edge = ctx.edge_mut()?;
+                    intake.fold_into(edge);
+                    let (status, world) = ctx.tick(now_s).await?;
+                    ctx.publish(&status, world, &state_pub, &world_pub).await;
+                }
+                Some(request) = estop_rx.recv() => ctx.handle_stop(request).await?,
+                Some(first) = command_rx.recv() => {
+                    let edge = ctx.edge_mut()?;
+                    let mut next = Some(first);
+                    // Drain what is queued now; the last accepted command wins.
+                    while let Some(received) = next {
+                        let floor = edge.governor().last_tick_s().unwrap_or(received.received_s);
+                        if let Err(why) = edge.offer(received.received_s.max(floor), &received.command) {
+                            tracing::debug!(seq = received.command.seq, %why, "command not accepted");
+                        }
+                        next = command_rx.try_recv().ok();
+                    }
+                }
+            }
+        }
+    }
+    .await;
+
+    // Whatever ended the loop, stop the robot before anything else.
+    let stop_result = ctx.stop_driver().await;
+    drop(token);
+    if let Err(e) = command_sub.undeclare().await {
+        tracing::debug!(error = %e, "undeclaring the command subscriber");
+    }
+    if let Err(e) = estop_sub.undeclare().await {
+        tracing::debug!(error = %e, "undeclaring the e-stop subscriber");
+    }
+    outcome?;
+    stop_result?;
+    let edge = ctx.edge.take().ok_or_else(|| RobotError::Task("robot edge lost".into()))?;
+    let counters = edge.governor().counters().clone();
+    Ok(NodeExit {
+        driver: edge.into_driver(),
+        ticks: ctx.ticks,
+        counters,
+        queue_overflows: intake.overflow.load(Ordering::Relaxed),
+    })
+}
+
+/// State of the tick loop. The edge is taken out while a blocking driver
+/// call runs on the blocking pool, and put back after.
+struct Loop<D: EdgeDriver> {
+    edge: Option<RobotEdge<D>>,
+    node_id: NodeId,
+    robot: RobotId,
+    allowed_operator: Option<NodeId>,
+    last_position_m: Option<[f64; 3]>,
+    clamped_ticks: u64,
+    ticks: u64,
+}
+
+impl<D: EdgeDriver> Loop<D> {
+    fn edge_mut(&mut self) -> Result<&mut RobotEdge<D>, RobotError> {
+        self.edge.as_mut().ok_or_else(|| RobotError::Task("robot edge lost".into()))
+    }
+
+    /// Runs `f` on the edge on the blocking pool.
+    async fn blocking<R: Send + 'static>(
+        &mut self,
+        f: impl FnOnce(&mut RobotEdge<D>) -> R + Send + 'static,
+    ) -> Result<R, RobotError> {
+        let mut edge = self.edge.take().ok_or_else(|| RobotError::Task("robot edge lost".into()))?;
+        let joined = tokio::task::spawn_blocking(move || {
+            let r = f(&mut edge);
+            (edge, r)
+        })
+        .await;
+        match joined {
+            Ok((edge, r)) => {
+                self.edge = Some(edge);
+                Ok(r)
+            }
+            // The edge (and its driver) went down with the panic; nothing
+            // can be commanded any more. A UR controller stops on the lost
+            // heartbeat.
+            Err(e) => Err(RobotError::Task(e.to_string())),
+        }
+    }
+
+    async fn tick(&mut self, now_s: f64) -> Result<(RobotStatus, Option<WorldParts>), RobotError> {
+        self.blocking(move |edge| {
+            let status = edge.tick(now_s, None);
+            let world = edge.driver().sim_world().map(|(world, report)| WorldParts::of(world, report));
+            (status, world)
+        })
+        .await
+    }
+
+    async fn engage(&mut self, reason: &str) -> Result<(), RobotError> {
+        tracing::warn!(reason, "emergency stop engaged");
+        if let Err(error) = self.blocking(|edge| edge.engage_estop()).await? {
+            // The latch holds regardless; the next ticks keep calling stop().
+            tracing::error!(%error, "driver stop failed while engaging the emergency stop");
+        }
+        Ok(())
+    }
+
+    async fn handle_stop(&mut self, request: StopRequest) -> Result<(), RobotError> {
+        if request.engage {
+            let reason = format!("{} (from {})", request.reason, request.sender);
+            return self.engage(&reason).await;
+        }
+        if let Some(allowed) = &self.allowed_operator
+            && *allowed != request.sender
+        {
+            tracing::warn!(sender = %request.sender, "emergency-stop release from a sender that is not the allowed operator ignored");
+            return Ok(());
+        }
+        tracing::warn!(sender = %request.sender, reason = %request.reason, "emergency stop released");
+        self.edge_mut()?.reset_estop();
+        Ok(())
+    }
+
+    async fn stop_driver(&mut self) -> Result<(), RobotError> {
+        if self.edge.is_none() {
+            return Ok(());
+        }
+        match self.blocking(|edge| edge.driver_mut().stop()).await? {
+            Ok(()) => Ok(()),
+            Err(error) => {
+                tracing::error!(%error, "driver stop at shutdown failed");
+                Ok(())
+            }
+        }
+    }
+
+    async fn publish(
+        &mut self,
+        status: &RobotStatus,
+        world: Option<WorldParts>,
+        state_pub: &zenoh::pubsub::Publisher<'_>,
+        world_pub: &zenoh::pubsub::Publisher<'_>,
+    ) {
+        self.ticks += 1;
+        if status.events.iter().any(|e| is_clamp(*e)) {
+            self.clamped_ticks += 1;
+        }
+        if let Some(fault) = &status.driver_fault {
+            tracing::warn!(seq = status.seq, %fault, "tick with a driver fault: zero velocity");
+        }
+        if let Some(r) = status.position_m {
+            self.last_position_m = Some([r.x, r.y, r.z]);
+        }
+        let wall_contact = world.as_ref().is_some_and(|w| w.workspace_violation);
+        match self.robot_state(status, wall_contact) {
+            Some(state) => match protocol::encode(&state) {
+                Ok(bytes) => {
+                    if let Err(error) = state_pub.put(bytes).await {
+                        tracing::warn!(%error, "publishing robot state failed");
+                    }
+                }
+                Err(error) => tracing::error!(%error, "robot state not encodable"),
+            },
+            None => tracing::warn!(seq = status.seq, "no position measured yet; robot state not published"),
+        }
+        if let Some(parts) = world {
+            match parts.message(status.seq, &self.node_id).map(|m| protocol::encode(&m)) {
+                Ok(Ok(bytes)) => {
+                    if let Err(error) = world_pub.put(bytes).await {
+                        tracing::warn!(%error, "publishing world state failed");
+                    }
+                }
+                Ok(Err(error)) => tracing::error!(%error, "world state not encodable"),
+                Err(error) => tracing::error!(%error, "world snapshot not encodable"),
+            }
+        }
+    }
+
+    /// The wire message of one status. A tick whose position could not be
+    /// read reports the last measured one (its mode says the driver failed);
+    /// before the first measurement there is nothing true to report.
+    fn robot_state(&self, status: &RobotStatus, wall_contact: bool) -> Option<protocol::RobotState> {
+        let position_m = self.last_position_m?;
+        let v = status.velocity_mps;
+        Some(protocol::RobotState {
+            header: Header::new(MessageKind::RobotState, status.seq, self.node_id.clone()),
+            robot: self.robot.clone(),
+            mode: protocol_mode(status),
+            position_m,
+            applied_velocity_mps: [v.x, v.y, v.z],
+            last_command_seq: status.applied_command_seq,
+            safety: protocol_counters(&status.counters, self.clamped_ticks),
+            events: protocol_events(&status.events, wall_contact),
+        })
+    }
+}
+
+/// What the world message needs from the world, copied out on the blocking
+/// pool right after the step.
+#[derive(Debug)]
+struct WorldParts {
+    object: protocol::SimObject,
+    sim_time_s: f64,
+    snapshot: shapeservo_sim::WorldSnapshot,
+    workspace_violation: bool,
+}
+
+impl WorldParts {
+    fn of(world: &World, report: Option<&StepReport>) -> Self {
+        let object = match world.kind() {
+            ObjectKind::Cable => protocol::SimObject::Cable,
+            ObjectKind::Loop => protocol::SimObject::Loop,
+            ObjectKind::Sheet => protocol::SimObject::Sheet,
+            ObjectKind::Plate => protocol::SimObject::Plate,
+        };
+        Self {
+            object,
+            sim_time_s: world.time_s(),
+            snapshot: world.snapshot(),
+            workspace_violation: report.is_some_and(|r| r.workspace_violation.is_some()),
+        }
+    }
+
+    fn message(self, seq: u64, sender: &NodeId) -> Result<protocol::WorldState, RobotError> {
+        let bytes = postcard::to_stdvec(&self.snapshot)
+            .map_err(|e| RobotError::Encode(protocol::EncodeError::Serialize(e.to_string())))?;
+        let g = self.snapshot.gripper_m;
+        Ok(protocol::WorldState {
+            header: Header::new(MessageKind::WorldState, seq, sender.clone()),
+            object: self.object,
+            sim_time_s: self.sim_time_s,
+            snapshot: bytes,
+            gripper_m: [g.x, g.y, g.z],
+            nodes: self.snapshot.nodes_m.iter().map(|p| [p.x, p.y, p.z]).collect(),
+            workspace_violation: self.workspace_violation,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn status() -> RobotStatus {
+        RobotStatus {
+            seq: 3,
+            time_s: 1.0,
+            position_m: Some(nalgebra::Vector3::zeros()),
+            velocity_mps: nalgebra::Vector3::zeros(),
+            applied_command_seq: None,
+            estop_engaged: false,
+            driver_fault: None,
+            counters: SafetyCounters::default(),
+            events: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn mode_prefers_the_latch_then_the_fault_then_the_command() {
+        let mut s = status();
+        assert_eq!(protocol_mode(&s), protocol::RobotMode::Idle);
+        s.applied_command_seq = Some(1);
+        assert_eq!(protocol_mode(&s), protocol::RobotMode::Running);
+        s.driver_fault = Some("link down".into());
+        assert_eq!(protocol_mode(&s), protocol::RobotMode::Disconnected);
+        s.estop_engaged = true;
+        assert_eq!(protocol_mode(&s), protocol::RobotMode::EmergencyStopped);
+    }
+
+    #[test]
+    fn events_map_once_each_and_drop_the_unmapped_ones() {
+        use protocol::SafetyEvent as P;
+        let events = [
+            SafetyEvent::Accepted,
+            SafetyEvent::SpeedClamped,
+            SafetyEvent::AccelLimited,
+            SafetyEvent::RejectedNonFinite,
+            SafetyEvent::RejectedUndecodable,
+            SafetyEvent::WorkspaceClamped,
+            SafetyEvent::EStopReset,
+            SafetyEvent::DriverFault,
+        ];
+        assert_eq!(
+            protocol_events(&events, false),
+            vec![P::Clamped, P::Rejected, P::WorkspaceContact]
+        );
+        assert_eq!(protocol_events(&[], true), vec![P::WorkspaceContact]);
+        assert_eq!(
+            protocol_events(&[SafetyEvent::WatchdogTrip, SafetyEvent::Expired, SafetyEvent::Unauthorised, SafetyEvent::EStopEngaged], false),
+            vec![P::Expired, P::Watchdog, P::Unauthorised, P::EmergencyStop]
+        );
+    }
+
+    #[test]
+    fn counters_fold_rejections_into_one_total() {
+        let c = SafetyCounters {
+            rejected_non_finite: 2,
+            rejected_wrong_dimension: 3,
+            rejected_undecodable: 4,
+            expired: 5,
+            watchdog_trips: 6,
+            unauthorised: 7,
+            estop_engaged: 8,
+            ..SafetyCounters::default()
+        };
+        let p = protocol_counters(&c, 9);
+        assert_eq!(
+            p,
+            protocol::SafetyCounters { clamped: 9, expired: 5, rejected: 9, watchdog: 6, unauthorised: 7, estops: 8 }
+        );
+    }
+
+    #[test]
+    fn wall_deadlines_map_onto_the_edge_clock() {
+        let now_wall = 1_700_000_000_000_000_000u64;
+        assert!((deadline_on_edge_clock(now_wall + 250_000_000, now_wall, 10.0) - 10.25).abs() < 1e-9);
+        assert!((deadline_on_edge_clock(now_wall - 1_000_000_000, now_wall, 10.0) - 9.0).abs() < 1e-9);
+        assert!(deadline_on_edge_clock(0, now_wall, 10.0).is_finite());
+        assert!(deadline_on_edge_clock(u64::MAX, 0, 0.0).is_finite());
+    }
+
+    #[test]
+    fn decode_failures_are_classified() {
+        assert_eq!(payload_fault(&DecodeError::NonFinite { field: "velocity_mps" }), PayloadFault::NonFinite);
+        assert_eq!(
+            payload_fault(&DecodeError::DimensionMismatch { field: "velocity_mps", expected: 3, found: 2 }),
+            PayloadFault::WrongDimension
+        );
+        assert_eq!(payload_fault(&DecodeError::Truncated), PayloadFault::Undecodable);
+    }
+
+    #[test]
+    fn sim_scenario_needs_a_source() {
+        assert!(matches!(sim_scenario(None, None, None), Err(RobotError::InvalidConfig(_))));
+        let s = sim_scenario(None, None, Some(ObjectKind::Plate)).unwrap();
+        assert_eq!(s.kind(), ObjectKind::Plate);
+        let missing = Path::new("/nonexistent/scenario.json");
+        assert!(matches!(sim_scenario(Some(missing), None, Some(ObjectKind::Plate)), Err(RobotError::ReadFile { .. })));
+    }
+}
