@@ -4,7 +4,7 @@
 //!
 //! cargo run --release -p shapeservo-gpu-predictor --example evaluate -- \
 //!     [kinds=cable,loop,sheet] [train_samples=1500] [test_samples=300] \
-//!     [seconds_per_model=120] [variants=all|best] [out_dir]
+//!     [seconds_per_model=120] [variants=all|best] [out_dir] [learning_rate=1e-4] [batch=500]
 //!
 //! variants=all trains the four combinations of residual prediction and input
 //! normalisation; best trains only residual + normalised.
@@ -36,6 +36,8 @@ fn main() -> Result<()> {
     let seconds: f64 = arg(3, "120").parse()?;
     let variants = arg(4, "all");
     let out_dir = arg(5, "target/spn-eval");
+    let learning_rate: f64 = arg(6, "1e-4").parse()?;
+    let batch_size: usize = arg(7, "500").parse()?;
     std::fs::create_dir_all(&out_dir)?;
     println!("torch threads {}, device {:?}", tch::get_num_threads(), shapeservo_gpu_predictor::default_device());
 
@@ -74,6 +76,8 @@ fn main() -> Result<()> {
                 max_seconds: Some(seconds),
                 progress: true,
                 seed: 7,
+                learning_rate,
+                batch_size,
                 ..TrainOptions::default()
             };
             let pkg = train(&train_data, &cfg, &opts)?;
