@@ -35,6 +35,17 @@ pub enum PlannerError {
     /// The exploratory motion could not finish or gave a degenerate Jacobian.
     #[error("exploration failed: {0}")]
     Exploration(String),
+    /// The node's transport (Zenoh session, key, publisher) failed.
+    #[error("transport: {0}")]
+    Transport(String),
+    /// A file (node config, run log) could not be read or written.
+    #[error("{path}: {reason}")]
+    File {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What went wrong.
+        reason: String,
+    },
 }
 
 /// Checks that every entry is finite.

@@ -9,7 +9,10 @@
 //! - The deformation Jacobian `J` (p×3) maps a robot displacement in metres to
 //!   a feature change: `Δs ≈ J·Δr` (eq. 55 with `u_k` read as a displacement).
 //!
-//! This crate does no I/O and never imports a transport.
+//! The math modules (`conditioning`, `config`, `control`, `estimator`,
+//! `mpc`) do no I/O and never import a transport. [`node`] maps the wire
+//! protocol onto [`ControlCore`] and runs it on Zenoh; the `planner` binary
+//! is a thin wrapper around [`node::run_node`].
 
 pub mod conditioning;
 pub mod config;
@@ -17,6 +20,7 @@ pub mod control;
 pub mod error;
 pub mod estimator;
 pub mod mpc;
+pub mod node;
 
 pub use conditioning::{Conditioning, Q3_CAP, manipulability_q3};
 pub use config::{
