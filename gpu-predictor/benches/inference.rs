@@ -3,6 +3,8 @@
 //!
 //! `cargo bench -p shapeservo-gpu-predictor --bench inference`
 //! Set SPN_BENCH_DEVICE=cuda to run on the GPU (see bench-gpu.sh).
+// A benchmark binary: a failed setup should stop it loudly.
+#![allow(clippy::expect_used)]
 
 use std::hint::black_box;
 use std::time::Instant;

@@ -50,7 +50,7 @@ impl SpnConfig {
             return Err(PredictorError::InvalidConfig(format!("delta must be at least 2, got {}", self.delta)));
         }
         let d2 = self.delta * self.delta;
-        if self.n_points < d2 || self.n_points % d2 != 0 {
+        if self.n_points < d2 || !self.n_points.is_multiple_of(d2) {
             return Err(PredictorError::InvalidConfig(format!(
                 "n_points {} must be a positive multiple of delta² = {d2}",
                 self.n_points

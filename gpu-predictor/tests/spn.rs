@@ -1,6 +1,8 @@
 //! Integration tests of the SPN crate on an analytic deformable model: a sagging
 //! curve from a fixed anchor to the gripper, whose sag depends smoothly on the
 //! gripper position (the sim crate's babbling is used by the evaluation example).
+// Helpers outside #[test] functions panic on setup failures too.
+#![allow(clippy::expect_used)]
 
 use std::sync::OnceLock;
 
@@ -329,7 +331,7 @@ fn linear_jacobian_recovers_a_linear_model_and_eval_scores_baselines() {
     assert_eq!(report.rows.len(), 2);
     let one = &report.rows[0];
     // One-step "no change" error is the mean step; longer horizons drift further.
-    let step: f64 = traj.iter().step_by(5).map(|s| dataset_step(s)).sum::<f64>() / one.rollouts as f64;
+    let step: f64 = traj.iter().step_by(5).map(dataset_step).sum::<f64>() / one.rollouts as f64;
     assert!((one.no_change_m - step).abs() < 1e-9);
     assert!(report.rows[1].no_change_m > one.no_change_m);
     assert!(one.linear_m < one.no_change_m, "J_c beats no change on a smooth model");
