@@ -10,7 +10,6 @@ use shapeservo_edge_robot::{
     DriverConfig, KinematicDriver, NodeConfig, NodeExit, RobotError, SafetyConfig, WorkspaceBox,
     run_node,
 };
-use shapeservo_protocol::session::{Mode, ZenohArgs};
 use shapeservo_protocol::{
     CellId, EmergencyStop, Header, MessageKind, NodeId, RobotId, RobotMode, RobotState,
     SafetyEvent, VelocityCommand, decode, encode, keys, now_ns,
@@ -37,14 +36,17 @@ fn endpoint(port: u16) -> String {
     format!("tcp/127.0.0.1:{port}")
 }
 
-async fn open_peer(cell: &CellId, listen: Option<u16>, connect: Option<u16>) -> zenoh::Session {
-    let args = ZenohArgs::loopback(
-        cell.clone(),
-        Mode::Peer,
-        listen.map(endpoint).into_iter().collect(),
-        connect.map(endpoint).into_iter().collect(),
-    );
-    within("open zenoh session", args.open()).await.unwrap()
+/// A peer on loopback with multicast scouting off. Built here rather than
+/// with `ZenohArgs::open`, whose connect-retry options this zenoh version
+/// refuses.
+async fn open_peer(listen: Option<u16>, connect: Option<u16>) -> zenoh::Session {
+    let mut config = zenoh::Config::default();
+    let list = |p: Option<u16>| serde_json::to_string(&p.map(endpoint).into_iter().collect::<Vec<_>>()).unwrap();
+    config.insert_json5("mode", "\"peer\"").unwrap();
+    config.insert_json5("listen/endpoints", &list(listen)).unwrap();
+    config.insert_json5("connect/endpoints", &list(connect)).unwrap();
+    config.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    within("open zenoh session", zenoh::open(config)).await.unwrap()
 }
 
 const ROBOT: &str = "ur5";
@@ -90,8 +92,8 @@ impl Rig {
     async fn start(config: NodeConfig) -> Rig {
         let cell = CellId::new(format!("test{}", free_port())).unwrap();
         let port = free_port();
-        let node_session = open_peer(&cell, Some(port), None).await;
-        let planner = open_peer(&cell, None, Some(port)).await;
+        let node_session = open_peer(Some(port), None).await;
+        let planner = open_peer(None, Some(port)).await;
 
         let (tx, states) = mpsc::unbounded_channel();
         let state_key = keys::robot_state(&cell, &config.robot).unwrap();
