@@ -54,6 +54,15 @@ pub enum CameraError {
     /// Errors from the simulator behind `SimSource`.
     #[error("simulator: {0}")]
     Sim(String),
+    /// Feature fitting of a fused shape failed (the `shape` crate).
+    #[error("feature fit: {0}")]
+    Fit(#[from] shapeservo_shape::FitError),
+    /// A wire message could not be built, encoded or decoded.
+    #[error("protocol: {0}")]
+    Protocol(String),
+    /// Zenoh declarations or publication failed.
+    #[error("transport: {0}")]
+    Transport(String),
     /// Errors from the RealSense SDK.
     #[error("realsense: {0}")]
     RealSense(String),

@@ -2,7 +2,8 @@
 //! images (§VII-A, Fig. 17), and occlusion-aware fusion with predictions.
 //!
 //! The pipeline for one frame is `FrameSource::next_frame` → `Extractor::extract`
-//! → `Fusion::fuse`. Nothing here touches the network.
+//! → `Fusion::fuse`. Only [`node`] touches the network: it fits the features and
+//! publishes observations over Zenoh.
 
 mod config;
 mod contour;
@@ -12,6 +13,7 @@ mod frame;
 mod fusion;
 mod geometry;
 pub mod mask;
+pub mod node;
 #[cfg(feature = "realsense")]
 pub mod realsense;
 mod replay;

@@ -75,20 +75,25 @@ impl SimSource {
     }
 
     fn to_frame(&self, r: &RenderedFrame) -> Result<RgbdFrame, CameraError> {
-        let k = r.intrinsics;
-        RgbdFrame::new(
-            FrameMeta {
-                seq: self.seq,
-                timestamp_ns: (self.world.time_s().max(0.0) * 1e9) as u64,
-                width: r.width,
-                height: r.height,
-                intrinsics: Intrinsics { fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy },
-                depth_scale_m: 0.001,
-            },
-            r.rgb.clone(),
-            r.depth_mm.clone(),
-        )
+        rendered_to_frame(r, self.seq, (self.world.time_s().max(0.0) * 1e9) as u64)
     }
+}
+
+/// A frame of the sim's virtual camera as an `RgbdFrame` (depth in millimetres).
+pub(crate) fn rendered_to_frame(r: &RenderedFrame, seq: u64, timestamp_ns: u64) -> Result<RgbdFrame, CameraError> {
+    let k = r.intrinsics;
+    RgbdFrame::new(
+        FrameMeta {
+            seq,
+            timestamp_ns,
+            width: r.width,
+            height: r.height,
+            intrinsics: Intrinsics { fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy },
+            depth_scale_m: 0.001,
+        },
+        r.rgb.clone(),
+        r.depth_mm.clone(),
+    )
 }
 
 fn truth(r: &RenderedFrame) -> GroundTruth {

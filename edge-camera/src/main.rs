@@ -1,0 +1,115 @@
+//! `edge-camera`: the camera edge node. Frames from the in-process sim, the robot edge's
+//! sim world, or a recording are extracted, fused with the predictor's predictions,
+//! fitted and published as observations, until Ctrl-C.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::Context;
+use clap::Parser;
+use shapeservo_edge_camera::node::{NodeConfig, NodeCounters, NodeExit, NodeSource, run_node};
+use shapeservo_edge_camera::{ReplaySource, SimSource};
+use shapeservo_protocol::CameraId;
+use shapeservo_protocol::session::ZenohArgs;
+use shapeservo_sim::{Camera, ObjectKind, Scenario};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum SourceKind {
+    /// A simulated world stepped in this process (gripper at rest).
+    Sim,
+    /// The robot edge's simulated world, rendered from `shapeservo/{cell}/@sim/world`.
+    RemoteSim,
+    /// A recording made with `RecordingWriter`.
+    Replay,
+}
+
+/// The camera edge node of shapeservo.
+#[derive(Debug, Parser)]
+#[command(name = "edge-camera", version)]
+struct Args {
+    /// Node configuration (JSON; see the crate README). Defaults when absent.
+    #[arg(long = "node-config", visible_alias = "camera-config", value_name = "camera.json")]
+    node_config: Option<PathBuf>,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+    /// Camera id in the observation key (overrides the config).
+    #[arg(long)]
+    camera: Option<CameraId>,
+    /// Where frames come from.
+    #[arg(long, value_enum, default_value = "sim")]
+    source: SourceKind,
+    /// Sim scenario (JSON) for `sim` and `remote-sim`; the default cable when absent.
+    /// For `remote-sim` it must be the scenario the robot edge runs (camera and object).
+    #[arg(long, value_name = "FILE")]
+    scenario: Option<PathBuf>,
+    /// Recording folder for `replay`.
+    #[arg(long, value_name = "DIR")]
+    replay: Option<PathBuf>,
+    /// Frame rate of `sim` and `replay` (overrides the config).
+    #[arg(long)]
+    rate_hz: Option<f64>,
+}
+
+fn scenario(path: Option<&PathBuf>) -> anyhow::Result<Scenario> {
+    match path {
+        None => Ok(Scenario::default_for(ObjectKind::Cable)),
+        Some(path) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("reading scenario {}", path.display()))?;
+            Scenario::from_json_str(&text).with_context(|| format!("parsing scenario {}", path.display()))
+        }
+    }
+}
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
+        )
+        .init();
+    let args = Args::parse();
+
+    let mut config = match &args.node_config {
+        Some(path) => NodeConfig::from_file(path).with_context(|| format!("node config {}", path.display()))?,
+        None => NodeConfig::default(),
+    };
+    if let Some(camera) = &args.camera {
+        config.camera = camera.clone();
+    }
+    if let Some(rate_hz) = args.rate_hz {
+        config.rate_hz = rate_hz;
+    }
+    config.validate().context("node config")?;
+
+    let source = match args.source {
+        SourceKind::Sim => {
+            let scenario = scenario(args.scenario.as_ref())?;
+            NodeSource::Frames(Box::new(SimSource::new(&scenario, 1.0 / config.rate_hz, None)?))
+        }
+        SourceKind::RemoteSim => {
+            let scenario = scenario(args.scenario.as_ref())?;
+            NodeSource::RemoteSim(Box::new(Camera::new(&scenario)?))
+        }
+        SourceKind::Replay => {
+            let dir = args.replay.as_ref().context("--source replay needs --replay DIR")?;
+            NodeSource::Frames(Box::new(ReplaySource::open(dir.clone())?))
+        }
+    };
+
+    let session = args.zenoh.open().await?;
+    let counters = Arc::new(NodeCounters::default());
+    let shutdown = async {
+        if let Err(error) = tokio::signal::ctrl_c().await {
+            tracing::error!(%error, "cannot listen for Ctrl-C; stopping");
+        }
+    };
+    let exit = run_node(&session, &args.zenoh.cell, &config, source, counters, shutdown).await?;
+    if exit == NodeExit::EndOfStream {
+        tracing::info!("source ended");
+    }
+    if let Err(error) = session.close().await {
+        tracing::warn!(%error, "zenoh session did not close cleanly");
+    }
+    Ok(())
+}
