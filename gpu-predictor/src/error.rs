@@ -51,6 +51,12 @@ pub enum PredictorError {
     /// The worker thread is gone (stopped or panicked).
     #[error("predictor worker stopped")]
     WorkerStopped,
+    /// Zenoh refused an operation (open, declare, put, reply).
+    #[error("zenoh: {0}")]
+    Transport(String),
+    /// A wire message could not be built or encoded.
+    #[error("protocol: {0}")]
+    Protocol(String),
     /// The Python interop script failed.
     #[error("python: {0}")]
     Python(String),

@@ -8,6 +8,7 @@ pub mod dataset;
 pub mod error;
 pub mod eval;
 pub mod model;
+pub mod node;
 pub mod package;
 pub mod predictor;
 pub mod service;
