@@ -1,18 +1,14 @@
-# The two commands of the README: `make demo` and `make test`. Both install what they
-# need first (scripts/setup.sh is idempotent).
+# The two commands of the README: `make demo` and `make test`. Each script first runs
+# scripts/setup.sh, which installs what is missing and is a no-op otherwise.
 SHELL := /bin/bash
-ENV := source scripts/env.sh &&
 
-.PHONY: setup demo test build
+.PHONY: setup demo test
 
 setup:
 	@scripts/setup.sh
 
-build: setup
-	@$(ENV) cargo build --release --workspace
-
-demo: setup
+demo:
 	@scripts/demo.sh
 
-test: setup
+test:
 	@scripts/test.sh

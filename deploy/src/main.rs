@@ -17,6 +17,15 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Run the demo: the sim cable servoed to a target through a scripted occlusion.
+    Demo {
+        /// Where the run log and summary go.
+        #[arg(long, default_value = "runs/demo")]
+        out: std::path::PathBuf,
+        /// Give up after this many ticks.
+        #[arg(long, default_value_t = 400)]
+        max_ticks: u64,
+    },
     /// Run a Zenoh router for a multi-machine setup.
     Router {
         #[command(flatten)]
@@ -130,10 +139,48 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
             Ok(())
         }
+        Command::Demo { out, max_ticks } => demo(out, max_ticks),
         Command::Topic { command } => topic(command).await,
         Command::Fit { spec, table3, print_spec } => fit(spec, table3, print_spec),
         Command::Robot { command } => robot(command).await,
     }
+}
+
+fn demo(out: std::path::PathBuf, max_ticks: u64) -> anyhow::Result<()> {
+    use shapeservo_deploy::demo;
+    let config = demo::DemoConfig { out_dir: out, max_ticks, ..demo::DemoConfig::default() };
+    println!(
+        "shapeservo demo (in-process): sim cable, virtual D455, extraction + fusion, Table 3 features, RTM + MPC h={}",
+        shapeservo_planner::PlannerConfig::default().mpc.horizon
+    );
+    println!("predictions: none in this mode (hidden points are held; the planner dead-reckons on J)");
+    let summary = demo::run(&config, |t| {
+        println!(
+            "tick {:>4}  {:<12} error {:>10}  visible {:>5.1}%  filled_from {:<10} fallback {}",
+            t.tick,
+            format!("{:?}", t.phase),
+            t.error.map_or("-".to_owned(), |e| format!("{e:.3e}")),
+            100.0 * t.visible_fraction,
+            t.filled_from,
+            if t.fallback { "yes" } else { "no" }
+        );
+    })?;
+    println!(
+        "\n{} after {} ticks ({:.1} s simulated): error {:.3e} -> {:.3e} (threshold {:.3e})",
+        if summary.converged { "converged" } else { "did not converge" },
+        summary.ticks,
+        summary.ticks as f64 * demo::PERIOD_S,
+        summary.initial_error,
+        summary.final_error,
+        summary.threshold
+    );
+    println!(
+        "occluded ticks {}, hold-filled ticks {}, fallback ticks {}, unusable frames {}, workspace contacts {}",
+        summary.occluded_ticks, summary.hold_ticks, summary.fallback_ticks, summary.unusable_frames, summary.workspace_violations
+    );
+    println!("run log: {}", summary.run_log.display());
+    anyhow::ensure!(summary.converged, "the demo did not converge");
+    Ok(())
 }
 
 fn fit(

@@ -1,0 +1,9 @@
+#!/usr/bin/env bash
+# The main job: builds the shapeservo command and runs its demo.
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+scripts/setup.sh
+. scripts/env.sh
+cargo build --release --quiet -p shapeservo
+"${CARGO_TARGET_DIR:-target}/release/shapeservo" demo "$@"
