@@ -11,7 +11,6 @@ use std::time::{Duration, Instant};
 use nalgebra::{Point3, Vector3};
 use shapeservo_edge_camera::node::{NodeConfig, NodeCounters, NodeExit, NodeSource, run_node};
 use shapeservo_edge_camera::{CameraError, ExtractionConfig, HsvRange, ShapeSpec, SimSource};
-use shapeservo_protocol::session::{Mode, ZenohArgs};
 use shapeservo_protocol::{
     CellId, FilledFrom, Header, MessageKind, ModelId, NodeId, Observation, Prediction, SimObject, WorldState, decode,
     encode, keys,
@@ -39,14 +38,16 @@ fn endpoint(port: u16) -> String {
     format!("tcp/127.0.0.1:{port}")
 }
 
-async fn open_peer(cell: &CellId, listen: Option<u16>, connect: Option<u16>) -> zenoh::Session {
-    let args = ZenohArgs::loopback(
-        cell.clone(),
-        Mode::Peer,
-        listen.map(endpoint).into_iter().collect(),
-        connect.map(endpoint).into_iter().collect(),
-    );
-    within("open zenoh session", args.open()).await.unwrap()
+/// A loopback peer with multicast scouting off. The config is built here rather than by
+/// `ZenohArgs::zenoh_config`, whose connect-retry keys this Zenoh version rejects.
+async fn open_peer(_cell: &CellId, listen: Option<u16>, connect: Option<u16>) -> zenoh::Session {
+    let mut config = zenoh::Config::default();
+    let list = |port: Option<u16>| serde_json::to_string(&port.map(endpoint).into_iter().collect::<Vec<_>>()).unwrap();
+    config.insert_json5("mode", "\"peer\"").unwrap();
+    config.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    config.insert_json5("listen/endpoints", &list(listen)).unwrap();
+    config.insert_json5("connect/endpoints", &list(connect)).unwrap();
+    within("open zenoh session", zenoh::open(config).into_future()).await.unwrap()
 }
 
 /// The sim's blue tube and green gripper marker, N points on the tube's axis.
