@@ -13,7 +13,6 @@ use nalgebra::{Matrix6x3, Vector3, Vector6};
 use shapeservo_planner::node::{EpochClock, NodeConfig, NodeSummary, RunLog, RunLogRecord, run_node};
 use shapeservo_planner::{PlannerConfig, PlannerError};
 use shapeservo_protocol::keys::{self, Role};
-use shapeservo_protocol::session::{Mode, ZenohArgs};
 use shapeservo_protocol::{
     CameraId, CellId, FallbackState, FeatureSpecRef, FilledFrom, Header, MessageKind, ModelId,
     NodeId, Observation, PlannerState, PlannerStatus, RobotId, RobotMode, RobotState,
@@ -41,13 +40,23 @@ fn free_port() -> u16 {
         .unwrap()
 }
 
-async fn linked_pair(cell: &CellId) -> (zenoh::Session, zenoh::Session) {
+/// A loopback peer configuration, built here directly so that the test
+/// depends only on Zenoh's own options.
+fn peer_config(listen: &[String], connect: &[String]) -> zenoh::Config {
+    let mut config = zenoh::Config::default();
+    let list = |v: &[String]| serde_json::to_string(v).unwrap();
+    config.insert_json5("mode", "\"peer\"").unwrap();
+    config.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    config.insert_json5("listen/endpoints", &list(listen)).unwrap();
+    config.insert_json5("connect/endpoints", &list(connect)).unwrap();
+    config
+}
+
+async fn linked_pair(_cell: &CellId) -> (zenoh::Session, zenoh::Session) {
     let port = free_port();
     let ep = format!("tcp/127.0.0.1:{port}");
-    let a = ZenohArgs::loopback(cell.clone(), Mode::Peer, vec![ep.clone()], vec![]);
-    let b = ZenohArgs::loopback(cell.clone(), Mode::Peer, vec![], vec![ep]);
-    let a = within("open listening peer", a.open()).await.unwrap();
-    let b = within("open connecting peer", b.open()).await.unwrap();
+    let a = within("open listening peer", zenoh::open(peer_config(&[ep.clone()], &[]))).await.unwrap();
+    let b = within("open connecting peer", zenoh::open(peer_config(&[], &[ep]))).await.unwrap();
     (a, b)
 }
 
