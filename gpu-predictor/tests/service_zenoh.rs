@@ -1,7 +1,7 @@
 //! The predictor service over Zenoh: two peers on loopback (multicast scouting
 //! off), untrained N = 16 packages so every step is fast, every await bounded.
 
-use std::future::Future;
+use std::future::IntoFuture;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -21,7 +21,7 @@ use tokio::sync::oneshot;
 const N: usize = 16;
 const STEP: Duration = Duration::from_secs(10);
 
-async fn within<T>(what: &str, fut: impl Future<Output = T>) -> T {
+async fn within<T>(what: &str, fut: impl IntoFuture<Output = T>) -> T {
     match tokio::time::timeout(STEP, fut).await {
         Ok(v) => v,
         Err(_) => panic!("timed out after {STEP:?}: {what}"),
@@ -202,7 +202,7 @@ async fn push_swaps_corrupt_is_rejected_rollback_restores() {
     let second = package(2);
     let (first_id, second_id) = (model_info(&first).expect("info").id, model_info(&second).expect("info").id);
     assert_ne!(first_id, second_id);
-    let rig = start(first).await;
+    let rig = start(first.clone()).await;
     let predictions = rig.driver.declare_subscriber(keys::prediction(&rig.cell).expect("key")).await.expect("sub");
     let active = rig.driver.declare_subscriber(keys::model_active(&rig.predictor).expect("key")).await.expect("sub");
 
