@@ -14,7 +14,7 @@ pub fn resolve_key(key: &str) -> anyhow::Result<(OwnedKeyExpr, Option<MessageKin
     let expr = OwnedKeyExpr::autocanonize(key.to_owned())
         .map_err(|e| anyhow::anyhow!("{key:?} is not a valid key expression: {e}"))?;
     let everything = keys::everything()?;
-    if !everything.intersects(&expr) {
+    if !everything.intersects(&expr) && !keys::world_all()?.intersects(&expr) {
         bail!("unknown key {key:?}: shapeservo keys start with `shapeservo/`; see `shapeservo topic list`");
     }
     let kind = keys::message_kind_of(&expr);
@@ -51,9 +51,20 @@ pub async fn list(session: &zenoh::Session, listen_for: Duration) -> anyhow::Res
         .declare_subscriber(keys::everything()?)
         .await
         .map_err(|e| anyhow::anyhow!("cannot subscribe: {e}"))?;
+    let sim = session
+        .declare_subscriber(keys::world_all()?)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot subscribe: {e}"))?;
     let mut topics: BTreeMap<String, TopicInfo> = BTreeMap::new();
     let deadline = tokio::time::Instant::now() + listen_for;
-    while let Ok(Ok(sample)) = tokio::time::timeout_at(deadline, sub.recv_async()).await {
+    loop {
+        let next = async {
+            tokio::select! {
+                s = sub.recv_async() => s,
+                s = sim.recv_async() => s,
+            }
+        };
+        let Ok(Ok(sample)) = tokio::time::timeout_at(deadline, next).await else { break };
         let key = sample.key_expr().as_str().to_owned();
         let bytes = sample.payload().to_bytes();
         let entry = topics.entry(key.clone()).or_insert_with(|| TopicInfo {
@@ -208,6 +219,8 @@ mod tests {
         let (_, kind) = resolve_key("shapeservo/cell1/camera/*/observation").unwrap();
         assert_eq!(kind, None);
         resolve_key("shapeservo/**").unwrap();
+        let (_, kind) = resolve_key("shapeservo/cell1/@sim/world").unwrap();
+        assert_eq!(kind, Some(MessageKind::WorldState));
     }
 
     #[test]

@@ -152,9 +152,16 @@ pub fn alive_everywhere() -> Result<OwnedKeyExpr, KeyError> {
     built(keformat!(alive_fmt::formatter(), cell = ANY, role = ANY, node = ANY))
 }
 
-/// Everything shapeservo publishes.
+/// Everything shapeservo publishes except the sim ground truth: `@sim` is a verbatim
+/// chunk, which Zenoh's `**` never matches, so that evaluation data stays out of
+/// wildcard subscriptions unless asked for by [`world_all`].
 pub fn everything() -> Result<OwnedKeyExpr, KeyError> {
     OwnedKeyExpr::autocanonize("shapeservo/**".to_owned()).map_err(|e| KeyError(e.to_string()))
+}
+
+/// The sim ground truth of every cell.
+pub fn world_all() -> Result<OwnedKeyExpr, KeyError> {
+    built(keformat!(world_fmt::formatter(), cell = ANY))
 }
 
 /// What message a concrete key carries, or `None` if it is not a shapeservo data key.
@@ -209,7 +216,9 @@ mod tests {
         assert!(observations(&cell()).unwrap().includes(&observation(&cell(), &cam).unwrap()));
         let node = NodeId::new("p").unwrap();
         assert!(alive_role(&cell(), Role::Predictor).unwrap().includes(&alive(&cell(), Role::Predictor, &node).unwrap()));
-        assert!(everything().unwrap().includes(&world(&cell()).unwrap()));
+        assert!(everything().unwrap().includes(&command(&cell()).unwrap()));
+        assert!(!everything().unwrap().intersects(&world(&cell()).unwrap()));
+        assert!(world_all().unwrap().includes(&world(&cell()).unwrap()));
     }
 
     #[test]

@@ -93,8 +93,12 @@ impl ZenohArgs {
         set(&mut config, "connect/timeout_ms", "-1")?;
         let exit_on_failure = matches!(mode, Mode::Client);
         set(&mut config, "connect/exit_on_failure", if exit_on_failure { "true" } else { "false" })?;
-        set(&mut config, "connect/retry/period_init_ms", "250")?;
-        set(&mut config, "connect/retry/period_max_ms", "2000")?;
+        // `retry` is optional in zenoh's schema, so it is set as a whole.
+        set(
+            &mut config,
+            "connect/retry",
+            r#"{"period_init_ms": 250, "period_max_ms": 2000, "period_increase_factor": 2.0}"#,
+        )?;
         Ok(config)
     }
 
