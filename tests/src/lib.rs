@@ -2,7 +2,7 @@
 //! `tcp/127.0.0.1:<free port>` with multicast scouting off, so tests run in parallel and
 //! never reach beyond this machine; every await is bounded by a timeout.
 
-use std::future::Future;
+use std::future::IntoFuture;
 use std::time::Duration;
 
 use shapeservo_protocol::CellId;
@@ -11,9 +11,10 @@ use shapeservo_protocol::session::{Mode, ZenohArgs};
 /// The bound for any single await in a test.
 pub const STEP_TIMEOUT: Duration = Duration::from_secs(10);
 
-/// Awaits `fut`, failing the test with `what` if it takes longer than `STEP_TIMEOUT`.
-pub async fn within<T>(what: &str, fut: impl Future<Output = T>) -> T {
-    match tokio::time::timeout(STEP_TIMEOUT, fut).await {
+/// Awaits `fut` (a future or a Zenoh builder), failing the test with `what` if it takes
+/// longer than `STEP_TIMEOUT`.
+pub async fn within<T>(what: &str, fut: impl IntoFuture<Output = T>) -> T {
+    match tokio::time::timeout(STEP_TIMEOUT, fut.into_future()).await {
         Ok(v) => v,
         Err(_) => panic!("timed out after {STEP_TIMEOUT:?}: {what}"),
     }
