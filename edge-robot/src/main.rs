@@ -32,36 +32,6 @@ struct Cli {
     scenario: Option<PathBuf>,
 }
 
-/// Resolves on Ctrl-C or, on Unix, SIGTERM. If no handler can be installed
-/// the node keeps running rather than stopping at once; it can still be
-/// killed, and a UR controller then stops on the lost heartbeat.
-async fn shutdown_signal() {
-    let ctrl_c = async {
-        if let Err(error) = tokio::signal::ctrl_c().await {
-            tracing::error!(%error, "cannot listen for Ctrl-C");
-            std::future::pending::<()>().await;
-        }
-    };
-    #[cfg(unix)]
-    let terminate = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut signal) => {
-                signal.recv().await;
-            }
-            Err(error) => {
-                tracing::error!(%error, "cannot listen for SIGTERM");
-                std::future::pending::<()>().await;
-            }
-        }
-    };
-    #[cfg(not(unix))]
-    let terminate = std::future::pending::<()>();
-    tokio::select! {
-        () = ctrl_c => tracing::info!("Ctrl-C: stopping"),
-        () = terminate => tracing::info!("SIGTERM: stopping"),
-    }
-}
-
 async fn run(cli: Cli) -> anyhow::Result<()> {
     let mut config = NodeConfig::from_file(&cli.node_config)
         .with_context(|| format!("node config {}", cli.node_config.display()))?;
@@ -82,7 +52,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
     tracing::info!(driver = driver_kind(&driver), "driver ready");
 
     let session = cli.zenoh.open().await.context("opening the Zenoh session")?;
-    let result = run_node(&session, &cli.zenoh.cell, &config, driver, shutdown_signal()).await;
+    let result = run_node(&session, &cli.zenoh.cell, &config, driver, shapeservo_protocol::session::shutdown_signal()).await;
     if let Err(error) = session.close().await {
         tracing::warn!(%error, "closing the Zenoh session");
     }

@@ -38,33 +38,6 @@ struct Cli {
     zenoh: ZenohArgs,
 }
 
-async fn shutdown_signal() {
-    let ctrl_c = async {
-        if let Err(error) = tokio::signal::ctrl_c().await {
-            tracing::error!(%error, "cannot listen for Ctrl-C");
-            std::future::pending::<()>().await;
-        }
-    };
-    #[cfg(unix)]
-    let terminate = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut signal) => {
-                signal.recv().await;
-            }
-            Err(error) => {
-                tracing::error!(%error, "cannot listen for SIGTERM");
-                std::future::pending::<()>().await;
-            }
-        }
-    };
-    #[cfg(not(unix))]
-    let terminate = std::future::pending::<()>();
-    tokio::select! {
-        () = ctrl_c => tracing::info!("Ctrl-C: stopping"),
-        () = terminate => tracing::info!("SIGTERM: stopping"),
-    }
-}
-
 async fn run(cli: Cli) -> anyhow::Result<()> {
     let package = std::fs::read(&cli.model).with_context(|| format!("reading {}", cli.model.display()))?;
     let device = shapeservo_gpu_predictor::default_device();
@@ -83,7 +56,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
     };
     let session = cli.zenoh.open().await.context("opening the Zenoh session")?;
     let counters = Arc::new(ServiceCounters::default());
-    let summary = run_service(&session, &package, config, counters, shutdown_signal())
+    let summary = run_service(&session, &package, config, counters, shapeservo_protocol::session::shutdown_signal())
         .await
         .context("running the predictor service")?;
     tracing::info!(?summary, "gpu predictor stopped");

@@ -34,33 +34,6 @@ struct Cli {
     node_id: NodeId,
 }
 
-async fn shutdown_signal() {
-    let ctrl_c = async {
-        if let Err(error) = tokio::signal::ctrl_c().await {
-            tracing::error!(%error, "cannot listen for Ctrl-C");
-            std::future::pending::<()>().await;
-        }
-    };
-    #[cfg(unix)]
-    let terminate = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut signal) => {
-                signal.recv().await;
-            }
-            Err(error) => {
-                tracing::error!(%error, "cannot listen for SIGTERM");
-                std::future::pending::<()>().await;
-            }
-        }
-    };
-    #[cfg(not(unix))]
-    let terminate = std::future::pending::<()>();
-    tokio::select! {
-        () = ctrl_c => tracing::info!("Ctrl-C: stopping"),
-        () = terminate => tracing::info!("SIGTERM: stopping"),
-    }
-}
-
 async fn run(cli: Cli) -> anyhow::Result<()> {
     let config = match &cli.planner_config {
         Some(path) => NodeConfig::from_file(path)?,
@@ -83,7 +56,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         config,
         EpochClock::new(),
         run_log,
-        shutdown_signal(),
+        shapeservo_protocol::session::shutdown_signal(),
     )
     .await?;
     tracing::info!(?summary, "planner stopped");
