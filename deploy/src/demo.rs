@@ -12,7 +12,7 @@ use anyhow::Context;
 use nalgebra::{DVector, Point3, Vector3};
 use shapeservo_edge_camera::{
     Extraction, ExtractionConfig, Extractor, FilledFrom, FrameSource, Fusion, FusionConfig,
-    FusionOutcome, HsvRange, NearestPointRegistrar, ShapeSpec, SimSource,
+    FusionOutcome, NearestPointRegistrar, SimSource,
 };
 use shapeservo_planner::config::WorkspaceBounds;
 use shapeservo_planner::{
@@ -25,9 +25,6 @@ use shapeservo_sim::{ObjectKind, OccluderState, Scenario};
 /// Control period, s (the paper's 10 Hz).
 pub const PERIOD_S: f64 = 0.1;
 
-/// The sim's object colour (blue) under its shading, and its green gripper marker.
-const SIM_OBJECT: HsvRange = HsvRange { h_min: 100, h_max: 122, s_min: 140, s_max: 255, v_min: 90, v_max: 255 };
-const SIM_MARKER: HsvRange = HsvRange { h_min: 52, h_max: 76, s_min: 110, s_max: 255, v_min: 60, v_max: 255 };
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -98,15 +95,7 @@ impl Pipeline {
     fn new(scenario: &Scenario) -> anyhow::Result<Self> {
         let mut source = SimSource::new(scenario, PERIOD_S, None)?;
         source.set_occluder(Some(OccluderState::absent()));
-        let extractor = Extractor::new(ExtractionConfig {
-            shape: ShapeSpec::Centerline { num_points: scenario.sample_points },
-            object: SIM_OBJECT,
-            marker: Some(SIM_MARKER),
-            min_object_px: 150,
-            // The camera sees the tube's surface; the cable's axis is its radius behind.
-            surface_offset_m: 0.005,
-            ..ExtractionConfig::default()
-        })?;
+        let extractor = Extractor::new(ExtractionConfig::for_sim(scenario))?;
         let fusion = Fusion::new(
             FusionConfig { num_points: scenario.sample_points, ..FusionConfig::default() },
             NearestPointRegistrar { match_radius_m: 0.015, ..NearestPointRegistrar::default() },

@@ -4,4 +4,5 @@
 pub mod demo;
 pub mod fit;
 pub mod hz;
+pub mod model;
 pub mod topic;

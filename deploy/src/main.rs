@@ -6,7 +6,7 @@ use std::time::Duration;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use shapeservo_protocol::session::{Mode, ZenohArgs};
-use shapeservo_protocol::{EmergencyStop, Header, MessageKind, NodeId, RobotId, encode, keys};
+use shapeservo_protocol::{EmergencyStop, Header, MessageKind, NodeId, PredictorId, RobotId, encode, keys};
 
 #[derive(Debug, Parser)]
 #[command(name = "shapeservo", version, about = "Shape servoing of deformable objects over Zenoh")]
@@ -55,6 +55,47 @@ enum Command {
     Robot {
         #[command(subcommand)]
         command: RobotCommand,
+    },
+    /// Swap the predictor's model while it runs: push, load, list, rollback.
+    Model {
+        #[command(subcommand)]
+        command: ModelCommand,
+        /// The predictor to talk to (`gpu-predictor --predictor-id`).
+        #[arg(long, global = true, default_value = "gpu0")]
+        predictor: PredictorId,
+        /// The operator identity in the request (the one the access control allows on the model keys).
+        #[arg(long, global = true, default_value = "operator-cli")]
+        sender: NodeId,
+        /// How long to wait for the predictor's answer, seconds.
+        #[arg(long, global = true, default_value_t = shapeservo_deploy::model::DEFAULT_TIMEOUT.as_secs_f64())]
+        timeout_s: f64,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum ModelCommand {
+    /// Send a package file (from `gpu-predictor` training) and make it active once verified.
+    Push {
+        package: std::path::PathBuf,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
+    /// Make a package that is already on the predictor's machine active.
+    Load {
+        /// Path on the predictor's machine.
+        path: String,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
+    /// Show the active and the previous model.
+    List {
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
+    /// Make the previous model active again.
+    Rollback {
+        #[command(flatten)]
+        zenoh: ZenohArgs,
     },
 }
 
@@ -143,6 +184,9 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Topic { command } => topic(command).await,
         Command::Fit { spec, table3, print_spec } => fit(spec, table3, print_spec),
         Command::Robot { command } => robot(command).await,
+        Command::Model { command, predictor, sender, timeout_s } => {
+            model(command, &predictor, &sender, seconds(timeout_s, "--timeout-s")?).await
+        }
     }
 }
 
@@ -277,6 +321,26 @@ async fn robot(command: RobotCommand) -> anyhow::Result<()> {
     tokio::time::sleep(Duration::from_millis(300)).await;
     session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
     println!("{} sent to {key}", if engage { "emergency stop" } else { "release" });
+    Ok(())
+}
+
+async fn model(command: ModelCommand, predictor: &PredictorId, sender: &NodeId, timeout: Duration) -> anyhow::Result<()> {
+    use shapeservo_protocol::ModelAction;
+    let (action, zenoh) = match command {
+        ModelCommand::Push { package, zenoh } => {
+            let bytes = std::fs::read(&package).with_context(|| format!("cannot read {}", package.display()))?;
+            (ModelAction::Push { package: bytes }, zenoh)
+        }
+        ModelCommand::Load { path, zenoh } => (ModelAction::Load { path }, zenoh),
+        ModelCommand::List { zenoh } => (ModelAction::List, zenoh),
+        ModelCommand::Rollback { zenoh } => (ModelAction::Rollback, zenoh),
+    };
+    let session = open(&zenoh).await?;
+    let reply = shapeservo_deploy::model::request(&session, predictor, sender, action, timeout).await;
+    session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let reply = reply?;
+    print!("{}", shapeservo_deploy::model::describe(&reply));
+    anyhow::ensure!(reply.ok, "the predictor refused the request");
     Ok(())
 }
 

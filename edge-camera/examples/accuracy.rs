@@ -25,10 +25,6 @@ use shapeservo_edge_camera::{
 use shapeservo_shape::{Alignment, RegistrationParams};
 use shapeservo_sim::{ObjectKind, OccluderState, Scenario};
 
-/// The sim's object colour (blue, H ≈ 224°, S ≈ 0.83) under shading 0.55–1.0.
-const SIM_OBJECT: HsvRange = HsvRange { h_min: 100, h_max: 122, s_min: 140, s_max: 255, v_min: 90, v_max: 255 };
-/// The gripper marker (green, H ≈ 128°).
-const SIM_MARKER: HsvRange = HsvRange { h_min: 52, h_max: 76, s_min: 110, s_max: 255, v_min: 60, v_max: 255 };
 
 #[derive(Default)]
 struct Stats {
@@ -119,7 +115,7 @@ fn config(kind: ObjectKind) -> ExtractionConfig {
         ObjectKind::Loop => 0.009,
         _ => 0.0,
     };
-    ExtractionConfig { shape, object: SIM_OBJECT, marker: Some(SIM_MARKER), min_object_px: 150, surface_offset_m, ..ExtractionConfig::default() }
+    ExtractionConfig { shape, object: HsvRange::SIM_OBJECT, marker: Some(HsvRange::SIM_MARKER), min_object_px: 150, surface_offset_m, ..ExtractionConfig::default() }
 }
 
 struct Ctx<'a> {

@@ -97,6 +97,38 @@ pub struct ExtractionConfig {
     pub min_visible_fraction: f64,
 }
 
+impl HsvRange {
+    /// The `sim` crate's object colour (blue, H ≈ 224°, S ≈ 0.83) under its shading
+    /// of 0.55–1.0.
+    pub const SIM_OBJECT: HsvRange = HsvRange { h_min: 100, h_max: 122, s_min: 140, s_max: 255, v_min: 90, v_max: 255 };
+    /// The `sim` crate's gripper marker (green, H ≈ 128°).
+    pub const SIM_MARKER: HsvRange = HsvRange { h_min: 52, h_max: 76, s_min: 110, s_max: 255, v_min: 60, v_max: 255 };
+}
+
+impl ExtractionConfig {
+    /// Extraction matched to how the `sim` crate renders `scenario`: its colours, the
+    /// shape kind of its object with the scenario's N (a sheet or plate as a grid of
+    /// 4 rows), and, for the tubes, the radius between the seen surface and the axis
+    /// that the ground truth follows.
+    pub fn for_sim(scenario: &shapeservo_sim::Scenario) -> Self {
+        use shapeservo_sim::ObjectParams;
+        let n = scenario.sample_points;
+        let (shape, surface_offset_m) = match &scenario.object {
+            ObjectParams::Cable(p) => (ShapeSpec::Centerline { num_points: n }, p.radius_m),
+            ObjectParams::Loop(p) => (ShapeSpec::Contour { num_points: n }, p.radius_m),
+            ObjectParams::Sheet(_) | ObjectParams::Plate(_) => (ShapeSpec::Surface { rows: 4, cols: (n / 4).max(2) }, 0.0),
+        };
+        Self {
+            shape,
+            object: HsvRange::SIM_OBJECT,
+            marker: Some(HsvRange::SIM_MARKER),
+            min_object_px: 150,
+            surface_offset_m,
+            ..Self::default()
+        }
+    }
+}
+
 impl Default for ExtractionConfig {
     fn default() -> Self {
         Self {

@@ -70,9 +70,16 @@ async fn main() -> anyhow::Result<()> {
         .init();
     let args = Args::parse();
 
-    let mut config = match &args.node_config {
-        Some(path) => NodeConfig::from_file(path).with_context(|| format!("node config {}", path.display()))?,
-        None => NodeConfig::default(),
+    // The sim sources know their scenario, so without a config file the extraction
+    // follows the sim's colours and object; a real camera's config always comes from a file.
+    let scenario = match args.source {
+        SourceKind::Sim | SourceKind::RemoteSim => Some(scenario(args.scenario.as_ref())?),
+        SourceKind::Replay => None,
+    };
+    let mut config = match (&args.node_config, &scenario) {
+        (Some(path), _) => NodeConfig::from_file(path).with_context(|| format!("node config {}", path.display()))?,
+        (None, Some(scenario)) => NodeConfig::for_sim(scenario),
+        (None, None) => NodeConfig::default(),
     };
     if let Some(camera) = &args.camera {
         config.camera = camera.clone();
@@ -82,19 +89,16 @@ async fn main() -> anyhow::Result<()> {
     }
     config.validate().context("node config")?;
 
-    let source = match args.source {
-        SourceKind::Sim => {
-            let scenario = scenario(args.scenario.as_ref())?;
+    let source = match (args.source, scenario) {
+        (SourceKind::Sim, Some(scenario)) => {
             NodeSource::Frames(Box::new(SimSource::new(&scenario, 1.0 / config.rate_hz, None)?))
         }
-        SourceKind::RemoteSim => {
-            let scenario = scenario(args.scenario.as_ref())?;
-            NodeSource::RemoteSim(Box::new(Camera::new(&scenario)?))
-        }
-        SourceKind::Replay => {
+        (SourceKind::RemoteSim, Some(scenario)) => NodeSource::RemoteSim(Box::new(Camera::new(&scenario)?)),
+        (SourceKind::Replay, _) => {
             let dir = args.replay.as_ref().context("--source replay needs --replay DIR")?;
             NodeSource::Frames(Box::new(ReplaySource::open(dir.clone())?))
         }
+        (SourceKind::Sim | SourceKind::RemoteSim, None) => anyhow::bail!("a sim source needs its scenario"),
     };
 
     let session = args.zenoh.open().await?;

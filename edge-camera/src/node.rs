@@ -89,6 +89,12 @@ impl Default for NodeConfig {
 }
 
 impl NodeConfig {
+    /// The defaults, with extraction matched to the `sim` crate's rendering of
+    /// `scenario` ([`ExtractionConfig::for_sim`]).
+    pub fn for_sim(scenario: &shapeservo_sim::Scenario) -> Self {
+        Self { extraction: ExtractionConfig::for_sim(scenario), ..Self::default() }
+    }
+
     pub fn validate(&self) -> Result<(), CameraError> {
         self.extraction.validate()?;
         self.fusion_config().validate()?;

@@ -12,7 +12,7 @@ use shapeservo_protocol::keys::{self, Role};
 use shapeservo_protocol::session::{Mode, ZenohArgs};
 use shapeservo_protocol::{
     ActiveModel, CameraId, CellId, FeatureSpecRef, FilledFrom, Header, MessageKind, ModelAction, ModelReply,
-    ModelRequest, NodeId, Observation, Prediction, PredictorId, RobotId, RobotMode, RobotState, SafetyCounters,
+    NodeId, Observation, Prediction, PredictorId, RobotId, RobotMode, RobotState, SafetyCounters,
     VelocityCommand, decode, encode,
 };
 use tch::Device;
@@ -161,15 +161,11 @@ impl Rig {
         decode::<Prediction>(&sample.payload().to_bytes()).expect("prediction decodes")
     }
 
+    /// A model request through the operator's client, as `shapeservo model` sends it.
     async fn request(&self, action: ModelAction) -> ModelReply {
-        let req = ModelRequest { header: Header::new(MessageKind::ModelRequest, 0, node()), action };
-        let key = keys::model_control(&self.predictor).expect("key");
-        let replies = within("model get", self.driver.get(key).payload(encode(&req).expect("enc")).timeout(STEP))
+        within("model request", shapeservo_deploy::model::request(&self.driver, &self.predictor, &node(), action, STEP))
             .await
-            .expect("get");
-        let reply = within("model reply", replies.recv_async()).await.expect("a reply");
-        let sample = reply.result().expect("ok reply");
-        decode::<ModelReply>(&sample.payload().to_bytes()).expect("reply decodes")
+            .expect("the predictor answers")
     }
 }
 

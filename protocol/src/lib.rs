@@ -17,10 +17,12 @@ pub mod codec;
 pub mod error;
 pub mod header;
 pub mod ids;
+#[cfg(feature = "zenoh")]
 pub mod keys;
 pub mod limits;
 pub mod messages;
 pub mod samples;
+#[cfg(feature = "zenoh")]
 pub mod session;
 
 pub use codec::{Message, Validate, decode, decode_to_json, encode, peek_kind};

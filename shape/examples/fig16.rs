@@ -1,21 +1,29 @@
 //! Reproduces Fig. 16: fitting error and time per fit for centerlines, contours and
 //! surfaces, every basis, LSM and MLS, over the paper's orders, on seeded analytic shapes
-//! with noise. Writes DIR/fig16.md (tables and the paper's findings checked) and
+//! with noise, or on the `sim` crate's cable, loop and sheet under motor babbling
+//! (`--source sim`). Writes DIR/fig16.md (tables and the paper's findings checked) and
 //! DIR/fig16.png.
 //!
-//! cargo run --release -p shapeservo-shape --example fig16 -- --out DIR [--shapes K] [--noise-mm X] [--seed S] [--pca-m M]
+//! cargo run --release -p shapeservo-shape --example fig16 -- --out DIR [--source analytic|sim] [--shapes K] [--noise-mm X] [--seed S] [--pca-m M]
 
 use anyhow::{bail, Context, Result};
 use plotters::prelude::*;
 use shapeservo_shape::study::{markdown_table, run_study, StudyConfig, StudyRow};
-use shapeservo_shape::{shapes, BasisKind, FitMethod, ShapeKind};
+use shapeservo_shape::{shapes, BasisKind, FitMethod, NormBox, ShapeKind};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
 const FONT: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
 
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Source {
+    Analytic,
+    Sim,
+}
+
 struct Args {
     out: PathBuf,
+    source: Source,
     shapes: usize,
     noise_m: f64,
     seed: u64,
@@ -23,19 +31,26 @@ struct Args {
 }
 
 fn parse_args() -> Result<Args> {
-    let mut args = Args { out: PathBuf::new(), shapes: 200, noise_m: 0.0005, seed: 16, pca_m: 1 };
+    let mut args = Args { out: PathBuf::new(), source: Source::Analytic, shapes: 200, noise_m: 0.0005, seed: 16, pca_m: 1 };
     let mut out = None;
     let mut it = std::env::args().skip(1);
     while let Some(a) = it.next() {
         let mut value = || it.next().with_context(|| format!("{a} needs a value"));
         match a.as_str() {
             "--out" => out = Some(PathBuf::from(value()?)),
+            "--source" => {
+                args.source = match value()?.as_str() {
+                    "analytic" => Source::Analytic,
+                    "sim" => Source::Sim,
+                    other => bail!("--source is analytic or sim, not {other:?}"),
+                }
+            }
             "--shapes" => args.shapes = value()?.parse().context("--shapes")?,
             "--noise-mm" => args.noise_m = value()?.parse::<f64>().context("--noise-mm")? * 1e-3,
             "--seed" => args.seed = value()?.parse().context("--seed")?,
             "--pca-m" => args.pca_m = value()?.parse().context("--pca-m")?,
             "-h" | "--help" => {
-                println!("fig16 --out DIR [--shapes K (200)] [--noise-mm X (0.5)] [--seed S (16)] [--pca-m M (1)]");
+                println!("fig16 --out DIR [--source analytic|sim (analytic)] [--shapes K (200)] [--noise-mm X (0.5)] [--seed S (16)] [--pca-m M (1)]");
                 std::process::exit(0);
             }
             other => bail!("unknown argument {other:?} (try --help)"),
@@ -51,16 +66,29 @@ fn parse_args() -> Result<Args> {
 fn main() -> Result<()> {
     let args = parse_args()?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let cables = shapes::cables(args.shapes, 64, args.noise_m, args.seed)?;
-    let contours = shapes::contours(args.shapes, 64, args.noise_m, args.seed + 1)?;
-    let sheets = shapes::sheets(args.shapes, 32, args.noise_m, args.seed + 2)?;
-    let config = StudyConfig { pca_components: args.pca_m, ..StudyConfig::default() };
+    let (cables, contours, sheets, sheet_box, origin) = match args.source {
+        Source::Analytic => (
+            shapes::cables(args.shapes, 64, args.noise_m, args.seed)?,
+            shapes::contours(args.shapes, 64, args.noise_m, args.seed + 1)?,
+            shapes::sheets(args.shapes, 32, args.noise_m, args.seed + 2)?,
+            shapes::SHEET_BOX,
+            "seeded analytic shapes",
+        ),
+        Source::Sim => {
+            let cables = sim_shapes(shapeservo_sim::ObjectKind::Cable, 64, &args, 0)?;
+            let contours = sim_shapes(shapeservo_sim::ObjectKind::Loop, 64, &args, 1)?;
+            let sheets = sim_shapes(shapeservo_sim::ObjectKind::Sheet, 32, &args, 2)?;
+            let sheet_box = bounding_box(&sheets);
+            (cables, contours, sheets, sheet_box, "the sim crate's default cable, loop and sheet under motor babbling (camera frame, every 5th tick)")
+        }
+    };
+    let config = StudyConfig { pca_components: args.pca_m, surface_box: sheet_box, ..StudyConfig::default() };
     let rows = run_study(&config, &cables, &contours, &sheets)?;
 
     let mut md = String::new();
     writeln!(
         md,
-        "Fig. 16 reproduction: {} shapes per kind (cables N=64, contours N=64, sheets N=32), noise σ = {} mm, seed {}.\n\
+        "Fig. 16 reproduction on {origin}: {} shapes per kind (cables N=64, contours N=64, sheets N=32), noise σ = {} mm, seed {}.\n\
          MLS d: centerline {}, contour {}, surface {} (box-normalised); after-PCA error and fit time use m = {} \
          with a PCA basis fitted on the first {} shapes.",
         args.shapes,
@@ -72,7 +100,7 @@ fn main() -> Result<()> {
         config.pca_components,
         config.pca_calibration_shapes
     )?;
-    md.push_str(&table3_section(&cables, &contours, &sheets)?);
+    md.push_str(&table3_section(&cables, &contours, &sheets, sheet_box)?);
     md.push_str("\n### Findings of §VII-C, checked\n\n");
     md.push_str(&findings(&rows, args.pca_m));
     md.push_str("\n### Table\n");
@@ -86,19 +114,52 @@ fn main() -> Result<()> {
     Ok(())
 }
 
+/// `count` shapes of the sim's default `kind` (N points, camera frame): a babbling run of
+/// 5·count ticks, every 5th tick kept so that consecutive shapes differ, with Gaussian
+/// noise of σ = `--noise-mm` on every coordinate.
+fn sim_shapes(kind: shapeservo_sim::ObjectKind, n: usize, args: &Args, salt: u64) -> Result<Vec<Vec<nalgebra::Point3<f64>>>> {
+    use rand::SeedableRng;
+    use rand_distr::Distribution;
+    let mut scenario = shapeservo_sim::Scenario::default_for(kind);
+    scenario.sample_points = n;
+    let samples = shapeservo_sim::babble(&scenario, 5 * args.shapes, args.seed + salt)
+        .with_context(|| format!("babbling the sim's {kind:?}"))?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(args.seed + 100 + salt);
+    let noise = rand_distr::Normal::new(0.0, args.noise_m).context("--noise-mm")?;
+    Ok(samples
+        .iter()
+        .step_by(5)
+        .map(|s| s.c_k.iter().map(|p| p + nalgebra::Vector3::from_fn(|_, _| noise.sample(&mut rng))).collect())
+        .collect())
+}
+
+/// The x–y box of every point of `sets`, widened by 1 %, for surface normalisation.
+fn bounding_box(sets: &[Vec<nalgebra::Point3<f64>>]) -> NormBox {
+    let mut b = NormBox { x_min: f64::INFINITY, x_max: f64::NEG_INFINITY, y_min: f64::INFINITY, y_max: f64::NEG_INFINITY };
+    for p in sets.iter().flatten() {
+        b.x_min = b.x_min.min(p.x);
+        b.x_max = b.x_max.max(p.x);
+        b.y_min = b.y_min.min(p.y);
+        b.y_max = b.y_max.max(p.y);
+    }
+    let (mx, my) = (0.01 * (b.x_max - b.x_min), 0.01 * (b.y_max - b.y_min));
+    NormBox { x_min: b.x_min - mx, x_max: b.x_max + mx, y_min: b.y_min - my, y_max: b.y_max + my }
+}
+
 /// Error of the Table 3 specs themselves: before PCA (m = N), and after PCA with m = 1, 2, 4
 /// (basis fitted on the first 20 shapes, error on the rest).
 fn table3_section(
     cables: &[Vec<nalgebra::Point3<f64>>],
     contours: &[Vec<nalgebra::Point3<f64>>],
     sheets: &[Vec<nalgebra::Point3<f64>>],
+    sheet_box: NormBox,
 ) -> Result<String> {
     use shapeservo_shape::{FeatureExtractor, FeatureSpec};
     let mut out = String::from("\n### Table 3 configurations\n\n| kind | spec | error mm, before PCA | m = 1 | m = 2 | m = 4 |\n|---|---|---|---|---|---|\n");
     let cases = [
         (ShapeKind::Centerline, FeatureSpec::table3(ShapeKind::Centerline), cables),
         (ShapeKind::Contour, FeatureSpec::table3(ShapeKind::Contour), contours),
-        (ShapeKind::Surface, FeatureSpec::table3(ShapeKind::Surface).with_normalisation(shapes::SHEET_BOX)?, sheets),
+        (ShapeKind::Surface, FeatureSpec::table3(ShapeKind::Surface).with_normalisation(sheet_box)?, sheets),
     ];
     for (kind, spec, set) in cases {
         let (calib, eval) = set.split_at(20.min(set.len() / 2));
