@@ -5,4 +5,5 @@ pub mod demo;
 pub mod fit;
 pub mod hz;
 pub mod model;
+pub mod stack;
 pub mod topic;

@@ -17,14 +17,22 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Run the demo: the sim cable servoed to a target through a scripted occlusion.
+    /// Run the demo: the sim cable servoed to a target through a scripted occlusion, with
+    /// the robot edge, camera edge and planner talking over Zenoh on loopback.
     Demo {
-        /// Where the run log and summary go.
+        /// Where the run log, summary and plot go.
         #[arg(long, default_value = "runs/demo")]
         out: std::path::PathBuf,
-        /// Give up after this many ticks.
-        #[arg(long, default_value_t = 400)]
+        /// Give up after this many planner ticks.
+        #[arg(long, default_value_t = 600)]
         max_ticks: u64,
+        /// Control rate of the robot edge and the planner, Hz.
+        #[arg(long, default_value_t = 10.0)]
+        rate_hz: f64,
+        /// One loop in one thread, no Zenoh: the camera pipeline and the planner's core
+        /// called directly (the quickest check that the pieces fit). Runs at the paper's 10 Hz.
+        #[arg(long, conflicts_with = "rate_hz")]
+        in_process: bool,
     },
     /// Run a Zenoh router for a multi-machine setup.
     Router {
@@ -180,7 +188,13 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
             Ok(())
         }
-        Command::Demo { out, max_ticks } => demo(out, max_ticks),
+        Command::Demo { out, max_ticks, rate_hz, in_process } => {
+            if in_process {
+                demo(out, max_ticks)
+            } else {
+                distributed_demo(out, max_ticks, rate_hz).await
+            }
+        }
         Command::Topic { command } => topic(command).await,
         Command::Fit { spec, table3, print_spec } => fit(spec, table3, print_spec),
         Command::Robot { command } => robot(command).await,
@@ -194,7 +208,7 @@ fn demo(out: std::path::PathBuf, max_ticks: u64) -> anyhow::Result<()> {
     use shapeservo_deploy::demo;
     let config = demo::DemoConfig { out_dir: out, max_ticks, ..demo::DemoConfig::default() };
     println!(
-        "shapeservo demo (in-process): sim cable, virtual D455, extraction + fusion, Table 3 features, RTM + MPC h={}",
+        "shapeservo demo --in-process: sim cable, virtual D455, extraction + fusion, Table 3 features, RTM + MPC h={}",
         shapeservo_planner::PlannerConfig::default().mpc.horizon
     );
     println!("predictions: none in this mode (hidden points are held; the planner dead-reckons on J)");
@@ -223,6 +237,58 @@ fn demo(out: std::path::PathBuf, max_ticks: u64) -> anyhow::Result<()> {
         summary.occluded_ticks, summary.hold_ticks, summary.fallback_ticks, summary.unusable_frames, summary.workspace_violations
     );
     println!("run log: {}", summary.run_log.display());
+    anyhow::ensure!(summary.converged, "the demo did not converge");
+    Ok(())
+}
+
+async fn distributed_demo(out: std::path::PathBuf, max_ticks: u64, rate_hz: f64) -> anyhow::Result<()> {
+    use shapeservo_deploy::stack;
+    anyhow::ensure!(rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= 100.0, "--rate-hz must be in (0, 100], got {rate_hz}");
+    let config = stack::StackConfig { out_dir: out, max_ticks, rate_hz, ..stack::StackConfig::default() };
+    println!(
+        "shapeservo demo: router + robot edge (sim cable) + camera edge (remote-sim) + planner, over Zenoh on 127.0.0.1, {rate_hz} Hz"
+    );
+    println!(
+        "occluder over the cable from {:.1} s to {:.1} s of servoing; no predictor in this run, so hidden points are held and the planner dead-reckons on J",
+        config.occlusion_servo_s.start, config.occlusion_servo_s.end
+    );
+    let summary = stack::run(&config, |t| {
+        println!(
+            "tick {:>4}  t {:>5.1} s  {:<10} error {:>10}  visible {:>5.1}%  filled_from {:<10} fallback {:<13} model {}",
+            t.tick,
+            t.sim_time_s,
+            format!("{:?}", t.state),
+            t.error.map_or("-".to_owned(), |e| format!("{e:.3e}")),
+            100.0 * t.visible_fraction,
+            t.filled_from,
+            format!("{:?}", t.fallback),
+            t.model.as_deref().unwrap_or("none")
+        );
+    })
+    .await?;
+    let ticks = |t: Option<u64>| t.map_or("-".to_owned(), |t| t.to_string());
+    println!(
+        "\n{}: error {:.3e} -> {:.3e} (threshold {:.3e})",
+        if summary.converged { "converged" } else { "did not converge" },
+        summary.initial_error,
+        summary.final_error,
+        summary.threshold
+    );
+    println!(
+        "T_max {} ticks ({} exploring), t_d {} ticks, t_s {} ticks, d_eff {:.1} mm; occluded ticks {}, fallback ticks {}, status gaps {}",
+        summary.t_max_ticks,
+        summary.exploration_ticks,
+        ticks(summary.t_d_ticks),
+        ticks(summary.t_s_ticks),
+        1e3 * summary.d_eff_m,
+        summary.occluded_ticks,
+        summary.fallback_ticks,
+        summary.missing_status_ticks
+    );
+    println!("run log: {}", summary.run_log.display());
+    if let Some(plot) = &summary.plot {
+        println!("plot: {}", plot.display());
+    }
     anyhow::ensure!(summary.converged, "the demo did not converge");
     Ok(())
 }

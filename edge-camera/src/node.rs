@@ -447,7 +447,7 @@ pub async fn run_node(
                         }
                         Ok(state) => {
                             if world_tx.try_send((state, captured_at_ns)).is_err() {
-                                tracing::warn!(%key, "world queue full; world state dropped");
+                                tracing::debug!(%key, "world queue full; world state dropped");
                                 NodeCounters::bump(&counters.dropped);
                             }
                         }
@@ -498,7 +498,13 @@ pub async fn run_node(
                     Err(e) => break Err(e),
                 }
             }
-            Some((world, captured_at_ns)) = world_rx.recv(), if !pulled => {
+            Some((mut world, mut captured_at_ns)) = world_rx.recv(), if !pulled => {
+                // Latest only: a camera slower than the robot renders the newest world and
+                // skips the ones that queued meanwhile, so it never falls behind.
+                while let Ok((newer, at)) = world_rx.try_recv() {
+                    (world, captured_at_ns) = (newer, at);
+                    NodeCounters::bump(&state.counters.dropped);
+                }
                 state.drain(&mut prediction_rx);
                 match state.render_and_process(world, captured_at_ns).await {
                     Ok(Some(obs)) => publish(&state.counters, &publisher, &obs).await,

@@ -163,6 +163,12 @@ pub trait EdgeDriver: RobotDriver + Send + 'static {
     fn sim_world(&self) -> Option<(&World, Option<&StepReport>)> {
         None
     }
+
+    /// Places the sim world's occluder (`None`: back to the scenario's schedule).
+    /// Returns false for drivers without a sim world, which ignore it.
+    fn set_sim_occluder(&mut self, _occluder: Option<&protocol::OccluderRect>) -> bool {
+        false
+    }
 }
 
 impl EdgeDriver for KinematicDriver {}
@@ -170,6 +176,11 @@ impl EdgeDriver for KinematicDriver {}
 impl EdgeDriver for SimDriver {
     fn sim_world(&self) -> Option<(&World, Option<&StepReport>)> {
         Some((self.world(), self.last_report()))
+    }
+
+    fn set_sim_occluder(&mut self, occluder: Option<&protocol::OccluderRect>) -> bool {
+        self.set_occluder(occluder);
+        true
     }
 }
 
@@ -257,6 +268,13 @@ impl EdgeDriver for NodeDriver {
         match self {
             NodeDriver::Sim(d) => d.sim_world(),
             NodeDriver::Kinematic(_) | NodeDriver::UrRtde(_) => None,
+        }
+    }
+
+    fn set_sim_occluder(&mut self, occluder: Option<&protocol::OccluderRect>) -> bool {
+        match self {
+            NodeDriver::Sim(d) => d.set_sim_occluder(occluder),
+            NodeDriver::Kinematic(_) | NodeDriver::UrRtde(_) => false,
         }
     }
 }
@@ -434,6 +452,7 @@ struct StopRequest {
 
 const COMMAND_QUEUE: usize = 64;
 const ESTOP_QUEUE: usize = 16;
+const OCCLUDER_QUEUE: usize = 16;
 
 /// Runs `edge` on `session` for workcell `cell` until `shutdown` resolves,
 /// then stops the driver and returns it.
@@ -528,6 +547,31 @@ pub async fn run_node<D: EdgeDriver>(
         .express(true)
         .await
         .map_err(transport)?;
+    // Scripted occlusions, for a driver with a sim world only; only the allowed operator.
+    let (occluder_tx, mut occluder_rx) = mpsc::channel::<Option<protocol::OccluderRect>>(OCCLUDER_QUEUE);
+    let occluder_sub = if edge.driver().sim_world().is_some() {
+        let occluder_key = keys::sim_occluder(cell)?;
+        let key = occluder_key.clone();
+        let allowed = config.allowed_operator.clone();
+        let sub = session
+            .declare_subscriber(&occluder_key)
+            .callback(move |sample| match protocol::decode::<protocol::SimOccluder>(&sample.payload().to_bytes()) {
+                Err(error) => tracing::warn!(%key, %error, "undecodable occluder payload dropped"),
+                Ok(msg) if allowed.as_ref().is_some_and(|a| *a != msg.header.sender) => {
+                    tracing::warn!(%key, sender = %msg.header.sender, "occluder from a sender that is not the allowed operator ignored");
+                }
+                Ok(msg) => {
+                    if occluder_tx.try_send(msg.occluder).is_err() {
+                        tracing::warn!(%key, "occluder queue full; request dropped");
+                    }
+                }
+            })
+            .await
+            .map_err(transport)?;
+        Some(sub)
+    } else {
+        None
+    };
     let world_pub = session
         .declare_publisher(keys::world(cell)?)
         .reliability(Reliability::Reliable)
@@ -577,6 +621,9 @@ pub async fn run_node<D: EdgeDriver>(
                     ctx.publish(&status, world, &state_pub, &world_pub).await;
                 }
                 Some(request) = estop_rx.recv() => ctx.handle_stop(request).await?,
+                Some(occluder) = occluder_rx.recv() => {
+                    ctx.edge_mut()?.driver_mut().set_sim_occluder(occluder.as_ref());
+                }
                 Some(first) = command_rx.recv() => {
                     let edge = ctx.edge_mut()?;
                     let mut next = Some(first);
@@ -602,6 +649,11 @@ pub async fn run_node<D: EdgeDriver>(
     }
     if let Err(e) = estop_sub.undeclare().await {
         tracing::debug!(error = %e, "undeclaring the e-stop subscriber");
+    }
+    if let Some(sub) = occluder_sub
+        && let Err(e) = sub.undeclare().await
+    {
+        tracing::debug!(error = %e, "undeclaring the occluder subscriber");
     }
     outcome?;
     stop_result?;

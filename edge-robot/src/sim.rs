@@ -36,6 +36,16 @@ impl SimDriver {
         self.world
     }
 
+    /// Holds the world's occluder at `occluder`, facing the camera, from now on;
+    /// `None` gives it back to the scenario's schedule.
+    pub fn set_occluder(&mut self, occluder: Option<&shapeservo_protocol::OccluderRect>) {
+        let state = occluder.map(|o| {
+            let [x, y, z] = o.center_m;
+            self.world.occluder_facing_camera(nalgebra::Point3::new(x, y, z), o.width_m, o.height_m)
+        });
+        self.world.set_occluder_override(state);
+    }
+
     /// What the last step did (solver statistics, workspace wall contact).
     pub fn last_report(&self) -> Option<&StepReport> {
         self.last_report.as_ref()

@@ -9,7 +9,7 @@
 use libfuzzer_sys::fuzz_target;
 use shapeservo_protocol::{
     ActiveModel, EmergencyStop, Message, MessageKind, ModelPackage, ModelReply, ModelRequest, Observation,
-    PlannerStatus, Prediction, RobotState, Target, VelocityCommand, WorldState, decode, decode_to_json, encode,
+    PlannerStatus, Prediction, RobotState, SimOccluder, Target, VelocityCommand, WorldState, decode, decode_to_json, encode,
 };
 
 fn round_trip<M: Message + PartialEq + std::fmt::Debug>(data: &[u8]) {
@@ -35,5 +35,6 @@ fuzz_target!(|data: &[u8]| {
         MessageKind::ModelRequest => round_trip::<ModelRequest>(data),
         MessageKind::ModelReply => round_trip::<ModelReply>(data),
         MessageKind::ActiveModel => round_trip::<ActiveModel>(data),
+        MessageKind::SimOccluder => round_trip::<SimOccluder>(data),
     }
 });

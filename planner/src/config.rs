@@ -410,6 +410,13 @@ pub struct ExplorationConfig {
     pub speed_mps: f64,
     /// A waypoint counts as reached within this distance, metres.
     pub position_tolerance_m: f64,
+    /// Near a waypoint the command covers this fraction g of the remaining distance per
+    /// tick. g = 1 arrives in one tick on an ideal robot, but a networked robot reports
+    /// its position d ticks after the command that moved it, so the error follows
+    /// e_{k+1} = e_k − g·e_{k−d}: g = 1 with d = 1 is a limit cycle that never meets the
+    /// tolerance. With g = 0.35 the error falls from 2 mm to 0.2 mm in 6, 4, 16 and 42
+    /// ticks for d = 0, 1, 2, 3 (spectral radius 0.65, 0.59, 0.85, 0.95). In (0, 1].
+    pub approach_gain: f64,
     /// Give up after this many ticks.
     pub max_ticks: u32,
 }
@@ -420,6 +427,7 @@ impl Default for ExplorationConfig {
             step_m: 0.005,
             speed_mps: 0.01,
             position_tolerance_m: 2e-4,
+            approach_gain: 0.35,
             max_ticks: 600,
         }
     }
@@ -439,6 +447,9 @@ impl ExplorationConfig {
                 "exploration.position_tolerance_m",
                 "must be below step_m",
             ));
+        }
+        if !(self.approach_gain.is_finite() && self.approach_gain > 0.0 && self.approach_gain <= 1.0) {
+            return Err(invalid("exploration.approach_gain", "must be in (0, 1]"));
         }
         if self.max_ticks == 0 {
             return Err(invalid("exploration.max_ticks", "must be >= 1"));

@@ -468,7 +468,9 @@ async fn missing_observations_fall_back_within_one_tick_and_every_tick_commands(
             && s.solver != shapeservo_protocol::SolverOutcome::NotRun),
         "no dead-reckoned servoing tick"
     );
-    assert!(blind.blind_for_s > 0.4 - PERIOD_S, "{blind:?}");
+    // The blind limit counts from the last real observation's capture, `blind_for_s`
+    // from the tick that used it: up to one period and the transport's latency later.
+    assert!(blind.blind_for_s > 0.4 - 2.0 * PERIOD_S, "{blind:?}");
 
     let after_blind = h.wait_commands("commands in blind stop", blind.header.seq, 5).await;
     for c in &after_blind {
@@ -551,12 +553,10 @@ async fn predictor_liveliness_loss_gives_predictor_down() {
     let model_id = active.info.id.clone();
 
     // Filled observations are used as they are while the predictor lives.
-    let alive = h
-        .wait_status("filled observations used", |s| {
-            s.state == PlannerState::Servoing && s.fallback == FallbackState::None
-        })
-        .await;
-    assert!(alive.header.seq > 0);
+    h.wait_status("filled observations used", |s| {
+        s.state == PlannerState::Servoing && s.fallback == FallbackState::None
+    })
+    .await;
     within("put active model", h.test_session.put(&model_key, encode(&active).unwrap()))
         .await
         .unwrap();

@@ -117,6 +117,7 @@ pub fn decode_to_json(bytes: &[u8]) -> Result<(MessageKind, serde_json::Value), 
         MessageKind::ModelRequest => to_json::<ModelRequest>(bytes),
         MessageKind::ModelReply => to_json::<ModelReply>(bytes),
         MessageKind::ActiveModel => to_json::<ActiveModel>(bytes),
+        MessageKind::SimOccluder => to_json::<SimOccluder>(bytes),
     }?;
     summarise_blobs(&mut value);
     Ok((kind, value))

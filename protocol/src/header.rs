@@ -25,10 +25,11 @@ pub enum MessageKind {
     ModelRequest = 10,
     ModelReply = 11,
     ActiveModel = 12,
+    SimOccluder = 13,
 }
 
 impl MessageKind {
-    pub const ALL: [MessageKind; 12] = [
+    pub const ALL: [MessageKind; 13] = [
         MessageKind::Observation,
         MessageKind::RobotState,
         MessageKind::VelocityCommand,
@@ -41,6 +42,7 @@ impl MessageKind {
         MessageKind::ModelRequest,
         MessageKind::ModelReply,
         MessageKind::ActiveModel,
+        MessageKind::SimOccluder,
     ];
 
     pub fn from_u8(value: u8) -> Option<Self> {
@@ -61,6 +63,7 @@ impl MessageKind {
             MessageKind::ModelRequest => "ModelRequest",
             MessageKind::ModelReply => "ModelReply",
             MessageKind::ActiveModel => "ActiveModel",
+            MessageKind::SimOccluder => "SimOccluder",
         }
     }
 }

@@ -19,6 +19,7 @@ kedefine!(
     pub status_fmt: "shapeservo/${cell:*}/planner/status",
     pub prediction_fmt: "shapeservo/${cell:*}/predictor/prediction",
     pub world_fmt: "shapeservo/${cell:*}/@sim/world",
+    pub sim_occluder_fmt: "shapeservo/${cell:*}/@sim/occluder",
     pub model_package_fmt: "shapeservo/predictor/${predictor:*}/model/package",
     pub model_active_fmt: "shapeservo/predictor/${predictor:*}/model/active",
     pub model_control_fmt: "shapeservo/predictor/${predictor:*}/model/control",
@@ -115,6 +116,11 @@ pub fn world(cell: &CellId) -> Result<OwnedKeyExpr, KeyError> {
     built(keformat!(world_fmt::formatter(), cell = cell.as_str()))
 }
 
+/// Where the sim world's occluder goes (`SimOccluder`), for scripted occlusions.
+pub fn sim_occluder(cell: &CellId) -> Result<OwnedKeyExpr, KeyError> {
+    built(keformat!(sim_occluder_fmt::formatter(), cell = cell.as_str()))
+}
+
 pub fn model_package(predictor: &PredictorId) -> Result<OwnedKeyExpr, KeyError> {
     built(keformat!(model_package_fmt::formatter(), predictor = predictor.as_str()))
 }
@@ -167,7 +173,7 @@ pub fn world_all() -> Result<OwnedKeyExpr, KeyError> {
 /// What message a concrete key carries, or `None` if it is not a shapeservo data key.
 /// Used by the tools to refuse unknown keys with a clear error.
 pub fn message_kind_of(key: &zenoh::key_expr::keyexpr) -> Option<MessageKind> {
-    let table: [(&dyn Fn() -> Result<OwnedKeyExpr, KeyError>, MessageKind); 10] = [
+    let table: [(&dyn Fn() -> Result<OwnedKeyExpr, KeyError>, MessageKind); 11] = [
         (&|| built(keformat!(observation_fmt::formatter(), cell = ANY, camera = ANY)), MessageKind::Observation),
         (&|| built(keformat!(robot_state_fmt::formatter(), cell = ANY, robot = ANY)), MessageKind::RobotState),
         (&|| built(keformat!(estop_fmt::formatter(), cell = ANY, robot = ANY)), MessageKind::EmergencyStop),
@@ -176,6 +182,7 @@ pub fn message_kind_of(key: &zenoh::key_expr::keyexpr) -> Option<MessageKind> {
         (&|| built(keformat!(status_fmt::formatter(), cell = ANY)), MessageKind::PlannerStatus),
         (&|| built(keformat!(prediction_fmt::formatter(), cell = ANY)), MessageKind::Prediction),
         (&|| built(keformat!(world_fmt::formatter(), cell = ANY)), MessageKind::WorldState),
+        (&|| built(keformat!(sim_occluder_fmt::formatter(), cell = ANY)), MessageKind::SimOccluder),
         (&|| built(keformat!(model_package_fmt::formatter(), predictor = ANY)), MessageKind::ModelPackage),
         (&|| built(keformat!(model_active_fmt::formatter(), predictor = ANY)), MessageKind::ActiveModel),
     ];

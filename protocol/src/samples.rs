@@ -134,6 +134,13 @@ pub fn world_state() -> WorldState {
     }
 }
 
+pub fn sim_occluder() -> SimOccluder {
+    SimOccluder {
+        header: header(MessageKind::SimOccluder, 9, "operator-cli"),
+        occluder: Some(OccluderRect { center_m: [0.65, -0.05, 0.42], width_m: 0.075, height_m: 0.075 }),
+    }
+}
+
 pub fn model_info() -> ModelInfo {
     ModelInfo {
         id: model_id(),
@@ -195,6 +202,7 @@ pub fn all_encoded() -> Vec<Vec<u8>> {
         encode(&model_request()),
         encode(&model_reply()),
         encode(&active_model()),
+        encode(&sim_occluder()),
     ]
     .into_iter()
     .map(|r| r.expect("samples are valid"))

@@ -27,6 +27,8 @@ fn every_message_round_trips() {
     round_trip(samples::model_request());
     round_trip(samples::model_reply());
     round_trip(samples::active_model());
+    round_trip(samples::sim_occluder());
+    round_trip(shapeservo_protocol::SimOccluder { occluder: None, ..samples::sim_occluder() });
     assert_eq!(samples::all_encoded().len(), MessageKind::ALL.len());
 }
 

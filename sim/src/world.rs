@@ -70,6 +70,8 @@ pub struct World {
     gripper: Vector3<f64>,
     occluder: Occluder,
     occluder_state: OccluderState,
+    /// Set by hand; wins over the schedule until cleared.
+    occluder_override: Option<OccluderState>,
     extrinsics: Extrinsics,
     tick: u64,
     time_s: f64,
@@ -93,6 +95,7 @@ impl World {
             gripper: built.rest_gripper,
             occluder,
             occluder_state,
+            occluder_override: None,
             extrinsics,
             tick: 0,
             time_s: 0.0,
@@ -160,7 +163,7 @@ impl World {
         let (substeps, iterations, factorizations, residual_n) = self.move_quasi_static(reached)?;
         self.tick += 1;
         self.time_s += dt_s;
-        self.occluder_state = self.occluder.state_at(self.time_s);
+        self.occluder_state = self.scheduled_or_overridden_occluder();
         let workspace_violation = axes.iter().any(|a| *a).then(|| WorkspaceViolation {
             requested_m: Point3::from(requested),
             reached_m: Point3::from(reached),
@@ -264,8 +267,28 @@ impl World {
             return Err(SimError::InvalidInput(format!("time must be finite and ≥ 0, got {time_s}")));
         }
         self.time_s = time_s;
-        self.occluder_state = self.occluder.state_at(time_s);
+        self.occluder_state = self.scheduled_or_overridden_occluder();
         Ok(())
+    }
+
+    fn scheduled_or_overridden_occluder(&mut self) -> OccluderState {
+        match &self.occluder_override {
+            Some(state) => state.clone(),
+            None => self.occluder.state_at(self.time_s),
+        }
+    }
+
+    /// Holds the occluder at `state` from now on, whatever the schedule says; `None`
+    /// gives it back to the schedule. For occlusions scripted while a run goes on.
+    pub fn set_occluder_override(&mut self, state: Option<OccluderState>) {
+        self.occluder_override = state;
+        self.occluder_state = self.scheduled_or_overridden_occluder();
+    }
+
+    /// A `width_m × height_m` occluder centred at `center_m` (world frame), facing this
+    /// world's camera, as the schedule would place it.
+    pub fn occluder_facing_camera(&self, center_m: Point3<f64>, width_m: f64, height_m: f64) -> OccluderState {
+        OccluderState::facing(center_m, &self.extrinsics.optical_center_world(), width_m, height_m)
     }
 
     /// Replaces the occluder state until the next step or `set_time`

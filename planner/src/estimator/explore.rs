@@ -130,8 +130,9 @@ impl Exploration {
         let Some(target) = self.waypoints.get(self.next_waypoint) else {
             return ExplorationStep::Move(Vector3::zeros());
         };
-        // Arrive in one tick if possible, never faster than speed_mps per axis.
-        let v = (target - r) / self.period_s;
+        // Cover `approach_gain` of the remaining distance per tick, never faster than
+        // speed_mps per axis (see `ExplorationConfig::approach_gain`).
+        let v = (target - r) * (self.config.approach_gain / self.period_s);
         let limit = self.config.speed_mps;
         ExplorationStep::Move(v.map(|c| c.clamp(-limit, limit)))
     }
@@ -205,6 +206,37 @@ mod tests {
         };
         approx::assert_relative_eq!(J, J_true, max_relative = 1e-8);
         assert!((r - r0).norm() < cfg.position_tolerance_m);
+    }
+
+    /// A robot whose reported position lags the commands by `delay` ticks, as over a
+    /// network. A deadbeat approach (gain 1) rings forever at one tick of delay.
+    fn ticks_to_finish(delay: usize, gain: f64) -> Option<u32> {
+        let cfg = ExplorationConfig { approach_gain: gain, max_ticks: 2000, ..ExplorationConfig::default() };
+        let r0 = Vector3::new(0.7, 0.0, 0.4);
+        let mut ex = Exploration::new(cfg, 0.05, 3, r0).unwrap();
+        let mut history = vec![r0; delay + 1];
+        for tick in 1..=2000 {
+            let reported = history[history.len() - 1 - delay];
+            let s = DVector::from_column_slice((reported - r0).as_slice());
+            match ex.step(&reported, Some(&s)) {
+                Ok(ExplorationStep::Move(v)) => {
+                    let now = *history.last().unwrap();
+                    history.push(now + v * 0.05);
+                }
+                Ok(ExplorationStep::Done(_)) => return Some(tick),
+                Err(_) => return None,
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn finishes_when_the_reported_position_lags_the_commands() {
+        assert_eq!(ticks_to_finish(1, 1.0), None, "a deadbeat approach should ring at one tick of delay");
+        for delay in 0..=2 {
+            let ticks = ticks_to_finish(delay, ExplorationConfig::default().approach_gain);
+            assert!(ticks.is_some_and(|t| t < 400), "delay {delay}: {ticks:?}");
+        }
     }
 
     #[test]

@@ -8,6 +8,7 @@ pub mod planner_to_operator;
 pub mod planner_to_robot;
 pub mod predictor_to_camera;
 pub mod robot_to_planner;
+pub mod operator_to_sim;
 pub mod sim_to_camera;
 
 pub use camera_to_planner::{FeatureSpecRef, FilledFrom, Observation};
@@ -18,4 +19,5 @@ pub use planner_to_operator::{FallbackState, PlannerState, PlannerStatus, Solver
 pub use planner_to_robot::VelocityCommand;
 pub use predictor_to_camera::Prediction;
 pub use robot_to_planner::{RobotMode, RobotState, SafetyCounters, SafetyEvent};
+pub use operator_to_sim::{OccluderRect, SimOccluder};
 pub use sim_to_camera::{SimObject, WorldState};
