@@ -6,4 +6,5 @@ pub mod fit;
 pub mod hz;
 pub mod model;
 pub mod stack;
+pub mod target;
 pub mod topic;

@@ -6,7 +6,7 @@ use std::time::Duration;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use shapeservo_protocol::session::{Mode, ZenohArgs};
-use shapeservo_protocol::{EmergencyStop, Header, MessageKind, NodeId, PredictorId, RobotId, encode, keys};
+use shapeservo_protocol::{CameraId, EmergencyStop, Header, MessageKind, NodeId, PredictorId, RobotId, encode, keys};
 
 #[derive(Debug, Parser)]
 #[command(name = "shapeservo", version, about = "Shape servoing of deformable objects over Zenoh")]
@@ -64,6 +64,11 @@ enum Command {
         #[command(subcommand)]
         command: RobotCommand,
     },
+    /// Teach a target by demonstration and send it to the planner.
+    Target {
+        #[command(subcommand)]
+        command: TargetCommand,
+    },
     /// Swap the predictor's model while it runs: push, load, list, rollback.
     Model {
         #[command(subcommand)]
@@ -77,6 +82,36 @@ enum Command {
         /// How long to wait for the predictor's answer, seconds.
         #[arg(long, global = true, default_value_t = shapeservo_deploy::model::DEFAULT_TIMEOUT.as_secs_f64())]
         timeout_s: f64,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum TargetCommand {
+    /// Take the camera's next clean observation (whole, nothing filled) as the target s*.
+    Capture {
+        /// The camera whose observation is taken.
+        #[arg(long, default_value = "camera")]
+        camera: CameraId,
+        /// Convergence threshold on ||s* - s_k|| sent with it; the planner's own when absent.
+        #[arg(long)]
+        tolerance: Option<f64>,
+        /// Also write the target to this JSON file (for `target set`).
+        #[arg(long, value_name = "FILE.json")]
+        save: Option<std::path::PathBuf>,
+        /// Only capture (and save); do not send it to the planner.
+        #[arg(long)]
+        no_send: bool,
+        /// How long to wait for a clean observation, seconds.
+        #[arg(long, default_value_t = 10.0)]
+        timeout_s: f64,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
+    /// Send a target saved by `target capture --save`.
+    Set {
+        file: std::path::PathBuf,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
     },
 }
 
@@ -198,6 +233,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Topic { command } => topic(command).await,
         Command::Fit { spec, table3, print_spec } => fit(spec, table3, print_spec),
         Command::Robot { command } => robot(command).await,
+        Command::Target { command } => target(command).await,
         Command::Model { command, predictor, sender, timeout_s } => {
             model(command, &predictor, &sender, seconds(timeout_s, "--timeout-s")?).await
         }
@@ -387,6 +423,47 @@ async fn robot(command: RobotCommand) -> anyhow::Result<()> {
     tokio::time::sleep(Duration::from_millis(300)).await;
     session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
     println!("{} sent to {key}", if engage { "emergency stop" } else { "release" });
+    Ok(())
+}
+
+async fn target(command: TargetCommand) -> anyhow::Result<()> {
+    use shapeservo_deploy::target::{TargetFile, capture, publish};
+    let (file, send, zenoh) = match command {
+        TargetCommand::Capture { camera, tolerance, save, no_send, timeout_s, zenoh } => {
+            let session = open(&zenoh).await?;
+            let captured = capture(&session, &zenoh.cell, &camera, tolerance, seconds(timeout_s, "--timeout-s")?).await;
+            session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+            let file = captured?;
+            if let Some(path) = save {
+                std::fs::write(&path, serde_json::to_string_pretty(&file)?)
+                    .with_context(|| format!("cannot write {}", path.display()))?;
+                println!("target saved to {}", path.display());
+            }
+            (file, !no_send, zenoh)
+        }
+        TargetCommand::Set { file, zenoh } => {
+            let text = std::fs::read_to_string(&file).with_context(|| format!("cannot read {}", file.display()))?;
+            let parsed: TargetFile = serde_json::from_str(&text).with_context(|| format!("{} is not a target file", file.display()))?;
+            (parsed, true, zenoh)
+        }
+    };
+    let message = file.to_message(0, &NodeId::new("operator-cli")?)?;
+    println!(
+        "target: {} features (spec {:#x}), {} points, tolerance {}",
+        file.features.len(),
+        file.feature_spec.hash,
+        file.points.len(),
+        file.tolerance.map_or("the planner's".to_owned(), |t| format!("{t:.3e}"))
+    );
+    if send {
+        let session = open(&zenoh).await?;
+        let sent = publish(&session, &zenoh.cell, &message).await;
+        // Give the put time to leave before the session closes.
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        sent?;
+        println!("sent to {}", keys::target(&zenoh.cell)?);
+    }
     Ok(())
 }
 

@@ -183,8 +183,17 @@ impl Rig {
         within("put command", Self::put_command_bytes(&self.planner, &self.cell, bytes)).await.unwrap();
     }
 
+    /// As `send`, but blocking instead of dropping when the link is congested, for
+    /// tests that count every command.
+    async fn send_reliably(&self, seq: u64, v: &[f64], valid_for_s: f64, sender: &str) {
+        let bytes = Self::command_bytes(seq, v, valid_for_s, sender);
+        let put = self.planner.put(keys::command(&self.cell).unwrap(), bytes).congestion_control(CongestionControl::Block);
+        within("put command", put).await.unwrap();
+    }
+
     async fn send_raw(&self, bytes: Vec<u8>) {
-        within("put raw payload", Self::put_command_bytes(&self.planner, &self.cell, bytes)).await.unwrap();
+        let put = self.planner.put(keys::command(&self.cell).unwrap(), bytes).congestion_control(CongestionControl::Block);
+        within("put raw payload", put).await.unwrap();
     }
 
     /// Sends `v` every `period_s`, valid for `valid_for_s`, from `sender`,
@@ -373,7 +382,7 @@ async fn expired_commands_are_not_applied() {
     let mut rig = Rig::start(config(rate_hz, 1.0)).await;
 
     for seq in 1..=10 {
-        rig.send(seq, &[0.01, 0.0, 0.0], -0.001, "planner").await;
+        rig.send_reliably(seq, &[0.01, 0.0, 0.0], -0.001, "planner").await;
     }
     let (counted, before) = rig.wait_for("ten expired commands counted", |s| s.safety.expired >= 10).await;
     assert_eq!(counted.safety.expired, 10);
@@ -406,10 +415,10 @@ async fn expired_commands_are_not_applied() {
 async fn bad_payloads_are_rejected_counted_and_the_node_keeps_running() {
     let mut rig = Rig::start(config(100.0, 0.2)).await;
 
-    rig.send(1, &[f64::NAN, 0.0, 0.0], 0.5, "planner").await;
-    rig.send(2, &[0.0, f64::INFINITY, 0.0], 0.5, "planner").await;
-    rig.send(3, &[0.01, 0.0], 0.5, "planner").await;
-    rig.send(4, &[0.01, 0.0, 0.0, 0.0], 0.5, "planner").await;
+    rig.send_reliably(1, &[f64::NAN, 0.0, 0.0], 0.5, "planner").await;
+    rig.send_reliably(2, &[0.0, f64::INFINITY, 0.0], 0.5, "planner").await;
+    rig.send_reliably(3, &[0.01, 0.0], 0.5, "planner").await;
+    rig.send_reliably(4, &[0.01, 0.0, 0.0, 0.0], 0.5, "planner").await;
     rig.send_raw(b"\xff\xfe garbage \x00".to_vec()).await;
     rig.send_raw(Vec::new()).await;
     // Another message kind on the command key.
@@ -490,7 +499,7 @@ async fn commands_from_a_non_allowed_sender_are_ignored_and_counted() {
     let mut rig = Rig::start(cfg).await;
 
     for seq in 1..=20 {
-        rig.send(seq, &[0.01, 0.0, 0.0], 0.5, "intruder").await;
+        rig.send_reliably(seq, &[0.01, 0.0, 0.0], 0.5, "intruder").await;
     }
     let (counted, before) = rig.wait_for("twenty unauthorised commands counted", |s| s.safety.unauthorised >= 20).await;
     assert_eq!(counted.safety.unauthorised, 20);

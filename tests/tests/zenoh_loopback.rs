@@ -155,3 +155,52 @@ async fn topic_tools_see_live_data_and_nodes() {
     assert!(report.rate_hz > 5.0 && report.rate_hz < 100.0, "{report:?}");
     publisher.abort();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn target_capture_takes_the_first_clean_observation_and_sends_it() {
+    use shapeservo_deploy::target::{TargetFile, capture, publish};
+    use shapeservo_protocol::{CameraId, FilledFrom, Target};
+    let (a, b) = linked_pair("cell1").await;
+    let cell = CellId::new("cell1").unwrap();
+    let camera = CameraId::new("d455").unwrap();
+    // A partly hidden, filled observation, then a clean one, over and over.
+    let hidden = samples::observation(16, 6);
+    let mut clean = samples::observation(16, 6);
+    clean.visible = vec![true; 16];
+    clean.filled_from = FilledFrom::None;
+    clean.features[0] = 0.5;
+    let key = keys::observation(&cell, &camera).unwrap();
+    let camera_side = {
+        let (a, key, hidden, clean) = (a.clone(), key.clone(), encode(&hidden).unwrap(), encode(&clean).unwrap());
+        tokio::spawn(async move {
+            loop {
+                for bytes in [&hidden, &hidden, &clean] {
+                    a.put(&key, bytes.clone()).await.unwrap();
+                    tokio::time::sleep(Duration::from_millis(30)).await;
+                }
+            }
+        })
+    };
+    let file = within("capture", capture(&b, &cell, &camera, Some(0.01), STEP_TIMEOUT)).await.unwrap();
+    assert_eq!(file, TargetFile::from_observation(&clean, Some(0.01)).unwrap());
+    assert!(TargetFile::from_observation(&hidden, None).is_err(), "a filled observation is no target");
+    // A saved file round-trips, and what is sent is what was captured.
+    let back: TargetFile = serde_json::from_str(&serde_json::to_string(&file).unwrap()).unwrap();
+    assert_eq!(back, file);
+    let targets = within("subscribe", a.declare_subscriber(keys::target(&cell).unwrap())).await.unwrap();
+    let message = file.to_message(1, &NodeId::new("operator-cli").unwrap()).unwrap();
+    let deadline = tokio::time::Instant::now() + STEP_TIMEOUT;
+    let received = loop {
+        within("publish", publish(&b, &cell, &message)).await.unwrap();
+        if let Ok(Ok(sample)) = tokio::time::timeout(Duration::from_millis(200), targets.recv_async()).await {
+            break decode::<Target>(&sample.payload().to_bytes()).unwrap();
+        }
+        assert!(tokio::time::Instant::now() < deadline, "the target never arrived");
+    };
+    assert_eq!(received.features, clean.features);
+    assert_eq!(received.tolerance, Some(0.01));
+    // A bad file is refused before anything is sent.
+    let bad = TargetFile { tolerance: Some(-1.0), ..file };
+    assert!(bad.to_message(2, &NodeId::new("operator-cli").unwrap()).is_err());
+    camera_side.abort();
+}

@@ -1,0 +1,96 @@
+//! The operator's target tools (`shapeservo target capture|set`).
+//!
+//! A target is taught by demonstration, as in the paper: put the object in the wanted
+//! shape (by hand, or by jogging the arm), `capture` the camera edge's next clean
+//! observation as s*, and the planner servoes back to it from wherever the object is
+//! later. `capture --save FILE` keeps it as JSON; `set FILE` sends it again.
+
+use std::time::Duration;
+
+use anyhow::Context;
+use serde::{Deserialize, Serialize};
+use shapeservo_protocol::{
+    CameraId, CellId, FeatureSpecRef, FilledFrom, Header, MessageKind, NodeId, Observation, Target, decode, encode, keys,
+};
+
+/// A target as a file: what `Target` carries, without the header.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TargetFile {
+    pub feature_spec: FeatureSpecRef,
+    pub features: Vec<f64>,
+    /// The points s* was fitted from (camera frame, m), for display.
+    #[serde(default)]
+    pub points: Vec<[f64; 3]>,
+    /// Convergence threshold on ‖s* − s_k‖; the planner's own when absent.
+    #[serde(default)]
+    pub tolerance: Option<f64>,
+}
+
+impl TargetFile {
+    /// The target message, validated as a receiver would.
+    pub fn to_message(&self, seq: u64, sender: &NodeId) -> anyhow::Result<Target> {
+        let target = Target {
+            header: Header::new(MessageKind::Target, seq, sender.clone()),
+            feature_spec: self.feature_spec.clone(),
+            features: self.features.clone(),
+            points: self.points.clone(),
+            tolerance: self.tolerance,
+        };
+        // `encode` validates: dimensions, finite values, a positive tolerance.
+        encode(&target).context("not a valid target")?;
+        Ok(target)
+    }
+
+    /// The target of a clean observation: fully visible, not filled from anything.
+    pub fn from_observation(obs: &Observation, tolerance: Option<f64>) -> anyhow::Result<Self> {
+        anyhow::ensure!(obs.usable, "the observation is unusable (object not seen)");
+        anyhow::ensure!(
+            obs.filled_from == FilledFrom::None && obs.visible.iter().all(|v| *v),
+            "the observation is partly hidden ({:.0} % seen); a target must be seen whole",
+            100.0 * obs.visible_fraction()
+        );
+        Ok(Self { feature_spec: obs.feature_spec.clone(), features: obs.features.clone(), points: obs.points.clone(), tolerance })
+    }
+}
+
+/// Waits for the camera's next clean observation on `cell`/`camera` and makes it the
+/// target. Observations that are hidden in part or filled are skipped (counted in the
+/// error if none comes within `timeout`).
+pub async fn capture(
+    session: &zenoh::Session,
+    cell: &CellId,
+    camera: &CameraId,
+    tolerance: Option<f64>,
+    timeout: Duration,
+) -> anyhow::Result<TargetFile> {
+    let key = keys::observation(cell, camera)?;
+    let sub = session.declare_subscriber(&key).await.map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?;
+    let deadline = tokio::time::Instant::now() + timeout;
+    let (mut skipped, mut last_reason) = (0u64, String::from("no observation arrived"));
+    loop {
+        let sample = match tokio::time::timeout_at(deadline, sub.recv_async()).await {
+            Ok(Ok(sample)) => sample,
+            Ok(Err(_)) => anyhow::bail!("the subscription to {key} closed"),
+            Err(_) => anyhow::bail!("no clean observation on {key} within {timeout:?}: {skipped} skipped, last: {last_reason}"),
+        };
+        match decode::<Observation>(&sample.payload().to_bytes()) {
+            Err(e) => last_reason = format!("undecodable payload: {e}"),
+            Ok(obs) => match TargetFile::from_observation(&obs, tolerance) {
+                Ok(target) => return Ok(target),
+                Err(e) => last_reason = e.to_string(),
+            },
+        }
+        skipped += 1;
+    }
+}
+
+/// Publishes `target` on the cell's target key, reliably.
+pub async fn publish(session: &zenoh::Session, cell: &CellId, target: &Target) -> anyhow::Result<()> {
+    let key = keys::target(cell)?;
+    session
+        .put(&key, encode(target)?)
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot publish on {key}: {e}"))
+}
