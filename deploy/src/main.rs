@@ -489,14 +489,18 @@ async fn model(command: ModelCommand, predictor: &PredictorId, sender: &NodeId, 
 
 #[tokio::main]
 async fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    // The demo runs every node in this process: their start and stop lines would bury
+    // its progress, so it logs warnings only unless RUST_LOG says otherwise.
+    let default_filter = if matches!(cli.command, Command::Demo { .. }) { "warn,zenoh=error" } else { "info,zenoh=warn" };
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter)),
         )
         .with_writer(std::io::stderr)
         .init();
-    match run(Cli::parse()).await {
+    match run(cli).await {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
