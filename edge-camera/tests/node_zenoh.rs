@@ -245,6 +245,14 @@ async fn garbage_world_states_are_counted_and_skipped() {
     let mut bad = world_state(&world, 7);
     bad.snapshot = vec![0xff; 40];
     within("put bad snapshot", world_pub.put(encode(&bad).unwrap()).into_future()).await.unwrap();
+    // World states are latest-only: a newer one sent now could supersede the bad one
+    // before it is rendered, so wait until it has been tried.
+    within("the bad snapshot is counted", async {
+        while NodeCounters::get(&h.counters.bad_world_states) < 2 {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    })
+    .await;
     within("put good", world_pub.put(encode(&world_state(&world, 8)).unwrap()).into_future()).await.unwrap();
     let obs = h.next_observation().await;
     assert_eq!(obs.header.seq, 8, "the bad ones produce no observation");

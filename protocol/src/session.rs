@@ -43,6 +43,14 @@ pub struct ZenohArgs {
     /// The workcell this node belongs to.
     #[arg(long, default_value = "cell1", env = "SHAPESERVO_CELL")]
     pub cell: CellId,
+    /// User name for a router that authenticates its sessions (deploy/zenoh/router-acl.json5):
+    /// the node's role, which decides what it may publish.
+    #[arg(long, value_name = "NAME", env = "SHAPESERVO_ZENOH_USER", requires = "zenoh_password")]
+    pub zenoh_user: Option<String>,
+    /// The password of --zenoh-user. Prefer the environment variable: other users of the
+    /// machine can read command lines.
+    #[arg(long, value_name = "SECRET", env = "SHAPESERVO_ZENOH_PASSWORD", hide_env_values = true, requires = "zenoh_user")]
+    pub zenoh_password: Option<String>,
 }
 
 impl ZenohArgs {
@@ -55,6 +63,8 @@ impl ZenohArgs {
             mode: Some(mode),
             no_multicast_scouting: true,
             cell,
+            zenoh_user: None,
+            zenoh_password: None,
         }
     }
 
@@ -86,6 +96,10 @@ impl ZenohArgs {
         }
         if self.no_multicast_scouting {
             set(&mut config, "scouting/multicast/enabled", "false")?;
+        }
+        if let (Some(user), Some(password)) = (&self.zenoh_user, &self.zenoh_password) {
+            set(&mut config, "transport/auth/usrpwd/user", &json_string(user))?;
+            set(&mut config, "transport/auth/usrpwd/password", &json_string(password))?;
         }
         // Retry forever: a node that starts before its router waits for it. Peers and
         // routers connect in the background; a client has nothing to do without its

@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# The Zenoh router every node connects to (the GPU server in the lab guide).
+# Extra arguments go to `shapeservo router` (for example --config deploy/zenoh/router.json5).
+set -euo pipefail
+. "$(dirname "${BASH_SOURCE[0]}")/common.sh"
+listen="${SHAPESERVO_LISTEN:-tcp/0.0.0.0:7447}"
+exec "$bin/shapeservo" router -l "$listen" --no-multicast-scouting "$@"
