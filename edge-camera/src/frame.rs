@@ -156,3 +156,92 @@ impl RgbdFrame {
 pub trait FrameSource {
     fn next_frame(&mut self) -> Result<Option<RgbdFrame>, CameraError>;
 }
+
+/// A [`FrameSource`] that lives on a thread of its own, for sources that cannot move
+/// between threads (librealsense's handles are not `Send`). The source is built on that
+/// thread by `make`; each `next_frame` asks it for one frame and waits for the answer.
+/// Dropping the handle stops the thread after the frame in progress.
+#[derive(Debug)]
+pub struct ThreadedSource {
+    requests: std::sync::mpsc::Sender<()>,
+    frames: std::sync::mpsc::Receiver<Result<Option<RgbdFrame>, CameraError>>,
+}
+
+impl ThreadedSource {
+    /// Starts the thread and builds the source there; fails if `make` does.
+    pub fn spawn<S, F>(name: &str, make: F) -> Result<Self, CameraError>
+    where
+        S: FrameSource,
+        F: FnOnce() -> Result<S, CameraError> + Send + 'static,
+    {
+        let (requests, request_rx) = std::sync::mpsc::channel::<()>();
+        let (frame_tx, frames) = std::sync::mpsc::channel();
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), CameraError>>();
+        std::thread::Builder::new()
+            .name(name.to_owned())
+            .spawn(move || {
+                let mut source = match make() {
+                    Ok(source) => {
+                        let _ = ready_tx.send(Ok(()));
+                        source
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e));
+                        return;
+                    }
+                };
+                while request_rx.recv().is_ok() {
+                    if frame_tx.send(source.next_frame()).is_err() {
+                        return;
+                    }
+                }
+            })
+            .map_err(|e| CameraError::InvalidConfig { field: "source", reason: format!("cannot start the source thread: {e}") })?;
+        let lost = || CameraError::InvalidFrame("the source thread stopped".into());
+        ready_rx.recv().map_err(|_| lost())??;
+        Ok(Self { requests, frames })
+    }
+}
+
+impl FrameSource for ThreadedSource {
+    fn next_frame(&mut self) -> Result<Option<RgbdFrame>, CameraError> {
+        let lost = || CameraError::InvalidFrame("the source thread stopped".into());
+        self.requests.send(()).map_err(|_| lost())?;
+        self.frames.recv().map_err(|_| lost())?
+    }
+}
+
+#[cfg(test)]
+mod threaded_tests {
+    use super::*;
+
+    /// Counts frames; not `Send`, like librealsense's handles.
+    struct Counter {
+        left: std::rc::Rc<std::cell::Cell<u32>>,
+    }
+
+    impl FrameSource for Counter {
+        fn next_frame(&mut self) -> Result<Option<RgbdFrame>, CameraError> {
+            let left = self.left.get();
+            if left == 0 {
+                return Ok(None);
+            }
+            self.left.set(left - 1);
+            Err(CameraError::InvalidFrame(format!("frame {left}")))
+        }
+    }
+
+    #[test]
+    fn a_source_that_cannot_move_is_served_from_its_own_thread() {
+        let mut source =
+            ThreadedSource::spawn("counter", || Ok(Counter { left: std::rc::Rc::new(std::cell::Cell::new(2)) })).unwrap_or_else(|e| panic!("{e}"));
+        let first = source.next_frame();
+        assert!(matches!(first, Err(CameraError::InvalidFrame(ref m)) if m == "frame 2"), "{first:?}");
+        assert!(source.next_frame().is_err());
+        assert!(matches!(source.next_frame(), Ok(None)));
+        let failed = ThreadedSource::spawn("broken", || -> Result<Counter, CameraError> {
+            Err(CameraError::InvalidConfig { field: "serial", reason: "no such device".into() })
+        });
+        assert!(matches!(failed, Err(CameraError::InvalidConfig { field: "serial", .. })));
+    }
+}

@@ -21,6 +21,9 @@ enum SourceKind {
     RemoteSim,
     /// A recording made with `RecordingWriter`.
     Replay,
+    /// An Intel RealSense (D455) chosen by `--serial` (built with `--features realsense`).
+    #[cfg(feature = "realsense")]
+    Realsense,
 }
 
 /// The camera edge node of shapeservo.
@@ -48,6 +51,10 @@ struct Args {
     /// Frame rate of `sim` and `replay` (overrides the config).
     #[arg(long)]
     rate_hz: Option<f64>,
+    /// Serial number of the RealSense for `--source realsense` (`rs-enumerate-devices`).
+    #[cfg(feature = "realsense")]
+    #[arg(long)]
+    serial: Option<String>,
 }
 
 fn scenario(path: Option<&PathBuf>) -> anyhow::Result<Scenario> {
@@ -74,7 +81,7 @@ async fn main() -> anyhow::Result<()> {
     // follows the sim's colours and object; a real camera's config always comes from a file.
     let scenario = match args.source {
         SourceKind::Sim | SourceKind::RemoteSim => Some(scenario(args.scenario.as_ref())?),
-        SourceKind::Replay => None,
+        _ => None,
     };
     let mut config = match (&args.node_config, &scenario) {
         (Some(path), _) => NodeConfig::from_file(path).with_context(|| format!("node config {}", path.display()))?,
@@ -97,6 +104,17 @@ async fn main() -> anyhow::Result<()> {
         (SourceKind::Replay, _) => {
             let dir = args.replay.as_ref().context("--source replay needs --replay DIR")?;
             NodeSource::Frames(Box::new(ReplaySource::open(dir.clone())?))
+        }
+        #[cfg(feature = "realsense")]
+        (SourceKind::Realsense, _) => {
+            anyhow::ensure!(args.node_config.is_some(), "--source realsense needs --node-config: the object's colours and the shape to extract are the cell's own");
+            let serial = args.serial.clone().context("--source realsense needs --serial")?;
+            let config = shapeservo_edge_camera::realsense::RealSenseConfig { serial, ..Default::default() };
+            // librealsense's handles cannot move between threads: the device lives on its own.
+            let source = shapeservo_edge_camera::ThreadedSource::spawn("realsense", move || {
+                shapeservo_edge_camera::realsense::RealSenseSource::open(&config)
+            })?;
+            NodeSource::Frames(Box::new(source))
         }
         (SourceKind::Sim | SourceKind::RemoteSim, None) => anyhow::bail!("a sim source needs its scenario"),
     };

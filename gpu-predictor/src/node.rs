@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use std::future::Future;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use sha2::{Digest, Sha256};
 use shapeservo_protocol::keys::{self, Role};
@@ -345,6 +345,9 @@ pub async fn run_service(
     );
 
     tokio::pin!(shutdown);
+    // Predictions in flight: reaped as they finish, and waited for at shutdown so that
+    // the summary counts every one that was published.
+    let mut in_flight = tokio::task::JoinSet::new();
     loop {
         tokio::select! {
             biased;
@@ -352,8 +355,9 @@ pub async fn run_service(
             Some(job) = job_rx.recv() => {
                 let Some(publisher) = publishers.get(job.cell).cloned() else { continue };
                 let cell = config.cells.get(job.cell).map(|c| c.as_str().to_owned()).unwrap_or_default();
-                tokio::spawn(predict_and_publish(shared.clone(), publisher, cell, job));
+                in_flight.spawn(predict_and_publish(shared.clone(), publisher, cell, job));
             }
+            Some(_) = in_flight.join_next(), if !in_flight.is_empty() => {}
             Ok(sample) = package_sub.recv_async() => {
                 let key = sample.key_expr().as_str().to_owned();
                 if let Some(msg) = decode_or_count::<shapeservo_protocol::ModelPackage>(&sample.payload().to_bytes(), &key, &counters) {
@@ -386,6 +390,10 @@ pub async fn run_service(
         }
     }
 
+    if tokio::time::timeout(Duration::from_secs(5), async { while in_flight.join_next().await.is_some() {} }).await.is_err() {
+        tracing::warn!(left = in_flight.len(), "predictions still in flight after 5 s; not counted");
+        in_flight.abort_all();
+    }
     for token in tokens {
         if let Err(error) = token.undeclare().await {
             tracing::debug!(%error, "undeclaring a liveliness token");
