@@ -46,22 +46,24 @@ pub fn table3(kind: &str) -> anyhow::Result<FeatureSpec> {
 
 /// Fits `points` with `spec`. Curves with a point count other than the spec's N are first
 /// resampled to N equidistant points along their arc length.
+/// The points as the spec fits them: curves resampled to its N equidistant points, other
+/// shapes taken as they are (they must have exactly N).
+pub fn resample_for(spec: &FeatureSpec, points: &[Point3<f64>]) -> anyhow::Result<Vec<Point3<f64>>> {
+    let n = spec.num_points();
+    if points.len() == n {
+        return Ok(points.to_vec());
+    }
+    if !spec.kind().is_curve() {
+        bail!("a {} spec needs exactly {n} ordered points, got {}", spec.kind().name(), points.len());
+    }
+    let closed = matches!(spec.kind(), ShapeKind::Contour);
+    shapeservo_shape::resample_polyline(points, n, closed).context("cannot resample the curve")
+}
+
 pub fn fit(spec: &FeatureSpec, points: &[Point3<f64>]) -> anyhow::Result<serde_json::Value> {
     let mut extractor = FeatureExtractor::new(spec).context("cannot build the extractor")?;
     let n = spec.num_points();
-    let resampled = if points.len() != n {
-        if !spec.kind().is_curve() {
-            bail!(
-                "a {} spec needs exactly {n} ordered points, got {}",
-                spec.kind().name(),
-                points.len()
-            );
-        }
-        let closed = matches!(spec.kind(), ShapeKind::Contour);
-        shapeservo_shape::resample_polyline(points, n, closed).context("cannot resample the curve")?
-    } else {
-        points.to_vec()
-    };
+    let resampled = resample_for(spec, points)?;
     let features = extractor.features(&resampled).context("fit failed")?;
     let reconstruction = match spec.kind() {
         ShapeKind::Surface => extractor.reconstruct_surface(&features, &resampled),

@@ -107,9 +107,30 @@ enum TargetCommand {
         #[command(flatten)]
         zenoh: ZenohArgs,
     },
-    /// Send a target saved by `target capture --save`.
+    /// Send a target: one saved by `target capture --save`, or a shape given as points.
     Set {
-        file: std::path::PathBuf,
+        /// A target file written by `target capture --save`.
+        #[arg(required_unless_present_any = ["points", "from_current"], conflicts_with_all = ["points", "from_current"])]
+        file: Option<std::path::PathBuf>,
+        /// The camera's next clean observation, as `target capture` takes it.
+        #[arg(long, conflicts_with = "points")]
+        from_current: bool,
+        /// The camera for --from-current.
+        #[arg(long, default_value = "camera", requires = "from_current")]
+        camera: CameraId,
+        /// The shape as points, `[[x, y, z], ...]` in the camera frame (m), fitted with
+        /// --spec or --table3, which must be the camera edge's spec.
+        #[arg(long, value_name = "POINTS.json")]
+        points: Option<std::path::PathBuf>,
+        /// The feature spec (JSON) to fit --points with, as `shapeservo fit --print-spec` writes it.
+        #[arg(long, value_name = "SPEC.json", requires = "points", conflicts_with = "table3")]
+        spec: Option<std::path::PathBuf>,
+        /// Table 3's spec for centerline, contour, surface or rigid (curves are resampled to its N).
+        #[arg(long, value_name = "KIND", requires = "points")]
+        table3: Option<String>,
+        /// Convergence threshold sent with the target; the planner's own when absent.
+        #[arg(long)]
+        tolerance: Option<f64>,
         #[command(flatten)]
         zenoh: ZenohArgs,
     },
@@ -441,10 +462,31 @@ async fn target(command: TargetCommand) -> anyhow::Result<()> {
             }
             (file, !no_send, zenoh)
         }
-        TargetCommand::Set { file, zenoh } => {
+        TargetCommand::Set { from_current: true, camera, tolerance, zenoh, .. } => {
+            let session = open(&zenoh).await?;
+            let captured = capture(&session, &zenoh.cell, &camera, tolerance, Duration::from_secs(10)).await;
+            session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+            (captured?, true, zenoh)
+        }
+        TargetCommand::Set { file: Some(file), zenoh, .. } => {
             let text = std::fs::read_to_string(&file).with_context(|| format!("cannot read {}", file.display()))?;
             let parsed: TargetFile = serde_json::from_str(&text).with_context(|| format!("{} is not a target file", file.display()))?;
             (parsed, true, zenoh)
+        }
+        TargetCommand::Set { file: None, points, spec, table3, tolerance, zenoh, .. } => {
+            use shapeservo_deploy::fit;
+            let path = points.context("give a target file or --points")?;
+            let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+            let points = fit::parse_points(&text).with_context(|| format!("in {}", path.display()))?;
+            let spec = match (spec, table3) {
+                (Some(spec), _) => {
+                    let text = std::fs::read_to_string(&spec).with_context(|| format!("cannot read {}", spec.display()))?;
+                    fit::parse_spec(&text).with_context(|| format!("in {}", spec.display()))?
+                }
+                (None, Some(kind)) => fit::table3(&kind)?,
+                (None, None) => anyhow::bail!("--points needs --spec SPEC.json or --table3 KIND"),
+            };
+            (TargetFile::from_points(&spec, &points, tolerance)?, true, zenoh)
         }
     };
     let message = file.to_message(0, &NodeId::new("operator-cli")?)?;

@@ -42,6 +42,25 @@ impl TargetFile {
         Ok(target)
     }
 
+    /// The target of a shape given as points (camera frame, m), fitted with `spec`, which
+    /// must be the camera edge's spec for the planner to accept it.
+    pub fn from_points(
+        spec: &shapeservo_shape::FeatureSpec,
+        points: &[nalgebra::Point3<f64>],
+        tolerance: Option<f64>,
+    ) -> anyhow::Result<Self> {
+        let fitted = crate::fit::resample_for(spec, points)?;
+        let mut extractor = shapeservo_shape::FeatureExtractor::new(spec).context("cannot build the extractor")?;
+        let features = extractor.features(&fitted).context("fit failed")?;
+        let dim = u32::try_from(spec.feature_dim()).context("feature dimension")?;
+        Ok(Self {
+            feature_spec: FeatureSpecRef { hash: spec.spec_hash(), dim },
+            features,
+            points: fitted.iter().map(|p| [p.x, p.y, p.z]).collect(),
+            tolerance,
+        })
+    }
+
     /// The target of a clean observation: fully visible, not filled from anything.
     pub fn from_observation(obs: &Observation, tolerance: Option<f64>) -> anyhow::Result<Self> {
         anyhow::ensure!(obs.usable, "the observation is unusable (object not seen)");
@@ -93,4 +112,28 @@ pub async fn publish(session: &zenoh::Session, cell: &CellId, target: &Target) -
         .congestion_control(zenoh::qos::CongestionControl::Block)
         .await
         .map_err(|e| anyhow::anyhow!("cannot publish on {key}: {e}"))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use shapeservo_shape::{FeatureSpec, ShapeKind};
+
+    #[test]
+    fn points_are_fitted_with_the_spec_and_make_a_valid_target() {
+        let spec = FeatureSpec::table3(ShapeKind::Centerline);
+        // 100 points on a bent cable; Table 3 fits 64, so they are resampled.
+        let points: Vec<_> =
+            (0..100).map(|i| nalgebra::Point3::new(0.004 * i as f64, 0.02 * (0.05 * i as f64).sin(), 0.8)).collect();
+        let target = TargetFile::from_points(&spec, &points, Some(0.01)).unwrap();
+        assert_eq!(target.feature_spec.hash, spec.spec_hash());
+        assert_eq!(target.features.len(), spec.feature_dim());
+        assert_eq!(target.points.len(), spec.num_points());
+        let message = target.to_message(3, &NodeId::new("operator-cli").unwrap()).unwrap();
+        assert_eq!(message.features, target.features);
+        // Too few points for a curve, or a surface with the wrong count, is an error.
+        assert!(TargetFile::from_points(&spec, &points[..1], None).is_err());
+        assert!(TargetFile::from_points(&FeatureSpec::table3(ShapeKind::Surface), &points, None).is_err());
+    }
 }
