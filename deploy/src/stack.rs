@@ -1,9 +1,10 @@
 //! `shapeservo demo`: the whole system on one machine, over Zenoh on loopback.
 //!
 //! A Zenoh router and one client session per node, all in this process: the robot edge
-//! with the simulated cable (its scenario carries a scripted occluder), the camera edge
-//! rendering the robot's world (`remote-sim`), the planner, and an operator session that
-//! demonstrates the target, publishes it and watches the planner until it converges.
+//! with the simulated cable, the camera edge rendering the robot's world (`remote-sim`),
+//! the planner, and an operator session that demonstrates the target, publishes it,
+//! places the occluder over the cable for a stretch of servoing (`@sim/occluder`), and
+//! watches the planner until it converges.
 //! Every node is the library behind its binary (`run_node` of each crate), so what runs
 //! here is what runs on three lab machines; only the transport is loopback.
 
