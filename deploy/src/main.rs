@@ -64,6 +64,13 @@ enum Command {
         #[command(subcommand)]
         command: RobotCommand,
     },
+    /// Train the shape prediction network on babbling data (runs `shapeservo-train`,
+    /// installed beside this command; `shapeservo train --help` shows its options).
+    #[command(disable_help_flag = true)]
+    Train {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
     /// Teach a target by demonstration and send it to the planner.
     Target {
         #[command(subcommand)]
@@ -255,6 +262,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Fit { spec, table3, print_spec } => fit(spec, table3, print_spec),
         Command::Robot { command } => robot(command).await,
         Command::Target { command } => target(command).await,
+        Command::Train { args } => train(&args),
         Command::Model { command, predictor, sender, timeout_s } => {
             model(command, &predictor, &sender, seconds(timeout_s, "--timeout-s")?).await
         }
@@ -444,6 +452,20 @@ async fn robot(command: RobotCommand) -> anyhow::Result<()> {
     tokio::time::sleep(Duration::from_millis(300)).await;
     session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
     println!("{} sent to {key}", if engage { "emergency stop" } else { "release" });
+    Ok(())
+}
+
+/// Runs the trainer, which links libtorch, so that this command does not have to.
+fn train(args: &[std::ffi::OsString]) -> anyhow::Result<()> {
+    let exe = std::env::current_exe().context("cannot find this program's path")?;
+    let trainer = exe.with_file_name("shapeservo-train");
+    anyhow::ensure!(
+        trainer.exists(),
+        "{} not found: build it with `source scripts/env.sh && cargo build --release -p shapeservo-gpu-predictor --bin shapeservo-train`",
+        trainer.display()
+    );
+    let status = std::process::Command::new(&trainer).args(args).status().with_context(|| format!("cannot run {}", trainer.display()))?;
+    anyhow::ensure!(status.success(), "training failed ({status})");
     Ok(())
 }
 

@@ -13,18 +13,12 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use shapeservo_gpu_predictor::{
-    evaluate, train, LinearJacobian, PredictInput, Predictor, Sample, SpnConfig, TrainOptions,
+    evaluate, train, LinearJacobian, Predictor, Sample, SpnConfig, TrainOptions,
 };
 use shapeservo_sim::{babble, BabbleSample, ObjectKind, Scenario};
 
 fn to_samples(raw: &[BabbleSample]) -> Vec<Sample> {
-    let p = |v: &nalgebra::Point3<f64>| [v.x, v.y, v.z];
-    raw.iter()
-        .map(|s| Sample {
-            input: PredictInput { c_k: s.c_k.iter().map(p).collect(), r_k: p(&s.r_k), u_k: [s.u_k.x, s.u_k.y, s.u_k.z] },
-            c_next: s.c_next.iter().map(p).collect(),
-        })
-        .collect()
+    raw.iter().map(Sample::from_babble).collect()
 }
 
 fn main() -> Result<()> {

@@ -27,6 +27,17 @@ pub struct Sample {
     pub c_next: Vec<[f64; 3]>,
 }
 
+impl Sample {
+    /// A transition recorded by the simulator's motor babbling (`shapeservo_sim::babble`).
+    pub fn from_babble(s: &shapeservo_sim::BabbleSample) -> Self {
+        let p = |v: &Point3<f64>| [v.x, v.y, v.z];
+        Sample {
+            input: PredictInput { c_k: s.c_k.iter().map(p).collect(), r_k: p(&s.r_k), u_k: [s.u_k.x, s.u_k.y, s.u_k.z] },
+            c_next: s.c_next.iter().map(p).collect(),
+        }
+    }
+}
+
 fn finite3(p: &[f64; 3]) -> bool {
     p.iter().all(|v| v.is_finite())
 }

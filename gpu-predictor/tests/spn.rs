@@ -380,3 +380,29 @@ fn pytorch_and_torchscript_agree_with_rust_on_the_same_weights() {
     assert!(m_rust.abs().max().double_value(&[]) > 1e-3, "the comparison is not between zeros");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The trainer binary end to end: babble in the sim, train briefly, write a package that
+/// loads and predicts.
+#[test]
+fn the_trainer_writes_a_package_that_serves() {
+    let out = std::env::temp_dir().join(format!("shapeservo-train-{}.spn", std::process::id()));
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_shapeservo-train"))
+        .args(["--object", "cable", "--samples", "40", "--seconds", "3", "--max-epochs", "2", "--batch-size", "16"])
+        .arg("--out")
+        .arg(&out)
+        .status()
+        .expect("the trainer runs");
+    assert!(status.success());
+    let package = shapeservo_gpu_predictor::ModelPackage::load(&out).expect("the package loads");
+    assert_eq!(package.metadata.config.n_points, 64);
+    let predictor = shapeservo_gpu_predictor::Predictor::from_package(&package, tch::Device::Cpu).expect("it serves");
+    drop(predictor);
+    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_shapeservo-train"))
+        .args(["--object", "rope", "--out"])
+        .arg(&out)
+        .output()
+        .expect("the trainer runs");
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown object"));
+    let _ = std::fs::remove_file(&out);
+}

@@ -1,0 +1,118 @@
+//! `shapeservo-train` (also reached as `shapeservo train`): trains an SPN on motor-babbling
+//! transitions, from the simulator or from a recording, and writes a model package for
+//! `gpu-predictor --model` and `shapeservo model push`.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::Parser;
+use shapeservo_gpu_predictor::{Sample, SpnConfig, TrainOptions, train};
+use shapeservo_sim::{BabbleSample, ObjectKind, Scenario, babble};
+
+/// Trains the shape prediction network (§IV) and writes a model package.
+#[derive(Debug, Parser)]
+#[command(name = "shapeservo-train", version)]
+struct Cli {
+    /// The object: cable (centerline, N = 64), loop (contour, N = 64) or sheet (surface, N = 32).
+    #[arg(long, default_value = "cable")]
+    object: String,
+    /// Babble this many transitions in the simulator (ignored with --data).
+    #[arg(long, default_value_t = 1000)]
+    samples: usize,
+    /// A babbling recording instead (JSON, as `cargo run -p shapeservo-sim --example babble` writes it).
+    #[arg(long, value_name = "FILE.json")]
+    data: Option<PathBuf>,
+    /// The sim scenario to babble in; the object's default when absent.
+    #[arg(long, value_name = "FILE.json")]
+    scenario: Option<PathBuf>,
+    /// Seed of the babbling and of the training.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Stop after this much training time (the best epoch is kept).
+    #[arg(long, default_value_t = 600.0)]
+    seconds: f64,
+    #[arg(long, default_value_t = 10_000)]
+    max_epochs: usize,
+    /// Stop after this many epochs without a better validation loss.
+    #[arg(long, default_value_t = 15)]
+    patience: usize,
+    /// Adam's learning rate (§VII-E: 1e-4).
+    #[arg(long, default_value_t = 1e-4)]
+    learning_rate: f64,
+    /// Batch size (§VII-E: 500).
+    #[arg(long, default_value_t = 500)]
+    batch_size: usize,
+    /// Where the package goes.
+    #[arg(long, value_name = "FILE.spn")]
+    out: PathBuf,
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    let (kind, shape) = match cli.object.as_str() {
+        "cable" => (ObjectKind::Cable, "centerline"),
+        "loop" => (ObjectKind::Loop, "contour"),
+        "sheet" => (ObjectKind::Sheet, "surface"),
+        other => anyhow::bail!("unknown object {other:?}: cable, loop or sheet"),
+    };
+    let raw: Vec<BabbleSample> = match &cli.data {
+        Some(path) => {
+            let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+            serde_json::from_slice(&bytes).with_context(|| format!("{} is not a babbling recording", path.display()))?
+        }
+        None => {
+            let mut scenario = match &cli.scenario {
+                Some(path) => Scenario::from_json_str(
+                    &std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?,
+                )?,
+                None => Scenario::default_for(kind),
+            };
+            anyhow::ensure!(scenario.kind() == kind, "the scenario holds a {:?}, not a {}", scenario.kind(), cli.object);
+            // §VII-C: N = 64 for curves, 32 for surfaces.
+            if cli.scenario.is_none() && kind == ObjectKind::Sheet {
+                scenario.sample_points = 32;
+            }
+            eprintln!("babbling {} transitions in the sim ({:?}, N = {})", cli.samples, kind, scenario.sample_points);
+            babble(&scenario, cli.samples, cli.seed)?
+        }
+    };
+    anyhow::ensure!(raw.len() >= 10, "{} transitions are too few to train on", raw.len());
+    let samples: Vec<Sample> = raw.iter().map(Sample::from_babble).collect();
+    let n = samples[0].input.c_k.len();
+    let config = SpnConfig::new(shape, n);
+    let options = TrainOptions {
+        max_epochs: cli.max_epochs,
+        patience: cli.patience,
+        max_seconds: Some(cli.seconds),
+        progress: true,
+        seed: cli.seed,
+        learning_rate: cli.learning_rate,
+        batch_size: cli.batch_size,
+        ..TrainOptions::default()
+    };
+    let package = train(&samples, &config, &options)?;
+    package.save(&cli.out).with_context(|| format!("cannot write {}", cli.out.display()))?;
+    let t = &package.metadata.training;
+    let id = package.id()?;
+    println!(
+        "model {} ({shape}, N = {n}): {} epochs in {:.0} s (best {}); validation error {:.3} mm per point, \"no change\" {:.3} mm; written to {}",
+        id,
+        t.epochs_run,
+        t.seconds,
+        t.best_epoch,
+        1e3 * t.validation_mean_point_error_m,
+        1e3 * t.validation_no_change_error_m,
+        cli.out.display()
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error) => {
+            eprintln!("shapeservo-train: {error:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
