@@ -14,7 +14,7 @@ pub fn resolve_key(key: &str) -> anyhow::Result<(OwnedKeyExpr, Option<MessageKin
     let expr = OwnedKeyExpr::autocanonize(key.to_owned())
         .map_err(|e| anyhow::anyhow!("{key:?} is not a valid key expression: {e}"))?;
     let everything = keys::everything()?;
-    if !everything.intersects(&expr) && !keys::world_all()?.intersects(&expr) {
+    if !everything.intersects(&expr) && !keys::sim_all()?.intersects(&expr) {
         bail!("unknown key {key:?}: shapeservo keys start with `shapeservo/`; see `shapeservo topic list`");
     }
     let kind = keys::message_kind_of(&expr);
@@ -52,7 +52,7 @@ pub async fn list(session: &zenoh::Session, listen_for: Duration) -> anyhow::Res
         .await
         .map_err(|e| anyhow::anyhow!("cannot subscribe: {e}"))?;
     let sim = session
-        .declare_subscriber(keys::world_all()?)
+        .declare_subscriber(keys::sim_all()?)
         .await
         .map_err(|e| anyhow::anyhow!("cannot subscribe: {e}"))?;
     let mut topics: BTreeMap<String, TopicInfo> = BTreeMap::new();

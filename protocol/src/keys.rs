@@ -165,6 +165,11 @@ pub fn everything() -> Result<OwnedKeyExpr, KeyError> {
     OwnedKeyExpr::autocanonize("shapeservo/**".to_owned()).map_err(|e| KeyError(e.to_string()))
 }
 
+/// Every `@sim` key of every cell: the ground truth and the occluder control.
+pub fn sim_all() -> Result<OwnedKeyExpr, KeyError> {
+    OwnedKeyExpr::autocanonize("shapeservo/*/@sim/**".to_owned()).map_err(|e| KeyError(e.to_string()))
+}
+
 /// The sim ground truth of every cell.
 pub fn world_all() -> Result<OwnedKeyExpr, KeyError> {
     built(keformat!(world_fmt::formatter(), cell = ANY))
@@ -226,6 +231,9 @@ mod tests {
         assert!(everything().unwrap().includes(&command(&cell()).unwrap()));
         assert!(!everything().unwrap().intersects(&world(&cell()).unwrap()));
         assert!(world_all().unwrap().includes(&world(&cell()).unwrap()));
+        assert!(sim_all().unwrap().includes(&world(&cell()).unwrap()));
+        assert!(sim_all().unwrap().includes(&sim_occluder(&cell()).unwrap()));
+        assert!(!everything().unwrap().intersects(&sim_occluder(&cell()).unwrap()));
     }
 
     #[test]
