@@ -23,8 +23,8 @@ use shapeservo_planner::{ExplorationConfig, PlannerConfig};
 use shapeservo_protocol::keys::{self, Role};
 use shapeservo_protocol::session::{Mode, ZenohArgs};
 use shapeservo_protocol::{
-    FallbackState, FilledFrom, Header, MessageKind, Observation, OccluderRect, PlannerState, PlannerStatus, RobotState,
-    SimOccluder, Target, decode, encode,
+    CellId, FallbackState, FilledFrom, Header, MessageKind, Observation, OccluderRect, PlannerState, PlannerStatus, RobotState,
+    NodeId, RobotId, SimOccluder, Target, decode, encode,
 };
 use shapeservo_sim::{Camera, ObjectKind, OccluderSchedule, OccluderState, Scenario, World};
 use tokio::sync::oneshot;
@@ -159,16 +159,16 @@ fn box_inside(min: [f64; 3], max: [f64; 3], margin: f64) -> ([f64; 3], [f64; 3])
     (min.map(|v| v + margin), max.map(|v| v - margin))
 }
 
-fn robot_config(scenario: &Scenario, rate_hz: f64) -> RobotConfig {
+fn robot_config(scenario: &Scenario, rate_hz: f64, ids: &Ids) -> RobotConfig {
     let g = &scenario.gripper;
     // The governor's box lies 3 mm inside the sim's walls, the planner's 5 mm.
     let (min_m, max_m) = box_inside(g.workspace_min_m, g.workspace_max_m, 0.003);
     RobotConfig {
-        robot: literal::robot(),
-        node_id: literal::node("edge-robot"),
+        robot: ids.robot.clone(),
+        node_id: ids.edge_robot.clone(),
         rate_hz,
-        allowed_planner: Some(literal::node("planner")),
-        allowed_operator: Some(literal::node("operator-cli")),
+        allowed_planner: Some(ids.planner.clone()),
+        allowed_operator: Some(ids.operator.clone()),
         safety: SafetyConfig {
             max_speed_mps: [0.01; 3],
             max_accel_mps2: 0.01 * rate_hz,
@@ -198,18 +198,24 @@ fn planner_config(scenario: &Scenario, rate_hz: f64, threshold: f64) -> PlannerN
     }
 }
 
-mod literal {
-    //! Ids that are valid by inspection.
-    #![allow(clippy::expect_used)]
-    use shapeservo_protocol::{CellId, NodeId, RobotId};
-    pub fn node(name: &str) -> NodeId {
-        NodeId::new(name).expect("valid literal id")
-    }
-    pub fn robot() -> RobotId {
-        RobotId::new("robot").expect("valid literal id")
-    }
-    pub fn cell() -> CellId {
-        CellId::new("demo").expect("valid literal id")
+/// The ids of the demo's cell and nodes.
+struct Ids {
+    cell: CellId,
+    robot: RobotId,
+    edge_robot: NodeId,
+    planner: NodeId,
+    operator: NodeId,
+}
+
+impl Ids {
+    fn new() -> anyhow::Result<Self> {
+        Ok(Self {
+            cell: CellId::new("demo")?,
+            robot: RobotId::new("robot")?,
+            edge_robot: NodeId::new("edge-robot")?,
+            planner: NodeId::new("planner")?,
+            operator: NodeId::new("operator-cli")?,
+        })
     }
 }
 
@@ -269,7 +275,8 @@ pub async fn run(config: &StackConfig, mut progress: impl FnMut(&ProgressLine)) 
     let threshold = config.threshold_fraction * demonstrated_error;
 
     // The router, and one client per node, as on separate machines.
-    let cell = literal::cell();
+    let ids = Ids::new()?;
+    let cell = ids.cell.clone();
     let port = free_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let router = open(ZenohArgs::loopback(cell.clone(), Mode::Router, vec![endpoint.clone()], vec![]), "router").await?;
@@ -280,7 +287,7 @@ pub async fn run(config: &StackConfig, mut progress: impl FnMut(&ProgressLine)) 
     let operator = open(client(), "operator").await?;
 
     // The operator's view: planner status, the newest observation, the arm's travel.
-    let robot_cfg = robot_config(&scenario, config.rate_hz);
+    let robot_cfg = robot_config(&scenario, config.rate_hz, &ids);
     let camera_cfg = CameraConfig::for_sim(&scenario);
     let seen = Arc::new(Mutex::new(Seen::default()));
     let _obs_sub = {
@@ -356,10 +363,10 @@ pub async fn run(config: &StackConfig, mut progress: impl FnMut(&ProgressLine)) 
     let planner = {
         let cfg = planner_config(&scenario, config.rate_hz, threshold);
         let run_log = RunLog::create(&run_log_path, cfg.run_log_flush_every)?;
-        let (cell, session) = (cell.clone(), planner_session.clone());
+        let (cell, session, id) = (cell.clone(), planner_session.clone(), ids.planner.clone());
         let stop = shutdown();
         tokio::spawn(async move {
-            shapeservo_planner::node::run_node(&session, &cell, &literal::node("planner"), cfg, EpochClock::new(), Some(run_log), stop)
+            shapeservo_planner::node::run_node(&session, &cell, &id, cfg, EpochClock::new(), Some(run_log), stop)
                 .await
                 .map(|_| ())
                 .map_err(anyhow::Error::from)
@@ -370,7 +377,7 @@ pub async fn run(config: &StackConfig, mut progress: impl FnMut(&ProgressLine)) 
     }
 
     let target = Target {
-        header: Header::new(MessageKind::Target, 1, literal::node("operator-cli")),
+        header: Header::new(MessageKind::Target, 1, ids.operator.clone()),
         feature_spec: target_obs.feature_spec.clone(),
         features: target_obs.features.clone(),
         points: target_obs.points.clone(),
@@ -400,7 +407,7 @@ pub async fn run(config: &StackConfig, mut progress: impl FnMut(&ProgressLine)) 
         |cover| {
             occluder_seq += 1;
             let msg = SimOccluder {
-                header: Header::new(MessageKind::SimOccluder, occluder_seq, literal::node("operator-cli")),
+                header: Header::new(MessageKind::SimOccluder, occluder_seq, ids.operator.clone()),
                 occluder: cover.then(|| occluder.clone()),
             };
             let bytes = encode(&msg);

@@ -238,66 +238,32 @@ pub async fn run_service(
     let mut publishers = Vec::new();
     for (index, cell) in config.cells.iter().enumerate() {
         let inbox = Arc::new(Mutex::new(CellInbox::default()));
-        {
-            let (inbox, counters, tx) = (inbox.clone(), counters.clone(), job_tx.clone());
-            let sub = session
-                .declare_subscriber(keys::observations(cell).map_err(protocol)?)
-                .callback(move |sample| {
-                    let key = sample.key_expr().as_str();
-                    let Some(obs) = decode_or_count::<Observation>(&sample.payload().to_bytes(), key, &counters)
-                    else {
-                        return;
-                    };
-                    if !obs.usable {
-                        ServiceCounters::bump(&counters.unusable_observations);
-                        return;
-                    }
-                    let mut inbox = lock(&inbox);
-                    inbox.observations.insert(obs.header.seq, obs.points);
-                    submit_ready(&mut inbox, index, &tx);
-                })
-                .await
-                .map_err(transport)?;
-            subscribers.push(sub);
-        }
-        {
-            let (inbox, counters, tx) = (inbox.clone(), counters.clone(), job_tx.clone());
-            let sub = session
-                .declare_subscriber(keys::command(cell).map_err(protocol)?)
-                .callback(move |sample| {
-                    let key = sample.key_expr().as_str();
-                    let Some(cmd) = decode_or_count::<VelocityCommand>(&sample.payload().to_bytes(), key, &counters)
-                    else {
-                        return;
-                    };
-                    // Validation already checked three finite components.
-                    let Some(u_k) = cmd.velocity() else { return };
-                    let mut inbox = lock(&inbox);
+        let feed = CellFeed { session, inbox: &inbox, counters: &counters, jobs: &job_tx, cell: index };
+        subscribers.push(
+            feed.subscribe::<Observation>(keys::observations(cell).map_err(protocol)?, |inbox, obs, counters| {
+                if !obs.usable {
+                    ServiceCounters::bump(&counters.unusable_observations);
+                    return;
+                }
+                inbox.observations.insert(obs.header.seq, obs.points);
+            })
+            .await?,
+        );
+        subscribers.push(
+            feed.subscribe::<VelocityCommand>(keys::command(cell).map_err(protocol)?, |inbox, cmd, _| {
+                // Validation already checked three finite components.
+                if let Some(u_k) = cmd.velocity() {
                     inbox.commands.insert(cmd.observation_seq, u_k);
-                    submit_ready(&mut inbox, index, &tx);
-                })
-                .await
-                .map_err(transport)?;
-            subscribers.push(sub);
-        }
-        {
-            let (inbox, counters, tx) = (inbox.clone(), counters.clone(), job_tx.clone());
-            let sub = session
-                .declare_subscriber(keys::robot_states(cell).map_err(protocol)?)
-                .callback(move |sample| {
-                    let key = sample.key_expr().as_str();
-                    let Some(state) = decode_or_count::<RobotState>(&sample.payload().to_bytes(), key, &counters)
-                    else {
-                        return;
-                    };
-                    let mut inbox = lock(&inbox);
-                    inbox.robot = Some(state.position_m);
-                    submit_ready(&mut inbox, index, &tx);
-                })
-                .await
-                .map_err(transport)?;
-            subscribers.push(sub);
-        }
+                }
+            })
+            .await?,
+        );
+        subscribers.push(
+            feed.subscribe::<RobotState>(keys::robot_states(cell).map_err(protocol)?, |inbox, state, _| {
+                inbox.robot = Some(state.position_m);
+            })
+            .await?,
+        );
         let publisher = session
             .declare_publisher(keys::prediction(cell).map_err(protocol)?)
             .reliability(Reliability::Reliable)
@@ -405,6 +371,39 @@ pub async fn run_service(
         }
     }
     Ok(counters.snapshot())
+}
+
+/// Where one cell's inputs go: its inbox, the job queue, and the counters.
+struct CellFeed<'a> {
+    session: &'a zenoh::Session,
+    inbox: &'a Arc<Mutex<CellInbox>>,
+    counters: &'a Arc<ServiceCounters>,
+    jobs: &'a mpsc::UnboundedSender<Job>,
+    cell: usize,
+}
+
+impl CellFeed<'_> {
+    /// Subscribes to `key`: every payload that decodes as `M` is put into the inbox by
+    /// `store`, and a tick that is then complete goes to the worker. Bad payloads are
+    /// counted and dropped.
+    async fn subscribe<M: Message + Send + 'static>(
+        &self,
+        key: zenoh::key_expr::OwnedKeyExpr,
+        store: impl Fn(&mut CellInbox, M, &ServiceCounters) + Send + Sync + 'static,
+    ) -> Result<zenoh::pubsub::Subscriber<()>> {
+        let (inbox, counters, tx, cell) = (self.inbox.clone(), self.counters.clone(), self.jobs.clone(), self.cell);
+        self.session
+            .declare_subscriber(key)
+            .callback(move |sample| {
+                let key = sample.key_expr().as_str();
+                let Some(msg) = decode_or_count::<M>(&sample.payload().to_bytes(), key, &counters) else { return };
+                let mut inbox = lock(&inbox);
+                store(&mut inbox, msg, &counters);
+                submit_ready(&mut inbox, cell, &tx);
+            })
+            .await
+            .map_err(transport)
+    }
 }
 
 fn submit_ready(inbox: &mut CellInbox, cell: usize, tx: &mpsc::UnboundedSender<Job>) {

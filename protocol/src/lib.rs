@@ -21,6 +21,7 @@ pub mod ids;
 pub mod keys;
 pub mod limits;
 pub mod messages;
+#[cfg(feature = "samples")]
 pub mod samples;
 #[cfg(feature = "zenoh")]
 pub mod session;

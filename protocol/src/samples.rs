@@ -1,4 +1,6 @@
-//! One valid sample of every message, for tests, benches, fuzzing and documentation.
+//! One valid sample of every message, for tests, benches, fuzzing and documentation
+//! (feature `samples`). Test fixtures: every literal in them is valid by inspection, and
+//! a mistake in one panics.
 
 // Samples are built from constant literals that are valid by inspection.
 #![allow(clippy::expect_used)]
