@@ -4,7 +4,6 @@
 //! Every await is bounded by a timeout.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::future::Future;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -16,39 +15,13 @@ use shapeservo_protocol::{
     encode, keys,
 };
 use shapeservo_sim::{Camera, ObjectKind, OccluderState, Scenario, World};
+use shapeservo_tests::{free_port, open_peer, within};
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
 
 /// The bound for any single await.
-const STEP: Duration = Duration::from_secs(10);
+const STEP: Duration = shapeservo_tests::STEP_TIMEOUT;
 const N: usize = 32;
-
-async fn within<T>(what: &str, fut: impl Future<Output = T>) -> T {
-    match tokio::time::timeout(STEP, fut).await {
-        Ok(v) => v,
-        Err(_) => panic!("timed out after {STEP:?}: {what}"),
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).unwrap()
-}
-
-fn endpoint(port: u16) -> String {
-    format!("tcp/127.0.0.1:{port}")
-}
-
-/// A loopback peer with multicast scouting off. The config is built here rather than by
-/// `ZenohArgs::zenoh_config`, whose connect-retry keys this Zenoh version rejects.
-async fn open_peer(_cell: &CellId, listen: Option<u16>, connect: Option<u16>) -> zenoh::Session {
-    let mut config = zenoh::Config::default();
-    let list = |port: Option<u16>| serde_json::to_string(&port.map(endpoint).into_iter().collect::<Vec<_>>()).unwrap();
-    config.insert_json5("mode", "\"peer\"").unwrap();
-    config.insert_json5("scouting/multicast/enabled", "false").unwrap();
-    config.insert_json5("listen/endpoints", &list(listen)).unwrap();
-    config.insert_json5("connect/endpoints", &list(connect)).unwrap();
-    within("open zenoh session", zenoh::open(config).into_future()).await.unwrap()
-}
 
 /// The sim's blue tube and green gripper marker, N points on the tube's axis.
 fn config(rate_hz: f64) -> NodeConfig {
@@ -79,12 +52,12 @@ impl Harness {
     async fn start(cell: &str, config: NodeConfig, source: NodeSource) -> Harness {
         let cell = CellId::new(cell).unwrap();
         let port = free_port();
-        let test_session = open_peer(&cell, Some(port), None).await;
+        let test_session = open_peer(cell.as_str(), Some(port), &[]).await;
         let obs_key = keys::observation(&cell, &config.camera).unwrap();
         let observations = within("declare observation subscriber", test_session.declare_subscriber(obs_key).into_future())
             .await
             .unwrap();
-        let node_session = open_peer(&cell, None, Some(port)).await;
+        let node_session = open_peer(cell.as_str(), None, &[port]).await;
         let counters = Arc::new(NodeCounters::default());
         let (stop, stopped) = oneshot::channel::<()>();
         let node = {

@@ -3,7 +3,6 @@
 //! a planner and an operator on the other. Every await is bounded.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::future::IntoFuture;
 use std::time::{Duration, Instant};
 
 use shapeservo_edge_robot::{
@@ -14,40 +13,13 @@ use shapeservo_protocol::{
     CellId, EmergencyStop, Header, MessageKind, NodeId, RobotId, RobotMode, RobotState,
     SafetyEvent, VelocityCommand, decode, encode, keys, now_ns,
 };
+use shapeservo_tests::{free_port, open_peer, within};
 use tokio::sync::{mpsc, oneshot};
 use tokio::task::JoinHandle;
 use zenoh::qos::{CongestionControl, Priority};
 
 /// The bound for any single await.
-const STEP: Duration = Duration::from_secs(10);
-
-async fn within<T>(what: &str, fut: impl IntoFuture<Output = T>) -> T {
-    match tokio::time::timeout(STEP, fut).await {
-        Ok(v) => v,
-        Err(_) => panic!("timed out after {STEP:?}: {what}"),
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).unwrap()
-}
-
-fn endpoint(port: u16) -> String {
-    format!("tcp/127.0.0.1:{port}")
-}
-
-/// A peer on loopback with multicast scouting off. Built here rather than
-/// with `ZenohArgs::open`, whose connect-retry options this zenoh version
-/// refuses.
-async fn open_peer(listen: Option<u16>, connect: Option<u16>) -> zenoh::Session {
-    let mut config = zenoh::Config::default();
-    let list = |p: Option<u16>| serde_json::to_string(&p.map(endpoint).into_iter().collect::<Vec<_>>()).unwrap();
-    config.insert_json5("mode", "\"peer\"").unwrap();
-    config.insert_json5("listen/endpoints", &list(listen)).unwrap();
-    config.insert_json5("connect/endpoints", &list(connect)).unwrap();
-    config.insert_json5("scouting/multicast/enabled", "false").unwrap();
-    within("open zenoh session", zenoh::open(config)).await.unwrap()
-}
+const STEP: Duration = shapeservo_tests::STEP_TIMEOUT;
 
 const ROBOT: &str = "ur5";
 const NODE: &str = "edge-robot-test";
@@ -92,8 +64,8 @@ impl Rig {
     async fn start(config: NodeConfig) -> Rig {
         let cell = CellId::new(format!("test{}", free_port())).unwrap();
         let port = free_port();
-        let node_session = open_peer(Some(port), None).await;
-        let planner = open_peer(None, Some(port)).await;
+        let node_session = open_peer("test", Some(port), &[]).await;
+        let planner = open_peer("test", None, &[port]).await;
 
         let (tx, states) = mpsc::unbounded_channel();
         let state_key = keys::robot_state(&cell, &config.robot).unwrap();

@@ -1,7 +1,6 @@
 //! The predictor service over Zenoh: two peers on loopback (multicast scouting
 //! off), untrained N = 16 packages so every step is fast, every await bounded.
 
-use std::future::IntoFuture;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -9,42 +8,17 @@ use shapeservo_gpu_predictor::node::{ServiceConfig, ServiceCounters, model_info,
 use shapeservo_gpu_predictor::train::untrained;
 use shapeservo_gpu_predictor::{PredictInput, Sample, SpnConfig, WorkerOptions};
 use shapeservo_protocol::keys::{self, Role};
-use shapeservo_protocol::session::{Mode, ZenohArgs};
 use shapeservo_protocol::{
     ActiveModel, CameraId, CellId, FeatureSpecRef, FilledFrom, Header, MessageKind, ModelAction, ModelReply,
     NodeId, Observation, Prediction, PredictorId, RobotId, RobotMode, RobotState, SafetyCounters,
     VelocityCommand, decode, encode,
 };
 use tch::Device;
+use shapeservo_tests::{free_port, open_peer, within};
 use tokio::sync::oneshot;
 
 const N: usize = 16;
-const STEP: Duration = Duration::from_secs(10);
-
-async fn within<T>(what: &str, fut: impl IntoFuture<Output = T>) -> T {
-    match tokio::time::timeout(STEP, fut).await {
-        Ok(v) => v,
-        Err(_) => panic!("timed out after {STEP:?}: {what}"),
-    }
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("free loopback port")
-}
-
-async fn open_peer(listen: Option<u16>, connect: Option<u16>) -> zenoh::Session {
-    let ep = |p: u16| format!("tcp/127.0.0.1:{p}");
-    let args = ZenohArgs::loopback(
-        CellId::new("c1").expect("cell"),
-        Mode::Peer,
-        listen.map(ep).into_iter().collect(),
-        connect.map(ep).into_iter().collect(),
-    );
-    within("open zenoh session", args.open()).await.expect("open session")
-}
+const STEP: Duration = shapeservo_tests::STEP_TIMEOUT;
 
 fn shape(offset: f64) -> Vec<[f64; 3]> {
     (0..N).map(|i| [i as f64 * 0.05, offset, 0.3 - 0.01 * i as f64]).collect()
@@ -75,8 +49,8 @@ struct Rig {
 
 async fn start(initial: Vec<u8>) -> Rig {
     let port = free_port();
-    let service_session = Arc::new(open_peer(Some(port), None).await);
-    let driver = open_peer(None, Some(port)).await;
+    let service_session = Arc::new(open_peer("test", Some(port), &[]).await);
+    let driver = open_peer("test", None, &[port]).await;
     let cell = CellId::new("c1").expect("cell");
     let predictor = PredictorId::new("gpu-test").expect("predictor id");
     let config = ServiceConfig {
