@@ -557,13 +557,7 @@ async fn main() -> std::process::ExitCode {
     // The demo runs every node in this process: their start and stop lines would bury
     // its progress, so it logs warnings only unless RUST_LOG says otherwise.
     let default_filter = if matches!(cli.command, Command::Demo { .. }) { "warn,zenoh=error" } else { "info,zenoh=warn" };
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter)),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    shapeservo_protocol::session::init_logging(default_filter);
     match run(cli).await {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

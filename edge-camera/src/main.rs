@@ -69,12 +69,7 @@ fn scenario(path: Option<&PathBuf>) -> anyhow::Result<Scenario> {
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
-        )
-        .init();
+    shapeservo_protocol::session::init_logging("info,zenoh=warn");
     let args = Args::parse();
 
     // The sim sources know their scenario, so without a config file the extraction
