@@ -2,7 +2,7 @@
 # scripts/setup.sh, which installs what is missing and is a no-op otherwise.
 SHELL := /bin/bash
 
-.PHONY: setup demo test
+.PHONY: setup demo test experiments
 
 setup:
 	@scripts/setup.sh
@@ -12,3 +12,6 @@ demo:
 
 test:
 	@scripts/test.sh
+
+experiments:
+	@scripts/experiments.sh

@@ -5,6 +5,7 @@ pub mod demo;
 pub mod fit;
 pub mod hz;
 pub mod model;
+pub mod record;
 pub mod stack;
 pub mod target;
 pub mod topic;

@@ -71,6 +71,45 @@ enum Command {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<std::ffi::OsString>,
     },
+    /// Run the paper's experiments on the simulated world: scenario files, or `--all` for
+    /// every experiment and the report (runs `shapeservo-experiment`, installed beside this
+    /// command; `shapeservo experiment --help` shows its options).
+    #[command(disable_help_flag = true)]
+    Experiment {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
+    /// Record every message of a cell (or of every cell) to an MCAP file, until Ctrl-C or
+    /// --duration-s. It opens in Foxglove; `shapeservo replay` plays it back.
+    Record {
+        /// Where the recording goes (.mcap).
+        #[arg(short, long)]
+        out: std::path::PathBuf,
+        /// Only this cell's keys; all of shapeservo/** when absent.
+        #[arg(long)]
+        cell: Option<String>,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        duration_s: Option<f64>,
+        /// Leave out the decoded JSON channels (the wire channels are always written).
+        #[arg(long)]
+        no_json: bool,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
+    /// Publish a recording made by `shapeservo record` again, in its order and timing.
+    Replay {
+        /// The recording (.mcap).
+        file: std::path::PathBuf,
+        /// Speed: 1 as recorded, 2 twice as fast, 0 as fast as possible.
+        #[arg(long, default_value_t = 1.0)]
+        rate: f64,
+        /// Publish into this cell instead of the recorded one.
+        #[arg(long)]
+        cell: Option<String>,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
     /// Teach a target by demonstration and send it to the planner.
     Target {
         #[command(subcommand)]
@@ -259,10 +298,41 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Topic { command } => topic(command).await,
+        Command::Record { out, cell, duration_s, no_json, zenoh } => {
+            use shapeservo_deploy::record;
+            let cell = cell.map(shapeservo_protocol::CellId::new).transpose()?;
+            let duration = duration_s.map(|d| seconds(d, "--duration-s")).transpose()?;
+            let session = open(&zenoh).await?;
+            eprintln!("recording to {} (Ctrl-C stops)", out.display());
+            let stop = async {
+                let _ = tokio::signal::ctrl_c().await;
+            };
+            let summary = record::record(&session, cell.as_ref(), &out, duration, !no_json, stop).await?;
+            println!(
+                "{}: {} messages on {} keys ({} bytes, {} undecodable)",
+                out.display(),
+                summary.messages,
+                summary.keys,
+                summary.bytes,
+                summary.undecodable
+            );
+            Ok(())
+        }
+        Command::Replay { file, rate, cell, zenoh } => {
+            use shapeservo_deploy::record;
+            let cell = cell.map(shapeservo_protocol::CellId::new).transpose()?;
+            let bytes = std::fs::read(&file).with_context(|| format!("cannot read {}", file.display()))?;
+            let messages = record::read_recording(&bytes).with_context(|| format!("{} is not a shapeservo recording", file.display()))?;
+            let session = open(&zenoh).await?;
+            let summary = record::replay(&session, &messages, rate, cell.as_ref()).await?;
+            println!("replayed {} messages on {} keys in {:.2} s", summary.messages, summary.keys, summary.seconds);
+            Ok(())
+        }
         Command::Fit { spec, table3, print_spec } => fit(spec, table3, print_spec),
         Command::Robot { command } => robot(command).await,
         Command::Target { command } => target(command).await,
-        Command::Train { args } => train(&args),
+        Command::Train { args } => run_beside("shapeservo-train", "shapeservo-gpu-predictor", &args),
+        Command::Experiment { args } => run_beside("shapeservo-experiment", "shapeservo-experiments", &args),
         Command::Model { command, predictor, sender, timeout_s } => {
             model(command, &predictor, &sender, seconds(timeout_s, "--timeout-s")?).await
         }
@@ -455,17 +525,18 @@ async fn robot(command: RobotCommand) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Runs the trainer, which links libtorch, so that this command does not have to.
-fn train(args: &[std::ffi::OsString]) -> anyhow::Result<()> {
+/// Runs `program` from `package`, installed beside this command. The trainer and the
+/// experiments link libtorch, so that this command does not have to.
+fn run_beside(program: &str, package: &str, args: &[std::ffi::OsString]) -> anyhow::Result<()> {
     let exe = std::env::current_exe().context("cannot find this program's path")?;
-    let trainer = exe.with_file_name("shapeservo-train");
+    let path = exe.with_file_name(program);
     anyhow::ensure!(
-        trainer.exists(),
-        "{} not found: build it with `source scripts/env.sh && cargo build --release -p shapeservo-gpu-predictor --bin shapeservo-train`",
-        trainer.display()
+        path.exists(),
+        "{} not found: build it with `source scripts/env.sh && cargo build --release -p {package} --bin {program}`",
+        path.display()
     );
-    let status = std::process::Command::new(&trainer).args(args).status().with_context(|| format!("cannot run {}", trainer.display()))?;
-    anyhow::ensure!(status.success(), "training failed ({status})");
+    let status = std::process::Command::new(&path).args(args).status().with_context(|| format!("cannot run {}", path.display()))?;
+    anyhow::ensure!(status.success(), "{program} failed ({status})");
     Ok(())
 }
 

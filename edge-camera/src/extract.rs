@@ -625,11 +625,15 @@ impl Extractor {
             let mut has_depth = Vec::with_capacity(b - a + 1);
             for x in a..=b {
                 let on_object = self.object.get(x, y) && !self.occluder.get(x, y);
+                // The gripper holds the sheet there: its marker hides the grasp itself,
+                // not an unknown part of the object. Those pixels count as seen, with
+                // depth interpolated along the row from the object's pixels beside them.
+                let grasped = self.marker.get_signed(x as i64, y as i64) && !self.occluder.get(x, y);
                 let z = if on_object { sampler.depth_m(frame, &self.object, x, y, &mut self.depth_buf) } else { None };
                 vertices.push(Vertex {
                     point: z.map_or(Point3::origin(), |z| frame.intrinsics.deproject(x as f64, y as f64, z)),
                     pixel: [x as f64, y as f64],
-                    visible: on_object,
+                    visible: on_object || grasped,
                 });
                 has_depth.push(z.is_some());
             }

@@ -182,6 +182,13 @@ pub struct FusionConfig {
     pub max_consecutive_holds: u32,
     /// Fewer supported points than this fraction after registration: unusable.
     pub min_supported_fraction: f64,
+    /// A shape with at most this fraction of its points hidden is taken as it was
+    /// extracted, its hidden points interpolated by the extraction from their seen
+    /// neighbours, with no prior (`filled_from` none, the points still flagged not
+    /// visible). For a part that the robot's own wrist always covers, which otherwise
+    /// leaves the shape on a hold prior forever. 0 (the default) turns it off: any hidden
+    /// point needs a prior.
+    pub interpolate_up_to_fraction: f64,
 }
 
 impl Default for FusionConfig {
@@ -192,6 +199,7 @@ impl Default for FusionConfig {
             prediction_deadline_ns: 50_000_000,
             max_consecutive_holds: 20,
             min_supported_fraction: 0.3,
+            interpolate_up_to_fraction: 0.0,
         }
     }
 }
@@ -205,6 +213,12 @@ impl FusionConfig {
             return Err(CameraError::InvalidConfig {
                 field: "min_supported_fraction",
                 reason: format!("{} is not in [0, 1]", self.min_supported_fraction),
+            });
+        }
+        if !(0.0..=0.5).contains(&self.interpolate_up_to_fraction) {
+            return Err(CameraError::InvalidConfig {
+                field: "interpolate_up_to_fraction",
+                reason: format!("{} is not in [0, 0.5]", self.interpolate_up_to_fraction),
             });
         }
         Ok(())
@@ -316,15 +330,17 @@ impl<R: Registrar> Fusion<R> {
                 reason: format!("extraction has {} points, fusion expects {}", shape.points.len(), self.config.num_points),
             });
         }
-        if shape.is_fully_visible() {
+        let few_hidden = self.config.interpolate_up_to_fraction > 0.0
+            && 1.0 - shape.visible_fraction() <= self.config.interpolate_up_to_fraction;
+        if shape.is_fully_visible() || few_hidden {
             self.consecutive_holds = 0;
-            return Ok(self.accept(FusedShape {
-                seq,
-                timestamp_ns,
-                points: shape.points.clone(),
-                visible: shape.visible.clone(),
-                filled_from: FilledFrom::None,
-            }));
+            let (mut points, mut visible) = (shape.points.clone(), shape.visible.clone());
+            if shape.kind == ShapeKind::Contour
+                && let Some(last) = &self.last
+            {
+                keep_closed_order(&mut points, &mut visible, &last.points);
+            }
+            return Ok(self.accept(FusedShape { seq, timestamp_ns, points, visible, filled_from: FilledFrom::None }));
         }
         let (prior, filled_from) = match (&prediction, &self.last) {
             (Some(p), _) => (p.points.as_slice(), FilledFrom::Prediction { model_id: p.model_id.clone(), seq: p.seq }),
@@ -375,5 +391,37 @@ impl<R: Registrar> Fusion<R> {
         }
         let deadline = timestamp_ns.saturating_add(self.config.prediction_deadline_ns);
         (p.seq == seq && p.received_at_ns <= deadline).then_some(p)
+    }
+}
+
+/// Re-indexes a closed contour so that it continues the order of `last`: the start and
+/// direction of a contour come from the image (the boundary pixel nearest the gripper
+/// marker, traced one way round), and near a pinch the nearest pixel can jump to the other
+/// strand, which would reorder every point between two frames. Of the N cyclic shifts in
+/// both directions, the one closest to `last` is taken when it at least halves the
+/// root-mean-square distance of the order as extracted; otherwise the extracted order stands.
+pub fn keep_closed_order(points: &mut Vec<Point3<f64>>, visible: &mut Vec<bool>, last: &[Point3<f64>]) {
+    let n = points.len();
+    if n < 3 || last.len() != n || visible.len() != n {
+        return;
+    }
+    let index = |shift: usize, reversed: bool, i: usize| if reversed { (shift + n - i) % n } else { (shift + i) % n };
+    let cost = |shift: usize, reversed: bool| -> f64 {
+        (0..n).map(|i| (points[index(shift, reversed, i)] - last[i]).norm_squared()).sum()
+    };
+    let identity = cost(0, false);
+    let mut best = (identity, 0, false);
+    for reversed in [false, true] {
+        for shift in 0..n {
+            let c = cost(shift, reversed);
+            if c < best.0 {
+                best = (c, shift, reversed);
+            }
+        }
+    }
+    let (c, shift, reversed) = best;
+    if (shift, reversed) != (0, false) && c <= 0.25 * identity {
+        *points = (0..n).map(|i| points[index(shift, reversed, i)]).collect();
+        *visible = (0..n).map(|i| visible[index(shift, reversed, i)]).collect();
     }
 }

@@ -57,6 +57,54 @@ fn occlusion_without_any_prior_is_unusable() {
 }
 
 #[test]
+fn a_few_hidden_points_are_interpolated_without_a_prior_only_when_allowed() {
+    let extraction = extract(&occluded_scene(), 0);
+    let Extraction::Usable(shape) = &extraction else { panic!("unusable") };
+    let hidden = 1.0 - shape.visible_fraction();
+    assert!(hidden > 0.05, "the scene hides {hidden}");
+    // Allowed up to more than is hidden: taken as extracted, the hidden points still flagged.
+    let allow = FusionConfig { num_points: N, interpolate_up_to_fraction: hidden + 0.01, ..FusionConfig::default() };
+    let mut f = Fusion::new(allow, NearestPointRegistrar::default()).unwrap();
+    let out = fused(f.fuse(0, 0, &extraction).unwrap());
+    assert_eq!(out.filled_from, FilledFrom::None);
+    assert_eq!(out.points, shape.points);
+    assert_eq!(out.visible, shape.visible);
+    // Allowed up to less than is hidden: a prior is needed, as by default.
+    let strict = FusionConfig { num_points: N, interpolate_up_to_fraction: hidden - 0.01, ..FusionConfig::default() };
+    let mut f = Fusion::new(strict, NearestPointRegistrar::default()).unwrap();
+    assert_eq!(f.fuse(0, 0, &extraction).unwrap(), FusionOutcome::Unusable(FusionUnusable::NoPrior));
+    let bad = FusionConfig { interpolate_up_to_fraction: 0.9, ..FusionConfig::default() };
+    assert!(Fusion::new(bad, NearestPointRegistrar::default()).is_err());
+}
+
+#[test]
+fn a_contour_keeps_its_order_when_its_start_jumps_or_its_direction_flips() {
+    let n = 64;
+    let circle = |scale: f64| -> Vec<Point3<f64>> {
+        (0..n)
+            .map(|i| {
+                let a = i as f64 / n as f64 * std::f64::consts::TAU;
+                Point3::new(0.1 * scale * a.cos(), 0.1 * scale * a.sin(), 0.5)
+            })
+            .collect()
+    };
+    let last = circle(1.0);
+    // Reversed and started 10 points later, and a little larger: put back in last's order.
+    let moved = circle(1.02);
+    let mut points: Vec<Point3<f64>> = (0..n).map(|i| moved[(10 + n - i) % n]).collect();
+    let mut visible: Vec<bool> = (0..n).map(|i| i != 3).collect();
+    shapeservo_edge_camera::keep_closed_order(&mut points, &mut visible, &last);
+    assert_eq!(points, moved);
+    // The hidden flag travels with its point: extracted index 3 is contour point 7.
+    assert_eq!(visible.iter().position(|v| !v), Some(7));
+    // Already in order: untouched.
+    let mut same = moved.clone();
+    let mut flags = vec![true; n];
+    shapeservo_edge_camera::keep_closed_order(&mut same, &mut flags, &last);
+    assert_eq!(same, moved);
+}
+
+#[test]
 fn fresh_prediction_fills_the_hidden_part() {
     let mut f = fusion();
     let ts = 100_000_000;

@@ -1,0 +1,184 @@
+//! `shapeservo-experiment` (also reached as `shapeservo experiment`): the paper's evaluation
+//! on the simulated world.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use shapeservo_experiments::jacobian;
+use shapeservo_experiments::report::{self, Options, SweepGrid};
+use shapeservo_experiments::{ExperimentScenario, Method, Object};
+
+/// Runs scenario files, or the paper's experiments with `--all`.
+#[derive(Debug, Parser)]
+#[command(name = "shapeservo-experiment", version, args_conflicts_with_subcommands = true)]
+struct Cli {
+    /// Scenario files (JSON) to run, one after the other.
+    #[arg(value_name = "SCENARIO.json")]
+    scenarios: Vec<PathBuf>,
+    /// Everything: Exp1–Exp4 × CM1–CM4, Fig. 23, the SPN rollouts and Fig. 16, with a
+    /// report that checks the paper's findings.
+    #[arg(long)]
+    all: bool,
+    #[command(flatten)]
+    common: Common,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Debug, clap::Args)]
+struct Common {
+    /// Where results go.
+    #[arg(long, global = true, default_value = "runs/experiments")]
+    out: PathBuf,
+    /// Where trained SPNs are cached (and looked up).
+    #[arg(long, global = true, default_value = "runs/models")]
+    models: PathBuf,
+    /// Training budget of one SPN when none is cached, seconds.
+    #[arg(long, global = true, default_value_t = 90.0)]
+    train_seconds: f64,
+    /// No progress bar.
+    #[arg(long, global = true)]
+    quiet: bool,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// One of the paper's experiments by name: the object and the method.
+    Paper {
+        #[arg(long, default_value = "cable")]
+        object: String,
+        #[arg(long, default_value = "cm3")]
+        method: String,
+    },
+    /// Fig. 23 only: the Jacobian estimators on babbling data.
+    Jacobian {
+        #[arg(long, default_value_t = 200)]
+        steps: usize,
+    },
+    /// Fig. 16 only: the fitting study on the sim's shapes.
+    Fitting {
+        #[arg(long, default_value_t = 40)]
+        shapes: usize,
+    },
+    /// The robustness sweep over stiffness, size, occluder size and seed.
+    Sweep {
+        #[arg(long, default_value = "cable")]
+        object: String,
+        /// Two values per axis and one seed instead of three values and two seeds.
+        #[arg(long)]
+        quick: bool,
+    },
+}
+
+fn object(name: &str) -> anyhow::Result<Object> {
+    Object::ALL
+        .into_iter()
+        .find(|o| o.name() == name)
+        .with_context(|| format!("unknown object {name:?}: cable, loop, sheet or plate"))
+}
+
+fn print_run(r: &shapeservo_experiments::RunResult, dir: &std::path::Path) {
+    let m = &r.metrics;
+    println!(
+        "{}: {} {}: converged {}, T_max {}, t_d {:?}, t_s {:?}, d_eff {:.1} mm, error {:.3e} -> {:.3e}, workspace violations {}; {}",
+        r.scenario.name,
+        r.scenario.object.experiment(),
+        r.scenario.method.label(),
+        m.converged,
+        m.t_max,
+        m.t_d,
+        m.t_s,
+        m.d_eff_m * 1e3,
+        m.initial_error,
+        m.final_error,
+        m.workspace_violations,
+        dir.join(&r.scenario.name).display()
+    );
+}
+
+fn main_inner(cli: Cli) -> anyhow::Result<()> {
+    anyhow::ensure!(cli.common.train_seconds > 0.0, "--train-seconds must be positive");
+    let options = Options {
+        out_dir: cli.common.out.clone(),
+        models_dir: cli.common.models.clone(),
+        train_seconds: cli.common.train_seconds,
+        progress: !cli.common.quiet,
+    };
+    match cli.command {
+        Some(Command::Paper { object: o, method }) => {
+            let scenario = ExperimentScenario::paper(object(&o)?, method.parse()?);
+            let r = report::run_scenario(&scenario, &options)?;
+            print_run(&r, &options.out_dir);
+        }
+        Some(Command::Jacobian { steps }) => {
+            std::fs::create_dir_all(&options.out_dir)?;
+            let studies = [Object::Cable, Object::Loop, Object::Sheet]
+                .into_iter()
+                .map(|o| jacobian::study(o, steps, 5))
+                .collect::<anyhow::Result<Vec<_>>>()?;
+            let png = options.out_dir.join("fig23.png");
+            shapeservo_experiments::plot::fig23(&studies, &png)?;
+            print!("{}", jacobian::markdown(&studies));
+            println!("wrote {}", png.display());
+        }
+        Some(Command::Fitting { shapes }) => {
+            let rows = report::fitting_study(shapes)?;
+            print!("{}", shapeservo_shape::study::markdown_table(&rows));
+        }
+        Some(Command::Sweep { object: o, quick }) => {
+            let grid = if quick {
+                SweepGrid {
+                    object: object(&o)?,
+                    stiffness: vec![0.5, 2.0],
+                    sizes: vec![0.9, 1.1],
+                    occluder_sizes: vec![0.05, 0.09],
+                    seeds: vec![1],
+                    methods: Method::ALL.to_vec(),
+                    max_ticks: 300,
+                }
+            } else {
+                SweepGrid {
+                    object: object(&o)?,
+                    stiffness: vec![0.5, 1.0, 2.0],
+                    sizes: vec![0.9, 1.0, 1.1],
+                    occluder_sizes: vec![0.05, 0.07, 0.09],
+                    seeds: vec![1, 2],
+                    methods: Method::ALL.to_vec(),
+                    max_ticks: 300,
+                }
+            };
+            let cells = report::sweep(&grid, &options)?;
+            let ok = cells.iter().filter(|c| c.converged).count();
+            println!("{ok}/{} runs converged; {}", cells.len(), options.out_dir.join("sweep.md").display());
+        }
+        None if cli.all => {
+            let summary = report::run_all(&options, &Object::ALL, &Method::ALL)?;
+            for c in &summary.claims {
+                println!("[{}] {}: {}", if c.holds { "holds" } else { "FAILS" }, c.claim, c.evidence.trim());
+            }
+            println!("report: {}", summary.report.display());
+        }
+        None => {
+            anyhow::ensure!(!cli.scenarios.is_empty(), "give scenario files, --all, or a subcommand (see --help)");
+            for path in &cli.scenarios {
+                let scenario = ExperimentScenario::from_file(path)?;
+                let r = report::run_scenario(&scenario, &options)?;
+                print_run(&r, &options.out_dir);
+            }
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    shapeservo_protocol::session::init_logging("warn");
+    match main_inner(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,162 @@
+//! What predicts the hidden part of the object during an experiment: the SPN, the
+//! linear J_c baseline, or nothing (hold). Both predictors learn from the same motor
+//! babbling in the experiment's own sim world, and trained SPNs are cached so that the
+//! four methods of one object share one model.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use shapeservo_gpu_predictor::{LinearJacobian, ModelPackage, PredictInput, Predictor, Sample, SpnConfig, TrainOptions};
+use shapeservo_sim::Scenario as SimScenario;
+
+use crate::scenario::{ExperimentScenario, Fill};
+
+/// Babbling transitions the predictors learn from.
+pub const TRAINING_SAMPLES: usize = 1200;
+
+/// A one-step shape predictor: ĉ_{k+1} from c̄_k, r_k and u_k.
+#[derive(Debug)]
+pub enum Filler {
+    Spn(Box<Predictor>),
+    Linear(LinearJacobian),
+    Hold,
+}
+
+impl Filler {
+    /// The model id carried in `filled_from`.
+    pub fn model_id(&self) -> &str {
+        match self {
+            Filler::Spn(p) => p.id(),
+            Filler::Linear(_) => "linear-jc",
+            Filler::Hold => "hold",
+        }
+    }
+
+    /// The prediction for the next frame, or none when this filler does not predict.
+    pub fn predict(&self, input: &PredictInput) -> anyhow::Result<Option<Vec<[f64; 3]>>> {
+        match self {
+            Filler::Spn(p) => Ok(Some(p.predict(input)?)),
+            Filler::Linear(l) => Ok(Some(l.predict(input))),
+            Filler::Hold => Ok(None),
+        }
+    }
+}
+
+/// How SPNs are trained when a scenario names none.
+#[derive(Debug, Clone)]
+pub struct TrainingPlan {
+    /// Where trained packages are kept and looked up.
+    pub cache_dir: PathBuf,
+    /// Wall-time budget of one training, s (the best epoch is kept).
+    pub seconds: f64,
+    pub progress: bool,
+}
+
+/// Motor babbling seen through the camera edge: the transitions (c̄_k, r_k, u_k, c̄_{k+1})
+/// between consecutive clear frames, with c̄ as the camera edge orders and resamples it,
+/// which is what the predictor is fed during a run (the sim's own point order differs,
+/// for the loop by where the contour starts). Smoothly varying random velocities within
+/// the saturation keep the gripper within ±`reach` of its start.
+pub fn camera_babbling(scenario: &ExperimentScenario, sim: &SimScenario, samples: usize, seed: u64) -> anyhow::Result<Vec<Sample>> {
+    use shapeservo_edge_camera::FrameSource;
+    let reach = 0.04;
+    let mut source = shapeservo_edge_camera::SimSource::new(sim, crate::run::PERIOD_S, None)?;
+    source.set_occluder(Some(shapeservo_sim::OccluderState::absent()));
+    let mut camera = shapeservo_edge_camera::node::CameraPipeline::new(&crate::run::camera_config(scenario.object, sim)?)?;
+    let start = source.world().gripper_position();
+    let mut rng = crate::run::SplitMix(seed ^ 0x5EED);
+    let mut u = nalgebra::Vector3::<f64>::zeros();
+    let mut out = Vec::with_capacity(samples);
+    let mut previous: Option<(Vec<[f64; 3]>, [f64; 3], [f64; 3])> = None;
+    let mut seq = 0;
+    while out.len() < samples {
+        seq += 1;
+        anyhow::ensure!(seq < 4 * samples as u64 + 100, "too few clear frames while babbling ({} of {samples})", out.len());
+        let frame = source.next_frame()?.context("the sim source ended")?;
+        let r = source.world().gripper_position();
+        let obs = camera.process(seq, &frame).ok().filter(|o| o.usable && o.filled_from == shapeservo_protocol::FilledFrom::None);
+        if let (Some((c_k, r_k, u_k)), Some(o)) = (previous.take(), obs.as_ref()) {
+            out.push(Sample { input: PredictInput { c_k, r_k, u_k }, c_next: o.points.clone() });
+        }
+        for axis in 0..3 {
+            let pull = (start[axis] - r[axis]) / reach;
+            u[axis] = (0.85 * u[axis] + 0.004 * rng.normal() + 0.003 * pull).clamp(-0.01, 0.01);
+        }
+        if let Some(o) = obs {
+            previous = Some((o.points, [r.x, r.y, r.z], [u.x, u.y, u.z]));
+        }
+        source.set_velocity(u);
+    }
+    Ok(out)
+}
+
+fn babbling(scenario: &ExperimentScenario, sim: &SimScenario) -> anyhow::Result<Vec<Sample>> {
+    camera_babbling(scenario, sim, TRAINING_SAMPLES, 7).context("babbling in the sim for training data")
+}
+
+fn cache_name(s: &ExperimentScenario) -> String {
+    format!("{}-k{}-l{}.spn", s.object.name(), s.stiffness_scale, s.size_scale)
+}
+
+/// The filler `scenario` asks for, training (or loading a cached) SPN when needed.
+pub fn prepare(scenario: &ExperimentScenario, sim: &SimScenario, plan: &TrainingPlan) -> anyhow::Result<Filler> {
+    match scenario.fill {
+        Fill::Hold => Ok(Filler::Hold),
+        Fill::Linear => Ok(Filler::Linear(LinearJacobian::fit(&babbling(scenario, sim)?)?)),
+        Fill::Spn => {
+            let path = match &scenario.model {
+                Some(path) => path.clone(),
+                None => {
+                    let path = plan.cache_dir.join(cache_name(scenario));
+                    if !path.exists() {
+                        train_into(&path, scenario, sim, plan)?;
+                    }
+                    path
+                }
+            };
+            let predictor = Predictor::load(&path).with_context(|| format!("cannot load the SPN {}", path.display()))?;
+            anyhow::ensure!(
+                predictor.metadata().config.n_points == sim.sample_points,
+                "the SPN {} predicts {} points, the experiment has {}",
+                path.display(),
+                predictor.metadata().config.n_points,
+                sim.sample_points
+            );
+            Ok(Filler::Spn(Box::new(predictor)))
+        }
+    }
+}
+
+fn train_into(path: &Path, scenario: &ExperimentScenario, sim: &SimScenario, plan: &TrainingPlan) -> anyhow::Result<()> {
+    if plan.progress {
+        eprintln!(
+            "training an SPN for the {} ({} babbling transitions, up to {:.0} s); it is kept in {}",
+            scenario.object.name(),
+            TRAINING_SAMPLES,
+            plan.seconds,
+            path.display()
+        );
+    }
+    let samples = babbling(scenario, sim)?;
+    let options = TrainOptions {
+        max_epochs: 10_000,
+        patience: 15,
+        max_seconds: Some(plan.seconds),
+        progress: plan.progress,
+        seed: 1,
+        ..TrainOptions::default()
+    };
+    let package: ModelPackage = shapeservo_gpu_predictor::train(
+        &samples,
+        &SpnConfig::new(scenario.object.name(), sim.sample_points),
+        &options,
+    )?;
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    // Write beside and rename, so that an interrupted run never leaves half a package.
+    let partial = path.with_extension("spn.partial");
+    package.save(&partial)?;
+    std::fs::rename(&partial, path).with_context(|| format!("cannot move the package to {}", path.display()))?;
+    Ok(())
+}

@@ -1,0 +1,21 @@
+//! The paper's evaluation (§VII) on the simulated world.
+//!
+//! - [`scenario`]: scenario files (object, method, stiffness, target, occluder, seed).
+//! - [`run`]: one closed-loop run, in-process and faster than real time.
+//! - [`metrics`]: T_max, t_d, t_s, d_eff, Q3, T1, T2 and workspace violations.
+//! - [`jacobian`]: Fig. 23, the Jacobian estimators on babbling data.
+//! - [`fill`]: the SPN, the linear baseline or hold for the hidden points.
+//! - [`plot`]: the figures as PNGs.
+//! - [`report`]: `--all`, the claim-by-claim comparison with the paper, and the sweep.
+
+pub mod fill;
+pub mod jacobian;
+pub mod metrics;
+pub mod plot;
+pub mod report;
+pub mod run;
+pub mod scenario;
+
+pub use metrics::{Box3, Metrics, TracePoint};
+pub use run::{RunResult, run};
+pub use scenario::{ExperimentScenario, Fill, Method, Object, OccluderSchedule};

@@ -1,0 +1,575 @@
+//! `--all`: every experiment of §VII on the sim, its figures, and a report that checks the
+//! paper's qualitative findings claim by claim. Also the robustness sweep.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+use shapeservo_gpu_predictor::{EvalReport, LinearJacobian, Predictor};
+use shapeservo_shape::study::{StudyConfig, StudyRow, markdown_table, run_study};
+use shapeservo_shape::{FitMethod, NormBox, ShapeKind};
+
+use crate::fill::{Filler, TrainingPlan, prepare};
+use crate::jacobian::{JacobianStudy, study};
+use crate::run::{RunResult, run};
+use crate::scenario::{ExperimentScenario, Fill, Method, Object};
+
+/// Settings shared by every command.
+#[derive(Debug, Clone)]
+pub struct Options {
+    pub out_dir: PathBuf,
+    /// Trained SPNs are kept here (and reused by later runs).
+    pub models_dir: PathBuf,
+    /// Training budget of one SPN, s.
+    pub train_seconds: f64,
+    pub progress: bool,
+}
+
+impl Options {
+    fn plan(&self) -> TrainingPlan {
+        TrainingPlan { cache_dir: self.models_dir.clone(), seconds: self.train_seconds, progress: self.progress }
+    }
+}
+
+fn create_dir(dir: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))
+}
+
+fn write_json(path: &Path, value: &impl Serialize) -> anyhow::Result<()> {
+    std::fs::write(path, serde_json::to_string_pretty(value)?).with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Runs one scenario and writes `<out>/<name>/{planner.jsonl, metrics.json, result.json,
+/// fig64.png}`.
+pub fn run_scenario(scenario: &ExperimentScenario, options: &Options) -> anyhow::Result<RunResult> {
+    let dir = options.out_dir.join(&scenario.name);
+    create_dir(&dir)?;
+    let sim = scenario.sim_scenario()?;
+    let filler = prepare(scenario, &sim, &options.plan())?;
+    let result = run(scenario, &filler, Some(&dir.join("planner.jsonl")))?;
+    write_outputs(&dir, &result)?;
+    Ok(result)
+}
+
+fn write_outputs(dir: &Path, result: &RunResult) -> anyhow::Result<()> {
+    write_json(&dir.join("metrics.json"), &result.metrics)?;
+    write_json(&dir.join("result.json"), result)?;
+    let title = format!(
+        "{}: {} {} (fill: {})",
+        result.scenario.object.experiment(),
+        result.scenario.method.label(),
+        result.scenario.method.description(),
+        result.scenario.fill.name()
+    );
+    crate::plot::fig64(&title, &[result], &dir.join("fig64.png"))
+}
+
+/// One row of the metrics table.
+pub fn metrics_row(r: &RunResult) -> String {
+    let m = &r.metrics;
+    let opt = |v: Option<u64>| v.map_or("–".into(), |v| v.to_string());
+    let optf = |v: Option<f64>, digits: usize| v.map_or("–".into(), |v| format!("{v:.digits$}"));
+    format!(
+        "| {} | {} | {} | {} | {} | {} | {:.1} | {:.2e} | {:.2e} | {} | {} | {:.1} | {} |",
+        r.scenario.object.experiment(),
+        r.scenario.method.label(),
+        if m.converged { "yes" } else { "no" },
+        m.t_max,
+        opt(m.t_d),
+        opt(m.t_s),
+        m.d_eff_m * 1e3,
+        m.initial_error,
+        m.final_error,
+        optf(m.q3_mean, 2),
+        m.workspace_violations,
+        m.max_workspace_excess_m * 1e3,
+        m.occluded_ticks,
+    )
+}
+
+const METRICS_HEADER: &str = "| experiment | method | converged | T_max | t_d | t_s | d_eff mm | ‖s*−s_0‖ | final ‖s*−s‖ (clear view) | Q3 mean | workspace violations | max excess mm | occluded ticks |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+
+/// The mean true error of a run over `len` ticks, its last value held after it stops:
+/// a run that converges early keeps its final error.
+fn error_area(r: &RunResult, len: usize) -> f64 {
+    let last = r.trace.last().map_or(r.metrics.initial_error, |t| t.true_error);
+    (0..len).map(|k| r.trace.get(k).map_or(last, |t| t.true_error)).sum::<f64>() / len.max(1) as f64
+}
+
+/// A finding of the paper and whether it holds here.
+#[derive(Debug, Clone, Serialize)]
+pub struct Claim {
+    pub claim: String,
+    pub holds: bool,
+    pub evidence: String,
+}
+
+fn claim_cm3_best(runs: &[RunResult]) -> Claim {
+    let mut evidence = String::new();
+    let mut held = 0;
+    let mut total = 0;
+    for object in Object::ALL {
+        let of: Vec<&RunResult> = runs.iter().filter(|r| r.scenario.object == object).collect();
+        if of.len() < 2 {
+            continue;
+        }
+        total += 1;
+        let len = of.iter().map(|r| r.trace.len()).max().unwrap_or(1);
+        let scores: Vec<(Method, f64)> = of.iter().map(|r| (r.scenario.method, error_area(r, len))).collect();
+        let best = scores.iter().copied().min_by(|a, b| a.1.total_cmp(&b.1));
+        let ok = best.is_some_and(|b| b.0 == Method::Cm3);
+        held += usize::from(ok);
+        let _ = write!(
+            evidence,
+            "{}: mean true error over {len} ticks {}{}. ",
+            object.experiment(),
+            scores.iter().map(|(m, v)| format!("{} {v:.2e}", m.label())).collect::<Vec<_>>().join(", "),
+            if ok { "" } else { " (CM3 not lowest)" }
+        );
+    }
+    Claim {
+        claim: "CM3 (RTM + MPC h=5) minimises the error best".into(),
+        holds: total > 0 && held == total,
+        evidence: format!("holds in {held} of {total} experiments. {evidence}"),
+    }
+}
+
+fn claim_workspace(runs: &[RunResult]) -> Claim {
+    let line = |ms: &[Method]| -> (u64, String) {
+        let mut sum = 0;
+        let mut parts = Vec::new();
+        for r in runs.iter().filter(|r| ms.contains(&r.scenario.method)) {
+            sum += r.metrics.workspace_violations;
+            parts.push(format!(
+                "{} {} {} ticks ({:.1} mm)",
+                r.scenario.object.name(),
+                r.scenario.method.label(),
+                r.metrics.workspace_violations,
+                r.metrics.max_workspace_excess_m * 1e3
+            ));
+        }
+        (sum, parts.join(", "))
+    };
+    let (inside, inside_text) = line(&[Method::Cm3, Method::Cm4]);
+    let (outside, outside_text) = line(&[Method::Cm1, Method::Cm2]);
+    Claim {
+        claim: "CM3/CM4 stay inside the workspace, where CM1/CM2 may violate it".into(),
+        holds: inside == 0,
+        evidence: format!(
+            "CM3/CM4 ticks outside the task box: {inside} ({inside_text}). CM1/CM2: {outside} ({outside_text}). {}",
+            if outside == 0 { "CM1/CM2 never left it either in these tasks, so the second half is not shown here." } else { "" }
+        ),
+    }
+}
+
+fn claim_rtm(studies: &[JacobianStudy]) -> Claim {
+    let mut evidence = String::new();
+    let mut held = 0;
+    for st in studies {
+        let best_by = |f: fn(&crate::jacobian::EstimatorCurves) -> f64| {
+            st.curves.iter().min_by(|a, b| f(a).total_cmp(&f(b))).map(|c| c.name.clone()).unwrap_or_default()
+        };
+        let t1 = best_by(|c| c.t1_mean);
+        let q3 = best_by(|c| c.q3_mean);
+        let ok = t1.starts_with("RTM") && q3.starts_with("RTM");
+        held += usize::from(ok);
+        let _ = write!(evidence, "{}: lowest T1 {t1}, lowest Q3 {q3}. ", st.object.name());
+    }
+    Claim {
+        claim: "RTM has the lowest T1 and Q3".into(),
+        holds: !studies.is_empty() && held == studies.len(),
+        evidence: format!("holds for {held} of {} objects. {evidence}", studies.len()),
+    }
+}
+
+fn claim_mls(rows: &[StudyRow]) -> Claim {
+    let contour: Vec<&StudyRow> = rows.iter().filter(|r| r.kind == ShapeKind::Contour).collect();
+    let mut better = 0;
+    let mut pairs = 0;
+    for lsm in contour.iter().filter(|r| r.method == FitMethod::Lsm) {
+        let Some(mls) = contour.iter().find(|r| r.method == FitMethod::Mls && r.basis == lsm.basis && r.order == lsm.order) else {
+            continue;
+        };
+        if let (Some(a), Some(b)) = (lsm.mean_error_m, mls.mean_error_pca_m.or(mls.mean_error_m)) {
+            pairs += 1;
+            better += usize::from(b < a);
+        }
+    }
+    Claim {
+        claim: "MLS fits contours better than LSM".into(),
+        holds: pairs > 0 && better * 2 > pairs,
+        evidence: format!(
+            "MLS (after PCA) has the lower error in {better} of {pairs} (basis, order) pairs on the sim's loop."
+        ),
+    }
+}
+
+fn claim_spn(reports: &[(Object, EvalReport)]) -> Claim {
+    let mut evidence = String::new();
+    let mut held = 0;
+    let mut total = 0;
+    for (object, report) in reports {
+        for row in &report.rows {
+            total += 1;
+            let ok = row.spn_m < row.no_change_m && row.spn_m < row.linear_m;
+            held += usize::from(ok);
+            let _ = write!(
+                evidence,
+                "{} h={}: SPN {:.2} mm, no change {:.2} mm, linear {:.2} mm. ",
+                object.name(),
+                row.horizon,
+                row.spn_m * 1e3,
+                row.no_change_m * 1e3,
+                row.linear_m * 1e3
+            );
+        }
+    }
+    Claim {
+        claim: "The SPN predicts the occluded shape better than holding it and than the linear J_c model".into(),
+        holds: total > 0 && held == total,
+        evidence: format!("holds in {held} of {total} (object, horizon) cells. {evidence}"),
+    }
+}
+
+fn bounding_box(sets: &[Vec<nalgebra::Point3<f64>>]) -> NormBox {
+    let mut b = NormBox { x_min: f64::INFINITY, x_max: f64::NEG_INFINITY, y_min: f64::INFINITY, y_max: f64::NEG_INFINITY };
+    for p in sets.iter().flatten() {
+        b.x_min = b.x_min.min(p.x);
+        b.x_max = b.x_max.max(p.x);
+        b.y_min = b.y_min.min(p.y);
+        b.y_max = b.y_max.max(p.y);
+    }
+    let (dx, dy) = ((b.x_max - b.x_min) * 0.01, (b.y_max - b.y_min) * 0.01);
+    NormBox { x_min: b.x_min - dx, x_max: b.x_max + dx, y_min: b.y_min - dy, y_max: b.y_max + dy }
+}
+
+/// Fig. 16 on the sim's cable, loop and sheet: `count` shapes each from babbling.
+pub fn fitting_study(count: usize) -> anyhow::Result<Vec<StudyRow>> {
+    let shapes = |object: Object| -> anyhow::Result<Vec<Vec<nalgebra::Point3<f64>>>> {
+        let sim = ExperimentScenario::paper(object, Method::Cm3).sim_scenario()?;
+        Ok(shapeservo_sim::babble(&sim, 5 * count, 3)?.iter().step_by(5).map(|s| s.c_k.clone()).collect())
+    };
+    let (cables, contours, sheets) = (shapes(Object::Cable)?, shapes(Object::Loop)?, shapes(Object::Sheet)?);
+    let config = StudyConfig { surface_box: bounding_box(&sheets), timing_passes: 1, ..StudyConfig::default() };
+    Ok(run_study(&config, &cables, &contours, &sheets)?)
+}
+
+/// The SPN's rollout errors against hold and the linear J_c on a held-out babbling run.
+pub fn spn_evaluation(object: Object, options: &Options) -> anyhow::Result<EvalReport> {
+    let scenario = ExperimentScenario::paper(object, Method::Cm3);
+    let sim = scenario.sim_scenario()?;
+    let Filler::Spn(predictor) = prepare(&scenario, &sim, &options.plan())? else {
+        anyhow::bail!("the {} scenario does not use the SPN", object.name())
+    };
+    let train = crate::fill::camera_babbling(&scenario, &sim, crate::fill::TRAINING_SAMPLES, 7)?;
+    let held_out = crate::fill::camera_babbling(&scenario, &sim, 300, 99)?;
+    let linear = LinearJacobian::fit(&train)?;
+    let predictor: &Predictor = &predictor;
+    Ok(shapeservo_gpu_predictor::evaluate(predictor, &linear, &held_out, &[1, 5, 10], 5)?)
+}
+
+/// Where `--all` leaves everything.
+#[derive(Debug, Clone, Serialize)]
+pub struct AllSummary {
+    pub report: PathBuf,
+    pub claims: Vec<Claim>,
+}
+
+fn bar(total: u64, progress: bool) -> ProgressBar {
+    if !progress {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(total);
+    if let Ok(style) = ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} {msg}") {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar
+}
+
+/// Runs everything and writes `<out>/report.md` with its PNGs.
+pub fn run_all(options: &Options, objects: &[Object], methods: &[Method]) -> anyhow::Result<AllSummary> {
+    create_dir(&options.out_dir)?;
+    let deformable: Vec<Object> = objects.iter().copied().filter(|o| *o != Object::Plate).collect();
+    let jobs = (objects.len() * methods.len() + deformable.len() * 2 + 1) as u64;
+    let bar = bar(jobs, options.progress);
+    let quiet = Options { progress: false, ..options.clone() };
+
+    // Train (or load) the SPNs first, so that the progress bar moves evenly afterwards.
+    for object in &deformable {
+        bar.set_message(format!("SPN for the {}", object.name()));
+        let scenario = ExperimentScenario::paper(*object, Method::Cm3);
+        prepare(&scenario, &scenario.sim_scenario()?, &options.plan())?;
+    }
+    let mut runs = Vec::new();
+    for object in objects {
+        for method in methods {
+            let scenario = ExperimentScenario::paper(*object, *method);
+            bar.set_message(format!("{} {}", object.experiment(), method.label()));
+            runs.push(run_scenario(&scenario, &quiet).with_context(|| format!("running {}", scenario.name))?);
+            bar.inc(1);
+        }
+    }
+    let mut studies = Vec::new();
+    for object in &deformable {
+        bar.set_message(format!("Fig. 23 on the {}", object.name()));
+        studies.push(study(*object, 200, 5)?);
+        bar.inc(1);
+    }
+    let mut spn = Vec::new();
+    for object in &deformable {
+        bar.set_message(format!("SPN rollouts on the {}", object.name()));
+        spn.push((*object, spn_evaluation(*object, &quiet)?));
+        bar.inc(1);
+    }
+    bar.set_message("Fig. 16");
+    let fitting = fitting_study(40)?;
+    bar.inc(1);
+    bar.finish_with_message("done");
+
+    let claims = vec![
+        claim_cm3_best(&runs),
+        claim_workspace(&runs),
+        claim_rtm(&studies),
+        claim_mls(&fitting),
+        claim_spn(&spn),
+    ];
+    let report = write_report(options, &runs, &studies, &spn, &fitting, &claims)?;
+    Ok(AllSummary { report, claims })
+}
+
+fn write_report(
+    options: &Options,
+    runs: &[RunResult],
+    studies: &[JacobianStudy],
+    spn: &[(Object, EvalReport)],
+    fitting: &[StudyRow],
+    claims: &[Claim],
+) -> anyhow::Result<PathBuf> {
+    let out = &options.out_dir;
+    let mut md = String::from("# shapeservo on the simulated world: the paper's evaluation\n\n");
+    md.push_str(
+        "Produced by `shapeservo experiment --all`. Every run is in-process on the `sim` crate's world, through the \
+         camera edge's extraction and fusion, the shape predictor and the planner's control core, with a moving \
+         occluder during servoing. Per-run logs, metrics and plots are in the folders beside this file.\n\n",
+    );
+    md.push_str("## The paper's findings, checked\n\n| finding | holds here | evidence |\n|---|---|---|\n");
+    for c in claims {
+        let _ = writeln!(md, "| {} | {} | {} |", c.claim, if c.holds { "yes" } else { "**no**" }, c.evidence.trim());
+    }
+
+    md.push_str("\n## Shape servoing, Exp1–Exp4 (§VII-F, Figs. 64 and 61)\n\n");
+    md.push_str(
+        "CM1 = IEM and CM2 = UKF, each with a one-step saturated controller and no workspace rows; CM3 and CM4 = RTM \
+         (η = 10) with the MPC of §VI, h = 5 and 15, with saturation and workspace rows. The task workspace is the box \
+         spanned by the start and the demonstrated target, 1 cm larger on every side. The deformable objects are \
+         filled by the SPN during occlusion, the rigid plate by the linear J_c model.\n\n",
+    );
+    md.push_str(METRICS_HEADER);
+    for r in runs {
+        md.push_str(&metrics_row(r));
+        md.push('\n');
+    }
+    let mut groups = Vec::new();
+    for object in Object::ALL {
+        let of: Vec<&RunResult> = runs.iter().filter(|r| r.scenario.object == object).collect();
+        if of.is_empty() {
+            continue;
+        }
+        let png = format!("fig64-{}.png", object.name());
+        crate::plot::fig64(&format!("{} under a moving occluder", object.experiment()), &of, &out.join(&png))?;
+        let _ = writeln!(md, "\n### {}\n\n![{}]({png})\n", object.experiment(), object.experiment());
+        if let Some(r) = of.iter().find(|r| r.observation_error_m.is_some()) {
+            let _ = writeln!(
+                md,
+                "Camera edge against the sim's truth on clear frames ({}): {:.2} mm mean point distance.",
+                r.scenario.method.label(),
+                r.observation_error_m.unwrap_or_default() * 1e3
+            );
+        }
+        groups.push((object.experiment().split(" / ").next().unwrap_or("").to_owned(), of));
+    }
+    crate::plot::fig61(&groups, &out.join("fig61.png"))?;
+    md.push_str("\n### Fig. 61\n\n![Fig. 61](fig61.png)\n");
+
+    if !studies.is_empty() {
+        crate::plot::fig23(studies, &out.join("fig23.png"))?;
+        let _ = writeln!(
+            md,
+            "\n## Jacobian estimation (§VII-D, Fig. 23)\n\nEach estimator sees the same {} babbling steps per object, \
+             after a shared least-squares Ĵ_0 from {} warm-up steps. T1 is open loop from the first scored step.\n\n{}\n![Fig. 23](fig23.png)\n",
+            studies[0].steps,
+            crate::jacobian::WARMUP,
+            crate::jacobian::markdown(studies)
+        );
+    }
+
+    if !spn.is_empty() {
+        md.push_str("\n## Shape prediction during occlusion (§VII-E, Fig. 18)\n\nMean per-point error of open-loop rollouts on a held-out babbling run (seed 99, 300 transitions).\n");
+        for (object, report) in spn {
+            let _ = writeln!(md, "\n### {}\n\n{}", object.name(), report.markdown());
+        }
+        for r in runs.iter().filter(|r| r.scenario.method == Method::Cm3 && r.scenario.fill == Fill::Spn) {
+            if let Some(s) = &r.occlusion_snapshot {
+                let png = format!("fig18-{}.png", r.scenario.object.name());
+                let seen = s.visible.iter().filter(|v| **v).count();
+                crate::plot::fig18(
+                    &format!("{}: servo tick {}, {seen} of {} points seen", r.scenario.object.experiment(), s.servo_tick, s.visible.len()),
+                    &s.truth,
+                    &s.fused,
+                    &s.visible,
+                    &out.join(&png),
+                )?;
+                let _ = writeln!(md, "\n![{}]({png})", r.scenario.object.name());
+            }
+        }
+    }
+
+    md.push_str("\n## Fitting (§VII-C, Fig. 16) on the sim's shapes\n");
+    md.push_str(&markdown_table(fitting));
+    let path = out.join("report.md");
+    std::fs::write(&path, md).with_context(|| format!("cannot write {}", path.display()))?;
+    write_json(&out.join("claims.json"), &claims)?;
+    Ok(path)
+}
+
+/// One cell of the robustness sweep.
+#[derive(Debug, Clone, Serialize)]
+pub struct SweepCell {
+    pub stiffness_scale: f64,
+    pub size_scale: f64,
+    pub occluder_size_m: f64,
+    pub seed: u64,
+    pub method: Method,
+    pub converged: bool,
+    pub t_max: u64,
+    pub final_error: f64,
+    pub threshold: f64,
+    pub error: Option<String>,
+}
+
+/// The grid of the sweep.
+#[derive(Debug, Clone)]
+pub struct SweepGrid {
+    pub object: Object,
+    pub stiffness: Vec<f64>,
+    pub sizes: Vec<f64>,
+    pub occluder_sizes: Vec<f64>,
+    pub seeds: Vec<u64>,
+    pub methods: Vec<Method>,
+    pub max_ticks: u64,
+}
+
+/// Runs every cell of `grid` with the default object's SPN (so stiffness and size are
+/// also a test of a model trained on another object), and writes `sweep.md`,
+/// `sweep.json` and `sweep.png`. A run that fails counts as not converged, with its error.
+pub fn sweep(grid: &SweepGrid, options: &Options) -> anyhow::Result<Vec<SweepCell>> {
+    create_dir(&options.out_dir)?;
+    let base = ExperimentScenario::paper(grid.object, Method::Cm3);
+    let filler = prepare(&base, &base.sim_scenario()?, &options.plan())?;
+    let total = grid.stiffness.len() * grid.sizes.len() * grid.occluder_sizes.len() * grid.seeds.len() * grid.methods.len();
+    let bar = bar(total as u64, options.progress);
+    let mut cells = Vec::new();
+    for &k in &grid.stiffness {
+        for &l in &grid.sizes {
+            for &o in &grid.occluder_sizes {
+                for &seed in &grid.seeds {
+                    for &method in &grid.methods {
+                        let mut s = ExperimentScenario::paper(grid.object, method);
+                        s.name = format!("sweep-k{k}-l{l}-o{o}-s{seed}-{}", method.label());
+                        s.stiffness_scale = k;
+                        s.size_scale = l;
+                        s.seed = seed;
+                        s.max_ticks = grid.max_ticks;
+                        if let Some(occ) = s.occluder.as_mut() {
+                            occ.size_m = o;
+                        }
+                        bar.set_message(s.name.clone());
+                        let cell = match run(&s, &filler, None) {
+                            Ok(r) => SweepCell {
+                                stiffness_scale: k,
+                                size_scale: l,
+                                occluder_size_m: o,
+                                seed,
+                                method,
+                                converged: r.metrics.converged,
+                                t_max: r.metrics.t_max,
+                                final_error: r.metrics.final_error,
+                                threshold: r.metrics.threshold,
+                                error: None,
+                            },
+                            Err(e) => SweepCell {
+                                stiffness_scale: k,
+                                size_scale: l,
+                                occluder_size_m: o,
+                                seed,
+                                method,
+                                converged: false,
+                                t_max: 0,
+                                final_error: f64::NAN,
+                                threshold: f64::NAN,
+                                error: Some(format!("{e:#}")),
+                            },
+                        };
+                        cells.push(cell);
+                        bar.inc(1);
+                    }
+                }
+            }
+        }
+    }
+    bar.finish_and_clear();
+    write_json(&options.out_dir.join("sweep.json"), &cells)?;
+    let mut md = format!(
+        "# Robustness sweep: {} ({} runs, tick budget {})\n\nSuccess = the planner declared convergence (error below 5 % of the initial error) within the budget.\n\n",
+        grid.object.experiment(),
+        cells.len(),
+        grid.max_ticks
+    );
+    let mut groups = Vec::new();
+    let mut table = String::from("| stiffness × | size × | occluder m |");
+    for m in &grid.methods {
+        let _ = write!(table, " {} |", m.label());
+    }
+    table.push_str("\n|---|---|---|");
+    table.push_str(&"---|".repeat(grid.methods.len()));
+    table.push('\n');
+    for &k in &grid.stiffness {
+        for &l in &grid.sizes {
+            for &o in &grid.occluder_sizes {
+                let mut rates = Vec::new();
+                let _ = write!(table, "| {k} | {l} | {o} |");
+                for &m in &grid.methods {
+                    let of: Vec<&SweepCell> = cells
+                        .iter()
+                        .filter(|c| c.method == m && c.stiffness_scale == k && c.size_scale == l && c.occluder_size_m == o)
+                        .collect();
+                    let ok = of.iter().filter(|c| c.converged).count();
+                    let _ = write!(table, " {ok}/{} |", of.len());
+                    rates.push((m, ok as f64 / of.len().max(1) as f64));
+                }
+                table.push('\n');
+                groups.push((format!("k{k} l{l} o{o}"), rates));
+            }
+        }
+    }
+    md.push_str(&table);
+    md.push_str("\n| method | success rate |\n|---|---|\n");
+    for &m in &grid.methods {
+        let of: Vec<&SweepCell> = cells.iter().filter(|c| c.method == m).collect();
+        let ok = of.iter().filter(|c| c.converged).count();
+        let _ = writeln!(md, "| {} {} | {ok}/{} |", m.label(), m.description(), of.len());
+    }
+    let failures: Vec<&SweepCell> = cells.iter().filter(|c| c.error.is_some()).collect();
+    if !failures.is_empty() {
+        md.push_str("\nRuns that stopped with an error:\n\n");
+        for c in failures {
+            let _ = writeln!(md, "- k{} l{} o{} seed {} {}: {}", c.stiffness_scale, c.size_scale, c.occluder_size_m, c.seed, c.method.label(), c.error.as_deref().unwrap_or(""));
+        }
+    }
+    md.push_str("\n![success rates](sweep.png)\n");
+    crate::plot::success_rates(&groups, &options.out_dir.join("sweep.png"))?;
+    std::fs::write(options.out_dir.join("sweep.md"), md).context("writing sweep.md")?;
+    Ok(cells)
+}
