@@ -75,7 +75,13 @@ pub fn metrics_row(r: &RunResult) -> String {
         "| {} | {} | {} | {} | {} | {} | {:.1} | {:.2e} | {:.2e} | {} | {} | {:.1} | {} |",
         r.scenario.object.experiment(),
         r.scenario.method.label(),
-        if m.converged { "yes" } else { "no" },
+        if m.converged {
+            "yes"
+        } else if r.aborted.is_some() {
+            "no (the world failed)"
+        } else {
+            "no"
+        },
         m.t_max,
         opt(m.t_d),
         opt(m.t_s),
@@ -370,6 +376,15 @@ fn write_report(
     for r in runs {
         md.push_str(&metrics_row(r));
         md.push('\n');
+    }
+    for r in runs.iter().filter(|r| r.aborted.is_some()) {
+        let _ = writeln!(
+            md,
+            "\n{} {} stopped early: {}.",
+            r.scenario.object.experiment(),
+            r.scenario.method.label(),
+            r.aborted.as_deref().unwrap_or("")
+        );
     }
     let mut groups = Vec::new();
     for object in Object::ALL {

@@ -51,6 +51,8 @@ pub struct RunResult {
     pub fill_model: String,
     /// Frames the camera edge could not process (lost, as on the node).
     pub camera_errors: u64,
+    /// Why the run stopped early, when the simulated world could not follow.
+    pub aborted: Option<String>,
     /// Per servo tick.
     pub trace: Vec<TracePoint>,
     /// The object's true points (camera frame) at the start, at the target and at the end.
@@ -306,8 +308,18 @@ pub fn run(scenario: &ExperimentScenario, filler: &Filler, log: Option<&Path>) -
     let mut last_true_error = initial_error;
     let mut snapshot: Option<OcclusionSnapshot> = None;
     let max_total = scenario.max_ticks + 1_000;
+    let mut aborted = None;
     for seq in 1..=max_total {
-        let frame: RgbdFrame = source.next_frame()?.context("the sim source ended")?;
+        // The world may refuse where a controller drove it (a quasi-static solve that does
+        // not converge): the run ends there as not converged, and says why.
+        let frame: RgbdFrame = match source.next_frame() {
+            Ok(Some(frame)) => frame,
+            Ok(None) => anyhow::bail!("the sim source ended"),
+            Err(e) => {
+                aborted = Some(format!("servo tick {servo_tick}: {e}"));
+                break;
+            }
+        };
         // A frame the camera edge cannot process is a lost frame, as on the real node.
         let obs = match camera.process(seq, &frame) {
             Ok(obs) => Some(obs),
@@ -444,6 +456,7 @@ pub fn run(scenario: &ExperimentScenario, filler: &Filler, log: Option<&Path>) -
             .then(|| observation_errors.iter().sum::<f64>() / observation_errors.len() as f64),
         fill_model: filler.model_id().to_owned(),
         camera_errors,
+        aborted,
         trace,
         start_points: demo.start_points,
         target_points: demo.target_points,

@@ -1,0 +1,108 @@
+//! Small, fast versions of the experiments: one closed-loop run end to end, and the
+//! outputs a user gets from a scenario file.
+#![allow(clippy::unwrap_used, clippy::panic)]
+
+use shapeservo_experiments::fill::{Filler, TrainingPlan, prepare};
+use shapeservo_experiments::report::{Options, run_scenario};
+use shapeservo_experiments::{ExperimentScenario, Fill, Method, Object, run};
+
+fn temp_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("shapeservo-exp-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// CM3 on the cable under the moving occluder, the hidden part filled by the linear
+/// J_c model: it converges, the metrics agree with the trace, and the fill was used.
+#[test]
+fn cm3_servoes_the_cable_to_its_target_under_the_occluder() {
+    let mut s = ExperimentScenario::paper(Object::Cable, Method::Cm3);
+    s.fill = Fill::Linear;
+    s.max_ticks = 200;
+    let sim = s.sim_scenario().unwrap();
+    let plan = TrainingPlan { cache_dir: temp_dir("models"), seconds: 1.0, progress: false };
+    let filler = prepare(&s, &sim, &plan).unwrap();
+    assert!(matches!(filler, Filler::Linear(_)));
+    let r = run(&s, &filler, None).unwrap();
+    let m = &r.metrics;
+    assert!(m.converged, "{m:?}");
+    assert!(m.final_error < 2.0 * m.threshold, "final error {} against threshold {}", m.final_error, m.threshold);
+    assert_eq!(m.t_max as usize, r.trace.len());
+    assert!(m.t_d.is_some() && m.t_s.is_some());
+    assert!(m.occluded_ticks > 0, "the occluder never covered the cable");
+    assert_eq!(m.workspace_violations, 0, "CM3 holds its workspace rows");
+    assert!(m.max_speed_mps <= 0.01 + 1e-9, "saturation: {}", m.max_speed_mps);
+    // The demonstration moved the gripper by the default offset.
+    let offset = Object::Cable.default_target_offset_m();
+    for i in 0..3 {
+        assert!((r.r_target_m[i] - r.r_start_m[i] - offset[i]).abs() < 1e-3);
+    }
+    let snapshot = r.occlusion_snapshot.as_ref().expect("a frame filled from the prediction");
+    assert!(snapshot.visible.iter().any(|v| !v));
+    // The camera edge sees the cable within a few millimetres of the truth.
+    assert!(r.observation_error_m.unwrap() < 0.01, "{:?}", r.observation_error_m);
+    println!(
+        "CM3 cable: T_max {} t_d {:?} t_s {:?} d_eff {:.1} mm, error {:.3e} -> {:.3e}, {} occluded ticks",
+        m.t_max,
+        m.t_d,
+        m.t_s,
+        m.d_eff_m * 1e3,
+        m.initial_error,
+        m.final_error,
+        m.occluded_ticks
+    );
+}
+
+/// A scenario file run as a user would: the folder holds the run log, the metrics and
+/// the plot, and the run log has one record per tick.
+#[test]
+fn a_scenario_run_writes_its_log_metrics_and_plot() {
+    let out = temp_dir("run");
+    let file = out.join("scenario.json");
+    std::fs::write(
+        &file,
+        r#"{"name": "small", "object": "cable", "method": "cm4", "fill": "hold", "max_ticks": 40,
+            "occluder": {"start_tick": 2, "end_tick": 10}}"#,
+    )
+    .unwrap();
+    let scenario = ExperimentScenario::from_file(&file).unwrap();
+    let options = Options { out_dir: out.clone(), models_dir: out.join("models"), train_seconds: 1.0, progress: false };
+    let r = run_scenario(&scenario, &options).unwrap();
+    let dir = out.join("small");
+    for name in ["planner.jsonl", "metrics.json", "result.json", "fig64.png"] {
+        assert!(dir.join(name).metadata().unwrap().len() > 0, "{name} is missing or empty");
+    }
+    let log = std::fs::read_to_string(dir.join("planner.jsonl")).unwrap();
+    assert_eq!(log.lines().count() as u64, r.exploration_ticks + r.metrics.t_max);
+    let metrics: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(metrics["t_max"], r.metrics.t_max);
+    let png = std::fs::read(dir.join("fig64.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn a_bad_scenario_file_is_refused_before_anything_runs() {
+    let out = temp_dir("bad");
+    let file = out.join("bad.json");
+    std::fs::write(&file, r#"{"name": "x", "object": "cable", "method": "cm5"}"#).unwrap();
+    let err = format!("{:#}", ExperimentScenario::from_file(&file).unwrap_err());
+    assert!(err.contains("cm5") && err.contains("bad.json"), "{err}");
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn every_shipped_scenario_file_parses() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
+    let mut count = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "json") {
+            let s = ExperimentScenario::from_file(&path).unwrap();
+            assert_eq!(path.file_stem().unwrap().to_str().unwrap(), s.name, "{} names itself {}", path.display(), s.name);
+            s.sim_scenario().unwrap();
+            count += 1;
+        }
+    }
+    assert_eq!(count, 17);
+}
