@@ -101,6 +101,23 @@ fn surface_grid_is_top_to_bottom_left_to_right() {
     }
 }
 
+/// The gripper's marker lying on the sheet hides the grasp, not the sheet: the grid points
+/// under it count as seen, with depth interpolated along their row from the sheet beside.
+#[test]
+fn the_gripper_marker_on_a_sheet_does_not_hide_grid_points() {
+    let mut scene = Scene::new();
+    scene.quad(sheet_corners(), RED, object_depth);
+    let (rows, cols) = (4, 8);
+    let clear = run(ShapeSpec::Surface { rows, cols }, &scene);
+    // A marker disc a little in front of the sheet, over one of the grid points.
+    let under = clear.pixels[cols + 3];
+    scene.disc((under[0], under[1]), 14.0, GREEN, object_depth(under[0], under[1]) - 0.01);
+    let shape = run(ShapeSpec::Surface { rows, cols }, &scene);
+    assert!(shape.visible.iter().all(|v| *v), "{:?}", shape.visible);
+    let (p, q) = (shape.points[cols + 3], clear.points[cols + 3]);
+    assert!((p - q).norm() < 0.01, "the point under the marker is {} mm off", (p - q).norm() * 1e3);
+}
+
 #[test]
 fn surface_under_occluder_marks_covered_cells() {
     let mut scene = Scene::new();

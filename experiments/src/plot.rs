@@ -64,6 +64,7 @@ fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
 fn line_panel(
     area: &Area<'_>,
     title: &str,
+    x_label: &str,
     y_label: &str,
     series: &[(String, RGBColor, Vec<(f64, f64)>)],
     dashed: &[f64],
@@ -81,8 +82,9 @@ fn line_panel(
         let (lo, hi) = if lo.is_finite() && hi > 0.0 { (lo * 0.7, hi * 1.4) } else { (1e-6, 1.0) };
         let mut c = chart.build_cartesian_2d(0.0..x_max, (lo..hi).log_scale()).map_err(e)?;
         c.configure_mesh()
-            .x_desc("servo tick")
+            .x_desc(x_label)
             .y_desc(y_label)
+            .max_light_lines(1)
             .y_label_formatter(&|v| format!("{v:.0e}"))
             .label_style(("sans-serif", 12))
             .draw()
@@ -106,8 +108,9 @@ fn line_panel(
         let (lo, hi) = range(ys);
         let mut c = chart.build_cartesian_2d(0.0..x_max, lo..hi).map_err(e)?;
         c.configure_mesh()
-            .x_desc("servo tick")
+            .x_desc(x_label)
             .y_desc(y_label)
+            .max_light_lines(1)
             .y_label_formatter(&|v| format!("{v:.3}"))
             .label_style(("sans-serif", 12))
             .draw()
@@ -151,13 +154,14 @@ pub fn fig64(title: &str, runs: &[&RunResult], path: &Path) -> anyhow::Result<()
             .collect()
     };
     let threshold = runs[0].metrics.threshold;
-    line_panel(&panels[0], "feature error ||s* - s_k||", "error", &series(&|t| t.error), &[threshold], true, true)?;
-    line_panel(&panels[1], "manipulability Q3 (eq. 39)", "Q3", &series(&|t| t.q3), &[], false, false)?;
+    line_panel(&panels[0], "feature error ||s* - s_k||", "servo tick", "error", &series(&|t| t.error), &[threshold], true, true)?;
+    line_panel(&panels[1], "manipulability Q3 (eq. 39), log scale", "servo tick", "Q3", &series(&|t| t.q3), &[], true, false)?;
     let ws = runs[0].workspace;
     for (axis, name) in ["r_x (m)", "r_y (m)", "r_z (m)"].iter().enumerate() {
         line_panel(
             &panels[2 + axis],
             &format!("end effector {name}; dashed: task workspace"),
+            "servo tick",
             name,
             &series(&|t| Some(t.r[axis])),
             &[ws.min_m[axis], ws.max_m[axis]],
@@ -168,6 +172,7 @@ pub fn fig64(title: &str, runs: &[&RunResult], path: &Path) -> anyhow::Result<()
     line_panel(
         &panels[5],
         "velocity command max|u_k| (m/s); dashed: saturation",
+        "servo tick",
         "m/s",
         &series(&|t| Some(t.u.iter().fold(0.0, |a: f64, b| a.max(b.abs())))),
         &[0.01],
@@ -247,7 +252,7 @@ pub fn fig23(studies: &[JacobianStudy], path: &Path) -> anyhow::Result<()> {
     let rows = root.split_evenly((studies.len(), 3));
     for (si, st) in studies.iter().enumerate() {
         type Get = fn(&crate::jacobian::EstimatorCurves) -> &Vec<f64>;
-        let getters: [(&str, Get, bool); 3] = [("T1", |c| &c.t1, true), ("T2", |c| &c.t2, true), ("Q3", |c| &c.q3, false)];
+        let getters: [(&str, Get, bool); 3] = [("T1", |c| &c.t1, true), ("T2", |c| &c.t2, true), ("Q3", |c| &c.q3, true)];
         for (pi, (name, get, log)) in getters.iter().enumerate() {
             let series: Vec<(String, RGBColor, Vec<(f64, f64)>)> = st
                 .curves
@@ -255,7 +260,7 @@ pub fn fig23(studies: &[JacobianStudy], path: &Path) -> anyhow::Result<()> {
                 .enumerate()
                 .map(|(i, c)| (c.name.clone(), palette(i), get(c).iter().enumerate().map(|(k, v)| (k as f64, *v)).collect()))
                 .collect();
-            line_panel(&rows[si * 3 + pi], &format!("{}: {name}", st.object.experiment()), name, &series, &[], *log, pi == 0)?;
+            line_panel(&rows[si * 3 + pi], &format!("{}: {name}", st.object.experiment()), "babbling step", name, &series, &[], *log, pi == 0)?;
         }
     }
     root.present().map_err(e)?;

@@ -70,7 +70,6 @@ fn write_outputs(dir: &Path, result: &RunResult) -> anyhow::Result<()> {
 pub fn metrics_row(r: &RunResult) -> String {
     let m = &r.metrics;
     let opt = |v: Option<u64>| v.map_or("–".into(), |v| v.to_string());
-    let optf = |v: Option<f64>, digits: usize| v.map_or("–".into(), |v| format!("{v:.digits$}"));
     format!(
         "| {} | {} | {} | {} | {} | {} | {:.1} | {:.2e} | {:.2e} | {} | {} | {:.1} | {} |",
         r.scenario.object.experiment(),
@@ -88,7 +87,7 @@ pub fn metrics_row(r: &RunResult) -> String {
         m.d_eff_m * 1e3,
         m.initial_error,
         m.final_error,
-        optf(m.q3_mean, 2),
+        m.q3_mean.map_or("–".into(), |v| format!("{v:.2e}")),
         m.workspace_violations,
         m.max_workspace_excess_m * 1e3,
         m.occluded_ticks,
@@ -192,22 +191,22 @@ fn claim_rtm(studies: &[JacobianStudy]) -> Claim {
 
 fn claim_mls(rows: &[StudyRow]) -> Claim {
     let contour: Vec<&StudyRow> = rows.iter().filter(|r| r.kind == ShapeKind::Contour).collect();
-    let mut better = 0;
-    let mut pairs = 0;
+    let (mut pairs, mut before, mut after) = (0, 0, 0);
     for lsm in contour.iter().filter(|r| r.method == FitMethod::Lsm) {
         let Some(mls) = contour.iter().find(|r| r.method == FitMethod::Mls && r.basis == lsm.basis && r.order == lsm.order) else {
             continue;
         };
-        if let (Some(a), Some(b)) = (lsm.mean_error_m, mls.mean_error_pca_m.or(mls.mean_error_m)) {
-            pairs += 1;
-            better += usize::from(b < a);
-        }
+        let (Some(l), Some(m)) = (lsm.mean_error_m, mls.mean_error_m) else { continue };
+        pairs += 1;
+        before += usize::from(m < l);
+        after += usize::from(mls.mean_error_pca_m.is_some_and(|p| p < l));
     }
     Claim {
         claim: "MLS fits contours better than LSM".into(),
-        holds: pairs > 0 && better * 2 > pairs,
+        holds: pairs > 0 && before * 2 > pairs,
         evidence: format!(
-            "MLS (after PCA) has the lower error in {better} of {pairs} (basis, order) pairs on the sim's loop."
+            "on the sim's loop, the MLS fit has the lower error in {before} of {pairs} (basis, order) pairs; after PCA to \
+             one column in {after} of {pairs}."
         ),
     }
 }
@@ -398,9 +397,9 @@ fn write_report(
         if let Some(r) = of.iter().find(|r| r.observation_error_m.is_some()) {
             let _ = writeln!(
                 md,
-                "Camera edge against the sim's truth on clear frames ({}): {:.2} mm mean point distance.",
-                r.scenario.method.label(),
-                r.observation_error_m.unwrap_or_default() * 1e3
+                "The camera edge's points lie {:.2} mm (mean) from the sim's true curve on clear frames ({} run).",
+                r.observation_error_m.unwrap_or_default() * 1e3,
+                r.scenario.method.label()
             );
         }
         groups.push((object.experiment().split(" / ").next().unwrap_or("").to_owned(), of));

@@ -44,8 +44,8 @@ pub struct RunResult {
     /// Where the gripper started and where the demonstration put it, m.
     pub r_start_m: [f64; 3],
     pub r_target_m: [f64; 3],
-    /// Mean distance from each of the camera's points to the nearest of the sim's true
-    /// points on clear frames, m: how well the extracted shape matches the truth.
+    /// Mean distance from the camera's points to the sim's true curve on clear frames, m
+    /// (cable and loop; none for surfaces).
     pub observation_error_m: Option<f64>,
     /// The model that filled hidden points.
     pub fill_model: String,
@@ -138,11 +138,21 @@ fn truth_points(source: &SimSource) -> Vec<[f64; 3]> {
     source.ground_truth().map(|g| g.points_camera.iter().map(|p| [p.x, p.y, p.z]).collect()).unwrap_or_default()
 }
 
-/// Mean over `a` of the distance to the nearest point of `b`.
-fn nearest_distance(a: &[[f64; 3]], b: &[[f64; 3]]) -> Option<f64> {
-    let d = |p: &[f64; 3], q: &[f64; 3]| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
-    (!a.is_empty() && !b.is_empty())
-        .then(|| a.iter().map(|p| b.iter().map(|q| d(p, q)).fold(f64::INFINITY, f64::min)).sum::<f64>() / a.len() as f64)
+/// Mean over `a` of the distance to the polyline through `b` (closed when `closed`).
+fn distance_to_curve(a: &[[f64; 3]], b: &[[f64; 3]], closed: bool) -> Option<f64> {
+    use nalgebra::Vector3 as V;
+    let v = |p: &[f64; 3]| V::new(p[0], p[1], p[2]);
+    let segments = if closed { b.len() } else { b.len().saturating_sub(1) };
+    if a.is_empty() || segments == 0 {
+        return None;
+    }
+    let to_segment = |p: V<f64>, s: usize| {
+        let (q0, q1) = (v(&b[s]), v(&b[(s + 1) % b.len()]));
+        let d = q1 - q0;
+        let t = if d.norm_squared() > 0.0 { ((p - q0).dot(&d) / d.norm_squared()).clamp(0.0, 1.0) } else { 0.0 };
+        (p - (q0 + d * t)).norm()
+    };
+    Some(a.iter().map(|p| (0..segments).map(|s| to_segment(v(p), s)).fold(f64::INFINITY, f64::min)).sum::<f64>() / a.len() as f64)
 }
 
 fn visible_share(visible: &[bool]) -> f64 {
@@ -340,7 +350,12 @@ pub fn run(scenario: &ExperimentScenario, filler: &Filler, log: Option<&Path>) -
             && clear.usable
         {
             last_true_error = norm_diff(&target.as_slice()[..], &clear.features);
-            if !occluded && let Some(e) = nearest_distance(&clear.points, &truth) {
+            // Curves only: a surface's truth is a sparse grid, not a surface to measure to.
+            let curve = matches!(scenario.object, Object::Cable | Object::Loop);
+            if !occluded
+                && curve
+                && let Some(e) = distance_to_curve(&clear.points, &truth, scenario.object == Object::Loop)
+            {
                 observation_errors.push(e);
             }
         }

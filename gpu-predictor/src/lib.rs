@@ -7,6 +7,7 @@ pub mod config;
 pub mod dataset;
 pub mod error;
 pub mod eval;
+pub mod load;
 pub mod model;
 pub mod node;
 pub mod package;

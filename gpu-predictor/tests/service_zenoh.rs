@@ -215,3 +215,29 @@ async fn push_swaps_corrupt_is_rejected_rollback_restores() {
     assert_eq!(summary.rejected_models, 2);
     assert_eq!(summary.predictions, 3);
 }
+
+/// A short version of the load test (`examples/load.rs`): four cells at 30 Hz for three
+/// seconds, all answered by one service, none lost to failures.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_service_keeps_up_with_four_cells_at_30_hz() {
+    let port = free_port();
+    let service = Arc::new(open_peer("load", Some(port), &[]).await);
+    let driver = open_peer("load", None, &[port]).await;
+    let config = shapeservo_gpu_predictor::load::LoadConfig {
+        cells: 4,
+        rate_hz: 30.0,
+        duration: Duration::from_secs(3),
+        n_points: 64,
+        device: Device::Cpu,
+        max_batch: 16,
+    };
+    let report = tokio::time::timeout(Duration::from_secs(60), shapeservo_gpu_predictor::load::run(service, driver, &config))
+        .await
+        .expect("the load run ends")
+        .expect("load run");
+    println!("{report:?}");
+    assert!(report.ticks_sent >= 4 * 60, "{report:?}");
+    assert_eq!(report.failures, 0);
+    assert!(report.dropped_fraction < 0.2, "{report:?}");
+    assert!(report.p50_ms.is_finite() && report.p50_ms < 200.0, "{report:?}");
+}
