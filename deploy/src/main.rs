@@ -31,8 +31,15 @@ enum Command {
         rate_hz: f64,
         /// One loop in one thread, no Zenoh: the camera pipeline and the planner's core
         /// called directly (the quickest check that the pieces fit). Runs at the paper's 10 Hz.
-        #[arg(long, conflicts_with = "rate_hz")]
+        #[arg(long, conflicts_with_all = ["rate_hz", "model", "no_predictor"])]
         in_process: bool,
+        /// The SPN package the predictor serves. Without it the demo uses
+        /// runs/models/demo-cable.spn, and trains it there first if it is missing.
+        #[arg(long, value_name = "FILE.spn")]
+        model: Option<std::path::PathBuf>,
+        /// No predictor: hidden points are held and the planner dead-reckons.
+        #[arg(long)]
+        no_predictor: bool,
     },
     /// Run a Zenoh router for a multi-machine setup.
     Router {
@@ -290,11 +297,12 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
             Ok(())
         }
-        Command::Demo { out, max_ticks, rate_hz, in_process } => {
+        Command::Demo { out, max_ticks, rate_hz, in_process, model, no_predictor } => {
             if in_process {
                 demo(out, max_ticks)
             } else {
-                distributed_demo(out, max_ticks, rate_hz).await
+                let predictor = if no_predictor { None } else { demo_predictor(model)? };
+                distributed_demo(out, max_ticks, rate_hz, predictor).await
             }
         }
         Command::Topic { command } => topic(command).await,
@@ -376,16 +384,62 @@ fn demo(out: std::path::PathBuf, max_ticks: u64) -> anyhow::Result<()> {
     Ok(())
 }
 
-async fn distributed_demo(out: std::path::PathBuf, max_ticks: u64, rate_hz: f64) -> anyhow::Result<()> {
+/// The demo's predictor: `gpu-predictor` beside this program, serving `model`, or the
+/// demo's own model, trained on first use (about a minute, with a progress bar). None,
+/// with a note, when the predictor program is not built.
+fn demo_predictor(model: Option<std::path::PathBuf>) -> anyhow::Result<Option<shapeservo_deploy::stack::PredictorProcess>> {
+    let exe = std::env::current_exe().context("cannot find this program's path")?;
+    let program = exe.with_file_name("gpu-predictor");
+    if !program.exists() {
+        eprintln!(
+            "note: {} is not built, so this demo runs without a predictor (build it with `cargo build --release -p shapeservo-gpu-predictor`)",
+            program.display()
+        );
+        return Ok(None);
+    }
+    let model = match model {
+        Some(path) => {
+            anyhow::ensure!(path.exists(), "the model {} does not exist", path.display());
+            path
+        }
+        None => {
+            let path = std::path::PathBuf::from("runs/models/demo-cable.spn");
+            if !path.exists() {
+                std::fs::create_dir_all("runs/models").context("cannot create runs/models")?;
+                println!("training the demo's SPN once (1000 babbling transitions, up to 60 s); it is kept in {}", path.display());
+                let args: Vec<std::ffi::OsString> =
+                    ["--object", "cable", "--samples", "1000", "--seconds", "60", "--out"].iter().map(Into::into).chain([path.clone().into_os_string()]).collect();
+                run_beside("shapeservo-train", "shapeservo-gpu-predictor", &args)?;
+            }
+            path
+        }
+    };
+    Ok(Some(shapeservo_deploy::stack::PredictorProcess { program, model }))
+}
+
+async fn distributed_demo(
+    out: std::path::PathBuf,
+    max_ticks: u64,
+    rate_hz: f64,
+    predictor: Option<shapeservo_deploy::stack::PredictorProcess>,
+) -> anyhow::Result<()> {
     use shapeservo_deploy::stack;
     anyhow::ensure!(rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= 100.0, "--rate-hz must be in (0, 100], got {rate_hz}");
-    let config = stack::StackConfig { out_dir: out, max_ticks, rate_hz, ..stack::StackConfig::default() };
+    let with_predictor = predictor.is_some();
+    let config = stack::StackConfig { out_dir: out, max_ticks, rate_hz, predictor, ..stack::StackConfig::default() };
     println!(
-        "shapeservo demo: router + robot edge (sim cable) + camera edge (remote-sim) + planner, over Zenoh on 127.0.0.1, {rate_hz} Hz"
+        "shapeservo demo: router + robot edge (sim cable) + camera edge (remote-sim) + planner{}, over Zenoh on 127.0.0.1, {rate_hz} Hz",
+        if with_predictor { " + predictor (its own process, CPU)" } else { "" }
     );
     println!(
-        "occluder over the cable from {:.1} s to {:.1} s of servoing; no predictor in this run, so hidden points are held and the planner dead-reckons on J",
-        config.occlusion_servo_s.start, config.occlusion_servo_s.end
+        "occluder over the cable from {:.1} s to {:.1} s of servoing; {}",
+        config.occlusion_servo_s.start,
+        config.occlusion_servo_s.end,
+        if with_predictor {
+            "the predictor's SPN fills the hidden points"
+        } else {
+            "no predictor in this run, so hidden points are held and the planner dead-reckons on J"
+        }
     );
     let summary = stack::run(&config, |t| {
         println!(
@@ -410,13 +464,14 @@ async fn distributed_demo(out: std::path::PathBuf, max_ticks: u64, rate_hz: f64)
         summary.threshold
     );
     println!(
-        "T_max {} ticks ({} exploring), t_d {} ticks, t_s {} ticks, d_eff {:.1} mm; occluded ticks {}, fallback ticks {}, status gaps {}",
+        "T_max {} ticks ({} exploring), t_d {} ticks, t_s {} ticks, d_eff {:.1} mm; occluded ticks {}, filled from a prediction {}, fallback ticks {}, status gaps {}",
         summary.t_max_ticks,
         summary.exploration_ticks,
         ticks(summary.t_d_ticks),
         ticks(summary.t_s_ticks),
         1e3 * summary.d_eff_m,
         summary.occluded_ticks,
+        summary.prediction_filled_ticks,
         summary.fallback_ticks,
         summary.missing_status_ticks
     );

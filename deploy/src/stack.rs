@@ -45,6 +45,39 @@ pub struct StackConfig {
     pub target_offset_m: Vector3<f64>,
     /// The convergence threshold as a fraction of the initial error.
     pub threshold_fraction: f64,
+    /// The predictor service, run as its own process; none: hidden points are held.
+    pub predictor: Option<PredictorProcess>,
+}
+
+/// How to start the predictor node: its program (`gpu-predictor`) and the model package
+/// it serves first.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PredictorProcess {
+    pub program: PathBuf,
+    pub model: PathBuf,
+}
+
+/// A child process that is killed when this is dropped, so that an error anywhere in the
+/// demo never leaves a predictor behind.
+struct ChildGuard(std::process::Child);
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn spawn_predictor(p: &PredictorProcess, cell: &CellId, endpoint: &str) -> anyhow::Result<ChildGuard> {
+    let child = std::process::Command::new(&p.program)
+        .arg("--model")
+        .arg(&p.model)
+        .args(["--cell", cell.as_str(), "--mode", "client", "--connect", endpoint, "--no-multicast-scouting"])
+        .env("RUST_LOG", std::env::var("RUST_LOG").unwrap_or_else(|_| "warn".into()))
+        .stdin(std::process::Stdio::null())
+        .spawn()
+        .with_context(|| format!("cannot start the predictor {}", p.program.display()))?;
+    Ok(ChildGuard(child))
 }
 
 impl Default for StackConfig {
@@ -56,6 +89,7 @@ impl Default for StackConfig {
             occlusion_servo_s: 1.0..2.5,
             target_offset_m: Vector3::new(-0.04, 0.03, -0.03),
             threshold_fraction: 0.05,
+            predictor: None,
         }
     }
 }
@@ -101,6 +135,8 @@ pub struct StackSummary {
     pub fallback_ticks: u64,
     /// Planner ticks that saw no new observation (sequence gaps in the planner's status).
     pub missing_status_ticks: u64,
+    /// Planner ticks whose newest observation was filled from a prediction.
+    pub prediction_filled_ticks: u64,
     pub run_log: PathBuf,
     pub plot: Option<PathBuf>,
     /// Error and occlusion per planner tick from the accepted target on.
@@ -372,8 +408,28 @@ pub async fn run(config: &StackConfig, mut progress: impl FnMut(&ProgressLine)) 
                 .map_err(anyhow::Error::from)
         })
     };
+    // The predictor in its own process, as on its own machine; it declares itself alive
+    // once its model is loaded and warm.
+    let mut predictor = config.predictor.as_ref().map(|p| spawn_predictor(p, &cell, &endpoint)).transpose()?;
     for (role, name) in [(Role::Robot, "robot edge"), (Role::Camera, "camera edge"), (Role::Planner, "planner")] {
         wait_alive(&operator, &keys::alive_role(&cell, role)?, name).await?;
+    }
+    if let Some(child) = predictor.as_mut() {
+        // Loading and warming a model takes longer than a node's start; a predictor that
+        // exits meanwhile is reported at once.
+        let key = keys::alive_role(&cell, Role::Predictor)?;
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
+        loop {
+            if let Some(status) = child.0.try_wait()? {
+                anyhow::bail!("the predictor exited ({status}) before it came up");
+            }
+            let replies = operator.liveliness().get(&key).timeout(Duration::from_millis(500)).await.map_err(anyhow::Error::msg)?;
+            if replies.recv_async().await.is_ok() {
+                break;
+            }
+            anyhow::ensure!(tokio::time::Instant::now() < deadline, "the predictor did not come up within 60 s");
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
     }
 
     let target = Target {
@@ -428,6 +484,7 @@ pub async fn run(config: &StackConfig, mut progress: impl FnMut(&ProgressLine)) 
             Err(_) => tracing::warn!(node = name, "node did not stop within 5 s"),
         }
     }
+    drop(predictor);
     for session in [operator, planner_session, camera_session, robot_session, router] {
         let _ = session.close().await;
     }
@@ -472,6 +529,7 @@ where
     let mut states: Vec<PlannerState> = Vec::new();
     let (mut servo_ticks, mut covering) = (0u64, false);
     let (mut occluded, mut fallback, mut missing, mut exploring) = (0u64, 0u64, 0u64, 0u64);
+    let mut predicted = 0u64;
     let mut last_seq: Option<u64> = None;
     let mut started_travel: Option<f64> = None;
     let mut trace = Vec::new();
@@ -506,6 +564,7 @@ where
         ticks += 1;
         let occluded_now = visible_fraction < 1.0;
         occluded += u64::from(occluded_now);
+        predicted += u64::from(matches!(filled_from, FilledFrom::Prediction { .. }));
         fallback += u64::from(status.fallback != FallbackState::None);
         exploring += u64::from(status.state == PlannerState::Exploring);
         if matches!(status.state, PlannerState::Servoing | PlannerState::BlindStop) {
@@ -566,6 +625,7 @@ where
         occluded_ticks: occluded,
         fallback_ticks: fallback,
         missing_status_ticks: missing,
+        prediction_filled_ticks: predicted,
         run_log: PathBuf::new(),
         plot: None,
         trace,

@@ -56,6 +56,8 @@ pub struct LoadReport {
     /// Resident set size after the warm-up and at the end, MiB (Linux; 0 elsewhere).
     pub rss_start_mib: f64,
     pub rss_end_mib: f64,
+    /// Resident set size every 10 s of the run, MiB.
+    pub rss_every_10s_mib: Vec<f64>,
 }
 
 /// The process's resident set size in MiB, from /proc (0 where there is none).
@@ -184,9 +186,13 @@ pub async fn run(service: Arc<zenoh::Session>, driver: zenoh::Session, config: &
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut tick = 0u64;
     let mut ticks_sent = 0u64;
+    let mut rss_samples = Vec::new();
     while started.elapsed() < config.duration {
         ticker.tick().await;
         tick += 1;
+        if started.elapsed().as_secs() / 10 >= rss_samples.len() as u64 {
+            rss_samples.push(rss_mib());
+        }
         for (index, (state_pub, obs_pub, cmd_pub)) in publishers.iter().enumerate() {
             let state = RobotState {
                 header: Header::new(MessageKind::RobotState, tick, sender.clone()),
@@ -251,5 +257,6 @@ pub async fn run(service: Arc<zenoh::Session>, driver: zenoh::Session, config: &
         failures: summary.failures,
         rss_start_mib: rss_start,
         rss_end_mib: rss_end,
+        rss_every_10s_mib: rss_samples,
     })
 }
