@@ -74,6 +74,9 @@ fn spawn_predictor(p: &PredictorProcess, cell: &CellId, endpoint: &str) -> anyho
         .arg(&p.model)
         .args(["--cell", cell.as_str(), "--mode", "client", "--connect", endpoint, "--no-multicast-scouting"])
         .env("RUST_LOG", std::env::var("RUST_LOG").unwrap_or_else(|_| "warn".into()))
+        // One machine runs every node here: libtorch's thread pool would otherwise take
+        // every core (and spin on it) away from the camera edge and the planner.
+        .env("OMP_NUM_THREADS", std::env::var("OMP_NUM_THREADS").unwrap_or_else(|_| "1".into()))
         .stdin(std::process::Stdio::null())
         .spawn()
         .with_context(|| format!("cannot start the predictor {}", p.program.display()))?;

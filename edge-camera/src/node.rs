@@ -533,6 +533,7 @@ pub async fn run_node(
         bad_frames = NodeCounters::get(&counters.bad_frames),
         bad_world_states = NodeCounters::get(&counters.bad_world_states),
         bad_predictions = NodeCounters::get(&counters.bad_predictions),
+        predictions = NodeCounters::get(&counters.predictions),
         "camera edge node stopped"
     );
     exit
@@ -554,6 +555,7 @@ fn lost() -> CameraError {
 impl LoopState {
     fn offer(&mut self, prediction: &protocol::Prediction, received_at_ns: u64) {
         let Some(pipeline) = self.pipeline.as_mut() else { return };
+        tracing::debug!(for_seq = prediction.for_seq, received_at_ns, "prediction received");
         match pipeline.offer_prediction(prediction, received_at_ns) {
             Ok(()) => NodeCounters::bump(&self.counters.predictions),
             Err(error) => {
@@ -607,6 +609,7 @@ impl LoopState {
             (Some(p), Some(c)) => (p, c),
             _ => return Err(lost()),
         };
+        tracing::debug!(seq = world.header.seq, captured_at_ns, "world state to render");
         let joined = tokio::task::spawn_blocking(move || {
             let result = render_world_state(&camera, &world, captured_at_ns)
                 .map(|frame| pipeline.process(world.header.seq, &frame));

@@ -539,9 +539,13 @@ impl<C: Clock + Clone> NodeController<C> {
                     let feedback = out.status.feedback;
                     if matches!(feedback, FeedbackKind::Observed | FeedbackKind::Filled) {
                         self.last_real_at = now;
-                        if let Some(s) = observation_seq {
-                            self.observation_seq = s;
-                        }
+                    }
+                    // The command answers the newest usable observation, also one the core
+                    // only dead-reckoned past (a stale hold): the predictor pairs them to
+                    // predict the next frame, and a prediction from the held shape is what
+                    // ends the hold.
+                    if let Some(s) = observation_seq {
+                        self.observation_seq = s;
                     }
                     let phase = out.status.phase;
                     let safe = matches!(
