@@ -287,7 +287,8 @@ pub fn run(scenario: &ExperimentScenario, filler: &Filler, log: Option<&Path>) -
         min_m: std::array::from_fn(|i| demo.r_start[i].min(demo.r_target[i]) - m),
         max_m: std::array::from_fn(|i| demo.r_start[i].max(demo.r_target[i]) + m),
     };
-    // The exploration moves ±step around the start; the task box must leave it room.
+    // The margin keeps the exploration's ±step around the start inside the box
+    // (`ExperimentScenario::validate` asks for more than the step).
     let bounds = WorkspaceBounds { min_m: workspace.min_m, max_m: workspace.max_m };
     let config = planner_config(scenario, &bounds, threshold);
     let clock = ManualClock::new();

@@ -343,7 +343,13 @@ impl ExperimentScenario {
         for (field, v, lo, hi) in [
             ("stiffness_scale", self.stiffness_scale, 0.05, 20.0),
             ("size_scale", self.size_scale, 0.5, 1.5),
-            ("workspace_margin_m", self.workspace_margin_m, 0.0, 0.5),
+            // The exploration for Ĵ_0 moves ±step_m around the start, inside the box.
+            (
+                "workspace_margin_m",
+                self.workspace_margin_m,
+                shapeservo_planner::ExplorationConfig::default().step_m + 0.001,
+                0.5,
+            ),
             ("threshold_fraction", self.threshold_fraction, 1e-4, 0.5),
         ] {
             anyhow::ensure!(v.is_finite() && v >= lo && v <= hi, "{field} = {v} must be in [{lo}, {hi}]");
