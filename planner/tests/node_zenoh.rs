@@ -572,3 +572,25 @@ async fn predictor_liveliness_loss_gives_predictor_down() {
     assert_no_tick_without_command(&commands);
     h.stop().await;
 }
+
+/// While the planner dead-reckons past a held shape, its commands still answer that
+/// observation: the predictor pairs a command with the observation it names, and only a
+/// prediction from the held shape can end the hold.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn commands_answer_held_observations_too() {
+    let h = Harness::start("node-hold-seq", None, PlantControl::default()).await;
+    h.wait_status("servoing on observations", |s| s.state == PlannerState::Servoing && s.fallback == FallbackState::None)
+        .await;
+    let base = 1_000_000;
+    {
+        let mut inject = h.control.inject.lock().unwrap();
+        for i in 0..5 {
+            inject.push(raw_observation(base + i, |o| o.filled_from = FilledFrom::Hold));
+        }
+    }
+    let held = h.wait_status("dead reckoning on a stale hold", |s| s.fallback == FallbackState::StaleHold).await;
+    let commands = h.wait_commands("commands of the held ticks", held.header.seq.saturating_sub(1), 1).await;
+    let answered: Vec<u64> = commands.iter().map(|c| c.observation_seq).collect();
+    assert!(answered.iter().any(|s| (base..base + 5).contains(s)), "commands answered {answered:?}");
+    h.stop().await;
+}
