@@ -138,7 +138,12 @@ fn train_into(path: &Path, scenario: &ExperimentScenario, sim: &SimScenario, pla
         );
     }
     let samples = babbling(scenario, sim)?;
+    // Small batches and a larger step than §VII-E's (500, 1e-4): on 1 200 transitions the
+    // paper's setting makes two steps per epoch and does not beat "no change" in minutes
+    // (gpu-predictor's `shapeservo-train --help`).
     let options = TrainOptions {
+        batch_size: 32,
+        learning_rate: 1e-3,
         max_epochs: 10_000,
         patience: 15,
         max_seconds: Some(plan.seconds),

@@ -37,11 +37,14 @@ struct Cli {
     /// Stop after this many epochs without a better validation loss.
     #[arg(long, default_value_t = 15)]
     patience: usize,
-    /// Adam's learning rate (§VII-E: 1e-4).
-    #[arg(long, default_value_t = 1e-4)]
+    /// Adam's learning rate. §VII-E uses 1e-4 with batches of 500, which on a
+    /// thousand transitions is two steps per epoch: in a minute on two cores that trained
+    /// a cable SPN to 0.472 mm per point against 0.456 mm for "no change"; 1e-3 with
+    /// batches of 32 reached 0.085 mm in the same minute.
+    #[arg(long, default_value_t = 1e-3)]
     learning_rate: f64,
-    /// Batch size (§VII-E: 500).
-    #[arg(long, default_value_t = 500)]
+    /// Batch size (§VII-E: 500; see --learning-rate).
+    #[arg(long, default_value_t = 32)]
     batch_size: usize,
     /// Where the package goes.
     #[arg(long, value_name = "FILE.spn")]
