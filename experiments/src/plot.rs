@@ -6,6 +6,8 @@
 use std::path::Path;
 
 use plotters::coord::Shift;
+use plotters::coord::ranged1d::{Ranged, ValueFormatter};
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 use crate::jacobian::JacobianStudy;
@@ -58,15 +60,18 @@ fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
-/// A line panel: one series per entry of `series` (name, colour, points), optional
-/// dashed horizontal lines, optional log scale.
+/// Named, coloured (x, y) points: one line of a panel.
+type Series = (String, RGBColor, Vec<(f64, f64)>);
+
+/// A line panel: one series per entry of `series`, optional dashed horizontal lines,
+/// optional log scale (points at or below zero are left out there).
 #[allow(clippy::too_many_arguments)]
 fn line_panel(
     area: &Area<'_>,
     title: &str,
     x_label: &str,
     y_label: &str,
-    series: &[(String, RGBColor, Vec<(f64, f64)>)],
+    series: &[Series],
     dashed: &[f64],
     log: bool,
     legend: bool,
@@ -75,60 +80,119 @@ fn line_panel(
     let ys = series.iter().flat_map(|s| s.2.iter().map(|p| p.1)).chain(dashed.iter().copied());
     let mut chart = ChartBuilder::on(area);
     chart.caption(title, ("sans-serif", 16)).margin(8).x_label_area_size(28).y_label_area_size(62);
+    let lines = Lines { x_max, x_label, y_label, series, dashed, legend };
     if log {
         let positive: Vec<f64> = ys.filter(|v| *v > 0.0 && v.is_finite()).collect();
         let lo = positive.iter().copied().fold(f64::INFINITY, f64::min);
         let hi = positive.iter().copied().fold(0.0, f64::max);
         let (lo, hi) = if lo.is_finite() && hi > 0.0 { (lo * 0.7, hi * 1.4) } else { (1e-6, 1.0) };
-        let mut c = chart.build_cartesian_2d(0.0..x_max, (lo..hi).log_scale()).map_err(e)?;
-        c.configure_mesh()
-            .x_desc(x_label)
-            .y_desc(y_label)
-            .max_light_lines(1)
-            .y_label_formatter(&|v| format!("{v:.0e}"))
-            .label_style(("sans-serif", 12))
-            .draw()
-            .map_err(e)?;
-        for d in dashed {
-            c.draw_series(DashedLineSeries::new([(0.0, *d), (x_max, *d)], 6, 4, BLACK.stroke_width(1))).map_err(e)?;
-        }
-        for (name, colour, points) in series {
-            let colour = *colour;
-            let s = c
-                .draw_series(LineSeries::new(points.iter().copied().filter(|p| p.1 > 0.0), colour.stroke_width(2)))
-                .map_err(e)?;
-            if legend {
-                s.label(name.as_str()).legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], colour.stroke_width(2)));
-            }
-        }
-        if legend {
-            c.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 12)).draw().map_err(e)?;
-        }
+        let c = chart.build_cartesian_2d(0.0..x_max, (lo..hi).log_scale()).map_err(e)?;
+        lines.draw(c, &|v| format!("{v:.0e}"), &|y| y > 0.0)
     } else {
         let (lo, hi) = range(ys);
-        let mut c = chart.build_cartesian_2d(0.0..x_max, lo..hi).map_err(e)?;
+        let c = chart.build_cartesian_2d(0.0..x_max, lo..hi).map_err(e)?;
+        lines.draw(c, &|v| format!("{v:.3}"), &|_| true)
+    }
+}
+
+/// What a line panel draws, whatever its y scale.
+struct Lines<'a> {
+    x_max: f64,
+    x_label: &'a str,
+    y_label: &'a str,
+    series: &'a [Series],
+    dashed: &'a [f64],
+    legend: bool,
+}
+
+impl Lines<'_> {
+    fn draw<'b, Y>(
+        &self,
+        mut c: ChartContext<'b, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, Y>>,
+        y_format: &dyn Fn(&f64) -> String,
+        keep: &dyn Fn(f64) -> bool,
+    ) -> anyhow::Result<()>
+    where
+        Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
+    {
         c.configure_mesh()
-            .x_desc(x_label)
-            .y_desc(y_label)
+            .x_desc(self.x_label)
+            .y_desc(self.y_label)
             .max_light_lines(1)
-            .y_label_formatter(&|v| format!("{v:.3}"))
+            .y_label_formatter(y_format)
             .label_style(("sans-serif", 12))
             .draw()
             .map_err(e)?;
-        for d in dashed {
-            c.draw_series(DashedLineSeries::new([(0.0, *d), (x_max, *d)], 6, 4, BLACK.stroke_width(1))).map_err(e)?;
+        for d in self.dashed {
+            c.draw_series(DashedLineSeries::new([(0.0, *d), (self.x_max, *d)], 6, 4, BLACK.stroke_width(1))).map_err(e)?;
         }
-        for (name, colour, points) in series {
+        for (name, colour, points) in self.series {
             let colour = *colour;
-            let s = c.draw_series(LineSeries::new(points.iter().copied(), colour.stroke_width(2))).map_err(e)?;
-            if legend {
+            let s = c
+                .draw_series(LineSeries::new(points.iter().copied().filter(|p| keep(p.1)), colour.stroke_width(2)))
+                .map_err(e)?;
+            if self.legend {
                 s.label(name.as_str()).legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], colour.stroke_width(2)));
             }
         }
-        if legend {
+        if self.legend {
             c.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 12)).draw().map_err(e)?;
         }
+        Ok(())
     }
+}
+
+/// One bar of a grouped bar chart: its method, its height (none: not drawn), and
+/// whether it is faded (a run that did not converge).
+type Bar = (Method, Option<f64>, bool);
+
+/// Groups of bars side by side, one colour per method, with the methods' legend.
+fn grouped_bars(
+    area: &Area<'_>,
+    caption: (&str, u32),
+    y_max: f64,
+    y_label: &str,
+    groups: &[(String, Vec<Bar>)],
+    legend_label: &dyn Fn(Method) -> String,
+) -> anyhow::Result<()> {
+    let mut c = ChartBuilder::on(area)
+        .caption(caption.0, ("sans-serif", caption.1))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..groups.len().max(1) as f64, 0.0..y_max)
+        .map_err(e)?;
+    let labels: Vec<&str> = groups.iter().map(|g| g.0.as_str()).collect();
+    c.configure_mesh()
+        .disable_x_mesh()
+        .x_labels(groups.len() * 2 + 1)
+        .x_label_formatter(&|x| {
+            // Only the tick at a group's centre carries its name.
+            let i = x.floor() as usize;
+            if (x - i as f64 - 0.5).abs() < 0.26 { labels.get(i).map(|l| l.to_string()).unwrap_or_default() } else { String::new() }
+        })
+        .y_desc(y_label)
+        .label_style(("sans-serif", 12))
+        .draw()
+        .map_err(e)?;
+    for (gi, (_, bars)) in groups.iter().enumerate() {
+        let width = 0.8 / bars.len().max(1) as f64;
+        for (bi, (method, value, faded)) in bars.iter().enumerate() {
+            let Some(v) = value else { continue };
+            let x0 = gi as f64 + 0.1 + bi as f64 * width;
+            let colour = method_colour(*method);
+            let style = if *faded { colour.mix(0.35).filled() } else { colour.filled() };
+            c.draw_series([Rectangle::new([(x0, 0.0), (x0 + width * 0.9, *v)], style)]).map_err(e)?;
+        }
+    }
+    for m in Method::ALL {
+        let colour = method_colour(m);
+        c.draw_series([Rectangle::new([(0.0, 0.0), (0.0, 0.0)], colour.filled())])
+            .map_err(e)?
+            .label(legend_label(m))
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], colour.filled()));
+    }
+    c.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 11)).draw().map_err(e)?;
     Ok(())
 }
 
@@ -141,7 +205,7 @@ pub fn fig64(title: &str, runs: &[&RunResult], path: &Path) -> anyhow::Result<()
     root.fill(&WHITE).map_err(e)?;
     let root = root.titled(title, ("sans-serif", 22)).map_err(e)?;
     let panels = root.split_evenly((2, 3));
-    let series = |f: &dyn Fn(&crate::metrics::TracePoint) -> Option<f64>| -> Vec<(String, RGBColor, Vec<(f64, f64)>)> {
+    let series = |f: &dyn Fn(&crate::metrics::TracePoint) -> Option<f64>| -> Vec<Series> {
         runs.iter()
             .map(|r| {
                 let m = r.scenario.method;
@@ -189,7 +253,7 @@ pub fn fig61(groups: &[(String, Vec<&RunResult>)], path: &Path) -> anyhow::Resul
     let root = BitMapBackend::new(path, (1400, 800)).into_drawing_area();
     root.fill(&WHITE).map_err(e)?;
     let root = root
-        .titled("Performance per experiment and method (hatched: did not converge)", ("sans-serif", 22))
+        .titled("Performance per experiment and method (faded: did not converge)", ("sans-serif", 22))
         .map_err(e)?;
     let panels = root.split_evenly((2, 2));
     type Get = fn(&RunResult) -> Option<f64>;
@@ -201,43 +265,11 @@ pub fn fig61(groups: &[(String, Vec<&RunResult>)], path: &Path) -> anyhow::Resul
     ];
     for (panel, (name, get)) in panels.iter().zip(metrics) {
         let hi = groups.iter().flat_map(|g| g.1.iter().filter_map(|r| get(r))).fold(0.0, f64::max).max(1e-9) * 1.15;
-        let n = groups.len() as f64;
-        let mut c = ChartBuilder::on(panel)
-            .caption(name, ("sans-serif", 16))
-            .margin(10)
-            .x_label_area_size(30)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0.0..n, 0.0..hi)
-            .map_err(e)?;
-        let labels: Vec<String> = groups.iter().map(|g| g.0.clone()).collect();
-        c.configure_mesh()
-            .disable_x_mesh()
-            .x_labels(groups.len() * 2 + 1)
-            .x_label_formatter(&|x| {
-                let i = x.floor() as usize;
-                if (x - i as f64 - 0.5).abs() < 0.26 { labels.get(i).cloned().unwrap_or_default() } else { String::new() }
-            })
-            .label_style(("sans-serif", 12))
-            .draw()
-            .map_err(e)?;
-        for (gi, (_, runs)) in groups.iter().enumerate() {
-            let width = 0.8 / runs.len().max(1) as f64;
-            for (ri, r) in runs.iter().enumerate() {
-                let Some(v) = get(r) else { continue };
-                let x0 = gi as f64 + 0.1 + ri as f64 * width;
-                let colour = method_colour(r.scenario.method);
-                let style = if r.metrics.converged { colour.filled() } else { colour.mix(0.35).filled() };
-                c.draw_series([Rectangle::new([(x0, 0.0), (x0 + width * 0.9, v)], style)]).map_err(e)?;
-            }
-        }
-        for m in Method::ALL {
-            let colour = method_colour(m);
-            c.draw_series([Rectangle::new([(0.0, 0.0), (0.0, 0.0)], colour.filled())])
-                .map_err(e)?
-                .label(format!("{} {}", m.label(), m.description()))
-                .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], colour.filled()));
-        }
-        c.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 11)).draw().map_err(e)?;
+        let bars: Vec<(String, Vec<Bar>)> = groups
+            .iter()
+            .map(|(label, runs)| (label.clone(), runs.iter().map(|r| (r.scenario.method, get(r), !r.metrics.converged)).collect()))
+            .collect();
+        grouped_bars(panel, (name, 16), hi, "", &bars, &|m| format!("{} {}", m.label(), m.description()))?;
     }
     root.present().map_err(e)?;
     Ok(())
@@ -254,7 +286,7 @@ pub fn fig23(studies: &[JacobianStudy], path: &Path) -> anyhow::Result<()> {
         type Get = fn(&crate::jacobian::EstimatorCurves) -> &Vec<f64>;
         let getters: [(&str, Get, bool); 3] = [("T1", |c| &c.t1, true), ("T2", |c| &c.t2, true), ("Q3", |c| &c.q3, true)];
         for (pi, (name, get, log)) in getters.iter().enumerate() {
-            let series: Vec<(String, RGBColor, Vec<(f64, f64)>)> = st
+            let series: Vec<Series> = st
                 .curves
                 .iter()
                 .enumerate()
@@ -316,41 +348,11 @@ pub fn success_rates(groups: &[(String, Vec<(Method, f64)>)], path: &Path) -> an
     ensure_font()?;
     let root = BitMapBackend::new(path, (1200, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(e)?;
-    let n = groups.len().max(1) as f64;
-    let mut c = ChartBuilder::on(&root)
-        .caption("Robustness sweep: success rate per method", ("sans-serif", 20))
-        .margin(12)
-        .x_label_area_size(40)
-        .y_label_area_size(50)
-        .build_cartesian_2d(0.0..n, 0.0..1.1)
-        .map_err(e)?;
-    let labels: Vec<String> = groups.iter().map(|g| g.0.clone()).collect();
-    c.configure_mesh()
-        .disable_x_mesh()
-        .x_labels(groups.len() * 2 + 1)
-        .x_label_formatter(&|x| {
-            let i = x.floor() as usize;
-            if (x - i as f64 - 0.5).abs() < 0.26 { labels.get(i).cloned().unwrap_or_default() } else { String::new() }
-        })
-        .y_desc("converged fraction")
-        .label_style(("sans-serif", 12))
-        .draw()
-        .map_err(e)?;
-    for (gi, (_, rates)) in groups.iter().enumerate() {
-        let width = 0.8 / rates.len().max(1) as f64;
-        for (ri, (m, v)) in rates.iter().enumerate() {
-            let x0 = gi as f64 + 0.1 + ri as f64 * width;
-            c.draw_series([Rectangle::new([(x0, 0.0), (x0 + width * 0.9, *v)], method_colour(*m).filled())]).map_err(e)?;
-        }
-    }
-    for m in Method::ALL {
-        let colour = method_colour(m);
-        c.draw_series([Rectangle::new([(0.0, 0.0), (0.0, 0.0)], colour.filled())])
-            .map_err(e)?
-            .label(m.label())
-            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], colour.filled()));
-    }
-    c.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(e)?;
+    let bars: Vec<(String, Vec<Bar>)> = groups
+        .iter()
+        .map(|(label, rates)| (label.clone(), rates.iter().map(|(m, v)| (*m, Some(*v), false)).collect()))
+        .collect();
+    grouped_bars(&root, ("Robustness sweep: success rate per method", 20), 1.1, "converged fraction", &bars, &|m| m.label().to_owned())?;
     root.present().map_err(e)?;
     Ok(())
 }

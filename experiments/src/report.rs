@@ -44,11 +44,15 @@ fn write_json(path: &Path, value: &impl Serialize) -> anyhow::Result<()> {
 /// Runs one scenario and writes `<out>/<name>/{planner.jsonl, metrics.json, result.json,
 /// fig64.png}`.
 pub fn run_scenario(scenario: &ExperimentScenario, options: &Options) -> anyhow::Result<RunResult> {
+    let filler = prepare(scenario, &scenario.sim_scenario()?, &options.plan())?;
+    run_with(scenario, &filler, options)
+}
+
+/// [`run_scenario`] with a filler already prepared (shared by the runs of one object).
+fn run_with(scenario: &ExperimentScenario, filler: &Filler, options: &Options) -> anyhow::Result<RunResult> {
     let dir = options.out_dir.join(&scenario.name);
     create_dir(&dir)?;
-    let sim = scenario.sim_scenario()?;
-    let filler = prepare(scenario, &sim, &options.plan())?;
-    let result = run(scenario, &filler, Some(&dir.join("planner.jsonl")))?;
+    let result = run(scenario, filler, Some(&dir.join("planner.jsonl")))?;
     write_outputs(&dir, &result)?;
     Ok(result)
 }
@@ -238,18 +242,6 @@ fn claim_spn(reports: &[(Object, EvalReport)]) -> Claim {
     }
 }
 
-fn bounding_box(sets: &[Vec<nalgebra::Point3<f64>>]) -> NormBox {
-    let mut b = NormBox { x_min: f64::INFINITY, x_max: f64::NEG_INFINITY, y_min: f64::INFINITY, y_max: f64::NEG_INFINITY };
-    for p in sets.iter().flatten() {
-        b.x_min = b.x_min.min(p.x);
-        b.x_max = b.x_max.max(p.x);
-        b.y_min = b.y_min.min(p.y);
-        b.y_max = b.y_max.max(p.y);
-    }
-    let (dx, dy) = ((b.x_max - b.x_min) * 0.01, (b.y_max - b.y_min) * 0.01);
-    NormBox { x_min: b.x_min - dx, x_max: b.x_max + dx, y_min: b.y_min - dy, y_max: b.y_max + dy }
-}
-
 /// Fig. 16 on the sim's cable, loop and sheet: `count` shapes each from babbling.
 pub fn fitting_study(count: usize) -> anyhow::Result<Vec<StudyRow>> {
     let shapes = |object: Object| -> anyhow::Result<Vec<Vec<nalgebra::Point3<f64>>>> {
@@ -257,21 +249,22 @@ pub fn fitting_study(count: usize) -> anyhow::Result<Vec<StudyRow>> {
         Ok(shapeservo_sim::babble(&sim, 5 * count, 3)?.iter().step_by(5).map(|s| s.c_k.clone()).collect())
     };
     let (cables, contours, sheets) = (shapes(Object::Cable)?, shapes(Object::Loop)?, shapes(Object::Sheet)?);
-    let config = StudyConfig { surface_box: bounding_box(&sheets), timing_passes: 1, ..StudyConfig::default() };
+    let surface_box = NormBox::around(sheets.iter().flatten(), 0.01).context("the sim's sheets span no area")?;
+    let config = StudyConfig { surface_box, timing_passes: 1, ..StudyConfig::default() };
     Ok(run_study(&config, &cables, &contours, &sheets)?)
 }
 
 /// The SPN's rollout errors against hold and the linear J_c on a held-out babbling run.
-pub fn spn_evaluation(object: Object, options: &Options) -> anyhow::Result<EvalReport> {
-    let scenario = ExperimentScenario::paper(object, Method::Cm3);
-    let sim = scenario.sim_scenario()?;
-    let Filler::Spn(predictor) = prepare(&scenario, &sim, &options.plan())? else {
+pub fn spn_evaluation(object: Object, filler: &Filler) -> anyhow::Result<EvalReport> {
+    let Filler::Spn(predictor) = filler else {
         anyhow::bail!("the {} scenario does not use the SPN", object.name())
     };
+    let scenario = ExperimentScenario::paper(object, Method::Cm3);
+    let sim = scenario.sim_scenario()?;
     let train = crate::fill::camera_babbling(&scenario, &sim, crate::fill::TRAINING_SAMPLES, 7)?;
     let held_out = crate::fill::camera_babbling(&scenario, &sim, 300, 99)?;
     let linear = LinearJacobian::fit(&train)?;
-    let predictor: &Predictor = &predictor;
+    let predictor: &Predictor = predictor;
     Ok(shapeservo_gpu_predictor::evaluate(predictor, &linear, &held_out, &[1, 5, 10], 5)?)
 }
 
@@ -301,18 +294,20 @@ pub fn run_all(options: &Options, objects: &[Object], methods: &[Method]) -> any
     let bar = bar(jobs, options.progress);
     let quiet = Options { progress: false, ..options.clone() };
 
-    // Train (or load) the SPNs first, so that the progress bar moves evenly afterwards.
-    for object in &deformable {
-        bar.set_message(format!("SPN for the {}", object.name()));
+    // One filler per object, shared by its four methods: the SPNs are trained (or loaded)
+    // first, so that the progress bar moves evenly afterwards.
+    let mut fillers = Vec::new();
+    for object in objects {
+        bar.set_message(format!("predictor for the {}", object.name()));
         let scenario = ExperimentScenario::paper(*object, Method::Cm3);
-        prepare(&scenario, &scenario.sim_scenario()?, &options.plan())?;
+        fillers.push((*object, prepare(&scenario, &scenario.sim_scenario()?, &options.plan())?));
     }
     let mut runs = Vec::new();
-    for object in objects {
+    for (object, filler) in &fillers {
         for method in methods {
             let scenario = ExperimentScenario::paper(*object, *method);
             bar.set_message(format!("{} {}", object.experiment(), method.label()));
-            runs.push(run_scenario(&scenario, &quiet).with_context(|| format!("running {}", scenario.name))?);
+            runs.push(run_with(&scenario, filler, &quiet).with_context(|| format!("running {}", scenario.name))?);
             bar.inc(1);
         }
     }
@@ -323,9 +318,9 @@ pub fn run_all(options: &Options, objects: &[Object], methods: &[Method]) -> any
         bar.inc(1);
     }
     let mut spn = Vec::new();
-    for object in &deformable {
+    for (object, filler) in fillers.iter().filter(|(o, _)| deformable.contains(o)) {
         bar.set_message(format!("SPN rollouts on the {}", object.name()));
-        spn.push((*object, spn_evaluation(*object, &quiet)?));
+        spn.push((*object, spn_evaluation(*object, filler)?));
         bar.inc(1);
     }
     bar.set_message("Fig. 16");

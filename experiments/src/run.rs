@@ -117,15 +117,7 @@ pub fn servo_spec(object: Object, sim: &SimScenario) -> anyhow::Result<FeatureSp
             p.support_radius = None;
             p.pca_components = None;
             let points = shapeservo_sim::World::new(sim)?.object_points_camera(n)?;
-            let (mut b, grow) = (NormBox { x_min: f64::MAX, x_max: f64::MIN, y_min: f64::MAX, y_max: f64::MIN }, 0.5);
-            for q in &points {
-                b.x_min = b.x_min.min(q.x);
-                b.x_max = b.x_max.max(q.x);
-                b.y_min = b.y_min.min(q.y);
-                b.y_max = b.y_max.max(q.y);
-            }
-            let (dx, dy) = ((b.x_max - b.x_min) * grow, (b.y_max - b.y_min) * grow);
-            p.normalisation = Some(NormBox { x_min: b.x_min - dx, x_max: b.x_max + dx, y_min: b.y_min - dy, y_max: b.y_max + dy });
+            p.normalisation = Some(NormBox::around(&points, 0.5).context("the sheet spans no area in the camera's view")?);
             p
         }
         Object::Plate => FeatureSpec::table3(ShapeKind::Rigid).params().clone(),

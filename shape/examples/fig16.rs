@@ -78,7 +78,7 @@ fn main() -> Result<()> {
             let cables = sim_shapes(shapeservo_sim::ObjectKind::Cable, 64, &args, 0)?;
             let contours = sim_shapes(shapeservo_sim::ObjectKind::Loop, 64, &args, 1)?;
             let sheets = sim_shapes(shapeservo_sim::ObjectKind::Sheet, 32, &args, 2)?;
-            let sheet_box = bounding_box(&sheets);
+            let sheet_box = NormBox::around(sheets.iter().flatten(), 0.01).context("the sim's sheets span no area")?;
             (cables, contours, sheets, sheet_box, "the sim crate's default cable, loop and sheet under motor babbling (camera frame, every 5th tick)")
         }
     };
@@ -131,19 +131,6 @@ fn sim_shapes(kind: shapeservo_sim::ObjectKind, n: usize, args: &Args, salt: u64
         .step_by(5)
         .map(|s| s.c_k.iter().map(|p| p + nalgebra::Vector3::from_fn(|_, _| noise.sample(&mut rng))).collect())
         .collect())
-}
-
-/// The x–y box of every point of `sets`, widened by 1 %, for surface normalisation.
-fn bounding_box(sets: &[Vec<nalgebra::Point3<f64>>]) -> NormBox {
-    let mut b = NormBox { x_min: f64::INFINITY, x_max: f64::NEG_INFINITY, y_min: f64::INFINITY, y_max: f64::NEG_INFINITY };
-    for p in sets.iter().flatten() {
-        b.x_min = b.x_min.min(p.x);
-        b.x_max = b.x_max.max(p.x);
-        b.y_min = b.y_min.min(p.y);
-        b.y_max = b.y_max.max(p.y);
-    }
-    let (mx, my) = (0.01 * (b.x_max - b.x_min), 0.01 * (b.y_max - b.y_min));
-    NormBox { x_min: b.x_min - mx, x_max: b.x_max + mx, y_min: b.y_min - my, y_max: b.y_max + my }
 }
 
 /// Error of the Table 3 specs themselves: before PCA (m = N), and after PCA with m = 1, 2, 4

@@ -112,6 +112,21 @@ impl NormBox {
     /// The unit box: x, y are used as they are.
     pub const UNIT: NormBox = NormBox { x_min: 0.0, x_max: 1.0, y_min: 0.0, y_max: 1.0 };
 
+    /// The x–y box of `points`, widened by `grow` of its size on every side (0.01 for
+    /// 1 %). None when there are no points or they span no area.
+    pub fn around<'a>(points: impl IntoIterator<Item = &'a nalgebra::Point3<f64>>, grow: f64) -> Option<NormBox> {
+        let mut b = NormBox { x_min: f64::INFINITY, x_max: f64::NEG_INFINITY, y_min: f64::INFINITY, y_max: f64::NEG_INFINITY };
+        for p in points {
+            b.x_min = b.x_min.min(p.x);
+            b.x_max = b.x_max.max(p.x);
+            b.y_min = b.y_min.min(p.y);
+            b.y_max = b.y_max.max(p.y);
+        }
+        let (dx, dy) = (grow * (b.x_max - b.x_min), grow * (b.y_max - b.y_min));
+        let grown = NormBox { x_min: b.x_min - dx, x_max: b.x_max + dx, y_min: b.y_min - dy, y_max: b.y_max + dy };
+        grown.validate().is_ok().then_some(grown)
+    }
+
     /// (x, y) in box coordinates, [0, 1]² inside the box.
     #[inline]
     pub fn normalise(&self, x: f64, y: f64) -> (f64, f64) {
@@ -661,6 +676,16 @@ impl Fnv1a {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_box_around_points_grows_on_every_side_and_needs_an_area() {
+        let pts = [nalgebra::Point3::new(0.0, 1.0, 5.0), nalgebra::Point3::new(2.0, 3.0, 7.0)];
+        let b = NormBox::around(&pts, 0.5).unwrap();
+        assert_eq!((b.x_min, b.x_max, b.y_min, b.y_max), (-1.0, 3.0, 0.0, 4.0));
+        let line = [nalgebra::Point3::new(0.0, 1.0, 0.0), nalgebra::Point3::new(2.0, 1.0, 0.0)];
+        assert!(NormBox::around(&line, 0.1).is_none());
+        assert!(NormBox::around(&[], 0.1).is_none());
+    }
 
     #[test]
     fn fnv1a_reference_vectors() {
