@@ -579,6 +579,10 @@ pub async fn run_node<D: EdgeDriver>(
         .priority(Priority::DataHigh)
         .await
         .map_err(transport)?;
+    // The states leave through their own task, so that a stalled link (a pulled cable:
+    // a put can wait until Zenoh gives the link up) never holds up the control tick.
+    let (outbox, outbox_rx) = mpsc::channel::<Outgoing>(OUTBOX_DEPTH);
+    let sender = tokio::spawn(send_outgoing(outbox_rx, state_pub, world_pub));
     let token = session
         .liveliness()
         .declare_token(keys::alive(cell, Role::Robot, &config.node_id)?)
@@ -598,6 +602,10 @@ pub async fn run_node<D: EdgeDriver>(
         last_position_m: None,
         clamped_ticks: 0,
         ticks: 0,
+        following: false,
+        last_command_s: None,
+        outbox_full: 0,
+        outbox_stalled: false,
     };
     let mut interval = tokio::time::interval(period);
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
@@ -618,7 +626,7 @@ pub async fn run_node<D: EdgeDriver>(
                     let edge = ctx.edge_mut()?;
                     intake.fold_into(edge);
                     let (status, world) = ctx.tick(now_s).await?;
-                    ctx.publish(&status, world, &state_pub, &world_pub).await;
+                    ctx.publish(&status, world, &outbox);
                 }
                 Some(request) = estop_rx.recv() => ctx.handle_stop(request).await?,
                 Some(occluder) = occluder_rx.recv() => {
@@ -627,13 +635,19 @@ pub async fn run_node<D: EdgeDriver>(
                 Some(first) = command_rx.recv() => {
                     let edge = ctx.edge_mut()?;
                     let mut next = Some(first);
+                    let mut accepted_at = None;
                     // Drain what is queued now; the last accepted command wins.
                     while let Some(received) = next {
                         let floor = edge.governor().last_tick_s().unwrap_or(received.received_s);
-                        if let Err(why) = edge.offer(received.received_s.max(floor), &received.command) {
-                            tracing::debug!(seq = received.command.seq, %why, "command not accepted");
+                        let at = received.received_s.max(floor);
+                        match edge.offer(at, &received.command) {
+                            Ok(()) => accepted_at = Some(at),
+                            Err(why) => tracing::debug!(seq = received.command.seq, %why, "command not accepted"),
                         }
                         next = command_rx.try_recv().ok();
+                    }
+                    if accepted_at.is_some() {
+                        ctx.last_command_s = accepted_at;
                     }
                 }
             }
@@ -643,6 +657,14 @@ pub async fn run_node<D: EdgeDriver>(
 
     // Whatever ended the loop, stop the robot before anything else.
     let stop_result = ctx.stop_driver().await;
+    // Then let the last states out, unless the link is stalled.
+    drop(outbox);
+    if tokio::time::timeout(OUTBOX_FLUSH, sender).await.is_err() {
+        tracing::warn!("the last robot states were not sent within {OUTBOX_FLUSH:?}");
+    }
+    if ctx.outbox_full > 0 {
+        tracing::warn!(dropped = ctx.outbox_full, "robot and world states dropped because the link was stalled");
+    }
     drop(token);
     if let Err(e) = command_sub.undeclare().await {
         tracing::debug!(error = %e, "undeclaring the command subscriber");
@@ -677,6 +699,37 @@ struct Loop<D: EdgeDriver> {
     last_position_m: Option<[f64; 3]>,
     clamped_ticks: u64,
     ticks: u64,
+    /// Whether the last tick applied a command, for the log of holds and resumes.
+    following: bool,
+    /// Edge time of the newest accepted command.
+    last_command_s: Option<f64>,
+    /// Messages dropped because the sending task was behind, and whether it is now.
+    outbox_full: u64,
+    outbox_stalled: bool,
+}
+
+/// Ticks of states the sending task may be behind before states are dropped.
+const OUTBOX_DEPTH: usize = 32;
+/// How long the last states may take to leave at shutdown.
+const OUTBOX_FLUSH: Duration = Duration::from_secs(1);
+
+/// A message on its way out.
+enum Outgoing {
+    State(Vec<u8>),
+    World(Vec<u8>),
+}
+
+/// Puts what the tick loop posts, in order, until the loop drops its sender.
+async fn send_outgoing(mut outbox: mpsc::Receiver<Outgoing>, state_pub: zenoh::pubsub::Publisher<'static>, world_pub: zenoh::pubsub::Publisher<'static>) {
+    while let Some(message) = outbox.recv().await {
+        let (publisher, bytes, what) = match message {
+            Outgoing::State(bytes) => (&state_pub, bytes, "robot state"),
+            Outgoing::World(bytes) => (&world_pub, bytes, "world state"),
+        };
+        if let Err(error) = publisher.put(bytes).await {
+            tracing::warn!(%error, "publishing the {what} failed");
+        }
+    }
 }
 
 impl<D: EdgeDriver> Loop<D> {
@@ -754,14 +807,9 @@ impl<D: EdgeDriver> Loop<D> {
         }
     }
 
-    async fn publish(
-        &mut self,
-        status: &RobotStatus,
-        world: Option<WorldParts>,
-        state_pub: &zenoh::pubsub::Publisher<'_>,
-        world_pub: &zenoh::pubsub::Publisher<'_>,
-    ) {
+    fn publish(&mut self, status: &RobotStatus, world: Option<WorldParts>, outbox: &mpsc::Sender<Outgoing>) {
         self.ticks += 1;
+        self.log_following(status);
         if status.events.iter().any(|e| is_clamp(*e)) {
             self.clamped_ticks += 1;
         }
@@ -774,25 +822,54 @@ impl<D: EdgeDriver> Loop<D> {
         let wall_contact = world.as_ref().is_some_and(|w| w.workspace_violation);
         match self.robot_state(status, wall_contact) {
             Some(state) => match protocol::encode(&state) {
-                Ok(bytes) => {
-                    if let Err(error) = state_pub.put(bytes).await {
-                        tracing::warn!(%error, "publishing robot state failed");
-                    }
-                }
+                Ok(bytes) => self.post(outbox, Outgoing::State(bytes)),
                 Err(error) => tracing::error!(%error, "robot state not encodable"),
             },
             None => tracing::warn!(seq = status.seq, "no position measured yet; robot state not published"),
         }
         if let Some(parts) = world {
             match parts.message(status.seq, &self.node_id).map(|m| protocol::encode(&m)) {
-                Ok(Ok(bytes)) => {
-                    if let Err(error) = world_pub.put(bytes).await {
-                        tracing::warn!(%error, "publishing world state failed");
-                    }
-                }
+                Ok(Ok(bytes)) => self.post(outbox, Outgoing::World(bytes)),
                 Ok(Err(error)) => tracing::error!(%error, "world state not encodable"),
                 Err(error) => tracing::error!(%error, "world snapshot not encodable"),
             }
+        }
+    }
+
+    /// Hands a message to the sending task; a full outbox (the link stalled for
+    /// `OUTBOX_DEPTH` ticks) drops it, counted, and is logged once per stall.
+    fn post(&mut self, outbox: &mpsc::Sender<Outgoing>, message: Outgoing) {
+        match outbox.try_send(message) {
+            Ok(()) => self.outbox_stalled = false,
+            Err(_) => {
+                self.outbox_full += 1;
+                if !self.outbox_stalled {
+                    self.outbox_stalled = true;
+                    tracing::warn!("the link is stalled: robot states are being dropped (the control tick goes on)");
+                }
+            }
+        }
+    }
+
+    /// Logs when the arm stops following commands (none fresh: expired, watchdog, a cut
+    /// link, a stopped planner) and when it follows them again; operators read the
+    /// first line's age to see how soon after its last command the arm held still.
+    fn log_following(&mut self, status: &RobotStatus) {
+        let following = status.applied_command_seq.is_some();
+        if following == self.following {
+            return;
+        }
+        self.following = following;
+        let since_last_command_s = self.last_command_s.map(|t| status.time_s - t);
+        if following {
+            tracing::info!(seq = status.seq, command = ?status.applied_command_seq, "following commands again");
+        } else {
+            tracing::info!(
+                seq = status.seq,
+                since_last_command_s = since_last_command_s.unwrap_or(f64::NAN),
+                speed_mps = status.velocity_mps.norm(),
+                "no fresh command: holding still"
+            );
         }
     }
 

@@ -310,6 +310,10 @@ pub async fn run_service(
         model = %shared.handle.active_model_id(), "gpu predictor serving"
     );
 
+    // Model operations run beside the dispatch loop: a swap takes a while (verify, canary,
+    // warm-up), and ticks that queued up behind it would reach the worker together, where
+    // all but the newest would be superseded.
+    let model_ops = tokio::spawn(serve_model_operations(shared.clone(), active_pub, package_sub, queryable, counters.clone()));
     tokio::pin!(shutdown);
     // Predictions in flight: reaped as they finish, and waited for at shutdown so that
     // the summary counts every one that was published.
@@ -324,6 +328,38 @@ pub async fn run_service(
                 in_flight.spawn(predict_and_publish(shared.clone(), publisher, cell, job));
             }
             Some(_) = in_flight.join_next(), if !in_flight.is_empty() => {}
+        }
+    }
+    model_ops.abort();
+
+    if tokio::time::timeout(Duration::from_secs(5), async { while in_flight.join_next().await.is_some() {} }).await.is_err() {
+        tracing::warn!(left = in_flight.len(), "predictions still in flight after 5 s; not counted");
+        in_flight.abort_all();
+    }
+    for token in tokens {
+        if let Err(error) = token.undeclare().await {
+            tracing::debug!(%error, "undeclaring a liveliness token");
+        }
+    }
+    for sub in subscribers {
+        if let Err(error) = sub.undeclare().await {
+            tracing::debug!(%error, "undeclaring a subscriber");
+        }
+    }
+    Ok(counters.snapshot())
+}
+
+/// Serves the model keys until both the package subscriber and the queryable close:
+/// packages put on the package key, and requests to the control queryable, one at a time.
+async fn serve_model_operations(
+    shared: Arc<Shared>,
+    active_pub: Arc<zenoh::pubsub::Publisher<'static>>,
+    package_sub: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    queryable: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
+    counters: Arc<ServiceCounters>,
+) {
+    loop {
+        tokio::select! {
             Ok(sample) = package_sub.recv_async() => {
                 let key = sample.key_expr().as_str().to_owned();
                 if let Some(msg) = decode_or_count::<shapeservo_protocol::ModelPackage>(&sample.payload().to_bytes(), &key, &counters) {
@@ -353,24 +389,9 @@ pub async fn run_service(
                     Err(error) => tracing::warn!(%error, "encoding a model reply"),
                 }
             }
+            else => break,
         }
     }
-
-    if tokio::time::timeout(Duration::from_secs(5), async { while in_flight.join_next().await.is_some() {} }).await.is_err() {
-        tracing::warn!(left = in_flight.len(), "predictions still in flight after 5 s; not counted");
-        in_flight.abort_all();
-    }
-    for token in tokens {
-        if let Err(error) = token.undeclare().await {
-            tracing::debug!(%error, "undeclaring a liveliness token");
-        }
-    }
-    for sub in subscribers {
-        if let Err(error) = sub.undeclare().await {
-            tracing::debug!(%error, "undeclaring a subscriber");
-        }
-    }
-    Ok(counters.snapshot())
 }
 
 /// Where one cell's inputs go: its inbox, the job queue, and the counters.

@@ -1,0 +1,101 @@
+#!/usr/bin/env bash
+# The docker compose scenario: one cell as five containers on separate networks
+# (docker-compose.yml), driven through six fault phases by shapeservo-compose-check,
+# which asserts each one and prints what it measured:
+#   1. the task converges;
+#   2. the predictor is killed while the camera is covered: the planner falls back with
+#      no tick missing a command, and predictions resume once it is started again;
+#   3. the robot's container is cut off its network: it stops within its watchdog
+#      period, and follows the planner again once reconnected;
+#   4. the router restarts: every node reconnects by itself;
+#   5. a model is hot-swapped during a task: no prediction lost;
+#   6. an unauthorised client's commands are refused.
+#
+#   deploy/compose/scenario.sh [--keep]
+#
+# --keep leaves the containers running afterwards. It needs the workspace built
+# (`cargo build --workspace --bins`, or the test build) and a Docker engine with
+# docker-compose. Environment:
+#   SHAPESERVO_BIN           the binaries (default $CARGO_TARGET_DIR/debug, or target/debug)
+#   SHAPESERVO_MODELS        where the two model packages are kept, trained on first use
+#                            (default runs/models)
+#   SHAPESERVO_ROUTER_PORT   the router's port on this machine's loopback (default 17447)
+#   SHAPESERVO_COMPOSE_OUT   figures and container logs (default runs/compose)
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+cd "$root"
+keep=false
+for arg in "$@"; do
+  case "$arg" in
+    --keep) keep=true ;;
+    *) echo "usage: deploy/compose/scenario.sh [--keep]" >&2; exit 2 ;;
+  esac
+done
+say() { printf '[compose] %s\n' "$*"; }
+
+here=deploy/compose
+run="$here/run"
+project="${SHAPESERVO_COMPOSE_PROJECT:-shapeservo}"
+bin="${SHAPESERVO_BIN:-${CARGO_TARGET_DIR:-$root/target}/debug}"
+models="${SHAPESERVO_MODELS:-runs/models}"
+out="${SHAPESERVO_COMPOSE_OUT:-runs/compose}"
+export SHAPESERVO_ROUTER_PORT="${SHAPESERVO_ROUTER_PORT:-17447}"
+
+docker info >/dev/null 2>&1 || { echo "the compose scenario needs a running Docker engine (docker info failed)" >&2; exit 1; }
+command -v docker-compose >/dev/null || { echo "the compose scenario needs docker-compose" >&2; exit 1; }
+for b in shapeservo edge-robot edge-camera planner gpu-predictor shapeservo-train shapeservo-compose-check; do
+  [ -x "$bin/$b" ] || { echo "missing $bin/$b: build the workspace first (cargo build --workspace --bins)" >&2; exit 1; }
+done
+compose() { docker-compose -f "$here/docker-compose.yml" -p "$project" "$@"; }
+
+# Two models: the one the predictor starts with and the one swapped in during phase 5.
+mkdir -p "$models"
+train() {
+  local file="$1" seed="$2" samples="$3" seconds="$4"
+  if [ ! -s "$file" ]; then
+    say "training $file (seed $seed, $samples babbling transitions, up to $seconds s)"
+    OMP_NUM_THREADS=2 "$bin/shapeservo-train" --object cable --seed "$seed" --samples "$samples" --seconds "$seconds" --out "$file.part"
+    mv "$file.part" "$file"
+  fi
+}
+train "$models/compose-v1.spn" 1 1000 60
+train "$models/compose-v2.spn" 2 500 30
+
+# What the containers are given: fresh logins, the sim scenario, the first model.
+compose down --remove-orphans --timeout 2 >/dev/null 2>&1 || true
+rm -rf "$run"
+mkdir -p "$run/shared/models" "$run/logs" "$out"
+deploy/security/make-credentials.sh "$run/security" >/dev/null
+for env in "$run"/security/*.env; do
+  sed 's/^export //' "$env" > "${env%.env}.compose.env"
+done
+"$bin/shapeservo-compose-check" scenario > "$run/shared/cable.json"
+cp "$models/compose-v1.spn" "$run/shared/models/v1.spn"
+
+"$here/build-images.sh" "$bin"
+
+finish() {
+  local status=$?
+  compose logs --no-color --timestamps > "$out/containers.log" 2>&1 || true
+  cp "$run/logs/planner.jsonl" "$out/planner.jsonl" 2>/dev/null || true
+  if [ "$keep" = true ]; then
+    say "left running (project $project); stop with: docker-compose -f $here/docker-compose.yml -p $project down"
+  else
+    compose down --remove-orphans --timeout 2 >/dev/null 2>&1 || true
+  fi
+  if [ "$status" -ne 0 ]; then
+    say "FAILED; the containers' logs are in $out/containers.log"
+  fi
+  exit "$status"
+}
+trap finish EXIT
+say "starting the five containers"
+compose up -d
+"$bin/shapeservo-compose-check" run \
+  --router "tcp/127.0.0.1:$SHAPESERVO_ROUTER_PORT" \
+  --credentials "$run/security" \
+  --scenario "$run/shared/cable.json" \
+  --swap-model "$models/compose-v2.spn" \
+  --compose-file "$here/docker-compose.yml" \
+  --project "$project" \
+  --out "$out"
