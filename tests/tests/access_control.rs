@@ -151,3 +151,43 @@ async fn only_the_planner_login_can_command_the_arm() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The sim's keys carry a verbatim chunk (`@sim`), which `**` in an access rule does not
+/// match: the router config names them apart, so that a camera edge behind it receives
+/// the robot edge's world, and only the robot's login may publish it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_sim_world_passes_the_router_from_the_robot_login_only() {
+    let dir = std::env::temp_dir().join(format!("shapeservo-acl-sim-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let dictionary = dir.join("users.txt");
+    let lines: String = USERS.iter().map(|(u, p)| format!("{u}:{p}\n")).collect();
+    std::fs::write(&dictionary, lines).unwrap();
+
+    let cell = CellId::new("aclsim").unwrap();
+    let port = free_port();
+    let router = within("open the router", zenoh::open(router_config(port, &dictionary))).await.unwrap();
+    let open = |user: &str, password: &str| {
+        let args = client(&cell, port, user, password);
+        async move { within("open a client", args.open()).await.unwrap() }
+    };
+    let robot = open("robot", "pw-robot").await;
+    let camera = open("camera", "pw-camera").await;
+    let viewer = open("viewer", "pw-viewer").await;
+    let key = keys::world(&cell).unwrap();
+    // The viewer listens as the camera edge would (a session's own puts reach its own
+    // subscribers without the router, so the forger cannot be the listener).
+    let worlds = within("subscribe to the world", viewer.declare_subscriber(&key)).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+
+    within("the camera's forged world", camera.put(&key, b"from the camera".to_vec())).await.unwrap();
+    within("the robot's world", robot.put(&key, b"from the robot".to_vec())).await.unwrap();
+    let got = within("the world reaches the viewer", worlds.recv_async()).await.unwrap();
+    assert_eq!(got.payload().to_bytes().as_ref(), b"from the robot", "the first world to arrive must be the robot's");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(worlds.drain().next().is_none(), "a world put by the camera's login got through");
+
+    for s in [viewer, camera, robot, router] {
+        let _ = within("close", s.close()).await;
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
