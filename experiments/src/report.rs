@@ -443,6 +443,34 @@ fn write_report(
     Ok(path)
 }
 
+/// The success rate of each method at each level of each factor of the grid, over all
+/// the other factors: the groups of the sweep's bar chart (one bar group per level, so
+/// that a 27-cell grid still gives readable labels).
+fn sweep_marginals(grid: &SweepGrid, cells: &[SweepCell]) -> Vec<(String, Vec<(Method, f64)>)> {
+    type Pick = fn(&SweepCell) -> f64;
+    let factors: [(&[f64], Pick, &dyn Fn(f64) -> String); 3] = [
+        (&grid.stiffness, |c| c.stiffness_scale, &|v| format!("stiffness ×{v}")),
+        (&grid.sizes, |c| c.size_scale, &|v| format!("length ×{v}")),
+        (&grid.occluder_sizes, |c| c.occluder_size_m, &|v| format!("occluder {:.0} cm", v * 100.0)),
+    ];
+    let mut groups = Vec::new();
+    for (levels, pick, label) in factors {
+        for &level in levels {
+            let rates = grid
+                .methods
+                .iter()
+                .map(|&m| {
+                    let of: Vec<&SweepCell> = cells.iter().filter(|c| c.method == m && pick(c) == level).collect();
+                    let ok = of.iter().filter(|c| c.converged).count();
+                    (m, ok as f64 / of.len().max(1) as f64)
+                })
+                .collect();
+            groups.push((label(level), rates));
+        }
+    }
+    groups
+}
+
 /// One cell of the robustness sweep.
 #[derive(Debug, Clone, Serialize)]
 pub struct SweepCell {
@@ -536,7 +564,7 @@ pub fn sweep(grid: &SweepGrid, options: &Options) -> anyhow::Result<Vec<SweepCel
         cells.len(),
         grid.max_ticks
     );
-    let mut groups = Vec::new();
+    let groups = sweep_marginals(grid, &cells);
     let mut table = String::from("| stiffness × | size × | occluder m |");
     for m in &grid.methods {
         let _ = write!(table, " {} |", m.label());
@@ -547,7 +575,6 @@ pub fn sweep(grid: &SweepGrid, options: &Options) -> anyhow::Result<Vec<SweepCel
     for &k in &grid.stiffness {
         for &l in &grid.sizes {
             for &o in &grid.occluder_sizes {
-                let mut rates = Vec::new();
                 let _ = write!(table, "| {k} | {l} | {o} |");
                 for &m in &grid.methods {
                     let of: Vec<&SweepCell> = cells
@@ -556,10 +583,8 @@ pub fn sweep(grid: &SweepGrid, options: &Options) -> anyhow::Result<Vec<SweepCel
                         .collect();
                     let ok = of.iter().filter(|c| c.converged).count();
                     let _ = write!(table, " {ok}/{} |", of.len());
-                    rates.push((m, ok as f64 / of.len().max(1) as f64));
                 }
                 table.push('\n');
-                groups.push((format!("k{k} l{l} o{o}"), rates));
             }
         }
     }

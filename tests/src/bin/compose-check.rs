@@ -456,85 +456,123 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
         scenario,
     };
     let mut report = serde_json::Map::new();
-    let mut record = |phase: &str, value: serde_json::Value| {
-        println!("[compose] {phase}: {value}");
-        report.insert(phase.to_owned(), value);
-    };
+    let path = args.out.join("phases.json");
+    for number in 1..=6 {
+        let (name, phase) = match number {
+            1 => ("1_converges", phase_converges(&mut op).await),
+            2 => ("2_predictor_killed", phase_predictor_killed(&mut op, &docker).await),
+            3 => ("3_robot_disconnected", phase_robot_cut_off(&mut op, &docker).await),
+            4 => ("4_router_restarted", phase_router_restarted(&mut op, &docker).await),
+            5 => ("5_model_hot_swap", phase_model_hot_swap(&mut op, swap_package.clone()).await),
+            _ => ("6_unauthorised_command", phase_unauthorised_command(&mut op, client("viewer")?, &args.router).await),
+        };
+        let phase = phase.with_context(|| format!("phase {name}"))?;
+        println!("[compose] {name}: {}", phase.figures);
+        report.insert(name.to_owned(), phase.figures);
+        // The figures so far are kept even when this phase failed.
+        std::fs::write(&path, serde_json::to_string_pretty(&serde_json::Value::Object(report.clone()))?)?;
+        ensure!(phase.failed.is_empty(), "phase {name}: {}", phase.failed.join("; "));
+    }
+    println!("[compose] all six phases passed; figures in {}", path.display());
+    let _ = session.close().await;
+    Ok(())
+}
 
-    // 1. The task converges.
+/// What a phase measured, and which of its assertions failed.
+struct Phase {
+    figures: serde_json::Value,
+    failed: Vec<String>,
+}
+
+fn check(failed: &mut Vec<String>, ok: bool, why: String) {
+    if !ok {
+        failed.push(why);
+    }
+}
+
+/// The task converges.
+async fn phase_converges(op: &mut Operator) -> anyhow::Result<Phase> {
     let sent = op.set_target(true).await?;
     let (done, error) = op.converged(sent, "phase 1").await?;
-    let (missing, ticks) = ticks_without_command(&lock(&seen), sent, done);
-    record(
-        "1_converges",
-        serde_json::json!({ "seconds": secs(done - sent), "final_error": error, "planner_ticks": ticks, "ticks_without_command": missing }),
-    );
+    let (missing, ticks) = ticks_without_command(&lock(&op.seen), sent, done);
+    let mut failed = Vec::new();
+    check(&mut failed, missing == 0, format!("{missing} of {ticks} planner ticks had no command"));
+    Ok(Phase {
+        figures: serde_json::json!({ "seconds": secs(done - sent), "final_error": error, "planner_ticks": ticks, "ticks_without_command": missing }),
+        failed,
+    })
+}
 
-    // 2. The predictor is killed while the camera is covered; the planner falls back with
-    //    no tick missing a command; the predictor is started again and predictions resume.
+/// The predictor is killed while the camera is covered: the planner falls back with no
+/// tick missing a command; the predictor is started again and predictions resume by
+/// themselves.
+async fn phase_predictor_killed(op: &mut Operator, docker: &Docker) -> anyhow::Result<Phase> {
     let sent = op.set_target(false).await?;
     op.servoing_for(sent, Duration::from_secs(1)).await?;
     op.cover(true).await?;
     let covered = Instant::now();
     tokio::time::sleep(Duration::from_millis(1500)).await;
-    let predicted_while_covered = lock(&seen).predictions.iter().filter(|(t, _, _)| *t >= covered).count();
-    ensure!(predicted_while_covered > 0, "phase 2: no predictions while the camera was covered, before the kill");
+    let predicted_while_covered = lock(&op.seen).predictions.iter().filter(|(t, _, _)| *t >= covered).count();
+    ensure!(predicted_while_covered > 0, "no predictions while the camera was covered, before the kill");
     let killed = Instant::now();
     docker.compose(&["kill", "predictor"])?;
     // The planner's local fallback: dead reckoning on Ĵ past a held shape, or on a
     // prediction from a predictor that is gone.
     let fallback_at = op
-        .first_after(killed, Duration::from_secs(15), "phase 2: the planner's fallback", |s, since| {
+        .first_after(killed, Duration::from_secs(15), "the planner's fallback", |s, since| {
             s.statuses
                 .iter()
                 .find(|(t, st)| *t > since && matches!(st.fallback, FallbackState::StaleHold | FallbackState::PredictorDown))
                 .map(|(t, _)| *t)
         })
         .await?;
-    let fallback = lock(&seen).statuses.iter().find(|(t, _)| *t == fallback_at).map(|(_, st)| format!("{:?}", st.fallback));
+    let fallback = lock(&op.seen).statuses.iter().find(|(t, _)| *t == fallback_at).map(|(_, st)| format!("{:?}", st.fallback));
     tokio::time::sleep(Duration::from_secs(3)).await;
     let restarted = Instant::now();
     docker.compose(&["start", "predictor"])?;
-    wait_alive(&session, &keys::alive_role(&args.cell, keys::Role::Predictor)?, Duration::from_secs(60)).await?;
+    wait_alive(&op.session, &keys::alive_role(&op.cell, keys::Role::Predictor)?, Duration::from_secs(60)).await?;
     let alive_again = Instant::now();
     // The camera holds a hidden part for at most 20 frames: by now it has no shape to
     // predict from, so predictions resume once the view clears, by themselves.
     op.cover(false).await?;
     let uncovered = Instant::now();
     let resumed_at = op
-        .first_after(uncovered, Duration::from_secs(30), "phase 2: predictions after the predictor's restart", |s, since| {
+        .first_after(uncovered, Duration::from_secs(30), "predictions after the predictor's restart", |s, since| {
             s.predictions.iter().find(|(t, _, _)| *t > since).map(|(t, _, _)| *t)
         })
         .await?;
-    let (missing, ticks) = ticks_without_command(&lock(&seen), covered, uncovered);
+    let (missing, ticks) = ticks_without_command(&lock(&op.seen), covered, uncovered);
     let (done, error) = op.converged(sent, "phase 2").await?;
-    record(
-        "2_predictor_killed",
-        serde_json::json!({
+    let mut failed = Vec::new();
+    check(&mut failed, missing == 0, format!("{missing} of {ticks} planner ticks had no command"));
+    Ok(Phase {
+        figures: serde_json::json!({
             "time_to_fallback_s": secs(fallback_at - killed), "fallback": fallback,
             "ticks_without_command": missing, "planner_ticks_covered": ticks,
             "predictor_alive_after_restart_s": secs(alive_again - restarted),
             "predictions_resumed_after_uncovering_s": secs(resumed_at - uncovered),
             "converged_s": secs(done - sent), "final_error": error,
         }),
-    );
-    ensure!(missing == 0, "phase 2: {missing} of {ticks} planner ticks had no command");
+        failed,
+    })
+}
 
-    // 3. The robot's container loses its network: it stops within its watchdog period;
-    //    reconnected, it follows the planner again.
+/// The robot's container loses its network: it stops within its watchdog period;
+/// reconnected, it follows the planner again.
+async fn phase_robot_cut_off(op: &mut Operator, docker: &Docker) -> anyhow::Result<Phase> {
     let sent = op.set_target(true).await?;
     op.servoing_for(sent, Duration::from_secs(1)).await?;
     let robot = docker.container("robot")?;
     let net = docker.network("robot-net");
     let robot_log = || docker.compose(&["logs", "--no-color", "robot"]).map(|log| following_events(&log));
     let events_before = robot_log()?.len();
-    let before = lock(&seen).states.last().map(|(_, s)| s.clone()).context("phase 3: no robot state before the cut")?;
+    let before = lock(&op.seen).states.last().map(|(_, s)| s.clone()).context("no robot state before the cut")?;
     Docker::run("docker", &["network", "disconnect", &net, &robot])?;
     tokio::time::sleep(Duration::from_secs(3)).await;
     Docker::run("docker", &["network", "connect", "--alias", "robot", &net, &robot])?;
     let reconnected = Instant::now();
     let following_at = op
-        .first_after(reconnected, RECONNECT_LIMIT, "phase 3: the robot following commands again", |s, since| {
+        .first_after(reconnected, RECONNECT_LIMIT, "the robot following commands again", |s, since| {
             s.states.iter().find(|(t, st)| *t > since && st.mode == RobotMode::Running).map(|(t, _)| *t)
         })
         .await?;
@@ -548,26 +586,27 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
             Following::Hold { seq, since_last_command_s, speed_mps } => Some((seq, since_last_command_s, speed_mps)),
             Following::Resume { .. } => None,
         })
-        .context("phase 3: the robot edge logged no hold during the cut")?;
+        .context("the robot edge logged no hold during the cut")?;
     let resume_seq = after_cut
         .find_map(|e| match *e {
             Following::Resume { seq } => Some(seq),
             Following::Hold { .. } => None,
         })
-        .context("phase 3: the robot edge logged no resume after the cut")?;
+        .context("the robot edge logged no resume after the cut")?;
     // Its states over the cut arrive late, when Zenoh kept them queued while the link
     // was down: where it was when it held, and at the end of the hold. When they were
     // dropped instead, the first state after the hold stands for both.
     let (at_hold, at_end, delivered) = {
-        let s = lock(&seen);
-        let held: Vec<&RobotState> = s.states.iter().map(|(_, st)| st).filter(|st| st.header.seq >= hold_seq && st.header.seq < resume_seq).collect();
+        let s = lock(&op.seen);
+        let held: Vec<&RobotState> =
+            s.states.iter().map(|(_, st)| st).filter(|st| st.header.seq >= hold_seq && st.header.seq < resume_seq).collect();
         let first = held.iter().min_by_key(|st| st.header.seq).map(|st| (*st).clone());
         let last = held.iter().max_by_key(|st| st.header.seq).map(|st| (*st).clone());
         match (first, last) {
             (Some(first), Some(last)) => (first, last, held.len()),
             _ => {
                 let next = s.states.iter().map(|(_, st)| st).filter(|st| st.header.seq >= hold_seq).min_by_key(|st| st.header.seq);
-                let next = next.cloned().context("phase 3: no robot state since the hold")?;
+                let next = next.cloned().context("no robot state since the hold")?;
                 (next.clone(), next, 0)
             }
         }
@@ -579,9 +618,14 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
     let held_s = (resume_seq - hold_seq) as f64 / RATE_HZ;
     let drift_limit = MAX_SPEED_MPS * 3f64.sqrt() * (WATCHDOG_S + 2.0 / RATE_HZ);
     let (done, error) = op.converged(sent, "phase 3").await?;
-    record(
-        "3_robot_disconnected",
-        serde_json::json!({
+    let mut failed = Vec::new();
+    check(&mut failed, held_s >= 1.0, format!("the robot held still for only {held_s} s of a 3 s cut: was it cut off?"));
+    check(&mut failed, time_to_stop <= WATCHDOG_S, format!("the robot held still {time_to_stop} s after its last command"));
+    check(&mut failed, speed_at_hold <= 1e-9, format!("the robot was still moving at {speed_at_hold} m/s when it held"));
+    check(&mut failed, moved_while_held <= 1e-6, format!("the robot moved {moved_while_held} m while it held still"));
+    check(&mut failed, drift <= drift_limit, format!("the robot drifted {drift} m while cut off (limit {drift_limit} m)"));
+    Ok(Phase {
+        figures: serde_json::json!({
             "time_to_stop_s": time_to_stop, "speed_at_hold_mps": speed_at_hold, "held_s": held_s,
             "states_of_the_hold_delivered": delivered,
             "speed_before_cut_mps": speed_before, "moved_while_held_m": moved_while_held,
@@ -589,54 +633,53 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
             "following_again_after_reconnect_s": secs(following_at.saturating_duration_since(reconnected)),
             "converged_s": secs(done - sent), "final_error": error,
         }),
-    );
-    ensure!(held_s >= 1.0, "phase 3: the robot held still for only {held_s} s of a 3 s cut: was it cut off?");
-    ensure!(time_to_stop <= WATCHDOG_S, "phase 3: the robot held still {time_to_stop} s after its last command");
-    ensure!(speed_at_hold <= 1e-9, "phase 3: the robot was still moving at {speed_at_hold} m/s when it held");
-    ensure!(moved_while_held <= 1e-6, "phase 3: the robot moved {moved_while_held} m while it held still");
-    ensure!(drift <= drift_limit, "phase 3: the robot drifted {drift} m while cut off (limit {drift_limit} m)");
+        failed,
+    })
+}
 
-    // 4. The router restarts: every node reconnects by itself.
+/// The router restarts during a task: every node reconnects by itself.
+async fn phase_router_restarted(op: &mut Operator, docker: &Docker) -> anyhow::Result<Phase> {
     let sent = op.set_target(false).await?;
     op.servoing_for(sent, Duration::from_secs(1)).await?;
     docker.compose(&["restart", "-t", "1", "router"])?;
     let up = Instant::now();
-    let mut reconnects = serde_json::Map::new();
+    let mut figures = serde_json::Map::new();
     for (what, pick) in [
         ("robot_state", (|s: &Seen, t: Instant| s.states.iter().find(|(a, _)| *a > t).map(|(a, _)| *a)) as fn(&Seen, Instant) -> Option<Instant>),
         ("observation", |s, t| s.observations.iter().find(|(a, _, _)| *a > t).map(|(a, _, _)| *a)),
         ("command", |s, t| s.commands.iter().find(|(a, _, _)| *a > t).map(|(a, _, _)| *a)),
         ("prediction", |s, t| s.predictions.iter().find(|(a, _, _)| *a > t).map(|(a, _, _)| *a)),
     ] {
-        let at = op.first_after(up, RECONNECT_LIMIT, &format!("phase 4: {what} after the router restart"), pick).await?;
-        reconnects.insert(format!("{what}_after_s"), serde_json::json!(secs(at.saturating_duration_since(up))));
+        let at = op.first_after(up, RECONNECT_LIMIT, &format!("{what} after the router restart"), pick).await?;
+        figures.insert(format!("{what}_after_s"), serde_json::json!(secs(at.saturating_duration_since(up))));
     }
     let (done, error) = op.converged(sent, "phase 4").await?;
-    reconnects.insert("converged_s".into(), serde_json::json!(secs(done - sent)));
-    reconnects.insert("final_error".into(), serde_json::json!(error));
-    record("4_router_restarted", serde_json::Value::Object(reconnects));
+    figures.insert("converged_s".into(), serde_json::json!(secs(done - sent)));
+    figures.insert("final_error".into(), serde_json::json!(error));
+    Ok(Phase { figures: serde_json::Value::Object(figures), failed: Vec::new() })
+}
 
-    // 5. A model is hot-swapped during the task: no prediction lost.
+/// A model is hot-swapped during a task: no prediction lost, and the new model serves.
+async fn phase_model_hot_swap(op: &mut Operator, package: Vec<u8>) -> anyhow::Result<Phase> {
     let sent = op.set_target(true).await?;
     op.servoing_for(sent, Duration::from_secs(1)).await?;
     tokio::time::sleep(Duration::from_secs(2)).await;
     let predictor = PredictorId::new("gpu0")?;
     let push_at = Instant::now();
-    let reply =
-        shapeservo_deploy::model::request(&session, &predictor, &op.id, ModelAction::Push { package: swap_package }, Duration::from_secs(60)).await?;
+    let reply = shapeservo_deploy::model::request(&op.session, &predictor, &op.id, ModelAction::Push { package }, Duration::from_secs(60)).await?;
     let replied = Instant::now();
-    ensure!(reply.ok, "phase 5: the predictor refused the model: {}", reply.message);
-    let new_model = reply.active.as_ref().map(|m| m.id.to_string()).context("phase 5: no active model in the reply")?;
+    ensure!(reply.ok, "the predictor refused the model: {}", reply.message);
+    let new_model = reply.active.as_ref().map(|m| m.id.to_string()).context("no active model in the reply")?;
     tokio::time::sleep(Duration::from_secs(2)).await;
     let window_end = Instant::now();
-    let swap = {
-        let s = lock(&seen);
-        let window = push_at - (window_end - push_at);
+    let (lost, lost_before, asked, asked_before, served_by_new) = {
+        let s = lock(&op.seen);
         // Every observation the planner answered with a command gives the predictor all
         // three inputs; one with no prediction from it is lost.
         let commanded: BTreeSet<u64> = s.commands.iter().map(|(_, _, q)| *q).collect();
         let predicted: BTreeSet<u64> = s.predictions.iter().map(|(_, from, _)| *from).collect();
-        // (lost: seq and arrival relative to the push, in s; how many were asked for)
+        // The lost ticks in [from, to), with their arrival relative to the push (s), and
+        // how many ticks there were.
         let lost_in = |from: Instant, to: Instant| {
             let asked: Vec<(u64, Instant)> = s
                 .observations
@@ -644,36 +687,36 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
                 .filter(|(t, q, usable)| *t >= from && *t < to && *usable && commanded.contains(q))
                 .map(|(t, q, _)| (*q, *t))
                 .collect();
-            let lost: Vec<(u64, f64)> = asked
-                .iter()
-                .filter(|(q, _)| !predicted.contains(q))
-                .map(|(q, t)| (*q, signed_secs(*t, push_at)))
-                .collect();
+            let lost: Vec<(u64, f64)> =
+                asked.iter().filter(|(q, _)| !predicted.contains(q)).map(|(q, t)| (*q, signed_secs(*t, push_at))).collect();
             (lost, asked.len())
         };
-        let (lost_before, asked_before) = lost_in(window, push_at);
-        let (lost_seqs, asked) = lost_in(push_at, window_end - Duration::from_millis(500));
-        let (lost, lost_before) = (lost_seqs.len(), lost_before.len());
+        let (lost_before, asked_before) = lost_in(push_at - (window_end - push_at), push_at);
+        // The last half second is left out: its predictions may still be on their way.
+        let (lost, asked) = lost_in(push_at, window_end - Duration::from_millis(500));
         let served_by_new = s.predictions.iter().filter(|(t, _, m)| *t > push_at && *m == new_model).count();
-        serde_json::json!({
-            "new_model": new_model, "swap_request_s": secs(replied - push_at),
-            "predictions_lost": lost, "lost_seq_and_s_after_push": lost_seqs, "ticks_over_the_swap": asked,
-            "predictions_lost_in_as_long_before": lost_before, "ticks_before": asked_before,
-            "predictions_from_the_new_model": served_by_new,
-        })
+        (lost, lost_before, asked, asked_before, served_by_new)
     };
-    let (lost, served) = (swap["predictions_lost"].as_u64().unwrap_or(u64::MAX), swap["predictions_from_the_new_model"].as_u64().unwrap_or(0));
     let (done, error) = op.converged(sent, "phase 5").await?;
-    let mut swap = swap;
-    swap["converged_s"] = serde_json::json!(secs(done - sent));
-    swap["final_error"] = serde_json::json!(error);
-    record("5_model_hot_swap", swap);
-    ensure!(served > 0, "phase 5: no prediction came from the new model");
-    ensure!(lost == 0, "phase 5: {lost} predictions lost over the swap");
+    let mut failed = Vec::new();
+    check(&mut failed, served_by_new > 0, "no prediction came from the new model".into());
+    check(&mut failed, lost.is_empty(), format!("{} predictions lost over the swap", lost.len()));
+    Ok(Phase {
+        figures: serde_json::json!({
+            "new_model": new_model, "swap_request_s": secs(replied - push_at),
+            "predictions_lost": lost.len(), "lost_seq_and_s_after_push": lost, "ticks_over_the_swap": asked,
+            "predictions_lost_in_as_long_before": lost_before.len(), "ticks_before": asked_before,
+            "predictions_from_the_new_model": served_by_new,
+            "converged_s": secs(done - sent), "final_error": error,
+        }),
+        failed,
+    })
+}
 
-    // 6. An unauthorised client's commands are refused: the viewer's login, forging the
-    //    planner's name, and a client with no login at all.
-    let intruder = tokio::time::timeout(Duration::from_secs(30), client("viewer")?.open()).await.context("the viewer's session")??;
+/// An unauthorised client's commands are refused: the viewer's login, forging the
+/// planner's name, and a client with no login at all.
+async fn phase_unauthorised_command(op: &mut Operator, viewer: ZenohArgs, router: &str) -> anyhow::Result<Phase> {
+    let intruder = tokio::time::timeout(Duration::from_secs(30), viewer.open()).await.context("the viewer's session")??;
     let first_forged = 1u64 << 40;
     let sent_at = Instant::now();
     for i in 0..20u64 {
@@ -684,39 +727,35 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
             valid_until_ns: now + 300_000_000,
             observation_seq: first_forged + i,
         };
+        // The router drops these without telling the sender; a put error is no refusal.
         let _ = intruder.put(keys::command(&op.cell)?, encode(&cmd)?).await;
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     tokio::time::sleep(Duration::from_secs(1)).await;
     let (applied, states_seen) = {
-        let s = lock(&seen);
+        let s = lock(&op.seen);
         let after: Vec<&RobotState> = s.states.iter().filter(|(t, _)| *t > sent_at).map(|(_, st)| st).collect();
         (after.iter().filter(|st| st.last_command_seq.is_some_and(|q| q >= first_forged)).count(), after.len())
     };
     let _ = intruder.close().await;
-    let mut anonymous = ZenohArgs::loopback(op.cell.clone(), Mode::Client, vec![], vec![args.router.clone()]).zenoh_config()?;
+    let mut anonymous = ZenohArgs::loopback(op.cell.clone(), Mode::Client, vec![], vec![router.to_owned()]).zenoh_config()?;
     anonymous.insert_json5("connect/timeout_ms", "2000").map_err(anyhow::Error::msg)?;
     anonymous
         .insert_json5("connect/retry", r#"{"period_init_ms": 500, "period_max_ms": 500, "period_increase_factor": 1.0}"#)
         .map_err(anyhow::Error::msg)?;
     let anonymous_session = tokio::time::timeout(Duration::from_secs(8), async { zenoh::open(anonymous).await }).await;
     let anonymous_refused = matches!(anonymous_session, Ok(Err(_)) | Err(_));
-    record(
-        "6_unauthorised_command",
-        serde_json::json!({
+    let mut failed = Vec::new();
+    check(&mut failed, states_seen > 0, "no robot state while the intruder sent commands".into());
+    check(&mut failed, applied == 0, format!("{applied} robot states show a forged command applied"));
+    check(&mut failed, anonymous_refused, "a client with no login got a session".into());
+    Ok(Phase {
+        figures: serde_json::json!({
             "forged_commands_sent": 20, "applied": applied, "robot_states_watched": states_seen,
             "session_without_login_refused": anonymous_refused,
         }),
-    );
-    ensure!(states_seen > 0, "phase 6: no robot state while the intruder sent commands");
-    ensure!(applied == 0, "phase 6: {applied} robot states show a forged command applied");
-    ensure!(anonymous_refused, "phase 6: a client with no login got a session");
-
-    let path = args.out.join("phases.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&serde_json::Value::Object(report))?)?;
-    println!("[compose] all six phases passed; figures in {}", path.display());
-    let _ = session.close().await;
-    Ok(())
+        failed,
+    })
 }
 
 #[cfg(test)]
