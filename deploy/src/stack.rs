@@ -437,7 +437,7 @@ pub async fn run(config: &StackConfig, mut progress: impl FnMut(&ProgressLine)) 
 
     let target = Target {
         header: Header::new(MessageKind::Target, 1, ids.operator.clone()),
-        feature_spec: target_obs.feature_spec.clone(),
+        feature_spec: target_obs.feature_spec,
         features: target_obs.features.clone(),
         points: target_obs.points.clone(),
         tolerance: Some(threshold),

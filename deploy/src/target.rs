@@ -32,7 +32,7 @@ impl TargetFile {
     pub fn to_message(&self, seq: u64, sender: &NodeId) -> anyhow::Result<Target> {
         let target = Target {
             header: Header::new(MessageKind::Target, seq, sender.clone()),
-            feature_spec: self.feature_spec.clone(),
+            feature_spec: self.feature_spec,
             features: self.features.clone(),
             points: self.points.clone(),
             tolerance: self.tolerance,
@@ -69,7 +69,7 @@ impl TargetFile {
             "the observation is partly hidden ({:.0} % seen); a target must be seen whole",
             100.0 * obs.visible_fraction()
         );
-        Ok(Self { feature_spec: obs.feature_spec.clone(), features: obs.features.clone(), points: obs.points.clone(), tolerance })
+        Ok(Self { feature_spec: obs.feature_spec, features: obs.features.clone(), points: obs.points.clone(), tolerance })
     }
 }
 

@@ -258,7 +258,7 @@ impl Operator {
         self.target_seq += 1;
         let target = Target {
             header: Header::new(MessageKind::Target, self.target_seq, self.id.clone()),
-            feature_spec: shape.feature_spec.clone(),
+            feature_spec: shape.feature_spec,
             features: shape.features.clone(),
             points: shape.points.clone(),
             tolerance: None,
