@@ -579,8 +579,8 @@ pub async fn run_node<D: EdgeDriver>(
         .priority(Priority::DataHigh)
         .await
         .map_err(transport)?;
-    // The states leave through their own task, so that a stalled link (a pulled cable:
-    // a put can wait until Zenoh gives the link up) never holds up the control tick.
+    // The states leave through their own task: no network put, however a link fails,
+    // sits inside the control tick.
     let (outbox, outbox_rx) = mpsc::channel::<Outgoing>(OUTBOX_DEPTH);
     let sender = tokio::spawn(send_outgoing(outbox_rx, state_pub, world_pub));
     let token = session
