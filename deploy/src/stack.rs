@@ -266,15 +266,16 @@ async fn open(args: ZenohArgs, what: &str) -> anyhow::Result<zenoh::Session> {
     args.open().await.with_context(|| format!("opening the {what} session"))
 }
 
-/// Waits until `key`'s liveliness token is visible from `session`.
-async fn wait_alive(session: &zenoh::Session, key: &zenoh::key_expr::OwnedKeyExpr, what: &str) -> anyhow::Result<()> {
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
+/// Waits up to `limit` until `key`'s liveliness token is visible from `session`; `what`
+/// names the node in the error.
+pub async fn wait_alive(session: &zenoh::Session, key: &zenoh::key_expr::OwnedKeyExpr, what: &str, limit: Duration) -> anyhow::Result<()> {
+    let deadline = tokio::time::Instant::now() + limit;
     loop {
         let replies = session.liveliness().get(key).timeout(Duration::from_millis(500)).await.map_err(anyhow::Error::msg)?;
         if replies.recv_async().await.is_ok() {
             return Ok(());
         }
-        anyhow::ensure!(tokio::time::Instant::now() < deadline, "the {what} never came up");
+        anyhow::ensure!(tokio::time::Instant::now() < deadline, "the {what} did not come up within {limit:?}");
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
 }
@@ -415,7 +416,7 @@ pub async fn run(config: &StackConfig, mut progress: impl FnMut(&ProgressLine)) 
     // once its model is loaded and warm.
     let mut predictor = config.predictor.as_ref().map(|p| spawn_predictor(p, &cell, &endpoint)).transpose()?;
     for (role, name) in [(Role::Robot, "robot edge"), (Role::Camera, "camera edge"), (Role::Planner, "planner")] {
-        wait_alive(&operator, &keys::alive_role(&cell, role)?, name).await?;
+        wait_alive(&operator, &keys::alive_role(&cell, role)?, name, Duration::from_secs(20)).await?;
     }
     if let Some(child) = predictor.as_mut() {
         // Loading and warming a model takes longer than a node's start; a predictor that

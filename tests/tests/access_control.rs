@@ -37,6 +37,38 @@ fn client(cell: &CellId, port: u16, user: &str, password: &str) -> ZenohArgs {
     args
 }
 
+/// A router running `router-acl.json5` on loopback with the logins of `USERS`.
+struct AclRouter {
+    dir: std::path::PathBuf,
+    cell: CellId,
+    port: u16,
+    router: zenoh::Session,
+}
+
+impl AclRouter {
+    async fn start(cell: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("shapeservo-{cell}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let dictionary = dir.join("users.txt");
+        let lines: String = USERS.iter().map(|(u, p)| format!("{u}:{p}\n")).collect();
+        std::fs::write(&dictionary, lines).unwrap();
+        let port = free_port();
+        let router = within("open the router", zenoh::open(router_config(port, &dictionary))).await.unwrap();
+        Self { dir, cell: CellId::new(cell).unwrap(), port, router }
+    }
+
+    /// A client session logged in as `user` with its password from `USERS`.
+    async fn login(&self, user: &str) -> zenoh::Session {
+        let (_, password) = USERS.iter().find(|(u, _)| *u == user).unwrap();
+        within("open a client", client(&self.cell, self.port, user, password).open()).await.unwrap()
+    }
+
+    async fn stop(self) {
+        let _ = within("close the router", self.router.close()).await;
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
 fn command(seq: u64, vx: f64) -> Vec<u8> {
     let now = now_ns();
     // The intruder even forges the planner's name: only the login counts.
@@ -59,23 +91,12 @@ async fn send_commands(session: &zenoh::Session, cell: &CellId, vx: f64, count: 
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn only_the_planner_login_can_command_the_arm() {
-    let dir = std::env::temp_dir().join(format!("shapeservo-acl-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let dictionary = dir.join("users.txt");
-    let lines: String = USERS.iter().map(|(u, p)| format!("{u}:{p}\n")).collect();
-    std::fs::write(&dictionary, lines).unwrap();
-
-    let cell = CellId::new("acl").unwrap();
-    let port = free_port();
-    let router = within("open the router", zenoh::open(router_config(port, &dictionary))).await.unwrap();
-    let open = |user: &str, password: &str| {
-        let args = client(&cell, port, user, password);
-        async move { within("open a client", args.open()).await.unwrap() }
-    };
-    let robot_session = open("robot", "pw-robot").await;
-    let planner = open("planner", "pw-planner").await;
-    let viewer = open("viewer", "pw-viewer").await;
-    let intruder = open("camera", "pw-camera").await;
+    let acl = AclRouter::start("acl").await;
+    let (cell, port) = (acl.cell.clone(), acl.port);
+    let robot_session = acl.login("robot").await;
+    let planner = acl.login("planner").await;
+    let viewer = acl.login("viewer").await;
+    let intruder = acl.login("camera").await;
 
     // A wrong password gets no session at all. (Bounded by Zenoh's own connect timeout:
     // the shared flags would retry forever, as a node waiting for its router should.)
@@ -146,10 +167,10 @@ async fn only_the_planner_login_can_command_the_arm() {
 
     let _ = stop.send(());
     within("robot edge stops", node).await.unwrap().unwrap();
-    for s in [viewer, planner, intruder, robot_session, router] {
+    for s in [viewer, planner, intruder, robot_session] {
         let _ = within("close", s.close()).await;
     }
-    let _ = std::fs::remove_dir_all(&dir);
+    acl.stop().await;
 }
 
 /// The sim's keys carry a verbatim chunk (`@sim`), which `**` in an access rule does not
@@ -157,23 +178,11 @@ async fn only_the_planner_login_can_command_the_arm() {
 /// the robot edge's world, and only the robot's login may publish it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_sim_world_passes_the_router_from_the_robot_login_only() {
-    let dir = std::env::temp_dir().join(format!("shapeservo-acl-sim-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let dictionary = dir.join("users.txt");
-    let lines: String = USERS.iter().map(|(u, p)| format!("{u}:{p}\n")).collect();
-    std::fs::write(&dictionary, lines).unwrap();
-
-    let cell = CellId::new("aclsim").unwrap();
-    let port = free_port();
-    let router = within("open the router", zenoh::open(router_config(port, &dictionary))).await.unwrap();
-    let open = |user: &str, password: &str| {
-        let args = client(&cell, port, user, password);
-        async move { within("open a client", args.open()).await.unwrap() }
-    };
-    let robot = open("robot", "pw-robot").await;
-    let camera = open("camera", "pw-camera").await;
-    let viewer = open("viewer", "pw-viewer").await;
-    let key = keys::world(&cell).unwrap();
+    let acl = AclRouter::start("aclsim").await;
+    let robot = acl.login("robot").await;
+    let camera = acl.login("camera").await;
+    let viewer = acl.login("viewer").await;
+    let key = keys::world(&acl.cell).unwrap();
     // The viewer listens as the camera edge would (a session's own puts reach its own
     // subscribers without the router, so the forger cannot be the listener).
     let worlds = within("subscribe to the world", viewer.declare_subscriber(&key)).await.unwrap();
@@ -186,8 +195,8 @@ async fn the_sim_world_passes_the_router_from_the_robot_login_only() {
     tokio::time::sleep(Duration::from_millis(300)).await;
     assert!(worlds.drain().next().is_none(), "a world put by the camera's login got through");
 
-    for s in [viewer, camera, robot, router] {
+    for s in [viewer, camera, robot] {
         let _ = within("close", s.close()).await;
     }
-    let _ = std::fs::remove_dir_all(&dir);
+    acl.stop().await;
 }

@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail, ensure};
 use clap::{Parser, Subcommand};
 use nalgebra::Vector3;
-use shapeservo_deploy::stack::{demonstrate, occluder_over_cable};
+use shapeservo_deploy::stack::{demonstrate, occluder_over_cable, wait_alive};
 use shapeservo_protocol::session::{Mode, ZenohArgs};
 use shapeservo_protocol::{
     CellId, FallbackState, Header, MessageKind, ModelAction, NodeId, Observation, PlannerState, PlannerStatus, Prediction,
@@ -392,19 +392,6 @@ fn strip_ansi(line: &str) -> String {
     out
 }
 
-/// Waits until a liveliness token matching `key` is visible.
-async fn wait_alive(session: &zenoh::Session, key: &zenoh::key_expr::OwnedKeyExpr, limit: Duration) -> anyhow::Result<()> {
-    let deadline = Instant::now() + limit;
-    loop {
-        let replies = session.liveliness().get(key).timeout(Duration::from_millis(500)).await.map_err(anyhow::Error::msg)?;
-        if replies.recv_async().await.is_ok() {
-            return Ok(());
-        }
-        ensure!(Instant::now() < deadline, "nothing alive on {key} within {limit:?}");
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
-}
-
 /// `t − origin` in seconds, negative when `t` came first.
 fn signed_secs(t: Instant, origin: Instant) -> f64 {
     if t >= origin { secs(t - origin) } else { -secs(origin - t) }
@@ -439,7 +426,7 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
     // Every node up: the predictor declares itself once its model is warm.
     let started = Instant::now();
     for role in [keys::Role::Robot, keys::Role::Camera, keys::Role::Planner, keys::Role::Predictor] {
-        wait_alive(&session, &keys::alive_role(&args.cell, role)?, Duration::from_secs(120)).await?;
+        wait_alive(&session, &keys::alive_role(&args.cell, role)?, &format!("{role:?} node"), Duration::from_secs(120)).await?;
     }
     println!("[compose] all four nodes alive after {:.1} s", started.elapsed().as_secs_f64());
 
@@ -530,7 +517,7 @@ async fn phase_predictor_killed(op: &mut Operator, docker: &Docker) -> anyhow::R
     tokio::time::sleep(Duration::from_secs(3)).await;
     let restarted = Instant::now();
     docker.compose(&["start", "predictor"])?;
-    wait_alive(&op.session, &keys::alive_role(&op.cell, keys::Role::Predictor)?, Duration::from_secs(60)).await?;
+    wait_alive(&op.session, &keys::alive_role(&op.cell, keys::Role::Predictor)?, "restarted predictor", Duration::from_secs(60)).await?;
     let alive_again = Instant::now();
     // The camera holds a hidden part for at most 20 frames: by now it has no shape to
     // predict from, so predictions resume once the view clears, by themselves.
