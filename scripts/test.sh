@@ -10,6 +10,9 @@ scripts/setup.sh
 if grep -q '^realsense-docs-only' edge-camera/Cargo.toml 2>/dev/null; then
   cargo check --quiet -p shapeservo-edge-camera --features realsense-docs-only
 fi
+# `shapeservo viz` is behind the `viz` feature (the rerun SDK); its glue in the shapeservo
+# binary is type-checked here, the view itself is tested in the workspace run below.
+cargo check --quiet -p shapeservo --features viz
 # The node binaries too (the compose scenario runs them), with the test build's profile so
 # that both share one build.
 cargo build --quiet --profile test --workspace --bins

@@ -38,6 +38,9 @@ use shapeservo_protocol::{
 use shapeservo_shape::{FeatureExtractor, FeatureSpec, ShapeKind};
 use shapeservo_sim::{Extrinsics, ObjectKind, Scenario, WorldSnapshot};
 
+/// The rerun SDK this view logs with (for tools and tests that read what it wrote).
+pub use rerun;
+
 /// Entity paths, for blueprints and for tools that read the recording.
 pub mod paths {
     pub const SCENE: &str = "scene";
@@ -86,6 +89,8 @@ pub enum VizError {
     Snapshot(String),
     #[error("{0}")]
     Options(String),
+    #[error("zenoh: {0}")]
+    Zenoh(String),
 }
 
 /// Where the view goes.
@@ -506,4 +511,85 @@ fn strip(pts: &[[f64; 3]], closed: bool, color: Color) -> LineStrips3D {
         line.push(first);
     }
     LineStrips3D::new([line]).with_colors([color]).with_radii([Radius::new_scene_units(LINE_RADIUS_M)])
+}
+
+/// How many draw errors are reported one by one before they are only counted.
+const REPORTED_ERRORS: u64 = 5;
+
+fn report(offered: u64, key: &str, error: &VizError) {
+    if offered <= REPORTED_ERRORS {
+        tracing::warn!(key, %error, "not drawn");
+    } else if offered == REPORTED_ERRORS + 1 {
+        tracing::warn!("more messages not drawn; only counting them from now on");
+    }
+}
+
+/// Draws every `(key, payload)` in order, as from a recording: the view's timelines come
+/// from the messages' own stamps and ticks, so this runs as fast as it can. Returns how
+/// many were offered; what was drawn and what not is in [`LiveView::counts`].
+pub fn draw_all<'a>(view: &mut LiveView, messages: impl IntoIterator<Item = (&'a str, &'a [u8])>) -> u64 {
+    let (mut offered, mut failed) = (0, 0);
+    for (key, payload) in messages {
+        offered += 1;
+        if let Err(e) = view.on_wire(payload) {
+            failed += 1;
+            report(failed, key, &e);
+        }
+    }
+    offered
+}
+
+/// Subscribes to `keys` on `session` and draws what arrives until `stop` resolves or
+/// `duration` passes. Returns how many messages arrived.
+pub async fn follow(
+    session: &zenoh::Session,
+    keys: &[zenoh::key_expr::OwnedKeyExpr],
+    view: &mut LiveView,
+    duration: Option<std::time::Duration>,
+    stop: impl std::future::Future<Output = ()>,
+) -> Result<u64, VizError> {
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(String, Vec<u8>)>();
+    let mut subscribers = Vec::new();
+    for key in keys {
+        let tx = tx.clone();
+        let subscriber = session
+            .declare_subscriber(key.clone())
+            .callback(move |sample| {
+                let _ = tx.send((sample.key_expr().as_str().to_owned(), sample.payload().to_bytes().into_owned()));
+            })
+            .await
+            .map_err(|e| VizError::Zenoh(format!("cannot subscribe to {key}: {e}")))?;
+        subscribers.push(subscriber);
+    }
+    drop(tx);
+    let deadline = async {
+        match duration {
+            Some(d) => tokio::time::sleep(d).await,
+            None => std::future::pending().await,
+        }
+    };
+    tokio::pin!(deadline);
+    tokio::pin!(stop);
+    let (mut arrived, mut failed) = (0, 0);
+    loop {
+        tokio::select! {
+            biased;
+            got = rx.recv() => match got {
+                Some((key, payload)) => {
+                    arrived += 1;
+                    if let Err(e) = view.on_wire(&payload) {
+                        failed += 1;
+                        report(failed, &key, &e);
+                    }
+                }
+                None => break,
+            },
+            _ = &mut deadline => break,
+            _ = &mut stop => break,
+        }
+    }
+    for s in subscribers {
+        s.undeclare().await.map_err(|e| VizError::Zenoh(format!("cannot undeclare a subscriber: {e}")))?;
+    }
+    Ok(arrived)
 }
