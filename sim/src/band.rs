@@ -92,9 +92,9 @@ impl BandMatrix {
                         &self.data[row_i..row_i + len],
                         std::array::from_fn(|m| &self.data[rows[m]..rows[m] + len]),
                     );
-                    for m in 0..4 {
+                    for (m, dm) in d.iter().enumerate() {
                         let col = j + m;
-                        let mut s = self.data[i * w + (col + bw - i)] - d[m];
+                        let mut s = self.data[i * w + (col + bw - i)] - dm;
                         for t in 0..m {
                             s -= self.data[i * w + (j + t + bw - i)] * self.data[col * w + (j + t + bw - col)];
                         }

@@ -1,5 +1,6 @@
 //! The live view saved to an .rrd file and read back: every entity is there, with the
 //! values of the messages that made it, and garbage is counted and skipped.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::collections::BTreeMap;
 use std::io::BufReader;
@@ -155,8 +156,8 @@ fn a_saved_view_holds_every_entity_with_the_messages_values() {
     assert_eq!(observed.len(), 1);
     assert_eq!(observed[0].len(), N);
     for (p, q) in observed[0].iter().zip(&cell.observation.points) {
-        for k in 0..3 {
-            assert!((f64::from(p.0.0[k]) - q[k]).abs() < 1e-6);
+        for (a, b) in p.0.0.iter().zip(q) {
+            assert!((f64::from(*a) - b).abs() < 1e-6);
         }
     }
     let colors = &rows::<Color>(&chunks, paths::OBSERVED, Points3D::descriptor_colors())[0];
@@ -283,6 +284,6 @@ fn a_spec_for_another_shape_is_refused() {
         shape: Some(shapeservo_shape::ShapeKind::Surface),
         ..ViewOptions::default()
     };
-    let err = LiveView::new(rec, options).err().expect("refused");
+    let err = LiveView::new(rec, options).expect_err("refused");
     assert!(err.to_string().contains("contour"), "{err}");
 }
