@@ -5,7 +5,7 @@
 //!
 //! | entity | from | what |
 //! |---|---|---|
-//! | `scene/observed` | `Observation` | the N points, blue where seen, orange where filled from a prediction, red where held |
+//! | `scene/observed` | `Observation` | the N points, blue where seen, orange where filled from a prediction, red where held, yellow where interpolated |
 //! | `scene/fit` | `Observation` | the fitted curve (or surface or plate points), rebuilt from the features |
 //! | `scene/prediction` | `Prediction` | the predictor's ĉ for the frame it is for |
 //! | `scene/target` | `Target` | s*'s points, when the target carries them |
@@ -13,7 +13,7 @@
 //! | `plots/error`, `plots/q3`, `plots/solve_ms` | `PlannerStatus` | ‖s* − s_k‖, Q3 and the solver time |
 //! | `plots/r/{x,y,z}`, `plots/u/{x,y,z}` | `RobotState`, `VelocityCommand` | the end effector's position and the commanded velocity |
 //! | `plots/visible` | `Observation` | the fraction of points seen |
-//! | `log` | all | planner state and fallback changes, unusable frames, workspace hits, stops, model swaps |
+//! | `log` | all | planner state and fallback changes, robot mode and safety-event changes, unusable frames, workspace hits, stops, model swaps |
 //!
 //! Two timelines: `stamp`, each message's publication time, and `tick`, the control tick
 //! (the frame number of observations, the tick of states and commands). Messages with no
@@ -68,6 +68,7 @@ pub const STAMP: &str = "stamp";
 const SEEN: Color = Color(Rgba32::from_rgb(40, 110, 220));
 const FILLED_PREDICTION: Color = Color(Rgba32::from_rgb(240, 140, 30));
 const FILLED_HOLD: Color = Color(Rgba32::from_rgb(220, 40, 40));
+const INTERPOLATED: Color = Color(Rgba32::from_rgb(230, 200, 40));
 const PREDICTED: Color = Color(Rgba32::from_rgb(190, 60, 200));
 const TARGET: Color = Color(Rgba32::from_rgb(30, 170, 60));
 const TRUTH: Color = Color(Rgba32::from_rgb(150, 150, 150));
@@ -163,6 +164,8 @@ pub struct LiveView {
     last_tick: Option<u64>,
     planner: Option<(PlannerState, FallbackState)>,
     robot_mode: Option<RobotMode>,
+    /// The safety events of the last robot state: a run of identical ticks is logged once.
+    robot_events: Vec<protocol::SafetyEvent>,
 }
 
 impl LiveView {
@@ -188,6 +191,7 @@ impl LiveView {
             last_tick: None,
             planner: None,
             robot_mode: None,
+            robot_events: Vec::new(),
         };
         view.rec.log_static(paths::SCENE, &ViewCoordinates::RDF())?;
         let series = [
@@ -283,7 +287,10 @@ impl LiveView {
         }
         let filled = match obs.filled_from {
             FilledFrom::Prediction { .. } => FILLED_PREDICTION,
-            FilledFrom::Hold | FilledFrom::None => FILLED_HOLD,
+            FilledFrom::Hold => FILLED_HOLD,
+            // Hidden points with no prior: interpolated by the extraction from their seen
+            // neighbours (the camera's `interpolate_up_to_fraction`).
+            FilledFrom::None => INTERPOLATED,
         };
         let colors: Vec<Color> = obs.visible.iter().map(|&seen| if seen { SEEN } else { filled }).collect();
         self.rec.log(paths::OBSERVED, &points(&obs.points, &colors))?;
@@ -382,8 +389,11 @@ impl LiveView {
             self.robot_mode = Some(s.mode);
             self.say("INFO", format!("robot {}: {:?}", s.robot, s.mode))?;
         }
-        for event in &s.events {
-            self.say("WARN", format!("robot {}: {event:?}", s.robot))?;
+        if s.events != self.robot_events {
+            if !s.events.is_empty() {
+                self.say("WARN", format!("robot {}: {:?} (logged again when the events change)", s.robot, s.events))?;
+            }
+            self.robot_events.clone_from(&s.events);
         }
         Ok(())
     }

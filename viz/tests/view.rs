@@ -11,7 +11,7 @@ use re_log_types::LogMsg;
 use rerun::archetypes::{LineStrips3D, Mesh3D, Points3D, Scalars, TextLog};
 use rerun::components::{Color, LineStrip3D, Position3D, Scalar, Text};
 use rerun::ComponentDescriptor;
-use shapeservo_protocol::{self as protocol, FilledFrom, Header, MessageKind, ModelId, NodeId, SimObject, samples};
+use shapeservo_protocol::{self as protocol, FilledFrom, Header, MessageKind, ModelId, NodeId, SafetyEvent, SimObject, samples};
 use shapeservo_sim::{ObjectKind, OccluderState, Scenario, World};
 use shapeservo_viz::{LiveView, Output, ViewOptions, paths};
 
@@ -286,4 +286,32 @@ fn a_spec_for_another_shape_is_refused() {
     };
     let err = LiveView::new(rec, options).expect_err("refused");
     assert!(err.to_string().contains("contour"), "{err}");
+}
+
+#[test]
+fn a_run_of_identical_safety_events_is_logged_once() {
+    let (rec, storage) = rerun::RecordingStreamBuilder::new("shapeservo").memory().unwrap();
+    let mut view = LiveView::new(rec, ViewOptions::default()).unwrap();
+    let events = [vec![SafetyEvent::Clamped], vec![SafetyEvent::Clamped], vec![], vec![SafetyEvent::Clamped], vec![SafetyEvent::Clamped]];
+    for (seq, events) in events.into_iter().enumerate() {
+        let mut state = samples::robot_state();
+        state.header = header(MessageKind::RobotState, seq as u64);
+        state.events = events;
+        view.on_wire(&protocol::encode(&state).unwrap()).unwrap();
+    }
+    let mut log = Vec::new();
+    for msg in storage.take() {
+        let LogMsg::ArrowMsg(_, arrow) = msg else { continue };
+        let chunk = Chunk::from_arrow_msg(&arrow).unwrap();
+        if !chunk.entity_path().to_string().ends_with(paths::LOG) {
+            continue;
+        }
+        for row in 0..chunk.num_rows() {
+            if let Some(t) = chunk.component_batch::<Text>(TextLog::descriptor_text().component, row) {
+                log.extend(t.unwrap().into_iter().map(|t| t.as_str().to_owned()));
+            }
+        }
+    }
+    let clamped = log.iter().filter(|l| l.contains("Clamped")).count();
+    assert_eq!(clamped, 2, "once per run of identical ticks: {log:?}");
 }
