@@ -16,7 +16,7 @@ use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::io::{BufWriter, Seek, Write};
 use std::path::Path;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
 use anyhow::Context;
 use shapeservo_protocol::{CellId, decode_to_json, keys, peek_kind};
@@ -26,10 +26,6 @@ use zenoh::key_expr::OwnedKeyExpr;
 pub const WIRE_ENCODING: &str = "postcard";
 /// Message encoding of the channels for viewers.
 pub const JSON_ENCODING: &str = "json";
-
-fn now_ns() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
-}
 
 struct Channels {
     wire: u16,
@@ -155,47 +151,11 @@ pub async fn record(
 ) -> anyhow::Result<RecordSummary> {
     let file = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut recorder = McapRecorder::new(BufWriter::new(file), json)?;
-    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(String, Vec<u8>, u64)>();
-    let mut subscribers = Vec::new();
-    for key in record_keys(cell)? {
-        let tx = tx.clone();
-        subscribers.push(
-            session
-                .declare_subscriber(key.clone())
-                .callback(move |sample| {
-                    let _ = tx.send((sample.key_expr().as_str().to_owned(), sample.payload().to_bytes().into_owned(), now_ns()));
-                })
-                .await
-                .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?,
-        );
-    }
-    drop(tx);
-    let deadline = async {
-        match duration {
-            Some(d) => tokio::time::sleep(d).await,
-            None => std::future::pending().await,
-        }
-    };
-    tokio::pin!(deadline);
-    tokio::pin!(stop);
-    loop {
-        tokio::select! {
-            biased;
-            got = rx.recv() => match got {
-                Some((key, bytes, t)) => recorder.record(&key, &bytes, t)?,
-                None => break,
-            },
-            _ = &mut deadline => break,
-            _ = &mut stop => break,
-        }
-    }
-    for s in subscribers {
-        s.undeclare().await.map_err(|e| anyhow::anyhow!("cannot undeclare a subscriber: {e}"))?;
-    }
-    // Everything that arrived before the subscribers closed is kept.
-    while let Ok((key, bytes, t)) = rx.try_recv() {
-        recorder.record(&key, &bytes, t)?;
-    }
+    let keys = record_keys(cell)?;
+    shapeservo_protocol::session::for_each_sample::<anyhow::Error>(session, &keys, duration, stop, |key, bytes, t| {
+        recorder.record(key, bytes, t)
+    })
+    .await?;
     recorder.finish()
 }
 

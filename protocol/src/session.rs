@@ -189,6 +189,68 @@ pub enum SessionError {
     },
     #[error("cannot open Zenoh session: {0}")]
     Open(String),
+    #[error("cannot subscribe to {key}: {reason}")]
+    Subscribe { key: String, reason: String },
+}
+
+/// Subscribes to `keys` and hands every sample to `on_sample` (its key, payload and
+/// arrival time in ns since the Unix epoch), in arrival order, until `stop` resolves,
+/// `duration` passes or `on_sample` fails. What arrived before the subscribers closed is
+/// handed over too. Returns how many samples were handed over.
+pub async fn for_each_sample<E: From<SessionError>>(
+    session: &zenoh::Session,
+    keys: &[zenoh::key_expr::OwnedKeyExpr],
+    duration: Option<std::time::Duration>,
+    stop: impl std::future::Future<Output = ()>,
+    mut on_sample: impl FnMut(&str, &[u8], u64) -> Result<(), E>,
+) -> Result<u64, E> {
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(String, Vec<u8>, u64)>();
+    let mut subscribers = Vec::with_capacity(keys.len());
+    for key in keys {
+        let tx = tx.clone();
+        let subscriber = session
+            .declare_subscriber(key.clone())
+            .callback(move |sample| {
+                let _ = tx.send((sample.key_expr().as_str().to_owned(), sample.payload().to_bytes().into_owned(), crate::now_ns()));
+            })
+            .await
+            .map_err(|e| SessionError::Subscribe { key: key.to_string(), reason: e.to_string() })?;
+        subscribers.push(subscriber);
+    }
+    drop(tx);
+    let deadline = async {
+        match duration {
+            Some(d) => tokio::time::sleep(d).await,
+            None => std::future::pending().await,
+        }
+    };
+    tokio::pin!(deadline);
+    tokio::pin!(stop);
+    let mut handed = 0u64;
+    loop {
+        tokio::select! {
+            biased;
+            got = rx.recv() => match got {
+                Some((key, payload, t)) => {
+                    handed += 1;
+                    on_sample(&key, &payload, t)?;
+                }
+                None => break,
+            },
+            _ = &mut deadline => break,
+            _ = &mut stop => break,
+        }
+    }
+    for (key, s) in keys.iter().zip(subscribers) {
+        s.undeclare()
+            .await
+            .map_err(|e| SessionError::Subscribe { key: key.to_string(), reason: format!("cannot undeclare: {e}") })?;
+    }
+    while let Ok((key, payload, t)) = rx.try_recv() {
+        handed += 1;
+        on_sample(&key, &payload, t)?;
+    }
+    Ok(handed)
 }
 
 /// Logs to stderr through `tracing`, filtered by `RUST_LOG`, or by `default_filter`

@@ -4,23 +4,23 @@
 //! ```text
 //! cargo run --release -p shapeservo-sim --example sheet_profile [REFACTOR_AFTER] [LBFGS_MEMORY]
 //! ```
-#![allow(clippy::unwrap_used, clippy::expect_used)]
-
 use std::time::{Duration, Instant};
 
 use nalgebra::Vector3;
 use shapeservo_sim::{ObjectKind, Scenario, World};
 
-fn main() {
+fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut scenario = Scenario::default_for(ObjectKind::Sheet);
-    let arg = |k: usize| std::env::args().nth(k).map(|a| a.parse::<usize>().expect("a whole number"));
-    if let Some(v) = arg(1) {
+    let arg = |k: usize, what: &str| -> Result<Option<usize>, String> {
+        std::env::args().nth(k).map(|a| a.parse::<usize>().map_err(|e| format!("{what} {a:?}: {e}"))).transpose()
+    };
+    if let Some(v) = arg(1, "REFACTOR_AFTER")? {
         scenario.solver.refactor_after_iterations = v;
     }
-    if let Some(v) = arg(2) {
+    if let Some(v) = arg(2, "LBFGS_MEMORY")? {
         scenario.solver.lbfgs_memory = v;
     }
-    let mut world = World::new(&scenario).expect("the default sheet");
+    let mut world = World::new(&scenario)?;
     let steps = 400u64;
     let (mut iterations, mut factorizations, mut refactoring) = (0, 0, Duration::ZERO);
     let start = Instant::now();
@@ -28,7 +28,7 @@ fn main() {
         let phase = (k % 200) as f64 / 200.0 * std::f64::consts::TAU;
         let u = Vector3::new(0.01 * phase.cos(), 0.01 * phase.sin(), 0.01 * (2.0 * phase).sin());
         let t = Instant::now();
-        let report = world.step(u, 0.1).expect("a step");
+        let report = world.step(u, 0.1).map_err(|e| format!("step {k}: {e}"))?;
         if report.factorizations > 0 {
             refactoring += t.elapsed();
         }
@@ -46,4 +46,5 @@ fn main() {
         factorizations as f64 / steps as f64,
         per_step(refactoring),
     );
+    Ok(())
 }

@@ -189,9 +189,11 @@ impl BandCholesky {
 
     /// Solves `A·x = b` in place (`b` becomes `x`).
     pub(crate) fn solve_in_place(&self, b: &mut [f64]) {
-        if fused_kernels(self.l.bw) {
+        // The single-precision copy exists only when the factor was made by the fused
+        // kernels, that is after `fused_kernels` found AVX2 and FMA.
+        if !self.l32.is_empty() {
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: `fused_kernels` said the CPU has AVX2 and FMA.
+            // SAFETY: the CPU has AVX2 and FMA (see above).
             #[allow(unsafe_code)]
             return unsafe { self.solve_fma(b) };
         }

@@ -90,8 +90,8 @@ pub enum VizError {
     Snapshot(String),
     #[error("{0}")]
     Options(String),
-    #[error("zenoh: {0}")]
-    Zenoh(String),
+    #[error(transparent)]
+    Session(#[from] shapeservo_protocol::session::SessionError),
 }
 
 /// Where the view goes.
@@ -558,48 +558,13 @@ pub async fn follow(
     duration: Option<std::time::Duration>,
     stop: impl std::future::Future<Output = ()>,
 ) -> Result<u64, VizError> {
-    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(String, Vec<u8>)>();
-    let mut subscribers = Vec::new();
-    for key in keys {
-        let tx = tx.clone();
-        let subscriber = session
-            .declare_subscriber(key.clone())
-            .callback(move |sample| {
-                let _ = tx.send((sample.key_expr().as_str().to_owned(), sample.payload().to_bytes().into_owned()));
-            })
-            .await
-            .map_err(|e| VizError::Zenoh(format!("cannot subscribe to {key}: {e}")))?;
-        subscribers.push(subscriber);
-    }
-    drop(tx);
-    let deadline = async {
-        match duration {
-            Some(d) => tokio::time::sleep(d).await,
-            None => std::future::pending().await,
+    let mut failed = 0;
+    protocol::session::for_each_sample::<VizError>(session, keys, duration, stop, |key, payload, _| {
+        if let Err(e) = view.on_wire(payload) {
+            failed += 1;
+            report(failed, key, &e);
         }
-    };
-    tokio::pin!(deadline);
-    tokio::pin!(stop);
-    let (mut arrived, mut failed) = (0, 0);
-    loop {
-        tokio::select! {
-            biased;
-            got = rx.recv() => match got {
-                Some((key, payload)) => {
-                    arrived += 1;
-                    if let Err(e) = view.on_wire(&payload) {
-                        failed += 1;
-                        report(failed, &key, &e);
-                    }
-                }
-                None => break,
-            },
-            _ = &mut deadline => break,
-            _ = &mut stop => break,
-        }
-    }
-    for s in subscribers {
-        s.undeclare().await.map_err(|e| VizError::Zenoh(format!("cannot undeclare a subscriber: {e}")))?;
-    }
-    Ok(arrived)
+        Ok(())
+    })
+    .await
 }
