@@ -12,7 +12,9 @@
 //!
 //! The point error is each point's distance to the true shape (a dense sample
 //! of the object). The order check counts frames whose ordering disagrees with
-//! the ground truth's (cable: which end comes first; loop: direction).
+//! the first clear frame's against the ground truth (cable: which end comes
+//! first; loop: direction), or is no clean order at all (more than a tenth of
+//! the steps between neighbouring points go backwards along the truth).
 //!
 //! `cargo run --release -p shapeservo-edge-camera --example accuracy [-- FRAMES]`
 
@@ -67,7 +69,10 @@ impl Stats {
     }
 }
 
-/// Orientation of an extracted curve against the truth: +1 same order, −1 reversed.
+/// Orientation of an extracted curve against the truth: +1 same order, −1
+/// reversed, 0 neither (more than a tenth of the steps between neighbours go
+/// against the majority, as when a contour runs out along one side of the
+/// object and back along the other).
 fn orientation(points: &[Point3<f64>], truth: &[Point3<f64>], closed: bool) -> i32 {
     let nearest = |p: &Point3<f64>| {
         truth
@@ -78,15 +83,26 @@ fn orientation(points: &[Point3<f64>], truth: &[Point3<f64>], closed: bool) -> i
     };
     let n = truth.len() as i64;
     let idx: Vec<i64> = points.iter().map(nearest).collect();
-    let mut score = 0i64;
+    let (mut forward, mut backward) = (0usize, 0usize);
     for w in idx.windows(2) {
         let mut d = w[1] - w[0];
         if closed {
             d = (d + n + n / 2) % n - n / 2;
         }
-        score += d.signum();
+        match d.signum() {
+            1 => forward += 1,
+            -1 => backward += 1,
+            _ => {}
+        }
     }
-    if score >= 0 { 1 } else { -1 }
+    let steps = idx.len().saturating_sub(1);
+    if 10 * forward.min(backward) > steps {
+        0
+    } else if forward >= backward {
+        1
+    } else {
+        -1
+    }
 }
 
 fn occluder_for(source: &SimSource, kind: ObjectKind) -> Result<OccluderState> {
@@ -138,8 +154,24 @@ fn record<R: Registrar>(fusion: &mut Fusion<R>, st: &mut Stats, extraction: &Ext
                 FilledFrom::Prediction { .. } => 1,
                 FilledFrom::Hold => 2,
             }] += 1;
-            if ctx.kind != ObjectKind::Sheet && ctx.reference.is_some_and(|r| orientation(&f.points, ctx.truth, ctx.closed) != r) {
+            let flipped = ctx.kind != ObjectKind::Sheet && {
+                let o = orientation(&f.points, ctx.truth, ctx.closed);
+                o == 0 || ctx.reference.is_some_and(|r| o != r)
+            };
+            if flipped {
                 st.order_flips += 1;
+                if std::env::var_os("ACCURACY_VERBOSE").is_some() {
+                    let idx: Vec<String> = f
+                        .points
+                        .iter()
+                        .zip(&f.visible)
+                        .map(|(p, v)| {
+                            let i = ctx.truth.iter().enumerate().min_by(|a, b| (a.1 - p).norm().total_cmp(&(b.1 - p).norm())).map_or(0, |(i, _)| i);
+                            format!("{i}{}", if *v { "" } else { "*" })
+                        })
+                        .collect();
+                    eprintln!("frame {}: fused order flipped ({:?}); nearest truth index per point (* unsupported): {}", ctx.seq, f.filled_from, idx.join(" "));
+                }
             }
             st.add_points(&f.points, ctx.dense);
         }
@@ -185,7 +217,7 @@ fn run(kind: ObjectKind, frames: u64) -> Result<[Stats; 5]> {
             Extraction::Usable(s) => {
                 if kind != ObjectKind::Sheet {
                     let o = orientation(&s.points, &truth.points_camera, closed);
-                    if *reference.get_or_insert(o) != o {
+                    if o == 0 || *reference.get_or_insert(o) != o {
                         stats[0].order_flips += 1;
                         if verbose {
                             eprintln!("{} frame {k}: order flipped, start {:?} {:?}", kind.name(), s.start, s.pixels[0]);

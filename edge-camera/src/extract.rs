@@ -145,6 +145,9 @@ pub enum Extraction {
     Unusable(Unusable),
 }
 
+/// The largest closing radius used to bridge a cut under the gripper marker.
+const MAX_MARKER_BRIDGE_PX: usize = 40;
+
 /// Reusable extractor: holds the config and the scratch buffers, so a frame
 /// allocates little.
 #[derive(Debug)]
@@ -268,7 +271,10 @@ impl Extractor {
         let shape = cfg.shape;
         let result = match shape {
             ShapeSpec::Centerline { num_points } => self.centerline(frame, roi, anchor, num_points, &mut report)?,
-            ShapeSpec::Contour { num_points } => self.contour(frame, roi, anchor, num_points, &mut report)?,
+            ShapeSpec::Contour { num_points } => {
+                let marker = anchor.and(stats.marker_roi).map(|r| (r, stats.marker_px));
+                self.contour(frame, roi, anchor, marker, num_points, &mut report)?
+            }
             ShapeSpec::Surface { rows, cols } => self.surface(frame, roi, rows, cols, &mut report)?,
         };
         let Some(extracted) = result else {
@@ -458,6 +464,7 @@ impl Extractor {
         frame: &RgbdFrame,
         roi: Roi,
         anchor: Option<(f64, f64)>,
+        marker: Option<(Roi, usize)>,
         num_points: usize,
         report: &mut OcclusionReport,
     ) -> Result<Option<Extraction>, CameraError> {
@@ -473,6 +480,28 @@ impl Extractor {
                 union.data[i] |= self.occluder.data[i];
             }
         }
+        // The gripper holds the object where its marker is, and a loop pinched
+        // by it is cut there in the mask: the outer boundary of the cut ring
+        // would run out along its outside and back along its inside. The
+        // marker pixels that bridge the cut (those inside the closing of the
+        // object by the marker's size) join the traced set and count as seen;
+        // a marker beside the object adds nothing, so the outline keeps no
+        // bulge of it. Their depth is that of the object pixels near them, or
+        // interpolated along the boundary.
+        if let Some((marker_roi, marker_px)) = marker.filter(|(m, _)| m.intersects(trace_roi)) {
+            let radius = ((marker_px as f64 / std::f64::consts::PI).sqrt().ceil() as usize + 1).min(MAX_MARKER_BRIDGE_PX);
+            let region = marker_roi.grown(2 * radius + 1, w, h);
+            let mut closed = self.object.clone();
+            closed.close(radius, region, &mut self.scratch);
+            for y in marker_roi.y0..=marker_roi.y1 {
+                for x in marker_roi.x0..=marker_roi.x1 {
+                    let i = y * w + x;
+                    if self.marker.data[i] != 0 && closed.data[i] != 0 && self.occluder.data[i] == 0 {
+                        union.data[i] = 1;
+                    }
+                }
+            }
+        }
         self.padded.load(&union, trace_roi);
         let Some(start) = self.best_component_start() else {
             return Ok(None);
@@ -486,13 +515,14 @@ impl Extractor {
         let mut has_depth = Vec::with_capacity(boundary.len());
         for &local in &boundary {
             let (x, y) = self.padded.to_image(local);
-            let on_object = self.object.get(x, y) && !self.occluder.get(x, y);
-            let z = if on_object { sampler.depth_m(frame, &self.object, x, y, &mut self.depth_buf) } else { None };
+            // A traced pixel is object, occluder or a bridging marker pixel.
+            let seen = !self.occluder.get(x, y);
+            let z = if seen { sampler.depth_m(frame, &self.object, x, y, &mut self.depth_buf) } else { None };
             let (xf, yf) = (x as f64, y as f64);
             vertices.push(Vertex {
                 point: z.map_or(Point3::origin(), |z| frame.intrinsics.deproject(xf, yf, z)),
                 pixel: [xf, yf],
-                visible: on_object,
+                visible: seen,
             });
             has_depth.push(z.is_some());
         }

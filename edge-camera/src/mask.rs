@@ -162,6 +162,11 @@ impl Roi {
         }
     }
 
+    /// The two boxes share at least one pixel.
+    pub fn intersects(self, other: Self) -> bool {
+        self.x0 <= other.x1 && other.x0 <= self.x1 && self.y0 <= other.y1 && other.y0 <= self.y1
+    }
+
     pub fn union(self, other: Self) -> Self {
         Self {
             x0: self.x0.min(other.x0),
@@ -408,6 +413,7 @@ pub struct ClassStats {
     pub occluder_px: usize,
     pub object_roi: Option<Roi>,
     pub occluder_roi: Option<Roi>,
+    pub marker_roi: Option<Roi>,
     /// Marker centroid (pixels), when any marker pixel was seen.
     pub marker_centroid: Option<(f64, f64)>,
 }
@@ -471,6 +477,7 @@ pub fn classify(
         occ_row.fill(0);
         let mut row_obj: Option<(usize, usize)> = None;
         let mut row_occ: Option<(usize, usize)> = None;
+        let mut row_mark: Option<(usize, usize)> = None;
         for (x, &c) in candidate.iter().enumerate() {
             if c == 0 {
                 continue;
@@ -484,6 +491,7 @@ pub fn classify(
             } else if c & 2 != 0 && marker.contains_hue(h) {
                 mark_row[x] = 1;
                 stats.marker_px += 1;
+                row_mark = Some(row_mark.map_or((x, x), |(a, _)| (a, x)));
                 mx += x;
                 my += y;
             } else if c & 4 != 0 && occluder.contains_hue(h) {
@@ -499,6 +507,10 @@ pub fn classify(
         if let Some((a, b)) = row_occ {
             grow_roi(&mut stats.occluder_roi, a, y);
             grow_roi(&mut stats.occluder_roi, b, y);
+        }
+        if let Some((a, b)) = row_mark {
+            grow_roi(&mut stats.marker_roi, a, y);
+            grow_roi(&mut stats.marker_roi, b, y);
         }
     }
     if stats.marker_px > 0 {

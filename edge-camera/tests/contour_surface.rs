@@ -51,6 +51,42 @@ fn loop_contour_is_clockwise_from_the_marker() {
     assert!(gaps.iter().all(|g| (g - mean).abs() < 0.1 * mean), "{gaps:?}");
 }
 
+/// Angle of a pixel about the ring's centre, radians.
+fn angle(px: [f64; 2]) -> f64 {
+    (px[1] - 240.0).atan2(px[0] - 320.0)
+}
+
+#[test]
+fn a_loop_cut_by_the_gripper_marker_is_traced_once_around() {
+    // The gripper pinches the loop at its top: its marker covers the ring's
+    // whole width there, so the object mask alone is a C.
+    let mut scene = Scene::new();
+    scene.ring((320.0, 240.0), 70.0, 100.0, RED, object_depth);
+    scene.disc((320.0, 155.0), 18.0, GREEN, 0.79);
+    let shape = run(ShapeSpec::Contour { num_points: 64 }, &scene);
+    assert!(shape.is_fully_visible(), "{:?}", shape.occlusion);
+    assert!(matches!(shape.start, StartAnchor::Marker { .. }));
+    assert!((shape.pixels[0][0] - 320.0).abs() < 6.0 && shape.pixels[0][1] < 145.0, "{:?}", shape.pixels[0]);
+    // Every step turns the same way, by about 360°/64: one revolution, not
+    // out along the outside and back along the inside.
+    let step = 2.0 * std::f64::consts::PI / 64.0;
+    let mut total = 0.0;
+    for i in 0..64 {
+        let mut d = angle(shape.pixels[(i + 1) % 64]) - angle(shape.pixels[i]);
+        d = (d + 3.0 * std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
+        assert!(d > 0.3 * step && d < 2.0 * step, "step {i}: {:.1}°", d.to_degrees());
+        total += d;
+    }
+    assert!((total - 2.0 * std::f64::consts::PI).abs() < 1e-6, "winds {:.1}°", total.to_degrees());
+    // On the outer circle, the part under the marker too: the marker bridges
+    // the cut and adds no bulge of its own.
+    for (p, px) in shape.points.iter().zip(&shape.pixels) {
+        let r = ((px[0] - 320.0).powi(2) + (px[1] - 240.0).powi(2)).sqrt();
+        assert!((r - 100.0).abs() < 3.0, "pixel radius {r} at {px:?}");
+        assert!((p.z - object_depth(px[0], px[1])).abs() < 0.003, "depth {} at {px:?}", p.z);
+    }
+}
+
 #[test]
 fn contour_without_marker_starts_top_left_and_keeps_direction() {
     let shape = run(ShapeSpec::Contour { num_points: 32 }, &ring_scene(false));

@@ -50,6 +50,38 @@ fn sim_cable_is_extracted_close_to_the_truth_from_the_gripper_end() {
 }
 
 #[test]
+fn the_sim_loop_contour_runs_once_around_in_the_truths_order() {
+    // The sim's gripper pinches the loop at its top, and its marker hides the
+    // ring's whole width there.
+    let mut scenario = Scenario::default_for(ObjectKind::Loop);
+    scenario.sample_points = 64;
+    let mut source = SimSource::new(&scenario, 0.1, Some(3)).unwrap();
+    source.set_velocity(Vector3::new(0.005, 0.0, -0.005));
+    let config = ExtractionConfig { shape: ShapeSpec::Contour { num_points: 64 }, surface_offset_m: 0.009, ..sim_config() };
+    let mut ex = Extractor::new(config).unwrap();
+    let mut direction = None;
+    while let Some(frame) = source.next_frame().unwrap() {
+        let truth = source.ground_truth().unwrap();
+        let Extraction::Usable(shape) = ex.extract(&frame).unwrap() else { panic!("unusable sim frame") };
+        assert!(shape.is_fully_visible(), "{:?}", shape.occlusion);
+        // The nearest true point of each contour point steps once around the
+        // truth's 64 points, all steps the same way.
+        let nearest = |p: &nalgebra::Point3<f64>| {
+            (0..64).min_by(|&a, &b| (truth.points_camera[a] - p).norm().total_cmp(&(truth.points_camera[b] - p).norm())).unwrap() as i64
+        };
+        let idx: Vec<i64> = shape.points.iter().map(nearest).collect();
+        let steps: Vec<i64> = (0..64).map(|i| (idx[(i + 1) % 64] - idx[i] + 64 + 32) % 64 - 32).collect();
+        let sign = steps.iter().sum::<i64>().signum();
+        assert_eq!(steps.iter().sum::<i64>().abs(), 64, "not once around: {idx:?}");
+        assert!(steps.iter().all(|s| s * sign >= 0 && s.abs() <= 3), "{idx:?}");
+        assert_eq!(*direction.get_or_insert(sign), sign, "direction changed");
+        // The contour is the tube's outline: one tube radius off its axis.
+        let mean = shape.points.iter().zip(&idx).map(|(p, &i)| (p - truth.points_camera[i as usize]).norm()).sum::<f64>() / 64.0;
+        assert!(mean < 0.015, "mean distance to the nearest true point {mean} m");
+    }
+}
+
+#[test]
 fn bad_time_step_is_rejected() {
     let scenario = Scenario::default_for(ObjectKind::Cable);
     assert!(matches!(SimSource::new(&scenario, 0.0, None), Err(CameraError::InvalidConfig { .. })));
