@@ -29,6 +29,7 @@ fn bench(c: &mut Criterion) {
     ring.ring((320.0, 240.0), 70.0, 100.0, RED, object_depth);
     ring.disc((320.0, 132.0), 8.0, GREEN, 0.78);
     let ring = ring.frame(0);
+    let pinched = pinched_ring_scene().frame(0);
     let mut sheet = Scene::new();
     sheet.quad([(200.0, 150.0), (460.0, 160.0), (450.0, 350.0), (210.0, 340.0)], RED, object_depth);
     let sheet = sheet.frame(0);
@@ -39,6 +40,7 @@ fn bench(c: &mut Criterion) {
     g.bench_function("centerline_n64_occluded", |b| b.iter(|| ex.extract(black_box(&occluded))));
     let mut ex = extractor(ShapeSpec::Contour { num_points: 64 });
     g.bench_function("contour_n64", |b| b.iter(|| ex.extract(black_box(&ring))));
+    g.bench_function("contour_n64_pinched", |b| b.iter(|| ex.extract(black_box(&pinched))));
     let mut ex = extractor(ShapeSpec::Surface { rows: 4, cols: 8 });
     g.bench_function("surface_4x8", |b| b.iter(|| ex.extract(black_box(&sheet))));
     g.finish();

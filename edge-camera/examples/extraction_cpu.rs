@@ -42,6 +42,7 @@ fn main() -> Result<()> {
     ring.ring((320.0, 240.0), 70.0, 100.0, RED, object_depth);
     ring.disc((320.0, 132.0), 8.0, GREEN, 0.78);
     let ring = ring.frame(0);
+    let pinched = pinched_ring_scene().frame(0);
     let mut sheet = Scene::new();
     sheet.quad([(200.0, 150.0), (460.0, 160.0), (450.0, 350.0), (210.0, 340.0)], RED, object_depth);
     let sheet = sheet.frame(0);
@@ -50,6 +51,7 @@ fn main() -> Result<()> {
     measure("centerline N=64", ShapeSpec::Centerline { num_points: 64 }, &cable, n)?;
     measure("centerline N=64, occluded", ShapeSpec::Centerline { num_points: 64 }, &occluded, n)?;
     measure("contour N=64", ShapeSpec::Contour { num_points: 64 }, &ring, n)?;
+    measure("contour N=64, pinched", ShapeSpec::Contour { num_points: 64 }, &pinched, n)?;
     measure("surface 4x8", ShapeSpec::Surface { rows: 4, cols: 8 }, &sheet, n)?;
     Ok(())
 }

@@ -156,6 +156,8 @@ pub struct Extractor {
     object: Mask,
     marker: Mask,
     occluder: Mask,
+    /// The object mask closed around the gripper marker (contours).
+    bridge: Mask,
     scratch: Vec<u8>,
     seen: Vec<u8>,
     stack: Vec<usize>,
@@ -176,6 +178,7 @@ impl Extractor {
             object: Mask::new(0, 0),
             marker: Mask::new(0, 0),
             occluder: Mask::new(0, 0),
+            bridge: Mask::new(0, 0),
             scratch: Vec::new(),
             seen: Vec::new(),
             stack: Vec::new(),
@@ -218,7 +221,7 @@ impl Extractor {
     pub fn extract(&mut self, frame: &RgbdFrame) -> Result<Extraction, CameraError> {
         frame.validate()?;
         let (w, h) = (frame.width as usize, frame.height as usize);
-        for m in [&mut self.object, &mut self.marker, &mut self.occluder] {
+        for m in [&mut self.object, &mut self.marker, &mut self.occluder, &mut self.bridge] {
             if m.width != w || m.height != h {
                 *m = Mask::new(w, h);
             }
@@ -472,7 +475,12 @@ impl Extractor {
         let (w, h) = (self.object.width, self.object.height);
         // Trace object ∪ occluder, so the boundary runs around what hides the
         // object; the occluder's part of it is marked not visible.
-        let trace_roi = roi.grown(cfg.occluder.adjacency_px + 1, w, h);
+        let mut trace_roi = roi.grown(cfg.occluder.adjacency_px + 1, w, h);
+        let marker = marker.filter(|(m, _)| m.intersects(trace_roi));
+        if let Some((m, _)) = marker {
+            // The bridge may reach past the cut object's own box.
+            trace_roi = trace_roi.union(m.grown(1, w, h));
+        }
         let mut union = self.object.clone();
         for y in trace_roi.y0..=trace_roi.y1 {
             for x in trace_roi.x0..=trace_roi.x1 {
@@ -488,11 +496,17 @@ impl Extractor {
         // a marker beside the object adds nothing, so the outline keeps no
         // bulge of it. Their depth is that of the object pixels near them, or
         // interpolated along the boundary.
-        if let Some((marker_roi, marker_px)) = marker.filter(|(m, _)| m.intersects(trace_roi)) {
+        if let Some((marker_roi, marker_px)) = marker {
             let radius = ((marker_px as f64 / std::f64::consts::PI).sqrt().ceil() as usize + 1).min(MAX_MARKER_BRIDGE_PX);
             let region = marker_roi.grown(2 * radius + 1, w, h);
-            let mut closed = self.object.clone();
-            closed.close(radius, region, &mut self.scratch);
+            // The closing reads `radius` pixels around its region.
+            let read = region.grown(radius, w, h);
+            for y in read.y0..=read.y1 {
+                let row = y * w + read.x0..=y * w + read.x1;
+                self.bridge.data[row.clone()].copy_from_slice(&self.object.data[row]);
+            }
+            self.bridge.close(radius, region, &mut self.scratch);
+            let closed = &self.bridge;
             for y in marker_roi.y0..=marker_roi.y1 {
                 for x in marker_roi.x0..=marker_roi.x1 {
                     let i = y * w + x;

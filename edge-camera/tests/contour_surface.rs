@@ -58,12 +58,7 @@ fn angle(px: [f64; 2]) -> f64 {
 
 #[test]
 fn a_loop_cut_by_the_gripper_marker_is_traced_once_around() {
-    // The gripper pinches the loop at its top: its marker covers the ring's
-    // whole width there, so the object mask alone is a C.
-    let mut scene = Scene::new();
-    scene.ring((320.0, 240.0), 70.0, 100.0, RED, object_depth);
-    scene.disc((320.0, 155.0), 18.0, GREEN, 0.79);
-    let shape = run(ShapeSpec::Contour { num_points: 64 }, &scene);
+    let shape = run(ShapeSpec::Contour { num_points: 64 }, &pinched_ring_scene());
     assert!(shape.is_fully_visible(), "{:?}", shape.occlusion);
     assert!(matches!(shape.start, StartAnchor::Marker { .. }));
     assert!((shape.pixels[0][0] - 320.0).abs() < 6.0 && shape.pixels[0][1] < 145.0, "{:?}", shape.pixels[0]);

@@ -193,6 +193,16 @@ pub fn cable_scene() -> Scene {
     s
 }
 
+/// A ring (radii 70 and 100 px, centred in the image) that the gripper pinches
+/// at its top: the marker covers the ring's whole width there, so the object
+/// mask alone is a C.
+pub fn pinched_ring_scene() -> Scene {
+    let mut s = Scene::new();
+    s.ring((320.0, 240.0), 70.0, 100.0, RED, object_depth);
+    s.disc((320.0, 155.0), 18.0, GREEN, 0.79);
+    s
+}
+
 pub fn max_error(a: &[Point3<f64>], b: &[Point3<f64>]) -> f64 {
     a.iter().zip(b).map(|(p, q)| (p - q).norm()).fold(0.0, f64::max)
 }
