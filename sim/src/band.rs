@@ -244,7 +244,9 @@ impl BandCholesky {
 }
 
 /// A dot product of the single-precision factor with a vector, accumulated in double
-/// precision with fused multiply-adds (inline only into code compiled for FMA).
+/// precision with fused multiply-adds (inline only into code compiled for FMA). Kept apart
+/// from `dot::<true>`: one kernel generic over the factor's precision made the sheet's step
+/// 4 % slower (`examples/sheet_profile.rs`, 4.80 against 4.59 ms).
 #[inline(always)]
 fn dot32(a: &[f32], b: &[f64]) -> f64 {
     let mut acc = [0.0f64; 16];

@@ -526,11 +526,15 @@ fn strip(pts: &[[f64; 3]], closed: bool, color: Color) -> LineStrips3D {
 /// How many draw errors are reported one by one before they are only counted.
 const REPORTED_ERRORS: u64 = 5;
 
-fn report(offered: u64, key: &str, error: &VizError) {
-    if offered <= REPORTED_ERRORS {
-        tracing::warn!(key, %error, "not drawn");
-    } else if offered == REPORTED_ERRORS + 1 {
-        tracing::warn!("more messages not drawn; only counting them from now on");
+/// Draws one message; a failure is counted in `failed` and reported while few.
+fn draw_one(view: &mut LiveView, key: &str, payload: &[u8], failed: &mut u64) {
+    if let Err(error) = view.on_wire(payload) {
+        *failed += 1;
+        if *failed <= REPORTED_ERRORS {
+            tracing::warn!(key, %error, "not drawn");
+        } else if *failed == REPORTED_ERRORS + 1 {
+            tracing::warn!("more messages not drawn; only counting them from now on");
+        }
     }
 }
 
@@ -541,10 +545,7 @@ pub fn draw_all<'a>(view: &mut LiveView, messages: impl IntoIterator<Item = (&'a
     let (mut offered, mut failed) = (0, 0);
     for (key, payload) in messages {
         offered += 1;
-        if let Err(e) = view.on_wire(payload) {
-            failed += 1;
-            report(failed, key, &e);
-        }
+        draw_one(view, key, payload, &mut failed);
     }
     offered
 }
@@ -560,10 +561,7 @@ pub async fn follow(
 ) -> Result<u64, VizError> {
     let mut failed = 0;
     protocol::session::for_each_sample::<VizError>(session, keys, duration, stop, |key, payload, _| {
-        if let Err(e) = view.on_wire(payload) {
-            failed += 1;
-            report(failed, key, &e);
-        }
+        draw_one(view, key, payload, &mut failed);
         Ok(())
     })
     .await
