@@ -1,8 +1,8 @@
-# The two commands of the README: `make demo` and `make test`. Each script first runs
-# scripts/setup.sh, which installs what is missing and is a no-op otherwise.
+# The commands of the README: `make demo`, `make test` and `make test-viz`. Each script
+# first runs scripts/setup.sh, which installs what is missing and is a no-op otherwise.
 SHELL := /bin/bash
 
-.PHONY: setup demo test experiments
+.PHONY: setup demo test test-viz experiments
 
 setup:
 	@scripts/setup.sh
@@ -12,6 +12,9 @@ demo:
 
 test:
 	@scripts/test.sh
+
+test-viz:
+	@scripts/test-viz.sh
 
 experiments:
 	@scripts/experiments.sh

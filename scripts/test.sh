@@ -1,30 +1,45 @@
 #!/usr/bin/env bash
-# The test command: builds the workspace's tests once and runs them all with nextest.
+# The test command: builds the workspace once and runs every test in it, but the live
+# view's (`make test-viz`, which adds the rerun SDK to the build).
+#
+# One `cargo build --all-targets` builds the libraries, the binaries (the compose scenario
+# runs them), the tests, the benches and the examples with one feature resolution and one
+# profile; `cargo nextest run` and the doc tests then find everything built. Each step
+# reports how long it took.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
+step_start=$SECONDS
+step() {
+  local now=$SECONDS
+  printf '[test] %s: %d s\n' "$1" "$(( now - step_start ))"
+  step_start=$now
+}
 scripts/setup.sh
 . scripts/env.sh
-# Type-check the RealSense source against realsense-sys's docs-only bindings, since
-# librealsense2 is not packaged by Debian.
+step "set-up"
+cargo build --quiet --profile test --workspace --exclude shapeservo-viz --all-targets
+step "build"
+# The RealSense source against realsense-sys's docs-only bindings, since librealsense2 is
+# not packaged by Debian. A type-check needs the metadata of the camera crate's whole
+# dependency tree, which a build does not leave behind: this is the one step that passes
+# over crates the build above compiled (metadata only; build scripts and proc-macros come
+# from that build, hence the test profile).
 if grep -q '^realsense-docs-only' edge-camera/Cargo.toml 2>/dev/null; then
-  cargo check --quiet -p shapeservo-edge-camera --features realsense-docs-only
+  cargo check --quiet --profile test -p shapeservo-edge-camera --features realsense-docs-only
+  step "realsense type-check"
 fi
-# `shapeservo viz` is behind the `viz` feature (the rerun SDK); its glue in the shapeservo
-# binary is type-checked here, the view itself is tested in the workspace run below.
-cargo check --quiet -p shapeservo --features viz
-# The node binaries too (the compose scenario runs them), with the test build's profile so
-# that both share one build.
-cargo build --quiet --profile test --workspace --bins
-cargo nextest run --workspace --no-fail-fast "$@"
+cargo nextest run --workspace --exclude shapeservo-viz --no-fail-fast "$@"
 # Doc tests are not run by nextest.
-cargo test --workspace --doc --quiet
+cargo test --workspace --exclude shapeservo-viz --doc --quiet
+step "tests"
 # The docker compose scenario (deploy/compose/): the five nodes as containers on separate
 # networks, through six fault phases, on the binaries the test build just made.
 # CI sets SHAPESERVO_COMPOSE=required, so that a machine without a Docker engine fails
 # instead of skipping it.
 if docker info >/dev/null 2>&1 && command -v docker-compose >/dev/null; then
   SHAPESERVO_BIN="${CARGO_TARGET_DIR:-$root/target}/debug" deploy/compose/scenario.sh
+  step "compose scenario"
 elif [ "${SHAPESERVO_COMPOSE:-}" = required ]; then
   echo "[test] the compose scenario is required, but no Docker engine with docker-compose answers" >&2
   exit 1

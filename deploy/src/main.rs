@@ -120,36 +120,11 @@ enum Command {
     /// Show a cell in the rerun viewer: observed points (coloured by seen, predicted or
     /// held), the fit, the prediction, the target, the sim's true object, gripper and
     /// occluder, and the error, Q3, r and u plots. Live from the cell's keys, or from a
-    /// recording (--from). Streams to a viewer (spawned, or --viewer) or saves an .rrd file.
-    /// Needs a shapeservo built with `--features viz`.
+    /// recording (--from). Runs `shapeservo-viz`, installed beside this command, so that
+    /// this binary carries no rerun SDK; `shapeservo viz --help` shows its options.
     Viz {
-        /// Draw this MCAP recording (`shapeservo record --cell ...`), every message in it,
-        /// instead of the live keys.
-        #[arg(long, value_name = "FILE.mcap")]
-        from: Option<std::path::PathBuf>,
-        /// Save the view to this .rrd file (`rerun FILE.rrd` opens it later).
-        #[arg(long, value_name = "FILE.rrd", conflicts_with = "viewer")]
-        save: Option<std::path::PathBuf>,
-        /// Stream to a viewer that is already running, at its gRPC proxy URL. Without
-        /// --save or --viewer, the `rerun` viewer on PATH is started.
-        #[arg(long, value_name = "URL", num_args = 0..=1, default_missing_value = "rerun+http://127.0.0.1:9876/proxy")]
-        viewer: Option<String>,
-        /// The sim scenario the robot edge runs (JSON): its camera pose puts the sim world
-        /// into the camera frame. The default scenario of the world's object when absent.
-        #[arg(long, value_name = "SCENARIO.json")]
-        scenario: Option<std::path::PathBuf>,
-        /// The camera's feature spec (JSON), for the fit. Without it, --shape's Table 3 spec,
-        /// or the sim object's.
-        #[arg(long, value_name = "SPEC.json", conflicts_with = "shape")]
-        spec: Option<std::path::PathBuf>,
-        /// centerline, contour, surface or rigid: fit with its Table 3 spec.
-        #[arg(long, value_name = "KIND")]
-        shape: Option<String>,
-        /// Stop after this many seconds (live only; Ctrl-C stops too).
-        #[arg(long)]
-        duration_s: Option<f64>,
-        #[command(flatten)]
-        zenoh: ZenohArgs,
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
     },
     /// Teach a target by demonstration and send it to the planner.
     Target {
@@ -371,10 +346,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Fit { spec, table3, print_spec } => fit(spec, table3, print_spec),
-        Command::Viz { from, save, viewer, scenario, spec, shape, duration_s, zenoh } => {
-            let files = VizFiles { from, save, viewer, scenario, spec, shape };
-            viz(files, duration_s.map(|d| seconds(d, "--duration-s")).transpose()?, &zenoh).await
-        }
+        Command::Viz { args } => run_beside("shapeservo-viz", "shapeservo-viz", &args),
         Command::Robot { command } => robot(command).await,
         Command::Target { command } => target(command).await,
         Command::Train { args } => run_beside("shapeservo-train", "shapeservo-gpu-predictor", &args),
@@ -383,69 +355,6 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             model(command, &predictor, &sender, seconds(timeout_s, "--timeout-s")?).await
         }
     }
-}
-
-/// `shapeservo viz`'s inputs and outputs.
-#[cfg_attr(not(feature = "viz"), allow(dead_code))]
-struct VizFiles {
-    from: Option<std::path::PathBuf>,
-    save: Option<std::path::PathBuf>,
-    viewer: Option<String>,
-    scenario: Option<std::path::PathBuf>,
-    spec: Option<std::path::PathBuf>,
-    shape: Option<String>,
-}
-
-#[cfg(not(feature = "viz"))]
-async fn viz(_files: VizFiles, _duration: Option<Duration>, _zenoh: &ZenohArgs) -> anyhow::Result<()> {
-    anyhow::bail!("this shapeservo was built without the live view: rebuild it with `cargo build --release -p shapeservo --features viz`")
-}
-
-#[cfg(feature = "viz")]
-async fn viz(files: VizFiles, duration: Option<Duration>, zenoh: &ZenohArgs) -> anyhow::Result<()> {
-    use shapeservo_viz::{LiveView, Output, ViewOptions};
-    let read = |path: &std::path::Path| std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()));
-    let scenario = match &files.scenario {
-        Some(path) => Some(shapeservo_sim::Scenario::from_json_str(&read(path)?).with_context(|| format!("parsing {}", path.display()))?),
-        None => None,
-    };
-    let spec = match &files.spec {
-        Some(path) => Some(shapeservo_deploy::fit::parse_spec(&read(path)?).with_context(|| format!("in {}", path.display()))?),
-        None => None,
-    };
-    let shape = files.shape.as_deref().map(shapeservo_deploy::fit::table3).transpose()?.map(|s| s.kind());
-    let output = match (files.save, files.viewer) {
-        (Some(path), _) => Output::Save(path),
-        (None, Some(url)) => Output::Connect(url),
-        (None, None) => Output::Spawn,
-    };
-    let rec = shapeservo_viz::open(zenoh.cell.as_str(), &output).with_context(|| format!("cannot open the view ({output:?})"))?;
-    let mut view = LiveView::new(rec, ViewOptions { scenario, spec, shape })?;
-    let offered = match &files.from {
-        Some(path) => {
-            let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-            let messages = shapeservo_deploy::record::read_recording(&bytes)?;
-            shapeservo_viz::draw_all(&mut view, messages.iter().map(|m| (m.key.as_str(), m.payload.as_slice())))
-        }
-        None => {
-            let session = open(zenoh).await?;
-            let keys = shapeservo_deploy::record::record_keys(Some(&zenoh.cell))?;
-            eprintln!("drawing cell {} (Ctrl-C stops)", zenoh.cell);
-            let stop = async {
-                let _ = tokio::signal::ctrl_c().await;
-            };
-            let arrived = shapeservo_viz::follow(&session, &keys, &mut view, duration, stop).await?;
-            session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
-            arrived
-        }
-    };
-    view.recording().flush_blocking().context("flushing the view")?;
-    let c = view.counts();
-    println!(
-        "{offered} messages: {} drawn, {} with nothing to draw, {} undecodable, {} fits failed",
-        c.logged, c.ignored, c.undecodable, c.fit_failures
-    );
-    Ok(())
 }
 
 fn demo(out: std::path::PathBuf, max_ticks: u64) -> anyhow::Result<()> {
@@ -807,14 +716,9 @@ mod tests {
     }
 
     #[test]
-    fn viz_takes_a_recording_and_an_rrd_file() {
-        let cli = Cli::try_parse_from(["shapeservo", "viz", "--from", "run.mcap", "--save", "run.rrd", "--shape", "contour"]).unwrap();
-        let Command::Viz { from, save, viewer, shape, .. } = cli.command else { panic!("not viz") };
-        assert_eq!((from.unwrap(), save.unwrap()), ("run.mcap".into(), "run.rrd".into()));
-        assert_eq!((viewer, shape.as_deref()), (None, Some("contour")));
-        let cli = Cli::try_parse_from(["shapeservo", "viz", "--viewer"]).unwrap();
-        let Command::Viz { viewer, .. } = cli.command else { panic!("not viz") };
-        assert_eq!(viewer.as_deref(), Some("rerun+http://127.0.0.1:9876/proxy"));
-        assert!(Cli::try_parse_from(["shapeservo", "viz", "--save", "a.rrd", "--viewer"]).is_err(), "one output");
+    fn viz_passes_its_arguments_on() {
+        let cli = Cli::try_parse_from(["shapeservo", "viz", "--from", "run.mcap", "--save", "run.rrd"]).unwrap();
+        let Command::Viz { args } = cli.command else { panic!("not viz") };
+        assert_eq!(args, ["--from", "run.mcap", "--save", "run.rrd"]);
     }
 }

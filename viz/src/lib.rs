@@ -38,8 +38,14 @@ use shapeservo_protocol::{
 use shapeservo_shape::{FeatureExtractor, FeatureSpec, ShapeKind};
 use shapeservo_sim::{Extrinsics, ObjectKind, Scenario, WorldSnapshot};
 
-/// The rerun SDK this view logs with (for tools and tests that read what it wrote).
-pub use rerun;
+/// The rerun SDK this view logs with (for tools and tests that read what it wrote), laid
+/// out as the `rerun` facade crate lays it out.
+pub mod rerun {
+    pub use re_sdk::*;
+    pub use re_sdk_types::archetypes::{self, *};
+    pub use re_sdk_types::components::{self, Color, Radius};
+    pub use re_sdk_types::datatypes;
+}
 
 /// Entity paths, for blueprints and for tools that read the recording.
 pub mod paths {

@@ -8,9 +8,9 @@ use std::io::BufReader;
 use nalgebra::{Point3, Vector3};
 use re_chunk::Chunk;
 use re_log_types::LogMsg;
-use rerun::archetypes::{LineStrips3D, Mesh3D, Points3D, Scalars, TextLog};
-use rerun::components::{Color, LineStrip3D, Position3D, Scalar, Text};
-use rerun::ComponentDescriptor;
+use shapeservo_viz::rerun::archetypes::{LineStrips3D, Mesh3D, Points3D, Scalars, TextLog};
+use shapeservo_viz::rerun::components::{Color, LineStrip3D, Position3D, Scalar, Text};
+use shapeservo_viz::rerun::ComponentDescriptor;
 use shapeservo_protocol::{self as protocol, FilledFrom, Header, MessageKind, ModelId, NodeId, SafetyEvent, SimObject, samples};
 use shapeservo_sim::{ObjectKind, OccluderState, Scenario, World};
 use shapeservo_viz::{LiveView, Output, ViewOptions, paths};
@@ -31,7 +31,7 @@ fn read_rrd(path: &std::path::Path) -> BTreeMap<String, Vec<Chunk>> {
 }
 
 /// Each logged row of `component` at `entity`, in file order.
-fn rows<C: rerun::Component>(chunks: &BTreeMap<String, Vec<Chunk>>, entity: &str, descriptor: ComponentDescriptor) -> Vec<Vec<C>> {
+fn rows<C: shapeservo_viz::rerun::Component>(chunks: &BTreeMap<String, Vec<Chunk>>, entity: &str, descriptor: ComponentDescriptor) -> Vec<Vec<C>> {
     let mut out = Vec::new();
     for chunk in chunks.get(entity).map(Vec::as_slice).unwrap_or_default() {
         for row in 0..chunk.num_rows() {
@@ -216,7 +216,7 @@ fn a_saved_view_holds_every_entity_with_the_messages_values() {
 
 #[test]
 fn garbage_is_counted_and_skipped_and_the_view_goes_on() {
-    let (rec, storage) = rerun::RecordingStreamBuilder::new("shapeservo").memory().unwrap();
+    let (rec, storage) = shapeservo_viz::rerun::RecordingStreamBuilder::new("shapeservo").memory().unwrap();
     let mut view = LiveView::new(rec, ViewOptions::default()).unwrap();
     let cell = cell();
     let observation = protocol::encode(&cell.observation).unwrap();
@@ -243,7 +243,7 @@ fn garbage_is_counted_and_skipped_and_the_view_goes_on() {
 
 #[test]
 fn an_unusable_observation_clears_the_points_and_says_why() {
-    let (rec, storage) = rerun::RecordingStreamBuilder::new("shapeservo").memory().unwrap();
+    let (rec, storage) = shapeservo_viz::rerun::RecordingStreamBuilder::new("shapeservo").memory().unwrap();
     let mut view = LiveView::new(rec, ViewOptions { shape: Some(shapeservo_shape::ShapeKind::Centerline), ..ViewOptions::default() }).unwrap();
     let mut obs = cell().observation;
     view.on_wire(&protocol::encode(&obs).unwrap()).unwrap();
@@ -278,7 +278,7 @@ fn an_unusable_observation_clears_the_points_and_says_why() {
 
 #[test]
 fn a_spec_for_another_shape_is_refused() {
-    let (rec, _storage) = rerun::RecordingStreamBuilder::new("shapeservo").memory().unwrap();
+    let (rec, _storage) = shapeservo_viz::rerun::RecordingStreamBuilder::new("shapeservo").memory().unwrap();
     let options = ViewOptions {
         spec: Some(shapeservo_shape::FeatureSpec::table3(shapeservo_shape::ShapeKind::Contour)),
         shape: Some(shapeservo_shape::ShapeKind::Surface),
@@ -290,7 +290,7 @@ fn a_spec_for_another_shape_is_refused() {
 
 #[test]
 fn a_run_of_identical_safety_events_is_logged_once() {
-    let (rec, storage) = rerun::RecordingStreamBuilder::new("shapeservo").memory().unwrap();
+    let (rec, storage) = shapeservo_viz::rerun::RecordingStreamBuilder::new("shapeservo").memory().unwrap();
     let mut view = LiveView::new(rec, ViewOptions::default()).unwrap();
     let events = [vec![SafetyEvent::Clamped], vec![SafetyEvent::Clamped], vec![], vec![SafetyEvent::Clamped], vec![SafetyEvent::Clamped]];
     for (seq, events) in events.into_iter().enumerate() {

@@ -1,0 +1,1 @@
+//! No code: this crate's manifest lists dependency features (see `Cargo.toml`).
