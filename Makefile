@@ -1,8 +1,9 @@
-# The commands of the README: `make demo`, `make test` and `make test-viz`. Each script
+# The commands of the README: `make demo`, `make test`, `make test-viz` and
+# `make check-realsense`. Each script
 # first runs scripts/setup.sh, which installs what is missing and is a no-op otherwise.
 SHELL := /bin/bash
 
-.PHONY: setup demo test test-viz experiments
+.PHONY: setup demo test test-viz check-realsense experiments
 
 setup:
 	@scripts/setup.sh
@@ -15,6 +16,9 @@ test:
 
 test-viz:
 	@scripts/test-viz.sh
+
+check-realsense:
+	@scripts/check-realsense.sh
 
 experiments:
 	@scripts/experiments.sh

@@ -20,6 +20,22 @@ scripts/setup.sh
 step "set-up"
 cargo build --quiet --profile test --workspace --exclude shapeservo-viz --all-targets
 step "build"
+cargo nextest run` and the doc tests then find everything built. Each step
+# reports how long it took.
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+step_start=$SECONDS
+step() {
+  local now=$SECONDS
+  printf '[test] %s: %d s\n' "$1" "$(( now - step_start ))"
+  step_start=$now
+}
+scripts/setup.sh
+. scripts/env.sh
+step "set-up"
+cargo build --quiet --profile test --workspace --exclude shapeservo-viz --all-targets
+step "build"
 # The RealSense source against realsense-sys's docs-only bindings, since librealsense2 is
 # not packaged by Debian. A type-check needs the metadata of the camera crate's whole
 # dependency tree, which a build does not leave behind: this is the one step that passes

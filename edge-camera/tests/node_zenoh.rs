@@ -231,7 +231,15 @@ async fn garbage_world_states_are_counted_and_skipped() {
     assert_eq!(obs.header.seq, 8, "the bad ones produce no observation");
     assert!(obs.usable);
     assert_eq!(NodeCounters::get(&h.counters.bad_world_states), 2);
-    assert_eq!(NodeCounters::get(&h.counters.published), 1);
+    // The node counts an observation once its put has returned, which on loopback can be
+    // after the subscriber here already has it.
+    within("the observation is counted", async {
+        while NodeCounters::get(&h.counters.published) < 1 {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    })
+    .await;
+    assert_eq!(NodeCounters::get(&h.counters.published), 1, "one observation, for the good world state");
     h.stop().await;
 }
 
