@@ -20,31 +20,6 @@ scripts/setup.sh
 step "set-up"
 cargo build --quiet --profile test --workspace --exclude shapeservo-viz --all-targets
 step "build"
-cargo nextest run` and the doc tests then find everything built. Each step
-# reports how long it took.
-set -euo pipefail
-root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-cd "$root"
-step_start=$SECONDS
-step() {
-  local now=$SECONDS
-  printf '[test] %s: %d s\n' "$1" "$(( now - step_start ))"
-  step_start=$now
-}
-scripts/setup.sh
-. scripts/env.sh
-step "set-up"
-cargo build --quiet --profile test --workspace --exclude shapeservo-viz --all-targets
-step "build"
-# The RealSense source against realsense-sys's docs-only bindings, since librealsense2 is
-# not packaged by Debian. A type-check needs the metadata of the camera crate's whole
-# dependency tree, which a build does not leave behind: this is the one step that passes
-# over crates the build above compiled (metadata only; build scripts and proc-macros come
-# from that build, hence the test profile).
-if grep -q '^realsense-docs-only' edge-camera/Cargo.toml 2>/dev/null; then
-  cargo check --quiet --profile test -p shapeservo-edge-camera --features realsense-docs-only
-  step "realsense type-check"
-fi
 cargo nextest run --workspace --exclude shapeservo-viz --no-fail-fast "$@"
 # Doc tests are not run by nextest.
 cargo test --workspace --exclude shapeservo-viz --doc --quiet
