@@ -1,30 +1,22 @@
-//! `shapeservo demo`, in-process: the simulated cable, its virtual D455, the camera edge's
-//! extraction and occlusion-aware fusion, the shape features and the planner's control
-//! core, closed in one loop with a scripted occlusion. No Zenoh and no SPN: hidden points
-//! are filled from the last fused shape (hold), and the planner dead-reckons on Ĵ while
-//! the fill is stale.
+//! `shapeservo demo --in-process`: a [`Cell`] on the simulated cable (its virtual D455, the
+//! camera edge's extraction, fusion and features, the planner's control core, and the robot
+//! edge's governor in front of the sim), with a scripted occlusion. No Zenoh and no SPN:
+//! hidden points are filled from the last fused shape (hold), and the planner dead-reckons
+//! on Ĵ while the fill is stale.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::time::Duration;
 
 use anyhow::Context;
-use nalgebra::{DVector, Point3, Vector3};
-use shapeservo_edge_camera::{
-    Extraction, ExtractionConfig, Extractor, FilledFrom, FrameSource, Fusion, FusionConfig,
-    FusionOutcome, NearestPointRegistrar, SimSource,
-};
-use shapeservo_planner::config::WorkspaceBounds;
-use shapeservo_planner::{
-    Clock, ControlCore, ExplorationConfig, FeatureSource, ManualClock, Observation, Phase,
-    PlannerConfig, TickInput,
-};
-use shapeservo_shape::{FeatureExtractor, FeatureSpec, ShapeKind};
-use shapeservo_sim::{ObjectKind, OccluderState, Scenario};
+use nalgebra::Vector3;
+use shapeservo_cell::metrics::GOVERNED_TOLERANCE_MPS;
+use shapeservo_cell::{Cell, CellConfig, Hold, OccluderSchedule, demonstrate};
+use shapeservo_planner::Phase;
+use shapeservo_protocol::FilledFrom;
+use shapeservo_sim::{ObjectKind, Scenario};
 
 /// Control period, s (the paper's 10 Hz).
-pub const PERIOD_S: f64 = 0.1;
-
+pub const PERIOD_S: f64 = shapeservo_cell::CONTROL_PERIOD_S;
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -73,86 +65,10 @@ pub struct DemoSummary {
     pub hold_ticks: u64,
     pub fallback_ticks: u64,
     pub unusable_frames: u64,
+    /// Ticks on which the governor changed the planner's command.
+    pub governed_ticks: u64,
     pub workspace_violations: u64,
     pub run_log: PathBuf,
-}
-
-struct Pipeline {
-    source: SimSource,
-    extractor: Extractor,
-    fusion: Fusion<NearestPointRegistrar>,
-    features: FeatureExtractor,
-}
-
-/// One frame through the camera edge: extract, fuse, fit.
-struct Frame {
-    features: Option<DVector<f64>>,
-    filled_from: FilledFrom,
-    visible_fraction: f64,
-}
-
-impl Pipeline {
-    fn new(scenario: &Scenario) -> anyhow::Result<Self> {
-        let mut source = SimSource::new(scenario, PERIOD_S, None)?;
-        source.set_occluder(Some(OccluderState::absent()));
-        let extractor = Extractor::new(ExtractionConfig::for_sim(scenario))?;
-        let fusion = Fusion::new(
-            FusionConfig { num_points: scenario.sample_points, ..FusionConfig::default() },
-            NearestPointRegistrar { match_radius_m: 0.015, ..NearestPointRegistrar::default() },
-        )?;
-        let spec = FeatureSpec::table3(ShapeKind::Centerline);
-        anyhow::ensure!(
-            spec.num_points() == scenario.sample_points,
-            "the feature spec wants {} points, the scenario gives {}",
-            spec.num_points(),
-            scenario.sample_points
-        );
-        Ok(Self { source, extractor, fusion, features: FeatureExtractor::new(&spec)? })
-    }
-
-    fn step(&mut self, velocity_mps: Vector3<f64>) -> anyhow::Result<Frame> {
-        self.source.set_velocity(velocity_mps);
-        let frame = self.source.next_frame()?.context("the sim source ended")?;
-        let extraction = self.extractor.extract(&frame)?;
-        let visible_fraction = match &extraction {
-            Extraction::Usable(shape) => shape.visible_fraction(),
-            Extraction::Unusable(_) => 0.0,
-        };
-        match self.fusion.fuse(frame.seq, frame.timestamp_ns, &extraction)? {
-            FusionOutcome::Fused(fused) => {
-                let s = self.features.features(&fused.points)?;
-                Ok(Frame { features: Some(DVector::from_vec(s)), filled_from: fused.filled_from, visible_fraction })
-            }
-            FusionOutcome::Unusable(_) => Ok(Frame { features: None, filled_from: FilledFrom::Hold, visible_fraction }),
-        }
-    }
-
-    /// An occluder that hides about a third of the cable from the camera.
-    fn occluder(&self) -> anyhow::Result<OccluderState> {
-        let eye = self.source.camera().extrinsics().optical_center_world();
-        let points = self.source.world().object_points(64)?;
-        let at = points[points.len() * 55 / 100];
-        let center = at + (eye - at) * 0.4;
-        Ok(OccluderState::facing(Point3::from(center.coords), &eye, 0.075, 0.075))
-    }
-
-    /// Moves the gripper by `offset` at the paper's saturation speed.
-    fn move_by(&mut self, offset: Vector3<f64>) -> anyhow::Result<Frame> {
-        let steps = (offset.amax() / (0.01 * PERIOD_S)).ceil().max(1.0) as usize;
-        for _ in 0..steps {
-            self.step(offset / (steps as f64 * PERIOD_S))?;
-        }
-        // One frame at zero velocity, taken where the motion ended.
-        self.step(Vector3::zeros())
-    }
-}
-
-fn filled_name(f: &FilledFrom) -> &'static str {
-    match f {
-        FilledFrom::None => "none",
-        FilledFrom::Prediction { .. } => "prediction",
-        FilledFrom::Hold => "hold",
-    }
 }
 
 /// Runs the demo, calling `progress` once per tick.
@@ -164,27 +80,24 @@ pub fn run(config: &DemoConfig, mut progress: impl FnMut(&TickLine)) -> anyhow::
         std::fs::File::create(&run_log).with_context(|| format!("cannot create {}", run_log.display()))?,
     );
 
-    let scenario = Scenario::default_for(ObjectKind::Cable);
-    let mut pipe = Pipeline::new(&scenario)?;
-
-    // Demonstrate a reachable target: move there, take the features, come back.
-    let start = pipe.step(Vector3::zeros())?.features.context("the cable is not visible at the start")?;
-    let target = pipe.move_by(config.target_offset_m)?.features.context("the cable is not visible at the target")?;
-    let mut frame = pipe.move_by(-config.target_offset_m)?;
-    let initial_error = (&target - &start).norm();
-
-    let mut planner = PlannerConfig { exploration: Some(ExplorationConfig::default()), ..PlannerConfig::default() };
-    planner.control.done_threshold = 0.05 * initial_error;
-    let g = scenario.gripper.clone();
-    // Keep 5 mm inside the sim's own workspace walls.
-    planner.mpc.workspace = Some(WorkspaceBounds {
-        min_m: [g.workspace_min_m[0] + 0.005, g.workspace_min_m[1] + 0.005, g.workspace_min_m[2] + 0.005],
-        max_m: [g.workspace_max_m[0] - 0.005, g.workspace_max_m[1] - 0.005, g.workspace_max_m[2] - 0.005],
-    });
-    let threshold = planner.control.done_threshold;
-    let clock = ManualClock::new();
-    let p = target.len();
-    let mut core = ControlCore::new(planner, p, clock.clone(), None)?;
+    let mut scenario = Scenario::default_for(ObjectKind::Cable);
+    // The demo places its own occluder.
+    scenario.occluder.schedule = shapeservo_sim::OccluderSchedule::Off;
+    let camera = shapeservo_edge_camera::node::NodeConfig::for_sim(&scenario);
+    let demo = demonstrate(&scenario, &camera, config.target_offset_m, PERIOD_S)?;
+    let initial_error = demo.initial_error();
+    let threshold = 0.05 * initial_error;
+    let window = &config.occlusion_servo_ticks;
+    let occluder = (!window.is_empty()).then(|| OccluderSchedule::fixed(window.clone(), 0.55, 0.075, 0.4));
+    let cell_config = CellConfig {
+        safety: shapeservo_cell::config::safety(&scenario, PERIOD_S),
+        planner: shapeservo_cell::config::planner(PERIOD_S, threshold, shapeservo_cell::config::planner_workspace(&scenario)),
+        camera,
+        sim: scenario.clone(),
+        occluder,
+        occluder_phase: 0.0,
+    };
+    let mut cell = Cell::new(cell_config, demo.target.features.clone(), Box::new(Hold))?;
 
     let mut summary = DemoSummary {
         converged: false,
@@ -196,77 +109,49 @@ pub fn run(config: &DemoConfig, mut progress: impl FnMut(&TickLine)) -> anyhow::
         hold_ticks: 0,
         fallback_ticks: 0,
         unusable_frames: 0,
+        governed_ticks: 0,
         workspace_violations: 0,
         run_log: run_log.clone(),
     };
-    let mut servo_ticks = 0u64;
-    let mut occluded = false;
+    let g = &scenario.gripper;
     for k in 0..config.max_ticks {
-        let observation = frame.features.as_ref().map(|features| Observation {
-            features: features.clone(),
-            captured_at: clock.now(),
-            source: match frame.filled_from {
-                FilledFrom::None => FeatureSource::FullyVisible,
-                FilledFrom::Prediction { .. } => FeatureSource::FilledFromFreshPrediction,
-                FilledFrom::Hold => FeatureSource::FilledFromStaleHold,
-            },
-        });
-        let r = pipe.source.world().gripper_position().coords;
-        let out = core.tick(&TickInput {
-            observation: observation.as_ref(),
-            robot_position: r,
-            target: &target,
-            predictor_alive: false,
-        });
-        serde_json::to_writer(&mut log, &out.log).context("writing the run log")?;
+        let tick = cell.tick()?;
+        serde_json::to_writer(&mut log, &tick.planner.log).context("writing the run log")?;
         log.write_all(b"\n")?;
         summary.ticks = k + 1;
-        if frame.features.is_none() {
-            summary.unusable_frames += 1;
-        }
-        if matches!(frame.filled_from, FilledFrom::Hold) {
-            summary.hold_ticks += 1;
-        }
-        if out.status.fallback {
-            summary.fallback_ticks += 1;
-        }
-        if occluded {
-            summary.occluded_ticks += 1;
-        }
+        let usable = tick.observation.as_ref().filter(|o| o.usable);
+        let filled_from = usable.map_or(&FilledFrom::Hold, |o| &o.filled_from);
+        summary.unusable_frames += u64::from(usable.is_none());
+        summary.hold_ticks += u64::from(matches!(filled_from, FilledFrom::Hold));
+        summary.fallback_ticks += u64::from(tick.planner.status.fallback);
+        summary.occluded_ticks += u64::from(tick.occluded);
+        let commanded = tick.planner.command.velocity_mps;
+        summary.governed_ticks += u64::from((commanded - tick.applied_mps()).amax() > GOVERNED_TOLERANCE_MPS);
         progress(&TickLine {
             tick: k,
-            phase: out.status.phase,
-            error: out.status.error_norm,
-            filled_from: filled_name(&frame.filled_from),
-            visible_fraction: frame.visible_fraction,
-            fallback: out.status.fallback,
+            phase: tick.phase(),
+            error: tick.planner.status.error_norm,
+            filled_from: filled_from.label(),
+            visible_fraction: tick.observation.as_ref().map_or(0.0, |o| o.visible_fraction()),
+            fallback: tick.planner.status.fallback,
         });
-        if out.status.phase == Phase::Done {
+        if let Some(fault) = &tick.world_fault {
+            anyhow::bail!("the simulated world could not follow the command at tick {k}: {fault}");
+        }
+        if tick.phase() == Phase::Done {
             summary.converged = true;
             break;
         }
-        if out.status.phase == Phase::Servoing {
-            servo_ticks += 1;
-        }
-        let want_occluder = config.occlusion_servo_ticks.contains(&servo_ticks);
-        if want_occluder != occluded {
-            occluded = want_occluder;
-            let state = if occluded { pipe.occluder()? } else { OccluderState::absent() };
-            pipe.source.set_occluder(Some(state));
-        }
-        frame = pipe.step(out.command.velocity_mps)?;
         // The sim stops the gripper at its workspace walls; touching one is a violation.
-        let r = pipe.source.world().gripper_position();
+        let r = cell.world().gripper_position();
         if (0..3).any(|i| r[i] <= g.workspace_min_m[i] + 1e-9 || r[i] >= g.workspace_max_m[i] - 1e-9) {
             summary.workspace_violations += 1;
         }
-        clock.advance(Duration::from_secs_f64(PERIOD_S));
     }
     log.flush()?;
     // The final error is measured on a clear view, not on a filled shape.
-    pipe.source.set_occluder(Some(OccluderState::absent()));
-    if let Some(s) = pipe.step(Vector3::zeros())?.features {
-        summary.final_error = (&target - s).norm();
+    if let (Some(e), _) = cell.clear_view_error()? {
+        summary.final_error = e;
     }
     write_summary(&config.out_dir, &summary)?;
     Ok(summary)

@@ -14,19 +14,17 @@ use std::time::Duration;
 
 use anyhow::Context;
 use nalgebra::Vector3;
-use shapeservo_edge_camera::node::{CameraPipeline, NodeConfig as CameraConfig, NodeCounters, NodeSource};
-use shapeservo_edge_camera::{FrameSource, SimSource};
-use shapeservo_edge_robot::{DriverConfig, NodeConfig as RobotConfig, SafetyConfig, SimDriver, WorkspaceBox};
-use shapeservo_planner::config::WorkspaceBounds;
+use shapeservo_cell::metrics;
+use shapeservo_edge_camera::node::{NodeConfig as CameraConfig, NodeCounters, NodeSource};
+use shapeservo_edge_robot::{DriverConfig, NodeConfig as RobotConfig, SimDriver};
 use shapeservo_planner::node::{EpochClock, NodeConfig as PlannerNodeConfig, RunLog};
-use shapeservo_planner::{ExplorationConfig, PlannerConfig};
 use shapeservo_protocol::keys::{self, Role};
 use shapeservo_protocol::session::{Mode, ZenohArgs};
 use shapeservo_protocol::{
     CellId, FallbackState, FilledFrom, Header, MessageKind, Observation, OccluderRect, PlannerState, PlannerStatus, RobotState,
     NodeId, RobotId, SimOccluder, Target, decode, encode,
 };
-use shapeservo_sim::{Camera, ObjectKind, OccluderSchedule, OccluderState, Scenario, World};
+use shapeservo_sim::{Camera, ObjectKind, OccluderSchedule, Scenario, World};
 use tokio::sync::oneshot;
 
 /// What to run.
@@ -154,82 +152,34 @@ pub struct TracePoint {
     pub occluded: bool,
 }
 
-/// A 7.5 cm square occluder between the camera and the cable, covering about a third
-/// of it around 55 % of its length (seen from the camera), in `scenario`'s rest pose.
+/// The demo's occluder: a 7.5 cm square between the camera and the cable, over 55 % of its
+/// length and 40 % of the way to the camera, in `scenario`'s rest pose (about a third of
+/// the cable hidden).
 pub fn occluder_over_cable(scenario: &Scenario) -> anyhow::Result<OccluderRect> {
-    let world = World::new(scenario)?;
-    let eye = Camera::new(scenario)?.extrinsics().optical_center_world();
-    let points = world.object_points(64)?;
-    let at = points[points.len() * 55 / 100];
-    let center = at + (eye - at) * 0.4;
-    Ok(OccluderRect { center_m: [center.x, center.y, center.z], width_m: 0.075, height_m: 0.075 })
-}
-
-/// Demonstrates a target as an operator would: on a private copy of the world, move the
-/// gripper by `offset` at the speed limit, and take what the camera edge makes of the
-/// view there (clear of the occluder). Returns the observation at the start and the
-/// one at the target.
-pub fn demonstrate(scenario: &Scenario, offset: Vector3<f64>, rate_hz: f64) -> anyhow::Result<(Observation, Observation)> {
-    let period = 1.0 / rate_hz;
-    let mut source = SimSource::new(scenario, period, None)?;
-    source.set_occluder(Some(OccluderState::absent()));
-    let mut camera = CameraPipeline::new(&CameraConfig::for_sim(scenario))?;
-    let mut seq = 0;
-    let mut observe = |source: &mut SimSource| -> anyhow::Result<Observation> {
-        let frame = source.next_frame()?.context("the sim source ended")?;
-        seq += 1;
-        let obs = camera.process(seq, &frame)?;
-        anyhow::ensure!(obs.usable, "the camera edge cannot see the cable at the demonstrated pose");
-        Ok(obs)
-    };
-    source.set_velocity(Vector3::zeros());
-    let start = observe(&mut source)?;
-    let steps = (offset.amax() / (0.01 * period)).ceil().max(1.0) as usize;
-    for _ in 0..steps {
-        source.set_velocity(offset / (steps as f64 * period));
-        observe(&mut source)?;
-    }
-    source.set_velocity(Vector3::zeros());
-    let target = observe(&mut source)?;
-    Ok((start, target))
-}
-
-fn box_inside(min: [f64; 3], max: [f64; 3], margin: f64) -> ([f64; 3], [f64; 3]) {
-    (min.map(|v| v + margin), max.map(|v| v - margin))
+    let schedule = shapeservo_cell::OccluderSchedule::fixed(0..1, 0.55, 0.075, 0.4);
+    let center = schedule
+        .center_at(0, 0.0, &World::new(scenario)?, &Camera::new(scenario)?)?
+        .context("the occluder's window starts at tick 0")?;
+    Ok(OccluderRect { center_m: [center.x, center.y, center.z], width_m: schedule.size_m, height_m: schedule.size_m })
 }
 
 fn robot_config(scenario: &Scenario, rate_hz: f64, ids: &Ids) -> RobotConfig {
-    let g = &scenario.gripper;
     // The governor's box lies 3 mm inside the sim's walls, the planner's 5 mm.
-    let (min_m, max_m) = box_inside(g.workspace_min_m, g.workspace_max_m, 0.003);
     RobotConfig {
         robot: ids.robot.clone(),
         node_id: ids.edge_robot.clone(),
         rate_hz,
         allowed_planner: Some(ids.planner.clone()),
         allowed_operator: Some(ids.operator.clone()),
-        safety: SafetyConfig {
-            max_speed_mps: [0.01; 3],
-            max_accel_mps2: 0.01 * rate_hz,
-            workspace: WorkspaceBox { min_m, max_m },
-            watchdog_period_s: 0.5,
-            tick_period_s: 1.0 / rate_hz,
-            allowed_sender: None,
-        },
+        safety: shapeservo_cell::config::safety(scenario, 1.0 / rate_hz),
         driver: DriverConfig::Sim { scenario_file: None, object: Some(ObjectKind::Cable) },
     }
 }
 
 fn planner_config(scenario: &Scenario, rate_hz: f64, threshold: f64) -> PlannerNodeConfig {
-    let mut planner = PlannerConfig { exploration: Some(ExplorationConfig::default()), ..PlannerConfig::default() };
-    planner.control.period_s = 1.0 / rate_hz;
-    planner.control.command_validity_s = 1.5 / rate_hz;
-    planner.control.done_threshold = threshold;
-    let g = &scenario.gripper;
-    let (min_m, max_m) = box_inside(g.workspace_min_m, g.workspace_max_m, 0.005);
-    planner.mpc.workspace = Some(WorkspaceBounds { min_m, max_m });
+    let workspace = shapeservo_cell::config::planner_workspace(scenario);
     PlannerNodeConfig {
-        planner,
+        planner: shapeservo_cell::config::planner(1.0 / rate_hz, threshold, workspace),
         feature_spec: None,
         initial_jacobian: None,
         max_robot_state_age_s: 3.0 / rate_hz,
@@ -280,14 +230,6 @@ pub async fn wait_alive(session: &zenoh::Session, key: &zenoh::key_expr::OwnedKe
     }
 }
 
-fn filled_name(f: &FilledFrom) -> &'static str {
-    match f {
-        FilledFrom::None => "none",
-        FilledFrom::Prediction { .. } => "prediction",
-        FilledFrom::Hold => "hold",
-    }
-}
-
 /// The newest observation and robot state, and the distance travelled, as the operator's
 /// subscribers see them.
 #[derive(Debug, Default)]
@@ -310,8 +252,9 @@ pub async fn run(config: &StackConfig, mut progress: impl FnMut(&ProgressLine)) 
     let mut scenario = Scenario::default_for(ObjectKind::Cable);
     scenario.occluder.schedule = OccluderSchedule::Off;
     let occluder = occluder_over_cable(&scenario)?;
-    let (start, target_obs) = demonstrate(&scenario, config.target_offset_m, config.rate_hz)?;
-    let demonstrated_error = distance(&start.features, &target_obs.features);
+    let demo = shapeservo_cell::demonstrate(&scenario, &CameraConfig::for_sim(&scenario), config.target_offset_m, 1.0 / config.rate_hz)?;
+    let target_obs = demo.target.clone();
+    let demonstrated_error = demo.initial_error();
     let threshold = config.threshold_fraction * demonstrated_error;
 
     // The router, and one client per node, as on separate machines.
@@ -508,10 +451,6 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-fn distance(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt()
-}
-
 /// Follows the planner's status until it converges or `max_ticks` pass, and computes the
 /// metrics. `republish` sends the target again while the planner has not taken it.
 async fn watch<R, RFut, O, OFut>(
@@ -589,7 +528,7 @@ where
             state: status.state,
             error: status.error_norm,
             fallback: status.fallback,
-            filled_from: filled_name(&filled_from),
+            filled_from: filled_from.label(),
             visible_fraction,
             model: status.predictor_model.as_ref().map(ToString::to_string),
         });
@@ -607,15 +546,30 @@ where
     let final_error = known.last().copied().unwrap_or(f64::NAN);
     // t_d and t_s count from the first servo tick: from its error to 10 % of it, and
     // from there to convergence.
-    let servo_start = states.iter().position(|s| *s != PlannerState::Exploring);
-    let (t_d, t_s) = match servo_start.and_then(|i0| trace[i0..].iter().find_map(|t| t.error).map(|e0| (i0, e0))) {
-        Some((i0, e0)) => {
-            let d = trace[i0..].iter().position(|t| t.error.is_some_and(|e| e <= 0.1 * e0));
-            let s = d.and_then(|d| states[i0 + d..].iter().position(|s| *s == PlannerState::Converged));
-            (d.map(|d| d as u64), s.map(|s| s as u64))
-        }
-        None => (None, None),
-    };
+    // t_d and t_s count from the first servo tick, as in the experiments.
+    let servo_trace: Vec<metrics::TracePoint> = trace
+        .iter()
+        .zip(&states)
+        .filter(|(_, state)| !matches!(state, PlannerState::Waiting | PlannerState::Exploring))
+        .enumerate()
+        .map(|(k, (t, _))| metrics::TracePoint {
+            tick: k as u64,
+            error: t.error,
+            true_error: t.error.unwrap_or(f64::NAN),
+            r: [0.0; 3],
+            u: [0.0; 3],
+            applied: [0.0; 3],
+            q3: None,
+            t1: None,
+            t2: None,
+            occluded: t.occluded,
+            visible_fraction: 1.0,
+            fallback: false,
+        })
+        .collect();
+    let unbounded = metrics::Box3 { min_m: [f64::NEG_INFINITY; 3], max_m: [f64::INFINITY; 3] };
+    let servo_metrics = metrics::compute(&servo_trace, threshold, converged, final_error, &unbounded);
+    let (t_d, t_s) = (servo_metrics.t_d, servo_metrics.t_s);
     Ok(StackSummary {
         converged,
         initial_error,
@@ -702,6 +656,9 @@ pub fn plot(summary: &StackSummary, path: &Path) -> anyhow::Result<()> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use shapeservo_edge_camera::node::CameraPipeline;
+    use shapeservo_edge_camera::{FrameSource, SimSource};
+    use shapeservo_sim::OccluderState;
 
     fn occluder_state(world: &World, rect: &OccluderRect) -> OccluderState {
         world.occluder_facing_camera(nalgebra::Point3::from(rect.center_m), rect.width_m, rect.height_m)

@@ -2,8 +2,8 @@
 //! images (§VII-A, Fig. 17), and occlusion-aware fusion with predictions.
 //!
 //! The pipeline for one frame is `FrameSource::next_frame` → `Extractor::extract`
-//! → `Fusion::fuse`. Only [`node`] touches the network: it fits the features and
-//! publishes observations over Zenoh.
+//! → `Fusion::fuse`, then the feature fit: [`pipeline::CameraPipeline`]. Only [`node`]
+//! touches the network: it runs that pipeline and publishes observations over Zenoh.
 
 mod config;
 mod contour;
@@ -14,6 +14,7 @@ mod fusion;
 mod geometry;
 pub mod mask;
 pub mod node;
+pub mod pipeline;
 #[cfg(feature = "realsense")]
 pub mod realsense;
 mod replay;

@@ -6,6 +6,7 @@
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
+use shapeservo_protocol::limits::{CONTROL_PERIOD_S, SATURATION_MPS};
 
 use crate::error::RobotError;
 
@@ -81,11 +82,12 @@ impl SafetyConfig {
     /// The paper's limits (|u_i| ≤ 0.01 m/s at 10 Hz) with a given box.
     pub fn paper_defaults(workspace: WorkspaceBox) -> Self {
         Self {
-            max_speed_mps: [0.01; 3],
-            max_accel_mps2: 0.1,
+            max_speed_mps: [SATURATION_MPS; 3],
+            // One tick may go from rest to full speed.
+            max_accel_mps2: SATURATION_MPS / CONTROL_PERIOD_S,
             workspace,
             watchdog_period_s: 0.5,
-            tick_period_s: 0.1,
+            tick_period_s: CONTROL_PERIOD_S,
             allowed_sender: None,
         }
     }

@@ -54,7 +54,7 @@ fn default_node_id() -> NodeId {
 }
 
 fn default_rate_hz() -> f64 {
-    10.0
+    1.0 / shapeservo_protocol::limits::CONTROL_PERIOD_S
 }
 
 /// The node's configuration file (`edge-robot.json`): who it is, how fast it

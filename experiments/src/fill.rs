@@ -42,6 +42,22 @@ impl Filler {
     }
 }
 
+/// The cell's fill: the predictor runs in-process where the nodes run it in the predictor
+/// service.
+impl shapeservo_cell::Fill for &Filler {
+    fn model_id(&self) -> &str {
+        Filler::model_id(self)
+    }
+
+    fn alive(&self) -> bool {
+        !matches!(self, Filler::Hold)
+    }
+
+    fn predict(&mut self, input: &shapeservo_cell::FillInput) -> anyhow::Result<Option<Vec<[f64; 3]>>> {
+        Filler::predict(self, &PredictInput { c_k: input.c_k.clone(), r_k: input.r_k, u_k: input.u_k })
+    }
+}
+
 /// How SPNs are trained when a scenario names none.
 #[derive(Debug, Clone)]
 pub struct TrainingPlan {
@@ -64,7 +80,7 @@ pub fn camera_babbling(scenario: &ExperimentScenario, sim: &SimScenario, samples
     source.set_occluder(Some(shapeservo_sim::OccluderState::absent()));
     let mut camera = shapeservo_edge_camera::node::CameraPipeline::new(&crate::run::camera_config(scenario.object, sim)?)?;
     let start = source.world().gripper_position();
-    let mut rng = crate::run::SplitMix(seed ^ 0x5EED);
+    let mut rng = shapeservo_sim::SplitMix::new(seed);
     let mut u = nalgebra::Vector3::<f64>::zeros();
     let mut out = Vec::with_capacity(samples);
     let mut previous: Option<(Vec<[f64; 3]>, [f64; 3], [f64; 3])> = None;

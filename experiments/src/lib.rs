@@ -1,8 +1,9 @@
 //! The paper's evaluation (§VII) on the simulated world.
 //!
 //! - [`scenario`]: scenario files (object, method, stiffness, target, occluder, seed).
-//! - [`run`]: one closed-loop run, in-process and faster than real time.
-//! - [`metrics`]: T_max, t_d, t_s, d_eff, Q3, T1, T2 and workspace violations.
+//! - [`run`]: one closed-loop run of a `shapeservo_cell::Cell`, faster than real time.
+//! - [`metrics`]: T_max, t_d, t_s, d_eff, Q3, T1, T2 and workspace violations (the
+//!   cell crate's, re-exported).
 //! - [`jacobian`]: Fig. 23, the Jacobian estimators on babbling data.
 //! - [`fill`]: the SPN, the linear baseline or hold for the hidden points.
 //! - [`plot`]: the figures as PNGs.
@@ -10,7 +11,7 @@
 
 pub mod fill;
 pub mod jacobian;
-pub mod metrics;
+pub use shapeservo_cell::metrics;
 pub mod plot;
 pub mod report;
 pub mod run;

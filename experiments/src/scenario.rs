@@ -22,6 +22,7 @@ use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use shapeservo_planner::config::{EstimatorConfig, IemConfig, MpcConfig, RtmConfig, UkfConfig};
 use shapeservo_sim::{ObjectKind, ObjectParams, Scenario as SimScenario};
+pub use shapeservo_cell::OccluderSchedule;
 
 /// The four compared methods of §VII-F.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -197,47 +198,6 @@ impl Fill {
     }
 }
 
-/// A square occluder between the camera and the object that moves along it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct OccluderSchedule {
-    /// First servo tick it covers (servo ticks count from the end of the exploration).
-    pub start_tick: u64,
-    /// First servo tick it no longer covers.
-    pub end_tick: u64,
-    /// Side of the square, m.
-    pub size_m: f64,
-    /// Where along the object (0 = first point, 1 = last) its centre sweeps between.
-    pub sweep: [f64; 2],
-    /// Ticks of one sweep back and forth.
-    pub period_ticks: f64,
-    /// Fraction of the way from the object towards the camera it sits at.
-    pub towards_camera: f64,
-}
-
-impl Default for OccluderSchedule {
-    fn default() -> Self {
-        Self { start_tick: 5, end_tick: 60, size_m: 0.07, sweep: [0.35, 0.75], period_ticks: 40.0, towards_camera: 0.4 }
-    }
-}
-
-impl OccluderSchedule {
-    fn validate(&self) -> anyhow::Result<()> {
-        anyhow::ensure!(self.start_tick < self.end_tick, "occluder: start_tick must be below end_tick");
-        anyhow::ensure!(self.size_m.is_finite() && self.size_m > 0.0 && self.size_m < 1.0, "occluder: size_m must be in (0, 1) m");
-        anyhow::ensure!(
-            self.sweep.iter().all(|f| (0.0..=1.0).contains(f)),
-            "occluder: sweep positions must be in [0, 1]"
-        );
-        anyhow::ensure!(self.period_ticks.is_finite() && self.period_ticks >= 2.0, "occluder: period_ticks must be ≥ 2");
-        anyhow::ensure!(
-            self.towards_camera.is_finite() && self.towards_camera > 0.0 && self.towards_camera < 1.0,
-            "occluder: towards_camera must be in (0, 1)"
-        );
-        Ok(())
-    }
-}
-
 /// One closed-loop experiment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -281,6 +241,11 @@ pub struct ExperimentScenario {
     /// size scales still apply).
     #[serde(default)]
     pub sim: Option<PathBuf>,
+    /// The controller's saturation per axis, m/s, when it differs from the paper's 0.01.
+    /// The robot edge's governor keeps the paper's limit whatever this says, so a larger
+    /// value shows the governor clamping the commands.
+    #[serde(default)]
+    pub controller_saturation_mps: Option<f64>,
 }
 
 fn one() -> f64 {
@@ -317,6 +282,7 @@ impl ExperimentScenario {
             max_ticks: default_max_ticks(),
             threshold_fraction: default_threshold_fraction(),
             sim: None,
+            controller_saturation_mps: None,
         }
     }
 
@@ -363,6 +329,9 @@ impl ExperimentScenario {
         }
         if let Some(o) = &self.occluder {
             o.validate()?;
+        }
+        if let Some(v) = self.controller_saturation_mps {
+            anyhow::ensure!(v.is_finite() && v > 0.0 && v <= 1.0, "controller_saturation_mps = {v} must be in (0, 1] m/s");
         }
         anyhow::ensure!(self.max_ticks >= 1 && self.max_ticks <= 100_000, "max_ticks must be in 1..=100000");
         anyhow::ensure!(

@@ -53,6 +53,29 @@ fn cm3_servoes_the_cable_to_its_target_under_the_occluder() {
     );
 }
 
+/// An experiment's commands pass through the robot edge's governor, as on the robot: a
+/// controller allowed three times the paper's saturation asks for more than 1 cm/s, and
+/// the arm never gets more than 1 cm/s on any axis, nor moves more than 1 mm per tick.
+#[test]
+fn commands_beyond_the_saturation_are_clamped_by_the_governor() {
+    let mut s = ExperimentScenario::paper(Object::Cable, Method::Cm3);
+    s.fill = Fill::Hold;
+    s.occluder = None;
+    s.controller_saturation_mps = Some(0.03);
+    s.max_ticks = 30;
+    let r = run(&s, &Filler::Hold, None).unwrap();
+    let m = &r.metrics;
+    assert!(m.max_speed_mps > 0.011, "the controller never asked for more than the saturation: {}", m.max_speed_mps);
+    assert!(m.max_applied_speed_mps <= 0.01 + 1e-12, "the governor let {} m/s through", m.max_applied_speed_mps);
+    assert!(m.governed_ticks > 0);
+    for w in r.trace.windows(2) {
+        for i in 0..3 {
+            let step = (w[1].r[i] - w[0].r[i]).abs();
+            assert!(step <= 0.01 * 0.1 + 1e-9, "tick {}: the gripper moved {step} m on axis {i}", w[1].tick);
+        }
+    }
+}
+
 /// A scenario file run as a user would: the folder holds the run log, the metrics and
 /// the plot, and the run log has one record per tick.
 #[test]

@@ -5,6 +5,7 @@
 //! values for γ, μ, Υ1, Υ2; ours are documented on each field.
 
 use serde::{Deserialize, Serialize};
+use shapeservo_protocol::limits::{CONTROL_PERIOD_S, SATURATION_MPS};
 
 use crate::error::PlannerError;
 
@@ -342,8 +343,8 @@ impl Default for MpcConfig {
             formulation: MpcFormulation::Banded,
             feature_weight: 1.0,
             input_weight: 1e-4,
-            velocity_min_mps: [-0.01; 3],
-            velocity_max_mps: [0.01; 3],
+            velocity_min_mps: [-SATURATION_MPS; 3],
+            velocity_max_mps: [SATURATION_MPS; 3],
             workspace: None,
             solver_time_limit_s: 0.02,
             solver_max_iterations: 100,
@@ -480,7 +481,7 @@ pub struct ControlConfig {
 impl Default for ControlConfig {
     fn default() -> Self {
         Self {
-            period_s: 0.1,
+            period_s: CONTROL_PERIOD_S,
             max_observation_age_s: 0.15,
             max_blind_s: 2.0,
             done_threshold: 0.005,

@@ -2,6 +2,13 @@
 
 use crate::error::DecodeError;
 
+/// The control period Δt, s: the paper's 10 Hz loop (§VII-A). The planner's period, the
+/// robot edge's tick and the in-process cell's tick all default to this one value.
+pub const CONTROL_PERIOD_S: f64 = 0.1;
+/// The paper's saturation |u_i| ≤ 0.01 m/s per axis (§VII-A, eq. 38), the default of the
+/// planner's bounds and of the robot edge's speed limit.
+pub const SATURATION_MPS: f64 = 0.01;
+
 /// Largest ordinary message, bytes.
 pub const MAX_MESSAGE_BYTES: usize = 16 * 1024 * 1024;
 /// Largest model package, bytes.

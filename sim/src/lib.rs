@@ -25,4 +25,5 @@ pub use scenario::{
     LoopParams, ObjectKind, ObjectParams, OccluderParams, OccluderSchedule, PlateParams, Scenario,
     SceneParams, SheetGrasp, SheetParams, SolverParams, Waypoint,
 };
+pub use rng::SplitMix;
 pub use world::{StepReport, WorkspaceViolation, World, WorldSnapshot};

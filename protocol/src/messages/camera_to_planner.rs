@@ -29,6 +29,17 @@ pub enum FilledFrom {
     Hold,
 }
 
+impl FilledFrom {
+    /// `none`, `prediction` or `hold`, for logs and progress lines.
+    pub fn label(&self) -> &'static str {
+        match self {
+            FilledFrom::None => "none",
+            FilledFrom::Prediction { .. } => "prediction",
+            FilledFrom::Hold => "hold",
+        }
+    }
+}
+
 /// One camera frame turned into an ordered shape and its features (tick k).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Observation {

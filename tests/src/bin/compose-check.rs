@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail, ensure};
 use clap::{Parser, Subcommand};
 use nalgebra::Vector3;
-use shapeservo_deploy::stack::{demonstrate, occluder_over_cable, wait_alive};
+use shapeservo_deploy::stack::{occluder_over_cable, wait_alive};
 use shapeservo_protocol::session::{Mode, ZenohArgs};
 use shapeservo_protocol::{
     CellId, FallbackState, Header, MessageKind, ModelAction, NodeId, Observation, PlannerState, PlannerStatus, Prediction,
@@ -430,7 +430,9 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
     }
     println!("[compose] all four nodes alive after {:.1} s", started.elapsed().as_secs_f64());
 
-    let (start, goal) = demonstrate(&scenario, Vector3::from(TARGET_OFFSET_M), RATE_HZ)?;
+    let camera = shapeservo_edge_camera::node::NodeConfig::for_sim(&scenario);
+    let demo = shapeservo_cell::demonstrate(&scenario, &camera, Vector3::from(TARGET_OFFSET_M), 1.0 / RATE_HZ)?;
+    let (start, goal) = (demo.start, demo.target);
     let mut op = Operator {
         session: session.clone(),
         cell: args.cell.clone(),

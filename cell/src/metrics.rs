@@ -8,6 +8,7 @@
 //! - Q3 (eq. 39): mean and maximum over the servo ticks that had a Ĵ.
 //! - T1 and T2 (eq. 24): means over the ticks that report them.
 //! - Workspace violations: servo ticks whose robot position lies outside the task box.
+//! - Governed ticks: servo ticks on which the robot edge's governor changed the command.
 
 use serde::{Deserialize, Serialize};
 
@@ -22,8 +23,11 @@ pub struct TracePoint {
     pub true_error: f64,
     /// Robot position r_k, m.
     pub r: [f64; 3],
-    /// Commanded velocity u_k, m/s.
+    /// The planner's command u_k, m/s.
     pub u: [f64; 3],
+    /// The velocity the robot edge's governor let through to the arm for u_k, m/s.
+    #[serde(default)]
+    pub applied: [f64; 3],
     pub q3: Option<f64>,
     pub t1: Option<f64>,
     pub t2: Option<f64>,
@@ -67,8 +71,14 @@ pub struct Metrics {
     pub workspace_violations: u64,
     /// Largest distance outside the task box, m.
     pub max_workspace_excess_m: f64,
-    /// Largest |u| component, m/s.
+    /// Largest |u| component the planner commanded, m/s.
     pub max_speed_mps: f64,
+    /// Largest |u| component the governor let through, m/s.
+    #[serde(default)]
+    pub max_applied_speed_mps: f64,
+    /// Servo ticks on which the governor changed the planner's command.
+    #[serde(default)]
+    pub governed_ticks: u64,
     pub occluded_ticks: u64,
     pub fallback_ticks: u64,
 }
@@ -76,6 +86,10 @@ pub struct Metrics {
 /// Tolerance of the workspace check: the MPC's solver tolerance and the sim's substeps
 /// leave positions a few micrometres past a bound the controller held.
 pub const WORKSPACE_TOLERANCE_M: f64 = 1e-4;
+
+/// A command differs from what the governor applied when some axis differs by more than
+/// this, m/s (far below the 1e-3 m/s a clamp at the paper's limits would leave).
+pub const GOVERNED_TOLERANCE_MPS: f64 = 1e-9;
 
 fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
     let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
@@ -115,6 +129,8 @@ pub fn compute(trace: &[TracePoint], threshold: f64, converged: bool, final_erro
         workspace_violations: trace.iter().filter(|t| workspace.violated_by(&t.r, WORKSPACE_TOLERANCE_M)).count() as u64,
         max_workspace_excess_m: trace.iter().map(|t| excess(&t.r)).fold(0.0, f64::max),
         max_speed_mps: trace.iter().flat_map(|t| t.u).map(f64::abs).fold(0.0, f64::max),
+        max_applied_speed_mps: trace.iter().flat_map(|t| t.applied).map(f64::abs).fold(0.0, f64::max),
+        governed_ticks: trace.iter().filter(|t| (0..3).any(|i| (t.u[i] - t.applied[i]).abs() > GOVERNED_TOLERANCE_MPS)).count() as u64,
         occluded_ticks: trace.iter().filter(|t| t.occluded).count() as u64,
         fallback_ticks: trace.iter().filter(|t| t.fallback).count() as u64,
     }
@@ -140,6 +156,7 @@ mod tests {
             true_error: error,
             r,
             u: [0.0; 3],
+            applied: [0.0; 3],
             q3: None,
             t1: None,
             t2: None,
@@ -168,7 +185,8 @@ mod tests {
         trace[2].t2 = Some(0.02);
         trace[5].occluded = true;
         trace[5].fallback = true;
-        trace[6].u = [0.0, -0.01, 0.004];
+        trace[6].u = [0.0, -0.02, 0.004];
+        trace[6].applied = [0.0, -0.01, 0.004];
         // The box ends at x = 0.013: ticks 5 (x = 0.015) and 6 (x = 0.018) are outside.
         let ws = Box3 { min_m: [-0.001, -0.001, -0.001], max_m: [0.013, 0.05, 0.001] };
         let m = compute(&trace, 0.005, true, 0.0045, &ws);
@@ -184,7 +202,10 @@ mod tests {
         assert_eq!(m.t2_mean, Some(0.02));
         assert_eq!(m.workspace_violations, 2);
         assert!((m.max_workspace_excess_m - 0.005).abs() < 1e-12);
-        assert_eq!(m.max_speed_mps, 0.01);
+        assert_eq!(m.max_speed_mps, 0.02);
+        assert_eq!(m.max_applied_speed_mps, 0.01);
+        // Tick 6 was clamped; every other tick's command went through unchanged.
+        assert_eq!(m.governed_ticks, 1);
         assert_eq!((m.occluded_ticks, m.fallback_ticks), (1, 1));
         assert_eq!((m.initial_error, m.final_error, m.converged), (1.0, 0.0045, true));
     }
