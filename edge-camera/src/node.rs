@@ -28,7 +28,6 @@ use shapeservo_protocol::keys::{self, Role};
 use shapeservo_protocol::{CellId, Observation};
 use shapeservo_sim::Camera;
 use tokio::sync::mpsc;
-use zenoh::qos::{CongestionControl, Priority, Reliability};
 
 use crate::{CameraError, FrameSource};
 
@@ -119,28 +118,21 @@ pub async fn run_node(
     let (prediction_tx, mut prediction_rx) = mpsc::channel::<(protocol::Prediction, u64)>(PREDICTION_QUEUE);
     let prediction_key = keys::prediction(cell).map_err(key_err)?;
     let prediction_sub = {
-        let counters = counters.clone();
+        let (counters, bad) = (counters.clone(), counters.clone());
         let key = prediction_key.clone();
-        session
-            .declare_subscriber(&prediction_key)
-            .callback(move |sample| {
-                let received_at_ns = protocol::now_ns();
-                let bytes = sample.payload().to_bytes();
-                match protocol::decode::<protocol::Prediction>(&bytes) {
-                    Err(error) => {
-                        tracing::warn!(%key, %error, len = bytes.len(), "undecodable prediction dropped");
-                        NodeCounters::bump(&counters.bad_predictions);
-                    }
-                    Ok(prediction) => {
-                        if prediction_tx.try_send((prediction, received_at_ns)).is_err() {
-                            tracing::warn!(%key, "prediction queue full; prediction dropped");
-                            NodeCounters::bump(&counters.dropped);
-                        }
-                    }
+        protocol::session::subscribe_decoded::<protocol::Prediction, _, _>(
+            session,
+            &prediction_key,
+            move |prediction, received_at_ns| {
+                if prediction_tx.try_send((prediction, received_at_ns)).is_err() {
+                    tracing::warn!(%key, "prediction queue full; prediction dropped");
+                    NodeCounters::bump(&counters.dropped);
                 }
-            })
-            .await
-            .map_err(transport)?
+            },
+            move |_| NodeCounters::bump(&bad.bad_predictions),
+        )
+        .await
+        .map_err(|e| CameraError::Transport(e.to_string()))?
     };
 
     let (world_tx, mut world_rx) = mpsc::channel::<(protocol::WorldState, u64)>(WORLD_QUEUE);
@@ -148,41 +140,29 @@ pub async fn run_node(
         NodeSource::Frames(frames) => (None, Some(frames), None),
         NodeSource::RemoteSim(camera) => {
             let world_key = keys::world(cell).map_err(key_err)?;
-            let counters = counters.clone();
+            let (counters, bad) = (counters.clone(), counters.clone());
             let key = world_key.clone();
-            let sub = session
-                .declare_subscriber(&world_key)
-                .callback(move |sample| {
-                    let captured_at_ns = protocol::now_ns();
-                    let bytes = sample.payload().to_bytes();
-                    match protocol::decode::<protocol::WorldState>(&bytes) {
-                        Err(error) => {
-                            tracing::warn!(%key, %error, len = bytes.len(), "undecodable world state dropped");
-                            NodeCounters::bump(&counters.bad_world_states);
-                        }
-                        Ok(state) => {
-                            if world_tx.try_send((state, captured_at_ns)).is_err() {
-                                tracing::debug!(%key, "world queue full; world state dropped");
-                                NodeCounters::bump(&counters.dropped);
-                            }
-                        }
+            let sub = protocol::session::subscribe_decoded::<protocol::WorldState, _, _>(
+                session,
+                &world_key,
+                move |state, captured_at_ns| {
+                    if world_tx.try_send((state, captured_at_ns)).is_err() {
+                        tracing::debug!(%key, "world queue full; world state dropped");
+                        NodeCounters::bump(&counters.dropped);
                     }
-                })
-                .await
-                .map_err(transport)?;
+                },
+                move |_| NodeCounters::bump(&bad.bad_world_states),
+            )
+            .await
+            .map_err(|e| CameraError::Transport(e.to_string()))?;
             (Some(camera), None, Some(sub))
         }
     };
 
     let observation_key = keys::observation(cell, &config.camera).map_err(key_err)?;
-    let publisher = session
-        .declare_publisher(observation_key.clone())
-        .reliability(Reliability::Reliable)
-        .congestion_control(CongestionControl::Drop)
-        .priority(Priority::DataHigh)
-        .express(true)
+    let publisher = protocol::session::publisher_for(session, observation_key.clone(), protocol::MessageKind::Observation)
         .await
-        .map_err(transport)?;
+        .map_err(|e| CameraError::Transport(e.to_string()))?;
     let token = session
         .liveliness()
         .declare_token(keys::alive(cell, Role::Camera, &config.node_id).map_err(key_err)?)

@@ -99,7 +99,7 @@ fn handshake_faults_give_clear_errors() {
             let err = RtdeClient::connect(&server.rtde_config()).unwrap_err();
             assert!(err.to_string().contains(needle), "{fault:?}: `{err}` lacks `{needle}`");
             // And a driver refuses to start on it.
-            let clock = ManualClock::new(0.0);
+            let clock = ManualClock::new();
             assert!(UrRtdeDriver::connect(server.rtde_config(), clock).is_ok(), "second session is clean");
         });
     }
@@ -148,7 +148,7 @@ fn velocity_commands_move_the_emulated_tcp_and_stop_on_request() {
 fn silent_client_is_stopped_by_the_program_heartbeat_check() {
     with_timeout(LIMIT, || {
         let server = server(ControllerModel::Cb3, vec![]);
-        let mut driver = UrRtdeDriver::connect(server.rtde_config(), ManualClock::new(0.0)).unwrap();
+        let mut driver = UrRtdeDriver::connect(server.rtde_config(), ManualClock::new()).unwrap();
         driver.read_position().unwrap();
         driver.apply_velocity(&Vector3::new(0.0, 0.0, 0.01), 0.1).unwrap();
         assert!(server.wait_for(Duration::from_secs(2), |s| s.moving));
@@ -161,7 +161,7 @@ fn silent_client_is_stopped_by_the_program_heartbeat_check() {
 fn robot_not_ready_is_refused_without_dropping_the_link() {
     with_timeout(LIMIT, || {
         let server = server(ControllerModel::ESeries, vec![]);
-        let mut driver = UrRtdeDriver::connect(server.rtde_config(), ManualClock::new(0.0)).unwrap();
+        let mut driver = UrRtdeDriver::connect(server.rtde_config(), ManualClock::new()).unwrap();
         driver.read_position().unwrap();
         driver.apply_velocity(&Vector3::new(0.01, 0.0, 0.0), 0.1).unwrap();
         assert!(server.wait_for(Duration::from_secs(2), |s| s.last_input.is_some_and(|i| i.1 > 0)));
@@ -184,7 +184,7 @@ fn robot_not_ready_is_refused_without_dropping_the_link() {
 fn disconnect_mid_stream_reconnects_and_never_resumes_the_old_velocity() {
     with_timeout(LIMIT, || {
         let server = server(ControllerModel::ESeries, vec![stream_fault(StreamFault::Disconnect, 100)]);
-        let clock = ManualClock::new(0.0);
+        let clock = ManualClock::new();
         let mut driver = UrRtdeDriver::connect(server.rtde_config(), clock.clone()).unwrap();
         let v = Vector3::new(0.02, 0.0, 0.0);
         let mut failure = None;
@@ -206,7 +206,7 @@ fn disconnect_mid_stream_reconnects_and_never_resumes_the_old_velocity() {
         // Before the back-off has elapsed, no attempt is made.
         assert!(matches!(driver.read_position(), Err(RobotError::Disconnected { attempts: 0 })));
         assert_eq!(server.snapshot().connections, 1);
-        clock.advance(1.0);
+        clock.advance(Duration::from_secs_f64(1.0));
         driver.read_position().unwrap();
         assert!(driver.is_connected());
         assert_eq!(driver.stats().connects, 2);
@@ -224,7 +224,7 @@ fn disconnect_mid_stream_reconnects_and_never_resumes_the_old_velocity() {
 fn node_reports_a_disconnect_and_ramps_from_zero_after_reconnecting() {
     with_timeout(LIMIT, || {
         let server = server(ControllerModel::ESeries, vec![stream_fault(StreamFault::Disconnect, 60)]);
-        let clock = ManualClock::new(0.0);
+        let clock = ManualClock::new();
         let driver = UrRtdeDriver::connect(server.rtde_config(), clock.clone()).unwrap();
         let safety = SafetyConfig {
             max_speed_mps: [0.05; 3],
@@ -250,7 +250,7 @@ fn node_reports_a_disconnect_and_ramps_from_zero_after_reconnecting() {
                     break;
                 }
             }
-            clock.advance(0.01);
+            clock.advance(Duration::from_secs_f64(0.01));
             std::thread::sleep(Duration::from_millis(3));
         }
         assert!(fault_seen, "disconnect was not reported");
@@ -264,13 +264,13 @@ fn node_reports_a_disconnect_and_ramps_from_zero_after_reconnecting() {
 fn gives_up_after_the_configured_attempts_and_stays_stopped_until_reset() {
     with_timeout(LIMIT, || {
         let server = server(ControllerModel::Cb3, vec![stream_fault(StreamFault::Disconnect, 10)]);
-        let clock = ManualClock::new(0.0);
+        let clock = ManualClock::new();
         let mut driver = UrRtdeDriver::connect(server.rtde_config(), clock.clone()).unwrap();
         server.refuse_connections(true);
         while driver.read_position().is_ok() {}
         let mut last = None;
         for _ in 0..10 {
-            clock.advance(1.0);
+            clock.advance(Duration::from_secs_f64(1.0));
             last = Some(driver.read_position().unwrap_err());
             if driver.has_failed() {
                 break;
@@ -279,7 +279,7 @@ fn gives_up_after_the_configured_attempts_and_stays_stopped_until_reset() {
         assert!(driver.has_failed(), "still retrying: {last:?}");
         assert!(matches!(last, Some(RobotError::LinkFailed { attempts: 3 })), "{last:?}");
         assert!(matches!(driver.stop(), Err(RobotError::LinkFailed { .. })));
-        clock.advance(100.0);
+        clock.advance(Duration::from_secs_f64(100.0));
         assert!(matches!(driver.read_position(), Err(RobotError::LinkFailed { .. })));
         // Only an explicit reset tries again.
         server.refuse_connections(false);
@@ -305,7 +305,7 @@ fn malformed_packages_give_clear_errors_and_the_driver_recovers() {
     for (fault, needle) in cases {
         with_timeout(LIMIT, move || {
             let server = server(ControllerModel::ESeries, vec![stream_fault(fault, 5)]);
-            let clock = ManualClock::new(0.0);
+            let clock = ManualClock::new();
             let mut driver = UrRtdeDriver::connect(server.rtde_config(), clock.clone()).unwrap();
             let err = loop {
                 match driver.read_position() {
@@ -324,7 +324,7 @@ fn malformed_packages_give_clear_errors_and_the_driver_recovers() {
             }
             assert!(!driver.is_connected(), "{fault:?}: kept a corrupt session");
             assert!(driver.apply_velocity(&Vector3::new(0.01, 0.0, 0.0), 0.1).is_err());
-            clock.advance(1.0);
+            clock.advance(Duration::from_secs_f64(1.0));
             let r = driver.read_position().unwrap();
             assert!(r.iter().all(|v| v.is_finite()));
             assert!(server.snapshot().client_errors.is_empty(), "{:?}", server.snapshot().client_errors);
@@ -341,7 +341,7 @@ fn connecting_to_a_closed_port_fails_fast() {
         };
         let mut config = shapeservo_edge_robot::RtdeConfig::new("127.0.0.1");
         config.port = port;
-        let err = UrRtdeDriver::connect(config, ManualClock::new(0.0)).unwrap_err();
+        let err = UrRtdeDriver::connect(config, ManualClock::new()).unwrap_err();
         assert!(matches!(err, RobotError::Io { .. }), "{err}");
     });
 }
@@ -350,7 +350,7 @@ fn connecting_to_a_closed_port_fails_fast() {
 fn a_flooding_controller_cannot_hold_the_tick() {
     with_timeout(LIMIT, || {
         let server = server(ControllerModel::ESeries, vec![stream_fault(StreamFault::Flood, 5)]);
-        let mut driver = UrRtdeDriver::connect(server.rtde_config(), ManualClock::new(0.0)).unwrap();
+        let mut driver = UrRtdeDriver::connect(server.rtde_config(), ManualClock::new()).unwrap();
         for _ in 0..20 {
             let started = std::time::Instant::now();
             let r = driver.read_position().unwrap();

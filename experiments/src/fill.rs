@@ -76,9 +76,9 @@ pub struct TrainingPlan {
 pub fn camera_babbling(scenario: &ExperimentScenario, sim: &SimScenario, samples: usize, seed: u64) -> anyhow::Result<Vec<Sample>> {
     use shapeservo_edge_camera::FrameSource;
     let reach = 0.04;
-    let mut source = shapeservo_edge_camera::SimSource::new(sim, crate::run::PERIOD_S, None)?;
+    let mut source = shapeservo_edge_camera::SimSource::new(sim, crate::setup::PERIOD_S, None)?;
     source.set_occluder(Some(shapeservo_sim::OccluderState::absent()));
-    let mut camera = shapeservo_edge_camera::node::CameraPipeline::new(&crate::run::camera_config(scenario.object, sim)?)?;
+    let mut camera = shapeservo_edge_camera::node::CameraPipeline::new(&crate::setup::camera_config(scenario.object, sim)?)?;
     let start = source.world().gripper_position();
     let mut rng = shapeservo_sim::SplitMix::new(seed);
     let mut u = nalgebra::Vector3::<f64>::zeros();

@@ -75,7 +75,7 @@ pub fn study(object: Object, steps: usize, seed: u64) -> anyhow::Result<Jacobian
     let scenario = ExperimentScenario::paper(object, Method::Cm3);
     let sim = scenario.sim_scenario()?;
     let samples = shapeservo_sim::babble(&sim, steps + WARMUP + 1, seed).context("babbling")?;
-    let spec = crate::run::camera_config(object, &sim)?.feature_spec()?;
+    let spec = crate::setup::camera_config(object, &sim)?.feature_spec()?;
     // As the camera edge fits them: an MLS spec without a stored PCA basis uses the shape
     // crate's fixed DCT basis.
     let mut fx = FeatureExtractor::new(&spec)?;

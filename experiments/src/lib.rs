@@ -6,6 +6,7 @@
 //!   cell crate's, re-exported).
 //! - [`jacobian`]: Fig. 23, the Jacobian estimators on babbling data.
 //! - [`fill`]: the SPN, the linear baseline or hold for the hidden points.
+//! - [`setup`]: the control period and each object's camera configuration and features.
 //! - [`plot`]: the figures as PNGs.
 //! - [`report`]: `--all`, the claim-by-claim comparison with the paper, and the sweep.
 
@@ -16,6 +17,7 @@ pub mod plot;
 pub mod report;
 pub mod run;
 pub mod scenario;
+pub mod setup;
 
 pub use metrics::{Box3, Metrics, TracePoint};
 pub use run::{RunResult, run};

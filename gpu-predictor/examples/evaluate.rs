@@ -18,7 +18,7 @@ use shapeservo_gpu_predictor::{
 use shapeservo_sim::{babble, BabbleSample, ObjectKind, Scenario};
 
 fn to_samples(raw: &[BabbleSample]) -> Vec<Sample> {
-    raw.iter().map(Sample::from_babble).collect()
+    raw.iter().map(|s| Sample::from_points(&s.c_k, &s.r_k, &s.u_k, &s.c_next)).collect()
 }
 
 fn main() -> Result<()> {

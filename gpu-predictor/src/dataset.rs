@@ -28,12 +28,13 @@ pub struct Sample {
 }
 
 impl Sample {
-    /// A transition recorded by the simulator's motor babbling (`shapeservo_sim::babble`).
-    pub fn from_babble(s: &shapeservo_sim::BabbleSample) -> Self {
+    /// A transition from its shapes c̄_k and c̄_{k+1}, the gripper position r_k and the
+    /// command u_k (e.g. the fields of the simulator's `BabbleSample`).
+    pub fn from_points(c_k: &[Point3<f64>], r_k: &Point3<f64>, u_k: &nalgebra::Vector3<f64>, c_next: &[Point3<f64>]) -> Self {
         let p = |v: &Point3<f64>| [v.x, v.y, v.z];
         Sample {
-            input: PredictInput { c_k: s.c_k.iter().map(p).collect(), r_k: p(&s.r_k), u_k: [s.u_k.x, s.u_k.y, s.u_k.z] },
-            c_next: s.c_next.iter().map(p).collect(),
+            input: PredictInput { c_k: c_k.iter().map(p).collect(), r_k: p(r_k), u_k: [u_k.x, u_k.y, u_k.z] },
+            c_next: c_next.iter().map(p).collect(),
         }
     }
 }

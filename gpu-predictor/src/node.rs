@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 
 use sha2::{Digest, Sha256};
 use shapeservo_protocol::keys::{self, Role};
+use shapeservo_protocol::session::publisher_for;
 use shapeservo_protocol::{
     ActiveModel, CellId, Header, Message, MessageKind, ModelAction, ModelInfo, ModelReply, ModelRequest,
     NodeId, Observation, PredictorId, RobotState, VelocityCommand, decode, encode,
@@ -21,7 +22,6 @@ use shapeservo_protocol::{
 use tch::Device;
 use tokio::sync::mpsc;
 use zenoh::Session;
-use zenoh::qos::{CongestionControl, Priority, Reliability};
 
 use crate::dataset::PredictInput;
 use crate::error::{PredictorError, Result};
@@ -264,12 +264,7 @@ pub async fn run_service(
             })
             .await?,
         );
-        let publisher = session
-            .declare_publisher(keys::prediction(cell).map_err(protocol)?)
-            .reliability(Reliability::Reliable)
-            .congestion_control(CongestionControl::Drop)
-            .priority(Priority::DataHigh)
-            .express(true)
+        let publisher = publisher_for(session, keys::prediction(cell).map_err(protocol)?, MessageKind::Prediction)
             .await
             .map_err(transport)?;
         publishers.push(Arc::new(publisher));
@@ -277,11 +272,7 @@ pub async fn run_service(
     drop(job_tx);
 
     let active_pub = Arc::new(
-        session
-            .declare_publisher(keys::model_active(&config.predictor_id).map_err(protocol)?)
-            .reliability(Reliability::Reliable)
-            .congestion_control(CongestionControl::Block)
-            .priority(Priority::Data)
+        publisher_for(session, keys::model_active(&config.predictor_id).map_err(protocol)?, MessageKind::ActiveModel)
             .await
             .map_err(transport)?,
     );

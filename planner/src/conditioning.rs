@@ -4,7 +4,7 @@
 
 use nalgebra::{Matrix3, SymmetricEigen, Vector3};
 
-use crate::estimator::Jacobian;
+use crate::jacobian::Jacobian;
 
 /// Upper bound reported for Q3. `JᵀJ` with a zero eigenvalue has an infinite
 /// condition number; reporting a capped number keeps logs and objectives

@@ -7,9 +7,7 @@
 
 #![allow(non_snake_case)]
 
-use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use nalgebra::{DVector, Vector3};
 use serde::{Deserialize, Serialize};
@@ -23,69 +21,7 @@ use crate::estimator::{
 };
 use crate::mpc::{Mpc, MpcSolveStatus, MpcStats};
 
-/// A monotonic time source.
-pub trait Clock: Send + std::fmt::Debug {
-    /// Time since an arbitrary fixed origin.
-    fn now(&self) -> Duration;
-}
-
-/// Wall-clock monotonic time since construction.
-#[derive(Debug, Clone, Copy)]
-pub struct MonotonicClock {
-    origin: Instant,
-}
-
-impl MonotonicClock {
-    /// Starts at zero now.
-    pub fn new() -> Self {
-        Self {
-            origin: Instant::now(),
-        }
-    }
-}
-
-impl Default for MonotonicClock {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl Clock for MonotonicClock {
-    fn now(&self) -> Duration {
-        self.origin.elapsed()
-    }
-}
-
-/// A clock that moves only when told; clones share the same time.
-#[derive(Debug, Clone, Default)]
-pub struct ManualClock {
-    nanos: Arc<AtomicU64>,
-}
-
-impl ManualClock {
-    /// Starts at zero.
-    pub fn new() -> Self {
-        Self::default()
-    }
-    /// Moves time forward.
-    pub fn advance(&self, by: Duration) {
-        let add = u64::try_from(by.as_nanos()).unwrap_or(u64::MAX);
-        self.nanos.fetch_add(add, Ordering::SeqCst);
-    }
-    /// Sets the time.
-    pub fn set(&self, to: Duration) {
-        self.nanos.store(
-            u64::try_from(to.as_nanos()).unwrap_or(u64::MAX),
-            Ordering::SeqCst,
-        );
-    }
-}
-
-impl Clock for ManualClock {
-    fn now(&self) -> Duration {
-        Duration::from_nanos(self.nanos.load(Ordering::SeqCst))
-    }
-}
+pub use shapeservo_protocol::clock::{Clock, ManualClock, MonotonicClock};
 
 /// Where an observation's features came from (the camera's `filled_from`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -19,6 +19,7 @@ pub mod config;
 pub mod control;
 pub mod error;
 pub mod estimator;
+pub mod jacobian;
 pub mod mpc;
 pub mod node;
 

@@ -13,6 +13,7 @@
 //! assert_eq!(back, stop);
 //! ```
 
+pub mod clock;
 pub mod codec;
 pub mod error;
 pub mod header;

@@ -191,6 +191,97 @@ pub enum SessionError {
     Open(String),
     #[error("cannot subscribe to {key}: {reason}")]
     Subscribe { key: String, reason: String },
+    #[error("cannot publish on {key}: {reason}")]
+    Publish { key: String, reason: String },
+}
+
+/// How a kind of message travels: what losing one costs decides reliability and
+/// congestion, and what waiting costs decides priority and batching.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Qos {
+    pub reliability: zenoh::qos::Reliability,
+    pub congestion_control: zenoh::qos::CongestionControl,
+    pub priority: zenoh::qos::Priority,
+    /// Sent at once rather than batched.
+    pub express: bool,
+}
+
+/// The QoS of every kind a node publishes.
+///
+/// - Commands: real-time priority and never batched; a late command is dropped rather
+///   than queued, since the next tick's replaces it.
+/// - Observations, predictions and robot states: the control loop's data, reliable, never
+///   batched, dropped under congestion (the next tick's is newer).
+/// - World states: the robot edge's sim world for the camera; batching is fine.
+/// - Planner status: monitoring only, best effort.
+/// - Everything else (targets, e-stops, model traffic, occluders): reliable, blocking
+///   rather than lost.
+pub fn qos(kind: crate::MessageKind) -> Qos {
+    use crate::MessageKind as K;
+    use zenoh::qos::{CongestionControl, Priority, Reliability};
+    let (reliability, congestion_control, priority, express) = match kind {
+        K::VelocityCommand => (Reliability::Reliable, CongestionControl::Drop, Priority::RealTime, true),
+        K::Observation | K::Prediction | K::RobotState => (Reliability::Reliable, CongestionControl::Drop, Priority::DataHigh, true),
+        K::WorldState => (Reliability::Reliable, CongestionControl::Drop, Priority::DataHigh, false),
+        K::PlannerStatus => (Reliability::BestEffort, CongestionControl::Drop, Priority::Data, false),
+        K::EmergencyStop => (Reliability::Reliable, CongestionControl::Block, Priority::RealTime, true),
+        K::Target | K::ModelPackage | K::ModelRequest | K::ModelReply | K::ActiveModel | K::SimOccluder => {
+            (Reliability::Reliable, CongestionControl::Block, Priority::Data, false)
+        }
+    };
+    Qos { reliability, congestion_control, priority, express }
+}
+
+/// Declares a publisher on `key` for messages of `kind`, with [`qos`]`(kind)`.
+pub async fn publisher_for(
+    session: &zenoh::Session,
+    key: zenoh::key_expr::OwnedKeyExpr,
+    kind: crate::MessageKind,
+) -> Result<zenoh::pubsub::Publisher<'static>, SessionError> {
+    let q = qos(kind);
+    let shown = key.to_string();
+    session
+        .declare_publisher(key)
+        .reliability(q.reliability)
+        .congestion_control(q.congestion_control)
+        .priority(q.priority)
+        .express(q.express)
+        .await
+        .map_err(|e| SessionError::Publish { key: shown, reason: e.to_string() })
+}
+
+/// Subscribes to `key` for messages of type `M`. Every sample is decoded with the codec
+/// (size limit, kind, version, validation): one that decodes goes to `on_message` with its
+/// arrival time (ns since the Unix epoch); one that does not is logged with the key, the
+/// error and its length, handed to `on_error` (to count it), and dropped. Nothing received
+/// reaches the node undecoded.
+pub async fn subscribe_decoded<M, F, E>(
+    session: &zenoh::Session,
+    key: &zenoh::key_expr::OwnedKeyExpr,
+    on_message: F,
+    on_error: E,
+) -> Result<zenoh::pubsub::Subscriber<()>, SessionError>
+where
+    M: crate::Message + 'static,
+    F: Fn(M, u64) + Send + Sync + 'static,
+    E: Fn(&crate::DecodeError) + Send + Sync + 'static,
+{
+    let shown = key.clone();
+    session
+        .declare_subscriber(key.clone())
+        .callback(move |sample| {
+            let arrived_ns = crate::now_ns();
+            let bytes = sample.payload().to_bytes();
+            match crate::decode::<M>(&bytes) {
+                Ok(message) => on_message(message, arrived_ns),
+                Err(error) => {
+                    tracing::warn!(key = %shown, %error, len = bytes.len(), kind = ?M::KIND, "undecodable payload dropped");
+                    on_error(&error);
+                }
+            }
+        })
+        .await
+        .map_err(|e| SessionError::Subscribe { key: key.to_string(), reason: e.to_string() })
 }
 
 /// Subscribes to `keys` and hands every sample to `on_sample` (its key, payload and

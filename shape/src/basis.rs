@@ -179,6 +179,19 @@ fn factorial(n: usize) -> f64 {
     (1..=n).fold(1.0, |acc, k| acc * k as f64)
 }
 
+/// ω(ε) of eq. (13) with ε = |Δρ| / d.
+#[inline]
+pub fn mls_weight(delta: f64, support_radius: f64) -> f64 {
+    let e = delta.abs() / support_radius;
+    if e <= 0.5 {
+        2.0 / 3.0 - 4.0 * e * e + 4.0 * e * e * e
+    } else if e < 1.0 {
+        4.0 / 3.0 - 4.0 * e + 4.0 * e * e - 4.0 / 3.0 * e * e * e
+    } else {
+        0.0
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -10,6 +10,7 @@
 
 #![allow(non_snake_case)]
 
+use crate::basis::mls_weight;
 use crate::error::FitError;
 use crate::pca;
 use crate::spec::{rho, FeatureSpec, FitMethod};
@@ -18,18 +19,6 @@ use nalgebra::{DMatrix, Point3};
 /// Pivots of R smaller than this times the largest are treated as rank loss.
 const RANK_TOL: f64 = 1e-12;
 
-/// ω(ε) of eq. (13) with ε = |Δρ| / d.
-#[inline]
-pub fn mls_weight(delta: f64, support_radius: f64) -> f64 {
-    let e = delta.abs() / support_radius;
-    if e <= 0.5 {
-        2.0 / 3.0 - 4.0 * e * e + 4.0 * e * e * e
-    } else if e < 1.0 {
-        4.0 / 3.0 - 4.0 * e + 4.0 * e * e - 4.0 / 3.0 * e * e * e
-    } else {
-        0.0
-    }
-}
 
 /// s = L c per coordinate, and ĉ = G s per coordinate.
 #[derive(Debug, Clone)]

@@ -24,6 +24,7 @@
 //! ```
 
 mod basis;
+mod calibrate;
 mod curve;
 mod error;
 mod extractor;
@@ -38,7 +39,7 @@ pub mod study;
 mod surface;
 
 pub use basis::BasisKind;
-pub use curve::mls_weight;
+pub use basis::mls_weight;
 pub use error::FitError;
 pub use extractor::{mean_distance, FeatureExtractor};
 pub use registration::{register_to_prior, Alignment, ObservedOrder, Registration, RegistrationParams};

@@ -7,7 +7,7 @@
 #![allow(non_snake_case)]
 
 use crate::basis::BasisKind;
-use crate::curve::mls_weight;
+use crate::basis::mls_weight;
 use crate::error::FitError;
 use crate::linalg::{cholesky_solve_packed, cholesky_solve_packed_pair, packed};
 use crate::pca;

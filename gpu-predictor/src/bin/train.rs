@@ -80,7 +80,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
     };
     anyhow::ensure!(raw.len() >= 10, "{} transitions are too few to train on", raw.len());
-    let samples: Vec<Sample> = raw.iter().map(Sample::from_babble).collect();
+    let samples: Vec<Sample> = raw.iter().map(|s| Sample::from_points(&s.c_k, &s.r_k, &s.u_k, &s.c_next)).collect();
     let n = samples[0].input.c_k.len();
     let config = SpnConfig::new(shape, n);
     let options = TrainOptions {

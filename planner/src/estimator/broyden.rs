@@ -2,7 +2,7 @@
 
 use nalgebra::{DVector, Vector3};
 
-use super::{Jacobian, JacobianEstimator, KeepReason, UpdateReport, check_jacobian, check_pair};
+use super::{Jacobian, JacobianEstimator, KeepReason, UpdateReport, check_jacobian};
 use crate::config::BroydenConfig;
 use crate::error::PlannerError;
 
@@ -35,16 +35,12 @@ impl JacobianEstimator for Broyden {
     fn jacobian(&self) -> &Jacobian {
         &self.jacobian
     }
-    fn update(
-        &mut self,
-        delta_s: &DVector<f64>,
-        delta_r: &Vector3<f64>,
-    ) -> Result<UpdateReport, PlannerError> {
-        check_pair(self.feature_dim(), delta_s, delta_r)?;
+    fn min_step_m(&self) -> f64 {
+        self.config.min_step_m
+    }
+
+    fn fold_in(&mut self, delta_s: &DVector<f64>, delta_r: &Vector3<f64>) -> Result<UpdateReport, PlannerError> {
         let norm_sq = delta_r.norm_squared();
-        if norm_sq.sqrt() < self.config.min_step_m {
-            return Ok(UpdateReport::kept(KeepReason::NoMotion));
-        }
         let innovation = delta_s - &self.jacobian * delta_r;
         let candidate =
             &self.jacobian + (innovation * delta_r.transpose()) * (self.config.gain / norm_sq);

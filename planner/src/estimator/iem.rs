@@ -15,7 +15,7 @@ use std::collections::VecDeque;
 
 use nalgebra::{DMatrix, DVector, Vector3};
 
-use super::{Jacobian, JacobianEstimator, KeepReason, UpdateReport, check_jacobian, check_pair};
+use super::{Jacobian, JacobianEstimator, KeepReason, UpdateReport, check_jacobian};
 use crate::config::IemConfig;
 use crate::error::PlannerError;
 
@@ -50,16 +50,12 @@ impl JacobianEstimator for Iem {
     fn jacobian(&self) -> &Jacobian {
         &self.jacobian
     }
-    fn update(
-        &mut self,
-        delta_s: &DVector<f64>,
-        delta_r: &Vector3<f64>,
-    ) -> Result<UpdateReport, PlannerError> {
+    fn min_step_m(&self) -> f64 {
+        self.config.min_step_m
+    }
+
+    fn fold_in(&mut self, delta_s: &DVector<f64>, delta_r: &Vector3<f64>) -> Result<UpdateReport, PlannerError> {
         let p = self.feature_dim();
-        check_pair(p, delta_s, delta_r)?;
-        if delta_r.norm() < self.config.min_step_m {
-            return Ok(UpdateReport::kept(KeepReason::NoMotion));
-        }
         if self.window.len() == self.config.window {
             self.window.pop_back();
         }

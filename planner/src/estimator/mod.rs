@@ -1,7 +1,7 @@
 //! Jacobian estimators behind one trait: the receding-time model of §V and
 //! the baselines of §VII-D, plus the exploratory initialisation of Ĵ_0.
 
-use nalgebra::{DVector, Dyn, OMatrix, U3, Vector3};
+use nalgebra::{DVector, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::config::EstimatorConfig;
@@ -20,8 +20,7 @@ pub use iem::Iem;
 pub use rtm::Rtm;
 pub use ukf::Ukf;
 
-/// Deformation Jacobian, p×3: feature change per metre of robot displacement.
-pub type Jacobian = OMatrix<f64, Dyn, U3>;
+pub use crate::jacobian::Jacobian;
 
 /// Why an estimator kept its previous Ĵ.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -89,12 +88,21 @@ pub trait JacobianEstimator: Send + std::fmt::Debug {
     fn feature_dim(&self) -> usize;
     /// Current estimate Ĵ_k.
     fn jacobian(&self) -> &Jacobian;
-    /// Folds in one secant pair.
-    fn update(
-        &mut self,
-        delta_s: &DVector<f64>,
-        delta_r: &Vector3<f64>,
-    ) -> Result<UpdateReport, PlannerError>;
+    /// Displacements shorter than this carry no information and are not folded in, m.
+    fn min_step_m(&self) -> f64;
+    /// Folds in one secant pair that [`update`](Self::update) has checked: both finite,
+    /// `delta_s` of length p, `delta_r` at least [`min_step_m`](Self::min_step_m) long.
+    fn fold_in(&mut self, delta_s: &DVector<f64>, delta_r: &Vector3<f64>) -> Result<UpdateReport, PlannerError>;
+    /// Folds in one secant pair: checks it (wrong size or non-finite is an error), keeps
+    /// Ĵ on a displacement below [`min_step_m`](Self::min_step_m), and otherwise hands it
+    /// to [`fold_in`](Self::fold_in).
+    fn update(&mut self, delta_s: &DVector<f64>, delta_r: &Vector3<f64>) -> Result<UpdateReport, PlannerError> {
+        check_pair(self.feature_dim(), delta_s, delta_r)?;
+        if delta_r.norm() < self.min_step_m() {
+            return Ok(UpdateReport::kept(KeepReason::NoMotion));
+        }
+        self.fold_in(delta_s, delta_r)
+    }
     /// Restarts from `j0`, forgetting all history.
     fn reset(&mut self, j0: Jacobian) -> Result<(), PlannerError>;
 }

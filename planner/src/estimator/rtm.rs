@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use nalgebra::{DVector, Matrix3, Vector3};
 
 use super::lbfgs::{Limits, minimise};
-use super::{Jacobian, JacobianEstimator, KeepReason, UpdateReport, check_jacobian, check_pair};
+use super::{Jacobian, JacobianEstimator, KeepReason, UpdateReport, check_jacobian};
 use crate::conditioning::q3_with_gradient;
 use crate::config::RtmConfig;
 use crate::error::PlannerError;
@@ -131,16 +131,12 @@ impl JacobianEstimator for Rtm {
         &self.jacobian
     }
 
-    fn update(
-        &mut self,
-        delta_s: &DVector<f64>,
-        delta_r: &Vector3<f64>,
-    ) -> Result<UpdateReport, PlannerError> {
+    fn min_step_m(&self) -> f64 {
+        self.config.min_step_m
+    }
+
+    fn fold_in(&mut self, delta_s: &DVector<f64>, delta_r: &Vector3<f64>) -> Result<UpdateReport, PlannerError> {
         let p = self.feature_dim();
-        check_pair(p, delta_s, delta_r)?;
-        if delta_r.norm() < self.config.min_step_m {
-            return Ok(UpdateReport::kept(KeepReason::NoMotion));
-        }
         let started = Instant::now();
         let scale = self.config.displacement_scale_m;
         if self.window.len() == self.config.window {

@@ -15,7 +15,7 @@
 
 use nalgebra::{DMatrix, DVector, Vector3};
 
-use super::{Jacobian, JacobianEstimator, KeepReason, UpdateReport, check_jacobian, check_pair};
+use super::{Jacobian, JacobianEstimator, KeepReason, UpdateReport, check_jacobian};
 use crate::config::UkfConfig;
 use crate::error::PlannerError;
 
@@ -59,16 +59,12 @@ impl JacobianEstimator for Ukf {
         &self.jacobian
     }
 
-    fn update(
-        &mut self,
-        delta_s: &DVector<f64>,
-        delta_r: &Vector3<f64>,
-    ) -> Result<UpdateReport, PlannerError> {
+    fn min_step_m(&self) -> f64 {
+        self.config.min_step_m
+    }
+
+    fn fold_in(&mut self, delta_s: &DVector<f64>, delta_r: &Vector3<f64>) -> Result<UpdateReport, PlannerError> {
         let p = self.feature_dim();
-        check_pair(p, delta_s, delta_r)?;
-        if delta_r.norm() < self.config.min_step_m {
-            return Ok(UpdateReport::kept(KeepReason::NoMotion));
-        }
         let scale = self.config.displacement_scale_m;
         let u = delta_r / scale;
         let n = 3 * p;

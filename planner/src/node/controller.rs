@@ -4,7 +4,7 @@
 //! bytes in and out, so everything here is testable without a network.
 
 use std::collections::BTreeSet;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use nalgebra::{DVector, Vector3};
 use serde::{Deserialize, Serialize};
@@ -21,38 +21,7 @@ use crate::error::PlannerError;
 use crate::mpc::MpcSolveStatus;
 use crate::node::config::NodeConfig;
 
-/// A monotonic clock whose time base is the Unix epoch, so that the camera's
-/// `capture_stamp_ns` and the robot's `valid_until_ns` compare with it
-/// directly. It reads the system clock once, at construction, and then
-/// advances with `Instant`, so a step of the system clock cannot make
-/// time run backwards inside the planner.
-#[derive(Debug, Clone, Copy)]
-pub struct EpochClock {
-    origin: Instant,
-    origin_since_epoch: Duration,
-}
-
-impl EpochClock {
-    /// Synchronises with the system clock now.
-    pub fn new() -> Self {
-        Self {
-            origin: Instant::now(),
-            origin_since_epoch: Duration::from_nanos(protocol::now_ns()),
-        }
-    }
-}
-
-impl Default for EpochClock {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl Clock for EpochClock {
-    fn now(&self) -> Duration {
-        self.origin_since_epoch + self.origin.elapsed()
-    }
-}
+pub use shapeservo_protocol::clock::EpochClock;
 
 fn nanos(d: Duration) -> u64 {
     u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)

@@ -16,9 +16,9 @@ use std::time::Duration;
 
 use shapeservo_protocol as protocol;
 use shapeservo_protocol::keys::{self, Role};
-use shapeservo_protocol::{CellId, NodeId};
+use shapeservo_protocol::session::publisher_for;
+use shapeservo_protocol::{CellId, MessageKind, NodeId};
 use zenoh::Session;
-use zenoh::qos::{CongestionControl, Priority, Reliability};
 use zenoh::sample::SampleKind;
 
 pub use config::NodeConfig;
@@ -135,21 +135,10 @@ where
             .map_err(transport)?
     };
 
-    let command_pub = session
-        .declare_publisher(keys::command(cell).map_err(key_error)?)
-        .reliability(Reliability::Reliable)
-        .congestion_control(CongestionControl::Drop)
-        .priority(Priority::RealTime)
-        .express(true)
-        .await
-        .map_err(transport)?;
-    let status_pub = session
-        .declare_publisher(keys::planner_status(cell).map_err(key_error)?)
-        .reliability(Reliability::BestEffort)
-        .congestion_control(CongestionControl::Drop)
-        .priority(Priority::Data)
-        .await
-        .map_err(transport)?;
+    let command_pub =
+        publisher_for(session, keys::command(cell).map_err(key_error)?, MessageKind::VelocityCommand).await.map_err(transport)?;
+    let status_pub =
+        publisher_for(session, keys::planner_status(cell).map_err(key_error)?, MessageKind::PlannerStatus).await.map_err(transport)?;
     let token = session
         .liveliness()
         .declare_token(keys::alive(cell, Role::Planner, node_id).map_err(key_error)?)

@@ -22,262 +22,31 @@
 //! never on the thread that serves Zenoh callbacks.
 
 use std::future::Future;
-use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
-use serde::{Deserialize, Serialize};
 use shapeservo_protocol as protocol;
 use shapeservo_protocol::keys::{self, Role};
-use shapeservo_protocol::{CellId, DecodeError, Header, MessageKind, NodeId, RobotId};
-use shapeservo_sim::{ObjectKind, Scenario, StepReport, World};
+use shapeservo_protocol::{CellId, Header, MessageKind, NodeId, RobotId};
+use shapeservo_sim::{ObjectKind, StepReport, World};
 use tokio::sync::mpsc;
-use zenoh::qos::{CongestionControl, Priority, Reliability};
 
 use crate::clock::{Clock, MonotonicClock};
-use crate::config::{DriverConfig, EdgeConfig, SafetyConfig};
-use crate::driver::{KinematicDriver, RobotDriver};
+use crate::driver::RobotDriver;
 use crate::edge::{RobotEdge, RobotStatus};
 use crate::error::RobotError;
-use crate::governor::{PayloadFault, SafetyCounters, SafetyEvent, VelocityCommand};
-use crate::rtde::UrRtdeDriver;
-use crate::sim::SimDriver;
+use crate::governor::{PayloadFault, SafetyCounters, VelocityCommand};
+use shapeservo_protocol::session::subscribe_decoded;
 
-fn default_robot() -> RobotId {
-    // "robot" is the default of the operator CLI's `--robot` too.
-    RobotId::new("robot").unwrap_or_else(|_| unreachable!("\"robot\" is a valid id"))
-}
+mod config;
+mod driver;
+mod mapping;
 
-fn default_node_id() -> NodeId {
-    NodeId::new("edge-robot").unwrap_or_else(|_| unreachable!("\"edge-robot\" is a valid id"))
-}
-
-fn default_rate_hz() -> f64 {
-    1.0 / shapeservo_protocol::limits::CONTROL_PERIOD_S
-}
-
-/// The node's configuration file (`edge-robot.json`): who it is, how fast it
-/// ticks, whom it obeys, and the library's safety and driver sections.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct NodeConfig {
-    /// The robot's id in keys (`shapeservo/{cell}/robot/{robot}/…`).
-    #[serde(default = "default_robot")]
-    pub robot: RobotId,
-    /// This node's id in liveliness tokens and message headers.
-    #[serde(default = "default_node_id")]
-    pub node_id: NodeId,
-    /// Tick rate (Hz). Must equal 1 / `safety.tick_period_s`, because the
-    /// governor holds each velocity for exactly one tick.
-    #[serde(default = "default_rate_hz")]
-    pub rate_hz: f64,
-    /// When set, only velocity commands whose `header.sender` is this node
-    /// are obeyed; others are counted as unauthorised and dropped.
-    #[serde(default)]
-    pub allowed_planner: Option<NodeId>,
-    /// When set, only this sender may release the emergency stop. Engaging
-    /// it is open to every sender: stopping is never access-controlled.
-    #[serde(default)]
-    pub allowed_operator: Option<NodeId>,
-    /// Safety limits of the governor.
-    pub safety: SafetyConfig,
-    /// Driver selection and settings.
-    pub driver: DriverConfig,
-}
-
-impl NodeConfig {
-    /// Parses JSON and validates it.
-    pub fn from_json_str(text: &str) -> Result<Self, RobotError> {
-        let config: Self = serde_json::from_str(text)?;
-        config.validate()?;
-        Ok(config)
-    }
-
-    /// Reads, parses and validates a file.
-    pub fn from_file(path: &Path) -> Result<Self, RobotError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| RobotError::ReadFile { path: path.to_owned(), source })?;
-        Self::from_json_str(&text)
-    }
-
-    /// Checks every value, including the library sections.
-    pub fn validate(&self) -> Result<(), RobotError> {
-        self.edge_config().validate()?;
-        if !self.rate_hz.is_finite() || self.rate_hz <= 0.0 || self.rate_hz > 1000.0 {
-            return Err(RobotError::InvalidConfig(format!(
-                "rate_hz must be within (0, 1000], got {}",
-                self.rate_hz
-            )));
-        }
-        let product = self.rate_hz * self.safety.tick_period_s;
-        if (product - 1.0).abs() > 1e-6 {
-            return Err(RobotError::InvalidConfig(format!(
-                "rate_hz {} does not match safety.tick_period_s {} (expected {} s)",
-                self.rate_hz,
-                self.safety.tick_period_s,
-                1.0 / self.rate_hz
-            )));
-        }
-        if let (Some(planner), Some(sender)) = (&self.allowed_planner, &self.safety.allowed_sender)
-            && planner.as_str() != sender
-        {
-            return Err(RobotError::InvalidConfig(format!(
-                "allowed_planner {planner} and safety.allowed_sender {sender} disagree"
-            )));
-        }
-        Ok(())
-    }
-
-    /// The safety limits with the node's access control folded in.
-    pub fn effective_safety(&self) -> SafetyConfig {
-        let mut safety = self.safety.clone();
-        if let Some(planner) = &self.allowed_planner {
-            safety.allowed_sender = Some(planner.to_string());
-        }
-        safety
-    }
-
-    /// The library's view of this configuration.
-    pub fn edge_config(&self) -> EdgeConfig {
-        EdgeConfig { safety: self.effective_safety(), driver: self.driver.clone() }
-    }
-
-    /// Who may command: `allowed_planner`, or else `safety.allowed_sender`.
-    fn allowed_sender(&self) -> Option<String> {
-        self.effective_safety().allowed_sender
-    }
-
-    fn tick_period(&self) -> Result<Duration, RobotError> {
-        Duration::try_from_secs_f64(self.safety.tick_period_s).map_err(|e| {
-            RobotError::InvalidConfig(format!("tick_period_s is not a duration: {e}"))
-        })
-    }
-}
-
-/// A driver the node can run: a [`RobotDriver`] that can move to the
-/// blocking pool, and optionally expose a simulated world to publish.
-pub trait EdgeDriver: RobotDriver + Send + 'static {
-    /// The simulated world and the report of its last step, for drivers
-    /// that host one.
-    fn sim_world(&self) -> Option<(&World, Option<&StepReport>)> {
-        None
-    }
-
-    /// Places the sim world's occluder (`None`: back to the scenario's schedule).
-    /// Returns false for drivers without a sim world, which ignore it.
-    fn set_sim_occluder(&mut self, _occluder: Option<&protocol::OccluderRect>) -> bool {
-        false
-    }
-}
-
-impl EdgeDriver for KinematicDriver {}
-
-impl EdgeDriver for SimDriver {
-    fn sim_world(&self) -> Option<(&World, Option<&StepReport>)> {
-        Some((self.world(), self.last_report()))
-    }
-
-    fn set_sim_occluder(&mut self, occluder: Option<&protocol::OccluderRect>) -> bool {
-        self.set_occluder(occluder);
-        true
-    }
-}
-
-impl<C: Clock + 'static> EdgeDriver for UrRtdeDriver<C> {}
-
-/// The driver chosen by a [`DriverConfig`].
-#[derive(Debug)]
-pub enum NodeDriver {
-    /// Ideal integrator.
-    Kinematic(KinematicDriver),
-    /// Simulated world.
-    Sim(Box<SimDriver>),
-    /// Universal Robots arm over RTDE.
-    UrRtde(Box<UrRtdeDriver<MonotonicClock>>),
-}
-
-impl NodeDriver {
-    /// Builds the driver of `config`. For the sim driver, `scenario_override`
-    /// (the `--scenario` flag) wins over the file's `scenario_file`, which
-    /// wins over `object`. Connecting to a UR blocks for the handshake.
-    pub fn build(config: &DriverConfig, scenario_override: Option<&Path>) -> Result<Self, RobotError> {
-        match config {
-            DriverConfig::Kinematic { initial_position_m } => Ok(NodeDriver::Kinematic(
-                KinematicDriver::new(nalgebra::Vector3::from(*initial_position_m))?,
-            )),
-            DriverConfig::UrRtde(rtde) => Ok(NodeDriver::UrRtde(Box::new(UrRtdeDriver::connect(
-                rtde.clone(),
-                MonotonicClock::new(),
-            )?))),
-            DriverConfig::Sim { scenario_file, object } => {
-                let scenario = sim_scenario(scenario_override, scenario_file.as_deref(), *object)?;
-                Ok(NodeDriver::Sim(Box::new(SimDriver::from_scenario(&scenario)?)))
-            }
-        }
-    }
-}
-
-fn sim_scenario(
-    cli: Option<&Path>,
-    file: Option<&Path>,
-    object: Option<ObjectKind>,
-) -> Result<Scenario, RobotError> {
-    if let Some(path) = cli.or(file) {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| RobotError::ReadFile { path: PathBuf::from(path), source })?;
-        return Ok(Scenario::from_json_str(&text)?);
-    }
-    match object {
-        Some(kind) => Ok(Scenario::default_for(kind)),
-        None => Err(RobotError::InvalidConfig(
-            "the sim driver needs a scenario: --scenario FILE, driver.scenario_file or driver.object"
-                .into(),
-        )),
-    }
-}
-
-impl RobotDriver for NodeDriver {
-    fn read_position(&mut self) -> Result<nalgebra::Vector3<f64>, RobotError> {
-        match self {
-            NodeDriver::Kinematic(d) => d.read_position(),
-            NodeDriver::Sim(d) => d.read_position(),
-            NodeDriver::UrRtde(d) => d.read_position(),
-        }
-    }
-
-    fn apply_velocity(&mut self, u_mps: &nalgebra::Vector3<f64>, dt_s: f64) -> Result<(), RobotError> {
-        match self {
-            NodeDriver::Kinematic(d) => d.apply_velocity(u_mps, dt_s),
-            NodeDriver::Sim(d) => d.apply_velocity(u_mps, dt_s),
-            NodeDriver::UrRtde(d) => d.apply_velocity(u_mps, dt_s),
-        }
-    }
-
-    fn stop(&mut self) -> Result<(), RobotError> {
-        match self {
-            NodeDriver::Kinematic(d) => d.stop(),
-            NodeDriver::Sim(d) => d.stop(),
-            NodeDriver::UrRtde(d) => d.stop(),
-        }
-    }
-}
-
-impl EdgeDriver for NodeDriver {
-    fn sim_world(&self) -> Option<(&World, Option<&StepReport>)> {
-        match self {
-            NodeDriver::Sim(d) => d.sim_world(),
-            NodeDriver::Kinematic(_) | NodeDriver::UrRtde(_) => None,
-        }
-    }
-
-    fn set_sim_occluder(&mut self, occluder: Option<&protocol::OccluderRect>) -> bool {
-        match self {
-            NodeDriver::Sim(d) => d.set_sim_occluder(occluder),
-            NodeDriver::Kinematic(_) | NodeDriver::UrRtde(_) => false,
-        }
-    }
-}
+pub use config::NodeConfig;
+pub use driver::{EdgeDriver, NodeDriver};
+use mapping::is_clamp;
+pub use mapping::{deadline_on_edge_clock, governor_command, payload_fault, protocol_counters, protocol_events, protocol_mode};
 
 /// What [`run_node`] hands back when it stops.
 #[derive(Debug)]
@@ -291,107 +60,6 @@ pub struct NodeExit<D> {
     /// Commands dropped because the queue between Zenoh and the tick loop
     /// was full (a flood from an allowed sender).
     pub queue_overflows: u64,
-}
-
-/// The wire-side mapping of the library's counters (the protocol has
-/// coarser categories).
-pub fn protocol_counters(counters: &SafetyCounters, clamped_ticks: u64) -> protocol::SafetyCounters {
-    protocol::SafetyCounters {
-        clamped: clamped_ticks,
-        expired: counters.expired,
-        rejected: counters.rejected(),
-        watchdog: counters.watchdog_trips,
-        unauthorised: counters.unauthorised,
-        estops: counters.estop_engaged,
-    }
-}
-
-/// Whether a library event means the safety layer cut the command.
-fn is_clamp(event: SafetyEvent) -> bool {
-    matches!(
-        event,
-        SafetyEvent::SpeedClamped
-            | SafetyEvent::WorkspaceClamped
-            | SafetyEvent::AccelLimited
-            | SafetyEvent::DeadlineBraking
-            | SafetyEvent::LimitConflict
-    )
-}
-
-/// Maps one tick's library events onto the protocol's, each at most once, in
-/// a fixed order. Events with no wire counterpart (accepted, reset, clock and
-/// driver faults, which show in the mode) are left out.
-pub fn protocol_events(events: &[SafetyEvent], sim_wall_contact: bool) -> Vec<protocol::SafetyEvent> {
-    use protocol::SafetyEvent as P;
-    let has = |f: &dyn Fn(SafetyEvent) -> bool| events.iter().any(|e| f(*e));
-    let mut out = Vec::new();
-    let mut push = |on: bool, e: P| {
-        if on {
-            out.push(e);
-        }
-    };
-    push(has(&is_clamp), P::Clamped);
-    push(has(&|e| e == SafetyEvent::Expired), P::Expired);
-    push(
-        has(&|e| {
-            matches!(
-                e,
-                SafetyEvent::RejectedNonFinite
-                    | SafetyEvent::RejectedWrongDimension
-                    | SafetyEvent::RejectedUndecodable
-            )
-        }),
-        P::Rejected,
-    );
-    push(has(&|e| e == SafetyEvent::WatchdogTrip), P::Watchdog);
-    push(has(&|e| e == SafetyEvent::Unauthorised), P::Unauthorised);
-    push(has(&|e| e == SafetyEvent::EStopEngaged), P::EmergencyStop);
-    push(has(&|e| e == SafetyEvent::WorkspaceClamped) || sim_wall_contact, P::WorkspaceContact);
-    out
-}
-
-/// The mode a status reports: the latch first, then a driver fault, then
-/// whether a command is being followed.
-pub fn protocol_mode(status: &RobotStatus) -> protocol::RobotMode {
-    if status.estop_engaged {
-        protocol::RobotMode::EmergencyStopped
-    } else if status.driver_fault.is_some() {
-        protocol::RobotMode::Disconnected
-    } else if status.applied_command_seq.is_some() {
-        protocol::RobotMode::Running
-    } else {
-        protocol::RobotMode::Idle
-    }
-}
-
-/// Maps a wall-clock deadline onto the edge clock, given both clocks read at
-/// the same moment.
-pub fn deadline_on_edge_clock(valid_until_ns: u64, now_wall_ns: u64, now_edge_s: f64) -> f64 {
-    let remaining_ns = i128::from(valid_until_ns) - i128::from(now_wall_ns);
-    now_edge_s + remaining_ns as f64 * 1e-9
-}
-
-/// Which counter a decode failure of a command belongs to.
-pub fn payload_fault(error: &DecodeError) -> PayloadFault {
-    match error {
-        DecodeError::NonFinite { .. } => PayloadFault::NonFinite,
-        DecodeError::DimensionMismatch { .. } => PayloadFault::WrongDimension,
-        _ => PayloadFault::Undecodable,
-    }
-}
-
-/// Turns a decoded wire command into the governor's input.
-pub fn governor_command(
-    command: &protocol::VelocityCommand,
-    now_wall_ns: u64,
-    now_edge_s: f64,
-) -> VelocityCommand {
-    VelocityCommand {
-        seq: command.header.seq,
-        sender: command.header.sender.to_string(),
-        velocity_mps: command.velocity_mps.clone(),
-        valid_until_s: deadline_on_edge_clock(command.valid_until_ns, now_wall_ns, now_edge_s),
-    }
 }
 
 /// Refusals counted in the Zenoh callbacks, folded into the governor at the
@@ -478,107 +146,89 @@ pub async fn run_node<D: EdgeDriver>(
     let clock = MonotonicClock::new();
     let intake = Arc::new(Intake::default());
     let transport = |e: zenoh::Error| RobotError::Transport(e.to_string());
+    let session_error = |e: protocol::session::SessionError| RobotError::Transport(e.to_string());
 
     let (command_tx, mut command_rx) = mpsc::channel::<Received>(COMMAND_QUEUE);
     let command_key = keys::command(cell)?;
     let command_sub = {
-        let intake = intake.clone();
+        let (intake, faults) = (intake.clone(), intake.clone());
         let clock = clock.clone();
         let allowed = config.allowed_sender();
         let key = command_key.clone();
-        session
-            .declare_subscriber(&command_key)
-            .callback(move |sample| {
-                let bytes = sample.payload().to_bytes();
+        subscribe_decoded::<protocol::VelocityCommand, _, _>(
+            session,
+            &command_key,
+            move |msg, _| {
+                // Both clocks read together, after decoding: the deadline maps onto the edge
+                // clock from one instant.
                 let (now_wall_ns, now_edge_s) = (protocol::now_ns(), clock.now_s());
-                match protocol::decode::<protocol::VelocityCommand>(&bytes) {
-                    Err(error) => {
-                        tracing::warn!(%key, %error, len = bytes.len(), "rejected command payload");
-                        intake.count_fault(payload_fault(&error));
-                    }
-                    Ok(msg) if allowed.as_deref().is_some_and(|a| a != msg.header.sender.as_str()) => {
-                        tracing::warn!(%key, sender = %msg.header.sender, "command from a sender that is not the allowed planner");
-                        intake.unauthorised.fetch_add(1, Ordering::Relaxed);
-                    }
-                    Ok(msg) => {
-                        let command = governor_command(&msg, now_wall_ns, now_edge_s);
-                        if command_tx.try_send(Received { received_s: now_edge_s, command }).is_err() {
-                            intake.overflow.fetch_add(1, Ordering::Relaxed);
-                            tracing::warn!(%key, "command queue full; command dropped");
-                        }
-                    }
+                if allowed.as_deref().is_some_and(|a| a != msg.header.sender.as_str()) {
+                    tracing::warn!(%key, sender = %msg.header.sender, "command from a sender that is not the allowed planner");
+                    intake.unauthorised.fetch_add(1, Ordering::Relaxed);
+                    return;
                 }
-            })
-            .await
-            .map_err(transport)?
+                let command = governor_command(&msg, now_wall_ns, now_edge_s);
+                if command_tx.try_send(Received { received_s: now_edge_s, command }).is_err() {
+                    intake.overflow.fetch_add(1, Ordering::Relaxed);
+                    tracing::warn!(%key, "command queue full; command dropped");
+                }
+            },
+            move |error| faults.count_fault(payload_fault(error)),
+        )
+        .await
+        .map_err(session_error)?
     };
 
     let (estop_tx, mut estop_rx) = mpsc::channel::<StopRequest>(ESTOP_QUEUE);
     let estop_key = keys::estop(cell, &config.robot)?;
     let estop_sub = {
         let intake = intake.clone();
-        let key = estop_key.clone();
-        session
-            .declare_subscriber(&estop_key)
-            .callback(move |sample| {
-                let bytes = sample.payload().to_bytes();
-                match protocol::decode::<protocol::EmergencyStop>(&bytes) {
-                    Err(error) => {
-                        tracing::warn!(%key, %error, "undecodable emergency-stop payload dropped");
-                    }
-                    Ok(msg) => {
-                        let engage = msg.engage;
-                        let request = StopRequest { engage, sender: msg.header.sender, reason: msg.reason };
-                        if estop_tx.try_send(request).is_err() && engage {
-                            intake.engage_pending.store(true, Ordering::SeqCst);
-                        }
-                    }
+        subscribe_decoded::<protocol::EmergencyStop, _, _>(
+            session,
+            &estop_key,
+            move |msg, _| {
+                let engage = msg.engage;
+                let request = StopRequest { engage, sender: msg.header.sender, reason: msg.reason };
+                if estop_tx.try_send(request).is_err() && engage {
+                    intake.engage_pending.store(true, Ordering::SeqCst);
                 }
-            })
-            .await
-            .map_err(transport)?
+            },
+            |_| {},
+        )
+        .await
+        .map_err(session_error)?
     };
 
-    let state_pub = session
-        .declare_publisher(keys::robot_state(cell, &config.robot)?)
-        .reliability(Reliability::Reliable)
-        .congestion_control(CongestionControl::Drop)
-        .priority(Priority::DataHigh)
-        .express(true)
+    let state_pub = protocol::session::publisher_for(session, keys::robot_state(cell, &config.robot)?, MessageKind::RobotState)
         .await
-        .map_err(transport)?;
+        .map_err(session_error)?;
     // Scripted occlusions, for a driver with a sim world only; only the allowed operator.
     let (occluder_tx, mut occluder_rx) = mpsc::channel::<Option<protocol::OccluderRect>>(OCCLUDER_QUEUE);
     let occluder_sub = if edge.driver().sim_world().is_some() {
         let occluder_key = keys::sim_occluder(cell)?;
         let key = occluder_key.clone();
         let allowed = config.allowed_operator.clone();
-        let sub = session
-            .declare_subscriber(&occluder_key)
-            .callback(move |sample| match protocol::decode::<protocol::SimOccluder>(&sample.payload().to_bytes()) {
-                Err(error) => tracing::warn!(%key, %error, "undecodable occluder payload dropped"),
-                Ok(msg) if allowed.as_ref().is_some_and(|a| *a != msg.header.sender) => {
+        let sub = subscribe_decoded::<protocol::SimOccluder, _, _>(
+            session,
+            &occluder_key,
+            move |msg, _| {
+                if allowed.as_ref().is_some_and(|a| *a != msg.header.sender) {
                     tracing::warn!(%key, sender = %msg.header.sender, "occluder from a sender that is not the allowed operator ignored");
+                } else if occluder_tx.try_send(msg.occluder).is_err() {
+                    tracing::warn!(%key, "occluder queue full; request dropped");
                 }
-                Ok(msg) => {
-                    if occluder_tx.try_send(msg.occluder).is_err() {
-                        tracing::warn!(%key, "occluder queue full; request dropped");
-                    }
-                }
-            })
-            .await
-            .map_err(transport)?;
+            },
+            |_| {},
+        )
+        .await
+        .map_err(session_error)?;
         Some(sub)
     } else {
         None
     };
-    let world_pub = session
-        .declare_publisher(keys::world(cell)?)
-        .reliability(Reliability::Reliable)
-        .congestion_control(CongestionControl::Drop)
-        .priority(Priority::DataHigh)
+    let world_pub = protocol::session::publisher_for(session, keys::world(cell)?, MessageKind::WorldState)
         .await
-        .map_err(transport)?;
+        .map_err(session_error)?;
     // The states leave through their own task: no network put, however a link fails,
     // sits inside the control tick.
     let (outbox, outbox_rx) = mpsc::channel::<Outgoing>(OUTBOX_DEPTH);
@@ -931,107 +581,5 @@ impl WorldParts {
             nodes: self.snapshot.nodes_m.iter().map(|p| [p.x, p.y, p.z]).collect(),
             workspace_violation: self.workspace_violation,
         })
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn status() -> RobotStatus {
-        RobotStatus {
-            seq: 3,
-            time_s: 1.0,
-            position_m: Some(nalgebra::Vector3::zeros()),
-            velocity_mps: nalgebra::Vector3::zeros(),
-            applied_command_seq: None,
-            estop_engaged: false,
-            driver_fault: None,
-            counters: SafetyCounters::default(),
-            events: Vec::new(),
-        }
-    }
-
-    #[test]
-    fn mode_prefers_the_latch_then_the_fault_then_the_command() {
-        let mut s = status();
-        assert_eq!(protocol_mode(&s), protocol::RobotMode::Idle);
-        s.applied_command_seq = Some(1);
-        assert_eq!(protocol_mode(&s), protocol::RobotMode::Running);
-        s.driver_fault = Some("link down".into());
-        assert_eq!(protocol_mode(&s), protocol::RobotMode::Disconnected);
-        s.estop_engaged = true;
-        assert_eq!(protocol_mode(&s), protocol::RobotMode::EmergencyStopped);
-    }
-
-    #[test]
-    fn events_map_once_each_and_drop_the_unmapped_ones() {
-        use protocol::SafetyEvent as P;
-        let events = [
-            SafetyEvent::Accepted,
-            SafetyEvent::SpeedClamped,
-            SafetyEvent::AccelLimited,
-            SafetyEvent::RejectedNonFinite,
-            SafetyEvent::RejectedUndecodable,
-            SafetyEvent::WorkspaceClamped,
-            SafetyEvent::EStopReset,
-            SafetyEvent::DriverFault,
-        ];
-        assert_eq!(
-            protocol_events(&events, false),
-            vec![P::Clamped, P::Rejected, P::WorkspaceContact]
-        );
-        assert_eq!(protocol_events(&[], true), vec![P::WorkspaceContact]);
-        assert_eq!(
-            protocol_events(&[SafetyEvent::WatchdogTrip, SafetyEvent::Expired, SafetyEvent::Unauthorised, SafetyEvent::EStopEngaged], false),
-            vec![P::Expired, P::Watchdog, P::Unauthorised, P::EmergencyStop]
-        );
-    }
-
-    #[test]
-    fn counters_fold_rejections_into_one_total() {
-        let c = SafetyCounters {
-            rejected_non_finite: 2,
-            rejected_wrong_dimension: 3,
-            rejected_undecodable: 4,
-            expired: 5,
-            watchdog_trips: 6,
-            unauthorised: 7,
-            estop_engaged: 8,
-            ..SafetyCounters::default()
-        };
-        let p = protocol_counters(&c, 9);
-        assert_eq!(
-            p,
-            protocol::SafetyCounters { clamped: 9, expired: 5, rejected: 9, watchdog: 6, unauthorised: 7, estops: 8 }
-        );
-    }
-
-    #[test]
-    fn wall_deadlines_map_onto_the_edge_clock() {
-        let now_wall = 1_700_000_000_000_000_000u64;
-        assert!((deadline_on_edge_clock(now_wall + 250_000_000, now_wall, 10.0) - 10.25).abs() < 1e-9);
-        assert!((deadline_on_edge_clock(now_wall - 1_000_000_000, now_wall, 10.0) - 9.0).abs() < 1e-9);
-        assert!(deadline_on_edge_clock(0, now_wall, 10.0).is_finite());
-        assert!(deadline_on_edge_clock(u64::MAX, 0, 0.0).is_finite());
-    }
-
-    #[test]
-    fn decode_failures_are_classified() {
-        assert_eq!(payload_fault(&DecodeError::NonFinite { field: "velocity_mps" }), PayloadFault::NonFinite);
-        assert_eq!(
-            payload_fault(&DecodeError::DimensionMismatch { field: "velocity_mps", expected: 3, found: 2 }),
-            PayloadFault::WrongDimension
-        );
-        assert_eq!(payload_fault(&DecodeError::Truncated), PayloadFault::Undecodable);
-    }
-
-    #[test]
-    fn sim_scenario_needs_a_source() {
-        assert!(matches!(sim_scenario(None, None, None), Err(RobotError::InvalidConfig(_))));
-        let s = sim_scenario(None, None, Some(ObjectKind::Plate)).unwrap();
-        assert_eq!(s.kind(), ObjectKind::Plate);
-        let missing = Path::new("/nonexistent/scenario.json");
-        assert!(matches!(sim_scenario(Some(missing), None, Some(ObjectKind::Plate)), Err(RobotError::ReadFile { .. })));
     }
 }

@@ -1,0 +1,69 @@
+//! What every experiment on an object is set up with: the control period, and the camera
+//! edge's configuration and features for the object.
+
+use anyhow::Context;
+use shapeservo_edge_camera::node::NodeConfig;
+use shapeservo_shape::{BasisKind, FeatureSpec, FitMethod, NormBox, ShapeKind};
+use shapeservo_sim::Scenario as SimScenario;
+
+use crate::scenario::Object;
+
+/// Control period, s (the paper's 10 Hz).
+pub const PERIOD_S: f64 = shapeservo_cell::CONTROL_PERIOD_S;
+/// Hidden share of a sheet or plate taken as seen and interpolated (3 of 32 points).
+pub const SELF_OCCLUSION_FRACTION: f64 = 0.1;
+
+/// The camera edge's settings for `object` in `sim`: the sim's colours and Table 3's
+/// features for its kind (rigid features for the plate).
+pub fn camera_config(object: Object, sim: &SimScenario) -> anyhow::Result<NodeConfig> {
+    let mut config = NodeConfig::for_sim(sim);
+    if matches!(object, Object::Sheet | Object::Plate) {
+        // The robot's wrist always covers a grid point or two of the sheet from this
+        // camera; those are interpolated instead of leaving the sheet on a hold prior.
+        config.fusion.interpolate_up_to_fraction = SELF_OCCLUSION_FRACTION;
+    }
+    config.features = Some(servo_spec(object, sim)?);
+    config.validate()?;
+    Ok(config)
+}
+
+/// The features the experiments servo on.
+///
+/// - Cable: Table 3's centerline features (LSM, Bernstein, n = 5).
+/// - Loop: LSM with the periodic trigonometric basis, n = 3. Table 3's contour features
+///   (MLS, the trigonometric basis of eq. (6) as written, PCA to one column) are of order
+///   10³ on the sim's loop and moved by 18 % between two frames 1 mm apart, which no
+///   Jacobian estimator can follow.
+/// - Sheet: LSM with the polynomial basis, n_x = n_y = 2, normalised to the sheet's
+///   camera-frame box at the start grown by half its size on every side. Table 3's surface
+///   spec normalises with the unit box, which leaves the sheet's 15 cm in a sliver of it and
+///   the normal matrix singular on some frames.
+/// - Plate: Table 3's rigid features.
+pub fn servo_spec(object: Object, sim: &SimScenario) -> anyhow::Result<FeatureSpec> {
+    let n = sim.sample_points;
+    let mut p = match object {
+        Object::Cable => FeatureSpec::table3(ShapeKind::Centerline).params().clone(),
+        Object::Loop => {
+            let mut p = FeatureSpec::table3(ShapeKind::Contour).params().clone();
+            p.method = FitMethod::Lsm;
+            p.basis = BasisKind::TrigonometricPeriodic;
+            p.order = 3;
+            p.support_radius = None;
+            p.pca_components = None;
+            p
+        }
+        Object::Sheet => {
+            let mut p = FeatureSpec::table3(ShapeKind::Surface).params().clone();
+            p.method = FitMethod::Lsm;
+            p.support_radius = None;
+            p.pca_components = None;
+            let points = shapeservo_sim::World::new(sim)?.object_points_camera(n)?;
+            p.normalisation = Some(NormBox::around(&points, 0.5).context("the sheet spans no area in the camera's view")?);
+            p
+        }
+        Object::Plate => FeatureSpec::table3(ShapeKind::Rigid).params().clone(),
+    };
+    p.num_points = n;
+    Ok(FeatureSpec::new(p)?)
+}
+
