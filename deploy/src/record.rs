@@ -130,13 +130,10 @@ impl<W: Write + Seek> McapRecorder<W> {
 
 /// The keys a recording of `cell` (or of everything) subscribes to.
 pub fn record_keys(cell: Option<&CellId>) -> anyhow::Result<Vec<OwnedKeyExpr>> {
-    let keys = match cell {
-        Some(cell) => vec![format!("shapeservo/{cell}/**"), format!("shapeservo/{cell}/@sim/**")],
-        None => vec![keys::everything()?.to_string(), keys::sim_all()?.to_string()],
-    };
-    keys.into_iter()
-        .map(|k| OwnedKeyExpr::autocanonize(k.clone()).map_err(|e| anyhow::anyhow!("bad key {k:?}: {e}")))
-        .collect()
+    Ok(match cell {
+        Some(cell) => vec![keys::cell_all(cell)?, keys::cell_sim_all(cell)?],
+        None => vec![keys::everything()?, keys::sim_all()?],
+    })
 }
 
 /// Records every sample under `cell` (or everything) into `path` until `stop` resolves or
@@ -187,15 +184,7 @@ pub fn read_recording(bytes: &[u8]) -> anyhow::Result<Vec<Recorded>> {
     Ok(out)
 }
 
-/// Replaces the cell chunk (`shapeservo/<cell>/...`) of `key` with `cell`.
-pub fn remap_cell(key: &str, cell: &CellId) -> String {
-    let mut parts: Vec<&str> = key.splitn(3, '/').collect();
-    let cell = cell.to_string();
-    if parts.len() == 3 && parts[0] == "shapeservo" && !parts[1].starts_with('@') {
-        parts[1] = &cell;
-    }
-    parts.join("/")
-}
+pub use keys::remap_cell;
 
 /// What replay sent.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
@@ -294,5 +283,8 @@ mod tests {
         assert_eq!(remap_cell("shapeservo/c1/planner/command", &cell), "shapeservo/lab2/planner/command");
         assert_eq!(remap_cell("shapeservo/c1/@sim/world", &cell), "shapeservo/lab2/@sim/world");
         assert_eq!(remap_cell("shapeservo/@predictor/p/model", &cell), "shapeservo/@predictor/p/model");
+        // The predictor's model keys belong to no cell.
+        let model = keys::model_package(&shapeservo_protocol::PredictorId::new("gpu0").unwrap()).unwrap();
+        assert_eq!(remap_cell(model.as_str(), &cell), model.as_str());
     }
 }

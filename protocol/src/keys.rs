@@ -170,6 +170,33 @@ pub fn sim_all() -> Result<OwnedKeyExpr, KeyError> {
     OwnedKeyExpr::autocanonize("shapeservo/*/@sim/**".to_owned()).map_err(|e| KeyError(e.to_string()))
 }
 
+/// The first chunk of every shapeservo key.
+const ROOT: &str = "shapeservo";
+/// The chunk after [`ROOT`] under which the predictor's model keys live, outside any cell.
+const PREDICTOR_CHUNK: &str = "predictor";
+
+/// Everything of one cell except its `@sim` keys (see [`everything`]).
+pub fn cell_all(cell: &CellId) -> Result<OwnedKeyExpr, KeyError> {
+    OwnedKeyExpr::autocanonize(format!("{ROOT}/{cell}/**")).map_err(|e| KeyError(e.to_string()))
+}
+
+/// The `@sim` keys of one cell.
+pub fn cell_sim_all(cell: &CellId) -> Result<OwnedKeyExpr, KeyError> {
+    OwnedKeyExpr::autocanonize(format!("{ROOT}/{cell}/@sim/**")).map_err(|e| KeyError(e.to_string()))
+}
+
+/// `key` moved to `cell`: its cell chunk (`shapeservo/<cell>/...`) replaced. Keys outside
+/// any cell (the predictor's model keys, `shapeservo/predictor/...`, and verbatim `@`
+/// chunks) and keys that are not shapeservo's come back unchanged.
+pub fn remap_cell(key: &str, cell: &CellId) -> String {
+    let mut parts: Vec<&str> = key.splitn(3, '/').collect();
+    let cell = cell.to_string();
+    if parts.len() == 3 && parts[0] == ROOT && parts[1] != PREDICTOR_CHUNK && !parts[1].starts_with('@') {
+        parts[1] = &cell;
+    }
+    parts.join("/")
+}
+
 /// The sim ground truth of every cell.
 pub fn world_all() -> Result<OwnedKeyExpr, KeyError> {
     built(keformat!(world_fmt::formatter(), cell = ANY))
