@@ -13,20 +13,10 @@ use crate::mask::{classify, Mask, Roi};
 use crate::skeleton::{chain, component_paths, extend_end, thin, Padded};
 use crate::CameraError;
 
-/// The kind of shape, without its sizes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ShapeKind {
-    Centerline,
-    Contour,
-    Surface,
-}
-
-impl ShapeKind {
-    pub fn is_closed(self) -> bool {
-        self == Self::Contour
-    }
-}
+/// The kind of shape an extraction produced: the `shape` crate's one `ShapeKind`. The
+/// extractor makes centerlines, contours and surfaces; a rigid plate is extracted as a
+/// surface and fitted with rigid features.
+pub use shapeservo_shape::ShapeKind;
 
 /// Where the ordering started.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -161,7 +161,7 @@ impl Registrar for ShapeRegistrar {
         params.observed_order = match observation.kind {
             ShapeKind::Centerline => ObservedOrder::Open,
             ShapeKind::Contour => ObservedOrder::Closed,
-            ShapeKind::Surface => ObservedOrder::Unordered,
+            ShapeKind::Surface | ShapeKind::Rigid => ObservedOrder::Unordered,
         };
         let r = shapeservo_shape::register_to_prior(&observed, prior, &params)
             .map_err(|e| CameraError::Registration(e.to_string()))?;
