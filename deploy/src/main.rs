@@ -36,7 +36,7 @@ enum Command {
         #[arg(long, default_value_t = 600)]
         max_ticks: u64,
         /// Control rate of the robot edge and the planner, Hz.
-        #[arg(long, default_value_t = 10.0)]
+        #[arg(long, default_value_t = 1.0 / shapeservo_protocol::limits::CONTROL_PERIOD_S)]
         rate_hz: f64,
         /// One loop in one thread, no Zenoh: the camera pipeline and the planner's core
         /// called directly (the quickest check that the pieces fit). Runs at the paper's 10 Hz.

@@ -85,7 +85,7 @@ impl Default for StackConfig {
     fn default() -> Self {
         Self {
             out_dir: PathBuf::from("runs/demo"),
-            rate_hz: 10.0,
+            rate_hz: 1.0 / shapeservo_cell::CONTROL_PERIOD_S,
             max_ticks: 600,
             occlusion_servo_s: 1.0..2.5,
             target_offset_m: Vector3::new(-0.04, 0.03, -0.03),

@@ -60,7 +60,7 @@ impl Default for NodeConfig {
         Self {
             node_id: literal_node_id(),
             camera: literal_camera_id(),
-            rate_hz: 10.0,
+            rate_hz: 1.0 / shapeservo_protocol::limits::CONTROL_PERIOD_S,
             extraction: ExtractionConfig::default(),
             fusion: FusionConfig::default(),
             registrar: NearestPointRegistrar::default(),

@@ -354,6 +354,8 @@ impl FeatureSpec {
     pub fn num_points(&self) -> usize {
         self.params.num_points
     }
+    /// d of eq. (13): on every MLS spec present, finite and positive (checked once, when
+    /// the spec is built); none on LSM and rigid specs.
     pub fn support_radius(&self) -> Option<f64> {
         self.params.support_radius
     }
@@ -537,10 +539,10 @@ fn validate(p: &SpecParams) -> Result<(), FitError> {
     }
     let is_mls = p.method == FitMethod::Mls && p.kind != ShapeKind::Rigid;
     if is_mls {
-        match p.support_radius {
-            Some(d) if d.is_finite() && d > 0.0 => {}
+        let d = match p.support_radius {
+            Some(d) if d.is_finite() && d > 0.0 => d,
             other => return bad(format!("MLS needs a finite support radius d > 0, got {other:?}")),
-        }
+        };
         let m = match p.pca_components {
             Some(m) if (1..=p.num_points).contains(&m) => m,
             other => return bad(format!("MLS needs 1 ≤ m ≤ N = {}, got {other:?}", p.num_points)),
@@ -560,7 +562,6 @@ fn validate(p: &SpecParams) -> Result<(), FitError> {
         }
         if p.kind.is_curve() && p.ridge == 0.0 {
             // ρ is fixed, so whether every window is solvable is a property of the spec.
-            let d = p.support_radius.unwrap_or(1.0);
             let n = p.num_points;
             for k in 0..n {
                 let weighted = (0..n)
