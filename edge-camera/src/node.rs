@@ -73,6 +73,8 @@ pub struct NodeCounters {
     pub dropped: AtomicU64,
     /// Observations that could not be encoded or put.
     pub publish_errors: AtomicU64,
+    /// Woken on every count, for [`NodeCounters::wait_until`].
+    changed: tokio::sync::Notify,
 }
 
 impl NodeCounters {
@@ -80,8 +82,26 @@ impl NodeCounters {
         counter.load(Ordering::Relaxed)
     }
 
-    fn bump(counter: &AtomicU64) {
+    /// Counts one on `counter`, one of this struct's fields.
+    fn bump(&self, counter: &AtomicU64) {
         counter.fetch_add(1, Ordering::Relaxed);
+        self.changed.notify_waiters();
+    }
+
+    /// Waits until `done` holds, checking again after every count, so that a caller (a
+    /// test, a supervisor) synchronises on what the node counted rather than on time.
+    pub async fn wait_until(&self, done: impl Fn(&Self) -> bool) {
+        loop {
+            let changed = self.changed.notified();
+            tokio::pin!(changed);
+            // Registered before the check, so a count between the check and the wait is
+            // not missed.
+            changed.as_mut().enable();
+            if done(self) {
+                return;
+            }
+            changed.await;
+        }
     }
 }
 
@@ -126,10 +146,10 @@ pub async fn run_node(
             move |prediction, received_at_ns| {
                 if prediction_tx.try_send((prediction, received_at_ns)).is_err() {
                     tracing::warn!(%key, "prediction queue full; prediction dropped");
-                    NodeCounters::bump(&counters.dropped);
+                    counters.bump(&counters.dropped);
                 }
             },
-            move |_| NodeCounters::bump(&bad.bad_predictions),
+            move |_| bad.bump(&bad.bad_predictions),
         )
         .await
         .map_err(|e| CameraError::Transport(e.to_string()))?
@@ -148,10 +168,10 @@ pub async fn run_node(
                 move |state, captured_at_ns| {
                     if world_tx.try_send((state, captured_at_ns)).is_err() {
                         tracing::debug!(%key, "world queue full; world state dropped");
-                        NodeCounters::bump(&counters.dropped);
+                        counters.bump(&counters.dropped);
                     }
                 },
-                move |_| NodeCounters::bump(&bad.bad_world_states),
+                move |_| bad.bump(&bad.bad_world_states),
             )
             .await
             .map_err(|e| CameraError::Transport(e.to_string()))?;
@@ -198,7 +218,7 @@ pub async fn run_node(
                 // skips the ones that queued meanwhile, so it never falls behind.
                 while let Ok((newer, at)) = world_rx.try_recv() {
                     (world, captured_at_ns) = (newer, at);
-                    NodeCounters::bump(&state.counters.dropped);
+                    state.counters.bump(&state.counters.dropped);
                 }
                 state.drain(&mut prediction_rx);
                 match state.render_and_process(world, captured_at_ns).await {
@@ -252,10 +272,10 @@ impl LoopState {
         let Some(pipeline) = self.pipeline.as_mut() else { return };
         tracing::debug!(for_seq = prediction.for_seq, received_at_ns, "prediction received");
         match pipeline.offer_prediction(prediction, received_at_ns) {
-            Ok(()) => NodeCounters::bump(&self.counters.predictions),
+            Ok(()) => self.counters.bump(&self.counters.predictions),
             Err(error) => {
                 tracing::warn!(%error, for_seq = prediction.for_seq, "prediction rejected");
-                NodeCounters::bump(&self.counters.bad_predictions);
+                self.counters.bump(&self.counters.bad_predictions);
             }
         }
     }
@@ -293,7 +313,7 @@ impl LoopState {
             Ok(Some(processed)) => Ok(Some(self.count(processed))),
             Err(error) => {
                 tracing::warn!(%error, "source failed on a frame; skipped");
-                NodeCounters::bump(&self.counters.bad_frames);
+                self.counters.bump(&self.counters.bad_frames);
                 Ok(Some(None))
             }
         }
@@ -318,19 +338,19 @@ impl LoopState {
             Ok(processed) => Ok(self.count(processed)),
             Err(error) => {
                 tracing::warn!(%error, "world state does not render; skipped");
-                NodeCounters::bump(&self.counters.bad_world_states);
+                self.counters.bump(&self.counters.bad_world_states);
                 Ok(None)
             }
         }
     }
 
     fn count(&self, processed: Result<Observation, CameraError>) -> Option<Observation> {
-        NodeCounters::bump(&self.counters.frames);
+        self.counters.bump(&self.counters.frames);
         match processed {
             Ok(obs) => Some(obs),
             Err(error) => {
                 tracing::warn!(%error, "frame failed; skipped");
-                NodeCounters::bump(&self.counters.bad_frames);
+                self.counters.bump(&self.counters.bad_frames);
                 None
             }
         }
@@ -343,21 +363,21 @@ async fn publish(counters: &NodeCounters, publisher: &zenoh::pubsub::Publisher<'
         Ok(bytes) => bytes,
         Err(error) => {
             tracing::error!(%error, seq = obs.header.seq, "observation not encodable");
-            NodeCounters::bump(&counters.publish_errors);
+            counters.bump(&counters.publish_errors);
             return;
         }
     };
     match publisher.put(bytes).await {
         Ok(()) => {
-            NodeCounters::bump(&counters.published);
+            counters.bump(&counters.published);
             if !obs.usable {
-                NodeCounters::bump(&counters.unusable);
+                counters.bump(&counters.unusable);
             }
             tracing::debug!(seq = obs.header.seq, usable = obs.usable, filled_from = ?obs.filled_from, "observation published");
         }
         Err(error) => {
             tracing::warn!(%error, seq = obs.header.seq, "observation put failed");
-            NodeCounters::bump(&counters.publish_errors);
+            counters.bump(&counters.publish_errors);
         }
     }
 }

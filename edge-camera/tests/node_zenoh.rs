@@ -20,7 +20,6 @@ use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
 
 /// The bound for any single await.
-const STEP: Duration = shapeservo_tests::STEP_TIMEOUT;
 const N: usize = 32;
 
 /// The sim's blue tube and green gripper marker, N points on the tube's axis.
@@ -73,14 +72,16 @@ impl Harness {
         };
         // The node is up once its liveliness token is seen from the test's side.
         let alive = keys::alive_role(&cell, keys::Role::Camera).unwrap();
-        let deadline = Instant::now() + STEP;
+        // With history, a token declared before this subscriber is delivered too.
+        let tokens =
+            within("liveliness subscriber", test_session.liveliness().declare_subscriber(&alive).history(true).into_future())
+                .await
+                .unwrap();
         loop {
-            let replies = within("liveliness get", test_session.liveliness().get(&alive).into_future()).await.unwrap();
-            if within("liveliness reply", replies.recv_async()).await.is_ok() {
+            let token = within("camera node alive", tokens.recv_async()).await.expect("liveliness subscriber closed");
+            if token.kind() == zenoh::sample::SampleKind::Put {
                 break;
             }
-            assert!(Instant::now() < deadline, "camera node never became alive");
-            tokio::time::sleep(Duration::from_millis(50)).await;
         }
         Harness { test_session, observations, counters, stop: Some(stop), node: Some(node), cell }
     }
@@ -93,10 +94,11 @@ impl Harness {
     /// A publisher on `key` that already reaches the node's subscriber.
     async fn matched_publisher(&self, key: zenoh::key_expr::OwnedKeyExpr) -> zenoh::pubsub::Publisher<'static> {
         let publisher = within("declare publisher", self.test_session.declare_publisher(key).into_future()).await.unwrap();
-        let deadline = Instant::now() + STEP;
-        while !within("matching status", publisher.matching_status().into_future()).await.unwrap().matching() {
-            assert!(Instant::now() < deadline, "the node never subscribed");
-            tokio::time::sleep(Duration::from_millis(20)).await;
+        // The listener is declared before the status is read, so a match in between is
+        // reported by one of the two.
+        let listener = within("matching listener", publisher.matching_listener().into_future()).await.unwrap();
+        if !within("matching status", publisher.matching_status().into_future()).await.unwrap().matching() {
+            while !within("the node subscribes", listener.recv_async()).await.expect("matching listener closed").matching() {}
         }
         publisher
     }
@@ -220,12 +222,7 @@ async fn garbage_world_states_are_counted_and_skipped() {
     within("put bad snapshot", world_pub.put(encode(&bad).unwrap()).into_future()).await.unwrap();
     // World states are latest-only: a newer one sent now could supersede the bad one
     // before it is rendered, so wait until it has been tried.
-    within("the bad snapshot is counted", async {
-        while NodeCounters::get(&h.counters.bad_world_states) < 2 {
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-    })
-    .await;
+    within("the bad snapshot is counted", h.counters.wait_until(|c| NodeCounters::get(&c.bad_world_states) >= 2)).await;
     within("put good", world_pub.put(encode(&world_state(&world, 8)).unwrap()).into_future()).await.unwrap();
     let obs = h.next_observation().await;
     assert_eq!(obs.header.seq, 8, "the bad ones produce no observation");
@@ -233,12 +230,7 @@ async fn garbage_world_states_are_counted_and_skipped() {
     assert_eq!(NodeCounters::get(&h.counters.bad_world_states), 2);
     // The node counts an observation once its put has returned, which on loopback can be
     // after the subscriber here already has it.
-    within("the observation is counted", async {
-        while NodeCounters::get(&h.counters.published) < 1 {
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-    })
-    .await;
+    within("the observation is counted", h.counters.wait_until(|c| NodeCounters::get(&c.published) >= 1)).await;
     assert_eq!(NodeCounters::get(&h.counters.published), 1, "one observation, for the good world state");
     h.stop().await;
 }
@@ -272,11 +264,7 @@ async fn timely_prediction_fills_the_occluded_part_and_none_means_hold() {
         latency_us: 1_000,
     };
     within("put prediction", prediction_pub.put(encode(&prediction).unwrap()).into_future()).await.unwrap();
-    let deadline = Instant::now() + STEP;
-    while NodeCounters::get(&h.counters.predictions) == 0 {
-        assert!(Instant::now() < deadline, "prediction never reached the node");
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
+    within("the prediction reaches the node", h.counters.wait_until(|c| NodeCounters::get(&c.predictions) > 0)).await;
     within("put world 2", world_pub.put(encode(&world_state(&world, 2)).unwrap()).into_future()).await.unwrap();
     let filled = h.next_observation().await;
     assert_eq!(filled.header.seq, 2);

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use sha2::{Digest, Sha256};
 use shapeservo_protocol::keys::{self, Role};
-use shapeservo_protocol::session::publisher_for;
+use shapeservo_protocol::session::{publisher_for, subscribe_decoded};
 use shapeservo_protocol::{
     ActiveModel, CellId, Header, Message, MessageKind, ModelAction, ModelInfo, ModelReply, ModelRequest,
     NodeId, Observation, PredictorId, RobotState, VelocityCommand, decode, encode,
@@ -404,17 +404,19 @@ impl CellFeed<'_> {
         store: impl Fn(&mut CellInbox, M, &ServiceCounters) + Send + Sync + 'static,
     ) -> Result<zenoh::pubsub::Subscriber<()>> {
         let (inbox, counters, tx, cell) = (self.inbox.clone(), self.counters.clone(), self.jobs.clone(), self.cell);
-        self.session
-            .declare_subscriber(key)
-            .callback(move |sample| {
-                let key = sample.key_expr().as_str();
-                let Some(msg) = decode_or_count::<M>(&sample.payload().to_bytes(), key, &counters) else { return };
+        let bad = self.counters.clone();
+        subscribe_decoded::<M, _, _>(
+            self.session,
+            &key,
+            move |msg, _| {
                 let mut inbox = lock(&inbox);
                 store(&mut inbox, msg, &counters);
                 submit_ready(&mut inbox, cell, &tx);
-            })
-            .await
-            .map_err(transport)
+            },
+            move |_| ServiceCounters::bump(&bad.bad_payloads),
+        )
+        .await
+        .map_err(transport)
     }
 }
 
