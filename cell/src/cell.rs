@@ -91,6 +91,11 @@ impl TickReport {
     pub fn applied_mps(&self) -> Vector3<f64> {
         self.robot.velocity_mps
     }
+
+    /// Whether the governor changed the planner's command this tick.
+    pub fn governed(&self) -> bool {
+        (self.planner.command.velocity_mps - self.applied_mps()).amax() > crate::metrics::GOVERNED_TOLERANCE_MPS
+    }
 }
 
 /// The whole cell on one thread, ticked by hand. See the module docs for what one tick does.

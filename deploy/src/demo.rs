@@ -9,7 +9,6 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use nalgebra::Vector3;
-use shapeservo_cell::metrics::GOVERNED_TOLERANCE_MPS;
 use shapeservo_cell::{Cell, CellConfig, Hold, OccluderSchedule, demonstrate};
 use shapeservo_planner::Phase;
 use shapeservo_protocol::FilledFrom;
@@ -125,8 +124,7 @@ pub fn run(config: &DemoConfig, mut progress: impl FnMut(&TickLine)) -> anyhow::
         summary.hold_ticks += u64::from(matches!(filled_from, FilledFrom::Hold));
         summary.fallback_ticks += u64::from(tick.planner.status.fallback);
         summary.occluded_ticks += u64::from(tick.occluded);
-        let commanded = tick.planner.command.velocity_mps;
-        summary.governed_ticks += u64::from((commanded - tick.applied_mps()).amax() > GOVERNED_TOLERANCE_MPS);
+        summary.governed_ticks += u64::from(tick.governed());
         progress(&TickLine {
             tick: k,
             phase: tick.phase(),
@@ -161,4 +159,25 @@ fn write_summary(dir: &Path, summary: &DemoSummary) -> anyhow::Result<()> {
     let path = dir.join("summary.json");
     std::fs::write(&path, serde_json::to_string_pretty(summary)?)
         .with_context(|| format!("cannot write {}", path.display()))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_in_process_demo_converges_through_the_held_occlusion() {
+        let out = std::env::temp_dir().join(format!("shapeservo-inproc-demo-{}", std::process::id()));
+        let mut lines = 0;
+        let summary = run(&DemoConfig { out_dir: out.clone(), ..DemoConfig::default() }, |_| lines += 1).unwrap();
+        assert!(summary.converged, "{summary:?}");
+        assert!(summary.final_error <= summary.threshold, "clear-view error {} against {}", summary.final_error, summary.threshold);
+        assert_eq!(summary.occluded_ticks, 15, "servo ticks 10..25 are covered");
+        assert_eq!(summary.workspace_violations, 0);
+        assert_eq!(lines, summary.ticks);
+        assert_eq!(std::fs::read_to_string(&summary.run_log).unwrap().lines().count() as u64, summary.ticks);
+        assert!(out.join("summary.json").exists());
+        let _ = std::fs::remove_dir_all(&out);
+    }
 }

@@ -16,8 +16,8 @@ use shapeservo_protocol as protocol;
 use shapeservo_sim::SplitMix;
 
 use crate::fill::Filler;
-use crate::setup::{PERIOD_S, camera_config};
 use crate::scenario::{ExperimentScenario, Object};
+use crate::setup::{PERIOD_S, camera_config};
 
 /// Everything one run produced.
 #[derive(Debug, Clone, Serialize, Deserialize)]
