@@ -123,6 +123,26 @@ fn shipped_node_examples_are_valid() {
     assert!(matches!(ur.driver, DriverConfig::UrRtde(_)));
 }
 
+/// Every node config the repo ships says who may command the arm and who may release its
+/// emergency stop: with either left out, any session on the cell could do it.
+#[test]
+fn every_shipped_node_config_names_its_planner_and_its_operator() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
+    let mut checked = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        if !(name.starts_with("edge-robot.node.") && name.ends_with(".json")) {
+            continue;
+        }
+        let config = NodeConfig::from_file(&path).unwrap();
+        assert!(config.allowed_planner.is_some(), "{name} lets any sender command the arm");
+        assert!(config.allowed_operator.is_some(), "{name} lets any sender release the emergency stop");
+        checked += 1;
+    }
+    assert!(checked >= 2, "found {checked} node configs in {}", dir.display());
+}
+
 fn node_with(edit: impl FnOnce(&mut serde_json::Value)) -> Result<NodeConfig, RobotError> {
     let mut v: serde_json::Value = serde_json::from_str(NODE_SIM_EXAMPLE).unwrap();
     edit(&mut v);
