@@ -94,7 +94,8 @@ impl TickReport {
 
     /// Whether the governor changed the planner's command this tick.
     pub fn governed(&self) -> bool {
-        (self.planner.command.velocity_mps - self.applied_mps()).amax() > crate::metrics::GOVERNED_TOLERANCE_MPS
+        let (u, applied) = (self.planner.command.velocity_mps, self.applied_mps());
+        crate::metrics::governed(&[u.x, u.y, u.z], &[applied.x, applied.y, applied.z])
     }
 }
 

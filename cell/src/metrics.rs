@@ -91,6 +91,21 @@ pub const WORKSPACE_TOLERANCE_M: f64 = 1e-4;
 /// this, m/s (far below the 1e-3 m/s a clamp at the paper's limits would leave).
 pub const GOVERNED_TOLERANCE_MPS: f64 = 1e-9;
 
+/// Whether the governor changed command `u` into `applied` (m/s).
+pub fn governed(u: &[f64; 3], applied: &[f64; 3]) -> bool {
+    u.iter().zip(applied).any(|(a, b)| (a - b).abs() > GOVERNED_TOLERANCE_MPS)
+}
+
+/// t_d and t_s over the errors of the servo ticks, from the first one (a tick without
+/// features has none): t_d, ticks until the error first falls to 10 % of its first value;
+/// t_s, ticks from there until it first falls below `threshold`.
+pub fn t_d_t_s(errors: &[Option<f64>], threshold: f64) -> (Option<u64>, Option<u64>) {
+    let Some(first) = errors.iter().find_map(|e| *e) else { return (None, None) };
+    let t_d = errors.iter().position(|e| e.is_some_and(|e| e <= 0.1 * first));
+    let t_s = t_d.and_then(|d| errors[d..].iter().position(|e| e.is_some_and(|e| e < threshold)));
+    (t_d.map(|d| d as u64), t_s.map(|s| s as u64))
+}
+
 fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
     let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
     (n > 0).then(|| sum / n as f64)
@@ -100,9 +115,9 @@ fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
 /// done; `final_error` is measured on a clear view after the run. The errors used for
 /// t_d and t_s are the planner's own (what it acts on), as in the paper's plots.
 pub fn compute(trace: &[TracePoint], threshold: f64, converged: bool, final_error: f64, workspace: &Box3) -> Metrics {
-    let initial_error = trace.iter().find_map(|t| t.error).unwrap_or(f64::NAN);
-    let t_d = trace.iter().position(|t| t.error.is_some_and(|e| e <= 0.1 * initial_error));
-    let t_s = t_d.and_then(|d| trace[d..].iter().position(|t| t.error.is_some_and(|e| e < threshold)));
+    let errors: Vec<Option<f64>> = trace.iter().map(|t| t.error).collect();
+    let initial_error = errors.iter().find_map(|e| *e).unwrap_or(f64::NAN);
+    let (t_d, t_s) = t_d_t_s(&errors, threshold);
     let d_eff_m = trace
         .windows(2)
         .map(|w| {
@@ -116,8 +131,8 @@ pub fn compute(trace: &[TracePoint], threshold: f64, converged: bool, final_erro
     Metrics {
         converged,
         t_max: trace.len() as u64,
-        t_d: t_d.map(|d| d as u64),
-        t_s: t_s.map(|s| s as u64),
+        t_d,
+        t_s,
         d_eff_m,
         initial_error,
         final_error,
@@ -130,7 +145,7 @@ pub fn compute(trace: &[TracePoint], threshold: f64, converged: bool, final_erro
         max_workspace_excess_m: trace.iter().map(|t| excess(&t.r)).fold(0.0, f64::max),
         max_speed_mps: trace.iter().flat_map(|t| t.u).map(f64::abs).fold(0.0, f64::max),
         max_applied_speed_mps: trace.iter().flat_map(|t| t.applied).map(f64::abs).fold(0.0, f64::max),
-        governed_ticks: trace.iter().filter(|t| (0..3).any(|i| (t.u[i] - t.applied[i]).abs() > GOVERNED_TOLERANCE_MPS)).count() as u64,
+        governed_ticks: trace.iter().filter(|t| governed(&t.u, &t.applied)).count() as u64,
         occluded_ticks: trace.iter().filter(|t| t.occluded).count() as u64,
         fallback_ticks: trace.iter().filter(|t| t.fallback).count() as u64,
     }

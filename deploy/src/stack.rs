@@ -547,29 +547,13 @@ where
     // t_d and t_s count from the first servo tick: from its error to 10 % of it, and
     // from there to convergence.
     // t_d and t_s count from the first servo tick, as in the experiments.
-    let servo_trace: Vec<metrics::TracePoint> = trace
+    let servo_errors: Vec<Option<f64>> = trace
         .iter()
         .zip(&states)
         .filter(|(_, state)| !matches!(state, PlannerState::Waiting | PlannerState::Exploring))
-        .enumerate()
-        .map(|(k, (t, _))| metrics::TracePoint {
-            tick: k as u64,
-            error: t.error,
-            true_error: t.error.unwrap_or(f64::NAN),
-            r: [0.0; 3],
-            u: [0.0; 3],
-            applied: [0.0; 3],
-            q3: None,
-            t1: None,
-            t2: None,
-            occluded: t.occluded,
-            visible_fraction: 1.0,
-            fallback: false,
-        })
+        .map(|(t, _)| t.error)
         .collect();
-    let unbounded = metrics::Box3 { min_m: [f64::NEG_INFINITY; 3], max_m: [f64::INFINITY; 3] };
-    let servo_metrics = metrics::compute(&servo_trace, threshold, converged, final_error, &unbounded);
-    let (t_d, t_s) = (servo_metrics.t_d, servo_metrics.t_s);
+    let (t_d, t_s) = metrics::t_d_t_s(&servo_errors, threshold);
     Ok(StackSummary {
         converged,
         initial_error,

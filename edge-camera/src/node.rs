@@ -105,6 +105,34 @@ impl NodeCounters {
     }
 }
 
+/// Subscribes to `key` for messages `M` and queues each one that decodes, with its arrival
+/// time, for the frame loop. A payload that does not decode is counted in the counter
+/// `bad` picks; a message that finds the queue full is counted as dropped (per-tick data
+/// that waits is worthless).
+async fn queue_decoded<M: protocol::Message + Send + 'static>(
+    session: &zenoh::Session,
+    key: &zenoh::key_expr::OwnedKeyExpr,
+    tx: mpsc::Sender<(M, u64)>,
+    counters: &Arc<NodeCounters>,
+    bad: fn(&NodeCounters) -> &AtomicU64,
+) -> Result<zenoh::pubsub::Subscriber<()>, CameraError> {
+    let (queued, faults) = (counters.clone(), counters.clone());
+    let shown = key.clone();
+    protocol::session::subscribe_decoded::<M, _, _>(
+        session,
+        key,
+        move |message, arrived_ns| {
+            if tx.try_send((message, arrived_ns)).is_err() {
+                tracing::debug!(key = %shown, kind = ?M::KIND, "queue full; message dropped");
+                queued.bump(&queued.dropped);
+            }
+        },
+        move |_| faults.bump(bad(&faults)),
+    )
+    .await
+    .map_err(|e| CameraError::Transport(e.to_string()))
+}
+
 /// Why [`run_node`] returned without an error.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NodeExit {
@@ -137,44 +165,14 @@ pub async fn run_node(
 
     let (prediction_tx, mut prediction_rx) = mpsc::channel::<(protocol::Prediction, u64)>(PREDICTION_QUEUE);
     let prediction_key = keys::prediction(cell).map_err(key_err)?;
-    let prediction_sub = {
-        let (counters, bad) = (counters.clone(), counters.clone());
-        let key = prediction_key.clone();
-        protocol::session::subscribe_decoded::<protocol::Prediction, _, _>(
-            session,
-            &prediction_key,
-            move |prediction, received_at_ns| {
-                if prediction_tx.try_send((prediction, received_at_ns)).is_err() {
-                    tracing::warn!(%key, "prediction queue full; prediction dropped");
-                    counters.bump(&counters.dropped);
-                }
-            },
-            move |_| bad.bump(&bad.bad_predictions),
-        )
-        .await
-        .map_err(|e| CameraError::Transport(e.to_string()))?
-    };
+    let prediction_sub = queue_decoded(session, &prediction_key, prediction_tx, &counters, |c| &c.bad_predictions).await?;
 
     let (world_tx, mut world_rx) = mpsc::channel::<(protocol::WorldState, u64)>(WORLD_QUEUE);
     let (camera, frames, world_sub) = match source {
         NodeSource::Frames(frames) => (None, Some(frames), None),
         NodeSource::RemoteSim(camera) => {
             let world_key = keys::world(cell).map_err(key_err)?;
-            let (counters, bad) = (counters.clone(), counters.clone());
-            let key = world_key.clone();
-            let sub = protocol::session::subscribe_decoded::<protocol::WorldState, _, _>(
-                session,
-                &world_key,
-                move |state, captured_at_ns| {
-                    if world_tx.try_send((state, captured_at_ns)).is_err() {
-                        tracing::debug!(%key, "world queue full; world state dropped");
-                        counters.bump(&counters.dropped);
-                    }
-                },
-                move |_| bad.bump(&bad.bad_world_states),
-            )
-            .await
-            .map_err(|e| CameraError::Transport(e.to_string()))?;
+            let sub = queue_decoded(session, &world_key, world_tx, &counters, |c| &c.bad_world_states).await?;
             (Some(camera), None, Some(sub))
         }
     };
