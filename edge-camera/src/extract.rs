@@ -189,9 +189,11 @@ impl Extractor {
 
     /// Samples surfaces at the `rows × cols` sites of `frame` (the feature spec's sheet
     /// frame) from now on: at each site (x', y'), the height z' of a local plane fitted to
-    /// the seen sheet's points around it (within twice the radius where the sheet has drawn
-    /// back from the site). A site is hidden when an occluder covers the site itself and the
-    /// seen points do not surround it, or when no seen points are near. Along image rows (the default) a sheet seen obliquely gives
+    /// the seen sheet's points around it, with weights that fall smoothly to zero at the
+    /// edge of the support, so that a point entering or leaving it moves the height only a
+    /// little (where the sheet has drawn back from a site, its plane nearby is extended to
+    /// it). A site is hidden when an occluder covers the site itself and the seen points do
+    /// not surround it, or when no seen points are near. Along image rows (the default) a sheet seen obliquely gives
     /// rows that shrink to slivers at the silhouette's tips, and every sample moves with
     /// the silhouette's pixels; at fixed sites a sample changes only where the sheet moves.
     pub fn set_surface_frame(&mut self, frame: Option<SurfaceFrame>) {
@@ -756,12 +758,15 @@ impl Extractor {
     ) -> Extraction {
         let w = self.object.width;
         let (lo, hi) = (self.config.min_depth_m, self.config.max_depth_m);
-        // The seen sheet, every second pixel of every second row, in the sheet's frame.
+        // The seen sheet, every second pixel of every second row, in the sheet's frame. The
+        // grid is the image's even pixels, not the region's: a region whose corner moves by
+        // one pixel with the noise at the silhouette would otherwise sample other pixels.
+        let even = |a: usize| a + (a & 1);
         let mut cloud: Vec<Point3<f64>> = Vec::new();
         let mut observed = Vec::new();
-        for y in (roi.y0..=roi.y1).step_by(2) {
+        for y in (even(roi.y0)..=roi.y1).step_by(2) {
             let mut run: Vec<Vertex> = Vec::new();
-            for x in (roi.x0..=roi.x1).step_by(2) {
+            for x in (even(roi.x0)..=roi.x1).step_by(2) {
                 let i = y * w + x;
                 let seen = self.object.data[i] != 0 && !self.occluder.get(x, y);
                 let z = f64::from(frame.depth_mm[i]) * frame.depth_scale_m;
@@ -789,10 +794,7 @@ impl Extractor {
         let radius = 0.75 * spacing;
         let mut all = Vec::with_capacity(sites.len());
         for site in &sites {
-            // Where the sheet has drawn back from a site, its plane nearby is extended to it.
-            let fit = local_height(&cloud, site.x, site.y, radius).or_else(|| {
-                local_height(&cloud, site.x, site.y, 2.0 * radius).map(|f| SiteHeight { surrounded: false, ..f })
-            });
+            let fit = local_height(&cloud, site.x, site.y, radius);
             let point = sheet.to_camera(&Point3::new(site.x, site.y, fit.map_or(0.0, |f| f.height)));
             let pixel = frame.intrinsics.project(&point);
             // A site at the sheet's own edge is seen on fewer sides and its plane is
@@ -820,9 +822,17 @@ struct SiteHeight {
 }
 
 /// z' at (x, y) of the plane z' = a + b·(x'−x) + c·(y'−y) fitted by weighted least squares
-/// to the cloud points within `radius` of (x, y) in the plane (weights 1 − (d/radius)²).
-/// None with fewer than 6 such points.
+/// to the cloud points within 2·`radius` of (x, y) in the plane, with weights
+/// (1 − (d/2r)²)², which fall to zero with zero slope at the edge of the support: a point
+/// that enters or leaves it changes the fit continuously. A fit with a hard minimum count
+/// inside `radius` flips, at a site the sheet has drawn back from, between a plane through
+/// a handful of edge points and one through the wider support (measured: 43 mm apart, from
+/// one frame to the next, with the gripper still). A weak ridge on the slopes keeps a
+/// support that is a thin strip along the sheet's edge from tilting the plane wildly.
+/// `surrounded` counts the points within `radius` only. None with fewer than 6 points.
 fn local_height(cloud: &[Point3<f64>], x: f64, y: f64, radius: f64) -> Option<SiteHeight> {
+    let support = 2.0 * radius;
+    let s2 = support * support;
     let r2 = radius * radius;
     let mut quadrants = [0usize; 4];
     let mut ata = nalgebra::Matrix3::<f64>::zeros();
@@ -831,20 +841,27 @@ fn local_height(cloud: &[Point3<f64>], x: f64, y: f64, radius: f64) -> Option<Si
     for p in cloud {
         let (dx, dy) = (p.x - x, p.y - y);
         let d2 = dx * dx + dy * dy;
-        if d2 >= r2 {
+        if d2 >= s2 {
             continue;
         }
-        let wgt = 1.0 - d2 / r2;
+        let wgt = (1.0 - d2 / s2).powi(2);
         let a = nalgebra::Vector3::new(1.0, dx, dy);
         ata += a * a.transpose() * wgt;
         atb += a * (p.z * wgt);
-        quadrants[usize::from(dx >= 0.0) + 2 * usize::from(dy >= 0.0)] += 1;
+        if d2 < r2 {
+            quadrants[usize::from(dx >= 0.0) + 2 * usize::from(dy >= 0.0)] += 1;
+        }
         count += 1;
     }
     const MIN_PER_SIDE: usize = 3;
     if count < 6 {
         return None;
     }
+    // Ridge λ = W·(0.05·support)², W the total weight: next to a spread of points of the
+    // support's size it is negligible; across a strip it holds the slope near zero.
+    let ridge = ata[(0, 0)] * (0.05 * support).powi(2);
+    ata[(1, 1)] += ridge;
+    ata[(2, 2)] += ridge;
     let surrounded = quadrants.iter().filter(|&&q| q >= MIN_PER_SIDE).count() >= 3;
     let solution = ata.cholesky()?.solve(&atb);
     solution[0].is_finite().then_some(SiteHeight { height: solution[0], surrounded })
@@ -977,5 +994,43 @@ fn clear_outside(mask: &mut Mask, set: Option<Roi>, keep: Roi) {
                 row[keep.x1 + 1..=set.x1].fill(0);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Points of the curved sheet z' = 4·x'² on an arc at `distance` from the origin, at
+    /// the angles (degrees) given, on the side the sheet has drawn back to (x' < 0).
+    fn arc(distance: f64, angles_deg: impl IntoIterator<Item = f64>) -> Vec<Point3<f64>> {
+        angles_deg
+            .into_iter()
+            .map(|a| {
+                let (x, y) = (distance * a.to_radians().cos(), distance * a.to_radians().sin());
+                Point3::new(x, y, 4.0 * x * x)
+            })
+            .collect()
+    }
+
+    /// At a site the sheet has drawn back from, the seen points lie on one side, and how
+    /// many of them fall inside the radius changes with the noise from frame to frame. One
+    /// more point entering the support must move the site's height only a little.
+    #[test]
+    fn a_site_height_moves_little_when_one_point_enters_its_support() {
+        let radius = 0.05;
+        // The wider support: arcs between 1.2 and 1.9 radii, over the half-plane x' < 0.
+        let mut cloud: Vec<Point3<f64>> = (0..8)
+            .flat_map(|k| arc(radius * (1.2 + 0.1 * f64::from(k)), (0..19).map(|i| 100.0 + 8.75 * f64::from(i))))
+            .collect();
+        // Five seen points just inside the radius.
+        cloud.extend(arc(0.97 * radius, [160.0, 170.0, 180.0, 190.0, 200.0]));
+        let before = local_height(&cloud, 0.0, 0.0, radius).expect("a height from the wider support").height;
+        // A sixth.
+        cloud.extend(arc(0.97 * radius, [150.0]));
+        let after = local_height(&cloud, 0.0, 0.0, radius).expect("a height with one more point").height;
+        let moved = (after - before).abs();
+        println!("height {before:.5} m -> {after:.5} m: moved {:.3} mm", moved * 1e3);
+        assert!(moved < 2e-4, "one more point moved the site's height by {:.2} mm", moved * 1e3);
     }
 }

@@ -10,8 +10,13 @@ use crate::scenario::Object;
 
 /// Control period, s (the paper's 10 Hz).
 pub const PERIOD_S: f64 = shapeservo_cell::CONTROL_PERIOD_S;
-/// Hidden share of a sheet or plate taken as seen and interpolated (3 of 32 points).
+/// Hidden share of a plate taken as seen and interpolated (3 of 32 points).
 pub const SELF_OCCLUSION_FRACTION: f64 = 0.1;
+/// The same for the sheet (6 of 32 sites): near the demonstrated poses the gripper covers
+/// up to 5 of the sites around the corner it holds, and above 3 the camera edge left the
+/// sheet on a hold prior that expired after 20 frames, so that the planner went blind next
+/// to its target with the sheet in full view.
+pub const SHEET_SELF_OCCLUSION_FRACTION: f64 = 0.2;
 
 /// Points of the sheet's start pose its frame is calibrated on.
 const DENSE_SHEET_POINTS: usize = 256;
@@ -20,10 +25,12 @@ const DENSE_SHEET_POINTS: usize = 256;
 /// features for its kind (rigid features for the plate).
 pub fn camera_config(object: Object, sim: &SimScenario) -> anyhow::Result<NodeConfig> {
     let mut config = NodeConfig::for_sim(sim);
-    if matches!(object, Object::Sheet | Object::Plate) {
-        // The robot's wrist always covers a grid point or two of the sheet from this
-        // camera; those are interpolated instead of leaving the sheet on a hold prior.
-        config.fusion.interpolate_up_to_fraction = SELF_OCCLUSION_FRACTION;
+    // The robot's wrist always covers a few grid points of the sheet or the plate from
+    // this camera; those are interpolated instead of leaving the object on a hold prior.
+    match object {
+        Object::Sheet => config.fusion.interpolate_up_to_fraction = SHEET_SELF_OCCLUSION_FRACTION,
+        Object::Plate => config.fusion.interpolate_up_to_fraction = SELF_OCCLUSION_FRACTION,
+        Object::Cable | Object::Loop => {}
     }
     config.features = Some(servo_spec(object, sim)?);
     config.validate()?;
