@@ -23,6 +23,13 @@
 //! acceleration limit (counted as `deadline_braking`), which still ends the
 //! motion by the deadline of the command before it.
 //!
+//! Commands must advance: a command whose `seq` is not above the last one accepted from
+//! its sender is refused as stale (a duplicate, a reordered or a replayed command never
+//! overrides a newer one). The record is cleared when the watchdog trips, so a planner
+//! that restarts (and counts from zero again) is accepted after one watchdog period of
+//! stillness; a command replayed after that has long passed its `valid_until_s`. An
+//! emergency-stop reset clears it too.
+//!
 //! The emergency stop is the one exception to 3: it outputs zero at once and
 //! asks the driver to stop with the controller's own deceleration.
 //!
@@ -69,6 +76,13 @@ pub enum Rejection {
     NonFinite,
     /// `valid_until_s` had already passed on arrival.
     AlreadyExpired,
+    /// `seq` does not advance past the last command accepted from this sender.
+    Stale {
+        /// Sequence number received.
+        seq: u64,
+        /// The last one accepted from the sender.
+        last: u64,
+    },
     /// The edge's own clock gave a non-finite or decreasing time.
     ClockFault,
 }
@@ -81,6 +95,9 @@ impl std::fmt::Display for Rejection {
             Rejection::WrongDimension { got } => write!(f, "velocity has {got} entries, expected 3"),
             Rejection::NonFinite => write!(f, "command contains NaN or Inf"),
             Rejection::AlreadyExpired => write!(f, "command expired before it arrived"),
+            Rejection::Stale { seq, last } => {
+                write!(f, "sequence number {seq} does not advance past {last}, the sender's last accepted")
+            }
             Rejection::ClockFault => write!(f, "edge clock is non-finite or went backwards"),
         }
     }
@@ -115,6 +132,8 @@ pub enum SafetyEvent {
     Unauthorised,
     /// A command reached its `valid_until_s` (or arrived past it).
     Expired,
+    /// A command's sequence number did not advance past its sender's last accepted one.
+    RejectedStale,
     /// No command was accepted within the watchdog period.
     WatchdogTrip,
     /// The emergency stop was engaged.
@@ -159,6 +178,10 @@ pub struct SafetyCounters {
     pub unauthorised: u64,
     /// Commands that expired, on arrival or while active.
     pub expired: u64,
+    /// Commands refused because their sequence number did not advance (duplicates,
+    /// reordered or replayed commands).
+    #[serde(default)]
+    pub rejected_stale: u64,
     /// Watchdog trips (one per silence, not per tick).
     pub watchdog_trips: u64,
     /// Emergency-stop engagements.
@@ -182,10 +205,10 @@ pub struct SafetyCounters {
 }
 
 impl SafetyCounters {
-    /// Total commands rejected for their content (not counting unauthorised,
-    /// e-stop-dropped or expired ones).
+    /// Total commands rejected for their content or their sequence number (not counting
+    /// unauthorised, e-stop-dropped or expired ones).
     pub fn rejected(&self) -> u64 {
-        self.rejected_non_finite + self.rejected_wrong_dimension + self.rejected_undecodable
+        self.rejected_non_finite + self.rejected_wrong_dimension + self.rejected_undecodable + self.rejected_stale
     }
 }
 
@@ -224,7 +247,13 @@ pub struct SafetyGovernor {
     estop: bool,
     counters: SafetyCounters,
     pending: Vec<SafetyEvent>,
+    /// The last accepted `seq` of each sender, most recent last.
+    sequences: Vec<(String, u64)>,
 }
+
+/// Senders whose last sequence number is kept; the least recently accepted is forgotten
+/// first, so that commands under many names cannot grow the record.
+const MAX_TRACKED_SENDERS: usize = 8;
 
 /// Relative safety margin on the braking envelopes, so that rounding can
 /// never carry the position past a wall.
@@ -244,6 +273,7 @@ impl SafetyGovernor {
             estop: false,
             counters: SafetyCounters::default(),
             pending: Vec::new(),
+            sequences: Vec::new(),
         })
     }
 
@@ -291,6 +321,9 @@ impl SafetyGovernor {
         self.estop = false;
         self.pending.push(SafetyEvent::EStopReset);
         self.active = None;
+        // No watchdog runs until the next command, so a planner restarted during the stop
+        // must be able to count from zero.
+        self.sequences.clear();
         self.last_receipt_s = None;
         self.watchdog_tripped = false;
         self.last_velocity_mps = Vector3::zeros();
@@ -342,7 +375,7 @@ impl SafetyGovernor {
     }
 
     /// Checks a command and, if it passes, makes it the active one. Checks in
-    /// order: sender, emergency stop, dimension, finiteness, expiry.
+    /// order: sender, emergency stop, dimension, finiteness, clock, expiry, sequence.
     pub fn offer(&mut self, now_s: f64, command: &VelocityCommand) -> Result<(), Rejection> {
         if let Some(allowed) = &self.config.allowed_sender
             && command.sender != *allowed
@@ -377,6 +410,19 @@ impl SafetyGovernor {
             self.pending.push(SafetyEvent::Expired);
             return Err(Rejection::AlreadyExpired);
         }
+        let known = self.sequences.iter().position(|(sender, _)| *sender == command.sender);
+        if let Some(i) = known {
+            let last = self.sequences[i].1;
+            if command.seq <= last {
+                self.counters.rejected_stale += 1;
+                self.pending.push(SafetyEvent::RejectedStale);
+                return Err(Rejection::Stale { seq: command.seq, last });
+            }
+            self.sequences.remove(i);
+        } else if self.sequences.len() >= MAX_TRACKED_SENDERS {
+            self.sequences.remove(0);
+        }
+        self.sequences.push((command.sender.clone(), command.seq));
         let v = &command.velocity_mps;
         self.active = Some(ActiveCommand {
             seq: command.seq,
@@ -417,6 +463,8 @@ impl SafetyGovernor {
             self.watchdog_tripped = true;
             self.counters.watchdog_trips += 1;
             self.pending.push(SafetyEvent::WatchdogTrip);
+            // A restarted planner counts from zero again.
+            self.sequences.clear();
         }
 
         // Target velocity and the deadline by which motion must have ended.

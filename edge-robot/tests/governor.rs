@@ -238,7 +238,7 @@ fn saturation_and_acceleration_clamp_adversarial_values() {
     assert!(g.counters().speed_clamped >= 10);
     assert!(g.counters().accel_limited >= 1);
     // Reversal is rate-limited too.
-    g.offer(t(10), &cmd(1, [-0.01, 0.01, -0.01], 100.0)).unwrap();
+    g.offer(t(10), &cmd(10, [-0.01, 0.01, -0.01], 100.0)).unwrap();
     let v = g.step(t(10), &r).velocity_mps;
     assert!((v.x - (0.01 - delta)).abs() < 1e-15, "{v:?}");
 }
@@ -346,4 +346,41 @@ fn driver_faults_are_reported_and_motion_ramps_from_zero_afterwards() {
     assert!(status.driver_fault.is_none());
     assert!(status.velocity_mps.x <= delta + 1e-15, "resumed at {} instead of ramping", status.velocity_mps.x);
     assert_eq!(status.counters.driver_faults, 1);
+}
+
+/// A duplicate, an older or a replayed command never overrides a newer one from the same
+/// sender; another sender keeps its own count; after a watchdog period of silence a
+/// restarted planner's count from zero is accepted again.
+#[test]
+fn commands_whose_sequence_number_does_not_advance_are_refused() {
+    let mut g = SafetyGovernor::new(paper_safety()).unwrap();
+    let r = Vector3::zeros();
+    g.offer(0.0, &cmd(5, [0.005, 0.0, 0.0], 10.0)).unwrap();
+    assert_eq!(g.offer(0.0, &cmd(5, [0.0, 0.005, 0.0], 10.0)), Err(Rejection::Stale { seq: 5, last: 5 }));
+    assert_eq!(g.offer(0.0, &cmd(3, [0.0, 0.0, 0.005], 10.0)), Err(Rejection::Stale { seq: 3, last: 5 }));
+    let out = g.step(0.0, &r);
+    assert_eq!(out.applied_seq, Some(5), "a stale command replaced the newer one");
+    assert!(out.velocity_mps.y == 0.0 && out.velocity_mps.z == 0.0, "a stale command moved the arm: {:?}", out.velocity_mps);
+    assert_eq!(g.counters().rejected_stale, 2);
+    assert_eq!(g.counters().rejected(), 2);
+    g.offer(t(1), &cmd(6, [0.005, 0.0, 0.0], 10.0)).unwrap();
+    let other = VelocityCommand { seq: 1, sender: "planner-b".into(), velocity_mps: vec![0.0; 3], valid_until_s: 10.0 };
+    g.offer(t(1), &other).unwrap();
+
+    // Silence past the watchdog clears the record: a restarted planner starts at 0.
+    let wd = paper_safety().watchdog_period_s;
+    let mut k = 1;
+    while t(k) < t(1) + wd {
+        k += 1;
+        g.step(t(k), &r);
+    }
+    assert!(g.counters().watchdog_trips >= 1);
+    g.offer(t(k), &cmd(0, [0.005, 0.0, 0.0], 10.0)).expect("a restarted planner's first command after the watchdog");
+    assert_eq!(g.step(t(k), &r).applied_seq, Some(0));
+
+    // So does an emergency-stop reset, after which no watchdog runs until a command comes.
+    g.offer(t(k + 1), &cmd(40, [0.005, 0.0, 0.0], 10.0)).unwrap();
+    g.engage_estop();
+    g.reset_estop();
+    g.offer(t(k + 2), &cmd(0, [0.005, 0.0, 0.0], 10.0)).expect("a planner restarted during an e-stop");
 }

@@ -14,7 +14,7 @@ use shapeservo_protocol::session::{Mode, ZenohArgs};
 use shapeservo_protocol::{
     CellId, Header, MessageKind, NodeId, RobotId, RobotState, VelocityCommand, decode, encode, keys, now_ns,
 };
-use shapeservo_tests::{STEP_TIMEOUT, endpoint, free_port, within};
+use shapeservo_tests::{endpoint, free_port, within};
 use tokio::sync::oneshot;
 
 const USERS: &[(&str, &str)] =
@@ -81,11 +81,14 @@ fn command(seq: u64, vx: f64) -> Vec<u8> {
     .unwrap()
 }
 
-async fn send_commands(session: &zenoh::Session, cell: &CellId, vx: f64, count: u64) {
-    for seq in 1..=count {
+/// Puts commands `first..first + count` at 50 Hz (a planner's pace, so that the arm
+/// follows them for a while).
+async fn send_commands(session: &zenoh::Session, cell: &CellId, first: u64, vx: f64, count: u64) {
+    let mut pace = tokio::time::interval(Duration::from_millis(20));
+    for seq in first..first + count {
+        pace.tick().await;
         let put = session.put(keys::command(cell).unwrap(), command(seq, vx));
         within("put command", put.congestion_control(zenoh::qos::CongestionControl::Block)).await.unwrap();
-        tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
 
@@ -136,34 +139,31 @@ async fn only_the_planner_login_can_command_the_arm() {
             .await
         })
     };
-    let alive = keys::alive(&cell, keys::Role::Robot, &config.node_id).unwrap();
-    let deadline = tokio::time::Instant::now() + STEP_TIMEOUT;
-    while within("liveliness", planner.liveliness().get(&alive)).await.unwrap().recv_async().await.is_err() {
-        assert!(tokio::time::Instant::now() < deadline, "the robot edge never came up");
-        tokio::time::sleep(Duration::from_millis(50)).await;
+    // The robot edge is up once the viewer has its first state.
+    let next_state = async || decode::<RobotState>(&within("a robot state", states.recv_async()).await.unwrap().payload().to_bytes()).unwrap();
+    let mut seen = vec![next_state().await];
+
+    // 25 commands from the camera's login (seq 1–25, towards −x), then 10 from the
+    // planner's (seq 1001–1010, towards +x). Every robot state up to the first that applies
+    // one of the planner's is kept: none may have applied one of the intruder's.
+    send_commands(&intruder, &cell, 1, -0.01, 25).await;
+    send_commands(&planner, &cell, 1001, 0.01, 10).await;
+    while !seen.last().and_then(|s| s.last_command_seq).is_some_and(|seq| seq > 1000) {
+        seen.push(next_state().await);
     }
-    let latest = |states: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>| {
-        states.drain().last().map(|s| decode::<RobotState>(&s.payload().to_bytes()).unwrap())
-    };
-
-    // 25 commands from the camera's login: the router drops every one.
-    send_commands(&intruder, &cell, 0.01, 25).await;
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    let after_intruder = latest(&states).expect("the viewer sees the robot state");
+    let intruders = seen.iter().filter(|s| s.last_command_seq.is_some_and(|seq| seq <= 25)).count();
+    let most_negative = seen.iter().map(|s| s.position_m[0]).fold(0.0, f64::min);
     println!(
-        "intruder: 25 commands sent, {} applied (last applied seq {:?}), position {:?}",
-        u64::from(after_intruder.last_command_seq.is_some()),
-        after_intruder.last_command_seq,
-        after_intruder.position_m
+        "{} robot states: {intruders} followed an intruder's command, lowest x {most_negative:.2e} m; the planner's command {:?} applied",
+        seen.len(),
+        seen.last().and_then(|s| s.last_command_seq)
     );
-    assert_eq!(after_intruder.last_command_seq, None, "a command from the camera's login reached the arm");
-    assert_eq!(after_intruder.position_m, [0.0; 3]);
-
+    assert_eq!(intruders, 0, "a command from the camera's login reached the arm");
+    assert!(most_negative >= 0.0, "the arm moved towards the intruder's −x: {most_negative}");
     // The same commands from the planner's login are obeyed.
-    send_commands(&planner, &cell, 0.01, 10).await;
-    let after_planner = latest(&states).unwrap();
-    println!("planner: 10 commands sent, last applied seq {:?}, position {:?}", after_planner.last_command_seq, after_planner.position_m);
-    assert!(after_planner.position_m[0] > 0.0, "the planner's commands did not move the arm");
+    while seen.last().is_some_and(|s| s.position_m[0] <= 0.0) {
+        seen.push(next_state().await);
+    }
 
     let _ = stop.send(());
     within("robot edge stops", node).await.unwrap().unwrap();
@@ -186,14 +186,37 @@ async fn the_sim_world_passes_the_router_from_the_robot_login_only() {
     // The viewer listens as the camera edge would (a session's own puts reach its own
     // subscribers without the router, so the forger cannot be the listener).
     let worlds = within("subscribe to the world", viewer.declare_subscriber(&key)).await.unwrap();
-    tokio::time::sleep(Duration::from_millis(300)).await;
-
-    within("the camera's forged world", camera.put(&key, b"from the camera".to_vec())).await.unwrap();
-    within("the robot's world", robot.put(&key, b"from the robot".to_vec())).await.unwrap();
-    let got = within("the world reaches the viewer", worlds.recv_async()).await.unwrap();
-    assert_eq!(got.payload().to_bytes().as_ref(), b"from the robot", "the first world to arrive must be the robot's");
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    assert!(worlds.drain().next().is_none(), "a world put by the camera's login got through");
+    // The robot puts until the viewer's subscription has reached the router and a world
+    // arrives.
+    let mut pace = tokio::time::interval(Duration::from_millis(20));
+    loop {
+        pace.tick().await;
+        within("the robot's world", robot.put(&key, b"from the robot".to_vec())).await.unwrap();
+        if worlds.try_recv().unwrap().is_some() {
+            break;
+        }
+    }
+    // Then the camera's forged world, followed on the same session by a put on its own
+    // observation key, which the router lets through: one link each way, in order, so
+    // once the marker has arrived a forged world that got through would have arrived too.
+    let marker_key = keys::observation(&acl.cell, &shapeservo_protocol::CameraId::new("cam").unwrap()).unwrap();
+    let markers = within("subscribe to the marker", viewer.declare_subscriber(&marker_key)).await.unwrap();
+    loop {
+        pace.tick().await;
+        within("the camera's forged world", camera.put(&key, b"from the camera".to_vec())).await.unwrap();
+        within("the camera's marker", camera.put(&marker_key, b"marker".to_vec())).await.unwrap();
+        if markers.try_recv().unwrap().is_some() {
+            break;
+        }
+    }
+    within("a last forged world and its marker", async {
+        camera.put(&key, b"from the camera".to_vec()).await.unwrap();
+        camera.put(&marker_key, b"last".to_vec()).await.unwrap();
+        while markers.recv_async().await.unwrap().payload().to_bytes().as_ref() != b"last" {}
+    })
+    .await;
+    let forged = std::iter::from_fn(|| worlds.try_recv().unwrap()).filter(|w| w.payload().to_bytes().as_ref() == b"from the camera").count();
+    assert_eq!(forged, 0, "a world put by the camera's login got through");
 
     for s in [viewer, camera, robot] {
         let _ = within("close", s.close()).await;

@@ -55,6 +55,7 @@ pub fn protocol_events(events: &[SafetyEvent], sim_wall_contact: bool) -> Vec<pr
                 SafetyEvent::RejectedNonFinite
                     | SafetyEvent::RejectedWrongDimension
                     | SafetyEvent::RejectedUndecodable
+                    | SafetyEvent::RejectedStale
             )
         }),
         P::Rejected,
