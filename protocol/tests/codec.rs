@@ -245,9 +245,32 @@ proptest! {
 
     #[test]
     fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..512)) {
-        let _ = decode_to_json(&bytes);
-        let _ = decode::<Observation>(&bytes);
-        let _ = decode::<VelocityCommand>(&bytes);
+        // Random bytes either decode into a message that passes its own checks and
+        // survives a round trip, or are refused with an error that says why.
+        match decode_to_json(&bytes) {
+            Ok((_, json)) => prop_assert!(json.get("header").is_some()),
+            Err(e) => prop_assert!(!e.to_string().is_empty()),
+        }
+        match decode::<Observation>(&bytes) {
+            Ok(obs) => prop_assert_eq!(decode::<Observation>(&encode(&obs).unwrap()).unwrap(), obs),
+            Err(e) => prop_assert!(!e.to_string().is_empty()),
+        }
+        match decode::<VelocityCommand>(&bytes) {
+            Ok(cmd) => {
+                prop_assert!(cmd.velocity_mps.len() == 3 && cmd.velocity_mps.iter().all(|v| v.is_finite()));
+                prop_assert_eq!(decode::<VelocityCommand>(&encode(&cmd).unwrap()).unwrap(), cmd);
+            }
+            Err(e) => prop_assert!(!e.to_string().is_empty()),
+        }
+        // Every message's own bytes with random bytes appended are refused: nothing trails
+        // a message.
+        if !bytes.is_empty() {
+            for good in samples::all_encoded() {
+                let mut longer = good.clone();
+                longer.extend_from_slice(&bytes);
+                prop_assert!(decode_to_json(&longer).is_err(), "{} trailing bytes were accepted", bytes.len());
+            }
+        }
     }
 
     #[test]
