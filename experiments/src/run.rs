@@ -93,8 +93,19 @@ fn phase_of(seed: u64) -> f64 {
 
 /// The planner of `scenario`'s method: the cell's defaults with the method's estimator and
 /// controller, the controller bounded by `workspace`.
-fn planner_config(scenario: &ExperimentScenario, workspace: &WorkspaceBounds, threshold: f64) -> PlannerConfig {
+/// The input weight Υ2 (eq. 37) in units of the task: a step at the saturation speed on
+/// one axis costs as much as a feature error of this share of ‖s* − s_0‖. The paper gives
+/// no value. With the planner's default (1e-4 on u in m/s, negligible next to any feature
+/// error here) the MPC is deadbeat: at 1.2× the threshold CM4 still commanded 10 mm/s,
+/// crossed the region under the threshold in three ticks, and two cable seeds ended 1 %
+/// above it. A fixed 0.1 cured the cable (whose task is 0.15) but slowed the loop (0.036)
+/// so that CM2 ended under its threshold in 1 of 5 seeds; scaled with the task, the same
+/// weight suits every object.
+pub const INPUT_COST_SHARE: f64 = 0.02;
+
+fn planner_config(scenario: &ExperimentScenario, workspace: &WorkspaceBounds, initial_error: f64) -> PlannerConfig {
     let method = scenario.method;
+    let threshold = scenario.threshold_fraction * initial_error;
     let mut config = shapeservo_cell::config::planner(PERIOD_S, threshold, workspace.clone());
     config.estimator = method.estimator();
     config.mpc = method.mpc(workspace);
@@ -102,6 +113,8 @@ fn planner_config(scenario: &ExperimentScenario, workspace: &WorkspaceBounds, th
         config.mpc.velocity_min_mps = [-v; 3];
         config.mpc.velocity_max_mps = [v; 3];
     }
+    let u_max = config.mpc.velocity_max_mps.iter().chain(&config.mpc.velocity_min_mps).fold(0.0_f64, |m, v| m.max(v.abs()));
+    config.mpc.input_weight = (INPUT_COST_SHARE * initial_error / u_max).powi(2);
     config
 }
 
@@ -131,7 +144,7 @@ pub fn run(scenario: &ExperimentScenario, filler: &Filler, log: Option<&Path>) -
     let bounds = WorkspaceBounds { min_m: workspace.min_m, max_m: workspace.max_m };
     let config = CellConfig {
         safety: shapeservo_cell::config::safety(&sim, PERIOD_S),
-        planner: planner_config(scenario, &bounds, threshold),
+        planner: planner_config(scenario, &bounds, initial_error),
         camera,
         sim,
         occluder: scenario.occluder.clone(),
