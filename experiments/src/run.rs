@@ -91,8 +91,6 @@ fn phase_of(seed: u64) -> f64 {
     SplitMix::new(seed).uniform() * 2.0 * std::f64::consts::PI
 }
 
-/// The planner of `scenario`'s method: the cell's defaults with the method's estimator and
-/// controller, the controller bounded by `workspace`.
 /// The input weight Υ2 (eq. 37) in units of the task: a step at the saturation speed on
 /// one axis costs as much as a feature error of this share of ‖s* − s_0‖. The paper gives
 /// no value. With the planner's default (1e-4 on u in m/s, negligible next to any feature
@@ -103,6 +101,9 @@ fn phase_of(seed: u64) -> f64 {
 /// weight suits every object.
 pub const INPUT_COST_SHARE: f64 = 0.02;
 
+/// The planner of `scenario`'s method: the cell's defaults with the method's estimator and
+/// controller, the controller bounded by `workspace`, its input weight scaled with the task
+/// ([`INPUT_COST_SHARE`]).
 fn planner_config(scenario: &ExperimentScenario, workspace: &WorkspaceBounds, initial_error: f64) -> PlannerConfig {
     let method = scenario.method;
     let threshold = scenario.threshold_fraction * initial_error;
