@@ -93,14 +93,7 @@ impl Harness {
 
     /// A publisher on `key` that already reaches the node's subscriber.
     async fn matched_publisher(&self, key: zenoh::key_expr::OwnedKeyExpr) -> zenoh::pubsub::Publisher<'static> {
-        let publisher = within("declare publisher", self.test_session.declare_publisher(key).into_future()).await.unwrap();
-        // The listener is declared before the status is read, so a match in between is
-        // reported by one of the two.
-        let listener = within("matching listener", publisher.matching_listener().into_future()).await.unwrap();
-        if !within("matching status", publisher.matching_status().into_future()).await.unwrap().matching() {
-            while !within("the node subscribes", listener.recv_async()).await.expect("matching listener closed").matching() {}
-        }
-        publisher
+        shapeservo_tests::matched_publisher(&self.test_session, key).await
     }
 
     async fn stop(mut self) -> NodeExit {

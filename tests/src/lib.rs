@@ -57,3 +57,20 @@ pub async fn linked_pair(cell: &str) -> (zenoh::Session, zenoh::Session) {
     let b = open_peer(cell, None, &[port]).await;
     (a, b)
 }
+
+/// A publisher on `key` from `session` that already reaches a subscriber: it returns once
+/// Zenoh's matching status says one is there, so that what is put next is not lost to a
+/// subscription still on its way.
+pub async fn matched_publisher(session: &zenoh::Session, key: zenoh::key_expr::OwnedKeyExpr) -> zenoh::pubsub::Publisher<'static> {
+    let publisher = within("declare publisher", session.declare_publisher(key).into_future()).await.unwrap_or_else(|e| panic!("declare publisher: {e}"));
+    // The listener is declared before the status is read, so a match in between is
+    // reported by one of the two.
+    let listener = within("matching listener", publisher.matching_listener().into_future())
+        .await
+        .unwrap_or_else(|e| panic!("matching listener: {e}"));
+    let matched = within("matching status", publisher.matching_status().into_future()).await.unwrap_or_else(|e| panic!("matching status: {e}"));
+    if !matched.matching() {
+        while !within("a subscriber matches", listener.recv_async()).await.unwrap_or_else(|e| panic!("matching listener closed: {e}")).matching() {}
+    }
+    publisher
+}

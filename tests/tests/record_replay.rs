@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use shapeservo_deploy::record;
 use shapeservo_protocol::{CameraId, CellId, encode, keys, samples};
-use shapeservo_tests::{linked_pair, within};
+use shapeservo_tests::{linked_pair, matched_publisher, within};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_recorded_cell_replays_byte_identical_and_in_order() {
@@ -39,12 +39,15 @@ async fn a_recorded_cell_replays_byte_identical_and_in_order() {
             record::record(&recorder, Some(&cell), &file, Some(Duration::from_secs(4)), true, std::future::pending()).await
         })
     };
-    // Let the subscription reach the publishing side.
-    tokio::time::sleep(Duration::from_millis(800)).await;
+    // Publish once the recorder's subscription has reached the publishing side, blocking
+    // rather than dropping when the link is busy.
+    let block = zenoh::qos::CongestionControl::Block;
+    let observations = matched_publisher(&node, observation_key.clone()).await;
+    let commands = matched_publisher(&node, command_key.clone()).await;
     for (key, bytes) in &sent {
-        within("publish", node.put(key.as_str(), bytes.clone())).await.unwrap();
-        within("publish elsewhere", node.put(&other, vec![1, 2, 3])).await.unwrap();
-        tokio::time::sleep(Duration::from_millis(5)).await;
+        let publisher = if key == observation_key.as_str() { &observations } else { &commands };
+        within("publish", publisher.put(bytes.clone())).await.unwrap();
+        within("publish elsewhere", node.put(&other, vec![1, 2, 3]).congestion_control(block)).await.unwrap();
     }
     let summary = within("finish the recording", recording).await.unwrap().unwrap();
     assert_eq!(summary.messages, sent.len() as u64, "{summary:?}");
@@ -58,13 +61,26 @@ async fn a_recorded_cell_replays_byte_identical_and_in_order() {
 
     // Replay into a subscriber of the cell, as fast as possible.
     let subscriber = within("subscribe", recorder.declare_subscriber(format!("shapeservo/{cell}/**"))).await.unwrap();
-    tokio::time::sleep(Duration::from_millis(800)).await;
+    // Probes until one arrives: the subscription has then reached the replaying side (the
+    // recording's own subscriber may still be known there, so matching status is not
+    // enough). Probes still in flight arrive before the replay and are left out below.
+    let probe = format!("shapeservo/{cell}/probe");
+    let mut pace = tokio::time::interval(Duration::from_millis(10));
+    loop {
+        pace.tick().await;
+        within("probe", node.put(&probe, vec![0])).await.unwrap();
+        if subscriber.try_recv().unwrap().is_some() {
+            break;
+        }
+    }
     let replayed = within("replay", record::replay(&node, &messages, 0.0, None)).await.unwrap();
     assert_eq!(replayed.messages, sent.len() as u64);
     let mut got = Vec::new();
     while got.len() < sent.len() {
         let sample = within("a replayed message", subscriber.recv_async()).await.unwrap();
-        got.push((sample.key_expr().as_str().to_owned(), sample.payload().to_bytes().into_owned()));
+        if sample.key_expr().as_str() != probe {
+            got.push((sample.key_expr().as_str().to_owned(), sample.payload().to_bytes().into_owned()));
+        }
     }
     assert_eq!(got, sent, "replay publishes the same bytes on the same keys in the same order");
     println!("recorded and replayed {} messages on {} keys, {} bytes", summary.messages, summary.keys, summary.bytes);
