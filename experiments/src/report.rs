@@ -199,12 +199,17 @@ fn mean_sd(v: &[f64]) -> (f64, f64) {
     (mean, sd)
 }
 
-fn fmt_mean_sd(v: &[f64], digits: usize) -> String {
+/// "mean ± sd" of `v` as `show` writes the pair, or "–" for no values.
+fn show_mean_sd(v: &[f64], show: impl Fn(f64, f64) -> String) -> String {
     if v.is_empty() {
         return "–".into();
     }
     let (m, s) = mean_sd(v);
-    format!("{m:.digits$} ± {s:.digits$}")
+    show(m, s)
+}
+
+fn fmt_mean_sd(v: &[f64], digits: usize) -> String {
+    show_mean_sd(v, |m, s| format!("{m:.digits$} ± {s:.digits$}"))
 }
 
 /// The seeds the runs hold, in order.
@@ -265,11 +270,7 @@ fn claim_cm3_best(runs: &[RunResult]) -> Claim {
 }
 
 fn fmt_sci_mean_sd(v: &[f64]) -> String {
-    if v.is_empty() {
-        return "–".into();
-    }
-    let (m, s) = mean_sd(v);
-    format!("{m:.2e} ± {s:.1e}")
+    show_mean_sd(v, |m, s| format!("{m:.2e} ± {s:.1e}"))
 }
 
 fn claim_workspace(runs: &[RunResult]) -> Claim {
