@@ -15,7 +15,7 @@ use shapeservo_protocol::{
     encode, keys,
 };
 use shapeservo_sim::{Camera, ObjectKind, OccluderState, Scenario, World};
-use shapeservo_tests::{free_port, open_peer, within};
+use shapeservo_tests::{open_listening_peer, open_peer, within};
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
 
@@ -50,8 +50,7 @@ struct Harness {
 impl Harness {
     async fn start(cell: &str, config: NodeConfig, source: NodeSource) -> Harness {
         let cell = CellId::new(cell).unwrap();
-        let port = free_port();
-        let test_session = open_peer(cell.as_str(), Some(port), &[]).await;
+        let (test_session, port) = open_listening_peer(cell.as_str(), &[]).await;
         let obs_key = keys::observation(&cell, &config.camera).unwrap();
         let observations = within("declare observation subscriber", test_session.declare_subscriber(obs_key).into_future())
             .await

@@ -30,9 +30,26 @@ struct Cli {
     /// Scenario file for the sim driver; overrides the file's `driver.scenario_file`.
     #[arg(long, value_name = "FILE.json")]
     scenario: Option<PathBuf>,
+    /// Start even on a Zenoh configuration that anyone on the network can reach (a peer
+    /// or router listening beyond loopback, or scouting, without logins or mutual TLS).
+    /// Anyone there could then command the arm: for an isolated bench only.
+    #[arg(long)]
+    insecure: bool,
 }
 
 async fn run(cli: Cli) -> anyhow::Result<()> {
+    let zenoh_config = cli.zenoh.zenoh_config().context("the Zenoh configuration")?;
+    match (shapeservo_protocol::session::open_to_the_network(&zenoh_config)?, cli.insecure) {
+        (None, _) => {}
+        (Some(why), false) => anyhow::bail!(
+            "refusing to start on {why}: anyone on the network could find this node and command the arm. \
+             Make it a client of the cell's router (--mode client -e tcp/ROUTER:7447), listen on loopback \
+             only, or use the router's logins or TLS (deploy/README.md, \"Security\"); --insecure starts it anyway"
+        ),
+        (Some(why), true) => tracing::error!(
+            "INSECURE: started with --insecure on {why}; anyone on the network can find this node and command the arm"
+        ),
+    }
     let mut config = NodeConfig::from_file(&cli.node_config)
         .with_context(|| format!("node config {}", cli.node_config.display()))?;
     if let Some(robot) = cli.robot {
@@ -51,7 +68,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         .context("building the driver")?;
     tracing::info!(driver = driver_kind(&driver), "driver ready");
 
-    let session = cli.zenoh.open().await.context("opening the Zenoh session")?;
+    let session = zenoh::open(zenoh_config).await.map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))?;
     let result = run_node(&session, &cli.zenoh.cell, &config, driver, shapeservo_protocol::session::shutdown_signal()).await;
     if let Err(error) = session.close().await {
         tracing::warn!(%error, "closing the Zenoh session");

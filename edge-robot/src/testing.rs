@@ -134,6 +134,8 @@ pub struct ServerSnapshot {
     pub last_input: Option<([f64; 3], i32)>,
     /// Output data packages sent over all sessions.
     pub data_packages_sent: u64,
+    /// Stream faults of the session plans injected so far.
+    pub faults_injected: u32,
     /// Output frequency requested in the latest output setup (Hz).
     pub requested_frequency_hz: Option<f64>,
     /// Protocol violations by the client, as text.
@@ -180,6 +182,7 @@ impl RtdeTestServer {
                 first_inputs: Vec::new(),
                 last_input: None,
                 data_packages_sent: 0,
+                faults_injected: 0,
                 requested_frequency_hz: None,
                 client_errors: Vec::new(),
                 moving: false,
@@ -617,7 +620,8 @@ impl<'a> Session<'a> {
     }
 
     fn inject(&mut self, fault: StreamFault, recipe: &Recipe) -> SessionResult {
-        let s = lock(self.shared);
+        let mut s = lock(self.shared);
+        s.snapshot.faults_injected += 1;
         let (tcp, modes) = (s.snapshot.tcp_m, (s.robot_mode, s.safety_mode, s.runtime_state));
         drop(s);
         let good = encode_state(recipe, self.origin.elapsed().as_secs_f64(), tcp, modes)

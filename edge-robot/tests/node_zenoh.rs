@@ -13,7 +13,7 @@ use shapeservo_protocol::{
     CellId, EmergencyStop, Header, MessageKind, NodeId, RobotId, RobotMode, RobotState,
     SafetyEvent, VelocityCommand, decode, encode, keys, now_ns,
 };
-use shapeservo_tests::{free_port, open_peer, within};
+use shapeservo_tests::{free_port, open_listening_peer, open_peer, within};
 use tokio::sync::{mpsc, oneshot};
 use tokio::task::JoinHandle;
 use zenoh::qos::{CongestionControl, Priority};
@@ -63,8 +63,7 @@ struct Rig {
 impl Rig {
     async fn start(config: NodeConfig) -> Rig {
         let cell = CellId::new(format!("test{}", free_port())).unwrap();
-        let port = free_port();
-        let node_session = open_peer("test", Some(port), &[]).await;
+        let (node_session, port) = open_listening_peer("test", &[]).await;
         let planner = open_peer("test", None, &[port]).await;
 
         let (tx, states) = mpsc::unbounded_channel();
@@ -108,19 +107,9 @@ impl Rig {
     /// the token, a command it sends reaches the node.
     async fn wait_until_planner_sees_the_node(&self) {
         let key = keys::alive(&self.cell, keys::Role::Robot, &NodeId::new(NODE).unwrap()).unwrap();
-        within("the node's liveliness token reaches the planner", async {
-            loop {
-                let replies = self.planner.liveliness().get(&key).await.unwrap();
-                if let Ok(reply) = replies.recv_async().await
-                    && let Ok(sample) = reply.result()
-                {
-                    assert_eq!(sample.key_expr().as_str(), key.as_str());
-                    return;
-                }
-                tokio::time::sleep(Duration::from_millis(20)).await;
-            }
-        })
-        .await;
+        let tokens = within("liveliness subscriber", self.planner.liveliness().declare_subscriber(&key).history(true)).await.unwrap();
+        let sample = within("the node's liveliness token reaches the planner", tokens.recv_async()).await.unwrap();
+        assert_eq!(sample.key_expr().as_str(), key.as_str());
     }
 
     fn command_bytes(seq: u64, v: &[f64], valid_for_s: f64, sender: &str) -> Vec<u8> {

@@ -26,6 +26,13 @@ fn server(model: ControllerModel, sessions: Vec<SessionPlan>) -> RtdeTestServer 
     RtdeTestServer::start(config).unwrap()
 }
 
+/// Waits until the server has sent `n` more data packages than now (it streams at its
+/// negotiated rate, so this paces a test by the controller's own clock).
+fn await_packages(server: &RtdeTestServer, n: u64) {
+    let start = server.snapshot().data_packages_sent;
+    assert!(server.wait_for(Duration::from_secs(5), |s| s.data_packages_sent >= start + n), "the controller stopped streaming");
+}
+
 fn stream_fault(fault: StreamFault, after: u64) -> SessionPlan {
     SessionPlan { handshake: None, stream: Some((fault, after)) }
 }
@@ -55,11 +62,11 @@ fn handshake_with_an_e_series_negotiates_500_hz_and_streams() {
         let state = client.receive_latest().unwrap();
         assert_eq!(state.position_m(), Vector3::from(START));
         assert!(state.ready_to_move());
-        std::thread::sleep(Duration::from_millis(200));
+        // Ten more packages are on the wire (20 ms at 500 Hz).
+        await_packages(&server, 10);
         let before = client.data_packages();
         let _ = client.receive_latest().unwrap();
-        // Up to 100 packages arrived in 200 ms at 500 Hz (fewer when the
-        // machine is loaded); one call drained all of them, not just one.
+        // At least ten packages were waiting; one call drained them, not just one.
         assert!(client.data_packages() - before >= 3, "drained only {}", client.data_packages() - before);
         client.pause().unwrap();
     });
@@ -125,7 +132,8 @@ fn velocity_commands_move_the_emulated_tcp_and_stop_on_request() {
             let now = clock.now_s();
             let status = node.tick(now, Some(&cmd(k, [0.05, 0.0, 0.0], now + 1.0)));
             assert!(status.driver_fault.is_none(), "{:?}", status.driver_fault);
-            std::thread::sleep(Duration::from_millis(20));
+            // One tick per 20 ms of the controller's stream (ten packages at 500 Hz).
+            await_packages(&server, 10);
         }
         assert!(server.snapshot().moving);
         let moved = server.snapshot().tcp_m[0] - START[0];
@@ -139,7 +147,7 @@ fn velocity_commands_move_the_emulated_tcp_and_stop_on_request() {
         assert!(server.wait_for(Duration::from_secs(2), |s| s.last_input.map(|i| i.1) == Some(0)));
         assert!(server.wait_for(Duration::from_secs(2), |s| !s.moving));
         let parked = server.snapshot().tcp_m;
-        std::thread::sleep(Duration::from_millis(50));
+        await_packages(&server, 25);
         assert_eq!(server.snapshot().tcp_m, parked);
     });
 }
@@ -166,14 +174,15 @@ fn robot_not_ready_is_refused_without_dropping_the_link() {
         driver.apply_velocity(&Vector3::new(0.01, 0.0, 0.0), 0.1).unwrap();
         assert!(server.wait_for(Duration::from_secs(2), |s| s.last_input.is_some_and(|i| i.1 > 0)));
         server.set_modes(7, 3, 2); // protective stop
-        std::thread::sleep(Duration::from_millis(20));
+        // A package sent after the change carries it.
+        await_packages(&server, 2);
         driver.read_position().unwrap();
         let err = driver.apply_velocity(&Vector3::new(0.01, 0.0, 0.0), 0.1).unwrap_err();
         assert!(matches!(err, RobotError::RobotNotReady { safety_mode: 3, .. }), "{err}");
         assert!(server.wait_for(Duration::from_secs(2), |s| s.last_input == Some(([0.0; 3], 0))));
         assert!(driver.is_connected());
         server.set_modes(7, 1, 2);
-        std::thread::sleep(Duration::from_millis(20));
+        await_packages(&server, 2);
         driver.read_position().unwrap();
         driver.apply_velocity(&Vector3::new(0.01, 0.0, 0.0), 0.1).unwrap();
         assert!(server.wait_for(Duration::from_secs(2), |s| s.last_input.is_some_and(|i| i.1 > 0)));
@@ -190,7 +199,11 @@ fn disconnect_mid_stream_reconnects_and_never_resumes_the_old_velocity() {
         let mut failure = None;
         for _ in 0..200 {
             match driver.read_position().and_then(|_| driver.apply_velocity(&v, 0.01)) {
-                Ok(()) => std::thread::sleep(Duration::from_millis(5)),
+                // On with the stream, until the server drops the link.
+                Ok(()) => {
+                    let (sent, faults) = (server.snapshot().data_packages_sent, server.snapshot().faults_injected);
+                    assert!(server.wait_for(Duration::from_secs(5), |s| s.data_packages_sent > sent || s.faults_injected > faults));
+                }
                 Err(e) => {
                     failure = Some(e);
                     break;
@@ -241,7 +254,8 @@ fn node_reports_a_disconnect_and_ramps_from_zero_after_reconnecting() {
         for k in 0..400u64 {
             let now = clock.now_s();
             let status = node.tick(now, Some(&cmd(k, [0.05, 0.0, 0.0], now + 1.0)));
-            if status.driver_fault.is_some() {
+            let connected = status.driver_fault.is_none();
+            if !connected {
                 fault_seen = true;
                 assert_eq!(status.velocity_mps, Vector3::zeros());
             } else if fault_seen {
@@ -251,7 +265,12 @@ fn node_reports_a_disconnect_and_ramps_from_zero_after_reconnecting() {
                 }
             }
             clock.advance(Duration::from_secs_f64(0.01));
-            std::thread::sleep(Duration::from_millis(3));
+            // While the link is up, one tick per package of the controller's stream (it
+            // drops the link after its 60th); the reconnection waits on the manual clock.
+            if connected {
+                let (sent, faults) = (server.snapshot().data_packages_sent, server.snapshot().faults_injected);
+                assert!(server.wait_for(Duration::from_secs(5), |s| s.data_packages_sent > sent || s.faults_injected > faults));
+            }
         }
         assert!(fault_seen, "disconnect was not reported");
         assert_eq!(after_fault.len(), 3, "never reconnected");

@@ -118,7 +118,7 @@ pub async fn run(service: Arc<zenoh::Session>, driver: zenoh::Session, config: &
             predictor_id: id(PredictorId::new("load"))?,
             node_id: node_id.clone(),
             device: config.device,
-            worker: WorkerOptions { max_batch: config.max_batch, warm_up_iterations: 3 },
+            worker: WorkerOptions { max_batch: config.max_batch, warm_up_iterations: 3, ..WorkerOptions::default() },
         };
         let counters = counters.clone();
         tokio::spawn(async move {

@@ -8,7 +8,7 @@ use std::sync::Arc;
 
 use anyhow::Context;
 use clap::Parser;
-use shapeservo_gpu_predictor::WorkerOptions;
+use shapeservo_gpu_predictor::{CanaryLimit, WorkerOptions};
 use shapeservo_gpu_predictor::node::{ServiceConfig, ServiceCounters, run_service};
 use shapeservo_protocol::session::ZenohArgs;
 use shapeservo_protocol::{CellId, NodeId, PredictorId};
@@ -34,6 +34,18 @@ struct Cli {
     /// Throw-away inferences before the service declares itself alive.
     #[arg(long, default_value_t = 3)]
     warm_up: usize,
+    /// A pushed package's mean error on the service's canary set may be at most this
+    /// multiple of the serving model's error there.
+    #[arg(long, value_name = "FACTOR", default_value_t = shapeservo_gpu_predictor::CANARY_ERROR_FACTOR, conflicts_with = "canary_max_error_m")]
+    canary_factor: f64,
+    /// Instead of --canary-factor: a fixed bound on a pushed package's mean error on the
+    /// canary set, m.
+    #[arg(long, value_name = "METRES")]
+    canary_max_error_m: Option<f64>,
+    /// More canary transitions (a JSON list of samples: `input` {c_k, r_k, u_k} and
+    /// `c_next`), beside the canary of the --model package.
+    #[arg(long, value_name = "FILE.json")]
+    canary_set: Option<PathBuf>,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -52,7 +64,21 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         predictor_id: cli.predictor_id,
         node_id: cli.node_id,
         device,
-        worker: WorkerOptions { max_batch: cli.max_batch, warm_up_iterations: cli.warm_up },
+        worker: WorkerOptions {
+            max_batch: cli.max_batch,
+            warm_up_iterations: cli.warm_up,
+            canary_limit: match cli.canary_max_error_m {
+                Some(bound) => CanaryLimit::Fixed(bound),
+                None => CanaryLimit::RelativeToActive(cli.canary_factor),
+            },
+            canary_samples: match &cli.canary_set {
+                Some(path) => {
+                    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+                    serde_json::from_str(&text).with_context(|| format!("canary set {}", path.display()))?
+                }
+                None => Vec::new(),
+            },
+        },
     };
     let session = cli.zenoh.open().await.context("opening the Zenoh session")?;
     let counters = Arc::new(ServiceCounters::default());

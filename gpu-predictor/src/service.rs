@@ -10,16 +10,44 @@ use std::time::Duration;
 
 use tch::Device;
 
-use crate::dataset::PredictInput;
+use crate::dataset::{PredictInput, Sample, mean_point_error};
 use crate::error::{PredictorError, Result};
 use crate::package::{ModelId, ModelPackage};
 use crate::predictor::Predictor;
 
-/// How far the canary's error may exceed the package's recorded mean validation
-/// error before the package is rejected. The canary is the validation sample of
-/// median error, so a healthy model on the same device lands near 1×; 4× leaves
-/// room for CPU/GPU arithmetic differences and still rejects broken weights.
-pub const CANARY_ERROR_FACTOR: f64 = 4.0;
+/// How far a candidate's mean error on the service's canary set may exceed the serving
+/// model's error on the same set, by default. The set starts as the canary of the package
+/// the service was started with, which training picks as the validation sample of median
+/// error; a model trained like the serving one lands near 1×, and 2× still rejects one
+/// that merely keeps the shape where the serving model predicts its change.
+pub const CANARY_ERROR_FACTOR: f64 = 2.0;
+
+/// The bound a candidate package's error on the service's canary set must meet. The set
+/// and the bound belong to the serving side: nothing a package reports about itself (its
+/// validation error, its own canary) sets the limit it is judged by.
+#[derive(Clone, Debug, PartialEq)]
+pub enum CanaryLimit {
+    /// At most this multiple of the serving model's error on the same set.
+    RelativeToActive(f64),
+    /// At most this mean per-point error, m.
+    Fixed(f64),
+}
+
+impl Default for CanaryLimit {
+    fn default() -> Self {
+        CanaryLimit::RelativeToActive(CANARY_ERROR_FACTOR)
+    }
+}
+
+impl CanaryLimit {
+    fn validate(&self) -> Result<()> {
+        let (CanaryLimit::RelativeToActive(v) | CanaryLimit::Fixed(v)) = self;
+        if !(v.is_finite() && *v > 0.0) {
+            return Err(PredictorError::InvalidConfig(format!("canary limit {self:?} must be positive and finite")));
+        }
+        Ok(())
+    }
+}
 
 /// One answer of the worker.
 #[derive(Clone, Debug, PartialEq)]
@@ -37,11 +65,16 @@ pub struct WorkerOptions {
     pub max_batch: usize,
     /// Throw-away inferences when a model is installed.
     pub warm_up_iterations: usize,
+    /// What a pushed package's error on the canary set may be.
+    pub canary_limit: CanaryLimit,
+    /// Transitions added to the canary set, beside the starting package's canary (e.g.
+    /// held-out samples of the lab's own data).
+    pub canary_samples: Vec<Sample>,
 }
 
 impl Default for WorkerOptions {
     fn default() -> Self {
-        Self { max_batch: 16, warm_up_iterations: 3 }
+        Self { max_batch: 16, warm_up_iterations: 3, canary_limit: CanaryLimit::default(), canary_samples: Vec::new() }
     }
 }
 
@@ -294,15 +327,53 @@ pub struct ModelRegistry {
     expected: Compatibility,
     device: Device,
     warm_up_iterations: usize,
+    canary: Arc<CanarySet>,
+}
+
+/// The service's own canary transitions, the limit pushed packages must meet on them, and
+/// the error of every model the service has served on them.
+#[derive(Debug)]
+struct CanarySet {
+    samples: Vec<Sample>,
+    limit: CanaryLimit,
+    errors: Mutex<HashMap<ModelId, f64>>,
+}
+
+impl CanarySet {
+    /// Mean per-point error of `predictor` over the set; an error if any is not finite.
+    fn error_of(&self, predictor: &Predictor) -> Result<f64> {
+        let mut total = 0.0;
+        for sample in &self.samples {
+            let prediction = predictor.predict(&sample.input).map_err(|e| PredictorError::CanaryFailed(e.to_string()))?;
+            total += mean_point_error(&prediction, &sample.c_next);
+        }
+        let error = total / self.samples.len() as f64;
+        if !error.is_finite() {
+            return Err(PredictorError::CanaryFailed(format!("error {error} on the service's canary set")));
+        }
+        Ok(error)
+    }
 }
 
 impl ModelRegistry {
-    /// Verifies `initial` (see [`Self::verify`]) and starts a worker serving it.
+    /// Verifies `initial` and starts a worker serving it. Its canary sample, with
+    /// `options.canary_samples`, becomes the service's canary set, and its error there
+    /// the first reference for [`CanaryLimit::RelativeToActive`].
     pub fn start(initial: &[u8], expected: Compatibility, device: Device, options: WorkerOptions) -> Result<Self> {
+        options.canary_limit.validate()?;
         let warm_up_iterations = options.warm_up_iterations;
         let predictor = verify_package(initial, &expected, device)?;
+        let mut samples = vec![predictor.metadata().canary.sample.clone()];
+        for sample in &options.canary_samples {
+            sample.validate(expected.n_points)?;
+            samples.push(sample.clone());
+        }
+        let canary = CanarySet { samples, limit: options.canary_limit.clone(), errors: Mutex::new(HashMap::new()) };
+        let error = canary.error_of(&predictor)?;
+        tracing::info!(samples = canary.samples.len(), error_m = error, limit = ?canary.limit, "canary set of the service");
+        canary.errors.lock().map_err(|_| PredictorError::WorkerStopped)?.insert(predictor.id().to_string(), error);
         let handle = PredictorHandle::spawn(predictor, options)?;
-        Ok(Self { handle, expected, device, warm_up_iterations })
+        Ok(Self { handle, expected, device, warm_up_iterations, canary: Arc::new(canary) })
     }
 
     /// A handle for predictions; cheap to clone.
@@ -311,17 +382,42 @@ impl ModelRegistry {
     }
 
     /// Checks `bytes` and loads them: checksum, format, kind and N against the
-    /// running config, then a canary inference whose output must be finite and
-    /// within [`CANARY_ERROR_FACTOR`] × the recorded validation error.
+    /// running config, a finite answer on the package's own canary, then its mean error
+    /// on the service's canary set against the service's [`CanaryLimit`].
     pub fn verify(&self, bytes: &[u8]) -> Result<Predictor> {
-        verify_package(bytes, &self.expected, self.device)
+        self.verify_measured(bytes).map(|(predictor, _)| predictor)
+    }
+
+    fn verify_measured(&self, bytes: &[u8]) -> Result<(Predictor, f64)> {
+        let predictor = verify_package(bytes, &self.expected, self.device)?;
+        let error = self.canary.error_of(&predictor)?;
+        let limit = match self.canary.limit {
+            CanaryLimit::Fixed(bound) => bound,
+            CanaryLimit::RelativeToActive(factor) => {
+                let active = self.active_model_id();
+                let serving = self.canary.errors.lock().map_err(|_| PredictorError::WorkerStopped)?.get(&active).copied();
+                let serving = serving.ok_or_else(|| PredictorError::CanaryFailed(format!("no canary error of the serving model {active}")))?;
+                // A floor keeps a perfectly fitted model (error ≈ 0) from failing on rounding.
+                factor * serving.max(1e-6)
+            }
+        };
+        if error > limit {
+            return Err(PredictorError::CanaryFailed(format!(
+                "error {error:.3e} m on the service's {} canary transitions exceeds the limit {limit:.3e} m ({:?})",
+                self.canary.samples.len(),
+                self.canary.limit
+            )));
+        }
+        Ok((predictor, error))
     }
 
     /// Verifies, warms up and swaps in a package. On any error the old model keeps
     /// serving and the error says why.
     pub fn install(&self, bytes: &[u8]) -> Result<ModelId> {
-        let predictor = self.verify(bytes).inspect_err(|e| tracing::warn!(error = %e, "spn package rejected"))?;
+        let (predictor, error) = self.verify_measured(bytes).inspect_err(|e| tracing::warn!(error = %e, "spn package rejected"))?;
         predictor.warm_up(self.warm_up_iterations)?;
+        let id = predictor.id().to_string();
+        self.canary.errors.lock().map_err(|_| PredictorError::WorkerStopped)?.insert(id, error);
         self.handle.swap(predictor)
     }
 
@@ -351,17 +447,7 @@ fn verify_package(bytes: &[u8], expected: &Compatibility, device: Device) -> Res
         )));
     }
     let predictor = Predictor::from_package(&package, device)?;
-    let recorded = package.metadata.training.validation_mean_point_error_m;
-    if !(recorded.is_finite() && recorded >= 0.0) {
-        return Err(PredictorError::CanaryFailed(format!("recorded validation error {recorded} is not usable")));
-    }
-    let err = predictor.canary_error().map_err(|e| PredictorError::CanaryFailed(e.to_string()))?;
-    // A floor keeps a perfectly fitted model (error ≈ 0) from failing on rounding.
-    let limit = CANARY_ERROR_FACTOR * recorded.max(1e-6);
-    if err > limit {
-        return Err(PredictorError::CanaryFailed(format!(
-            "canary error {err:.3e} m exceeds {CANARY_ERROR_FACTOR} × validation error {recorded:.3e} m"
-        )));
-    }
+    // The package's own canary only shows that its weights give finite answers here.
+    predictor.canary_error().map_err(|e| PredictorError::CanaryFailed(e.to_string()))?;
     Ok(predictor)
 }

@@ -14,7 +14,7 @@ use shapeservo_protocol::{
     VelocityCommand, decode, encode,
 };
 use tch::Device;
-use shapeservo_tests::{free_port, open_peer, within};
+use shapeservo_tests::{open_listening_peer, open_peer, within};
 use tokio::sync::oneshot;
 
 const N: usize = 16;
@@ -48,8 +48,8 @@ struct Rig {
 }
 
 async fn start(initial: Vec<u8>) -> Rig {
-    let port = free_port();
-    let service_session = Arc::new(open_peer("test", Some(port), &[]).await);
+    let (service_session, port) = open_listening_peer("test", &[]).await;
+    let service_session = Arc::new(service_session);
     let driver = open_peer("test", None, &[port]).await;
     let cell = CellId::new("c1").expect("cell");
     let predictor = PredictorId::new("gpu-test").expect("predictor id");
@@ -58,7 +58,15 @@ async fn start(initial: Vec<u8>) -> Rig {
         predictor_id: predictor.clone(),
         node_id: NodeId::new("predictor-1").expect("node id"),
         device: Device::Cpu,
-        worker: WorkerOptions { max_batch: 4, warm_up_iterations: 1 },
+        // The packages are untrained, so any of them may be far worse than another on the
+        // canary set: a loose fixed bound lets the swaps through (the registry's own
+        // tests check the canary).
+        worker: WorkerOptions {
+            max_batch: 4,
+            warm_up_iterations: 1,
+            canary_limit: shapeservo_gpu_predictor::CanaryLimit::Fixed(1.0),
+            ..WorkerOptions::default()
+        },
     };
     let counters = Arc::new(ServiceCounters::default());
     let (stop, stopped) = oneshot::channel::<()>();
@@ -73,16 +81,9 @@ async fn start(initial: Vec<u8>) -> Rig {
     };
     // The liveliness token is declared after warm-up: its arrival means "ready".
     let alive = keys::alive(&cell, Role::Predictor, &NodeId::new("predictor-1").expect("id")).expect("key");
-    within("predictor liveliness token", async {
-        loop {
-            let replies = driver.liveliness().get(&alive).await.expect("liveliness get");
-            if replies.recv_async().await.is_ok() {
-                break;
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-    })
-    .await;
+    let tokens = within("liveliness subscriber", driver.liveliness().declare_subscriber(&alive).history(true)).await.expect("liveliness subscriber");
+    within("predictor liveliness token", tokens.recv_async()).await.expect("liveliness token");
+    drop(tokens);
     Rig { driver, cell, predictor, stop: Some(stop), service, _service_session: service_session }
 }
 
@@ -220,8 +221,8 @@ async fn push_swaps_corrupt_is_rejected_rollback_restores() {
 /// seconds, all answered by one service, none lost to failures.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn one_service_keeps_up_with_four_cells_at_30_hz() {
-    let port = free_port();
-    let service = Arc::new(open_peer("load", Some(port), &[]).await);
+    let (service, port) = open_listening_peer("load", &[]).await;
+    let service = Arc::new(service);
     let driver = open_peer("load", None, &[port]).await;
     let config = shapeservo_gpu_predictor::load::LoadConfig {
         cells: 4,

@@ -90,7 +90,7 @@ fn compat() -> Compatibility {
 }
 
 fn no_warm_up() -> WorkerOptions {
-    WorkerOptions { max_batch: 16, warm_up_iterations: 1 }
+    WorkerOptions { max_batch: 16, warm_up_iterations: 1, ..WorkerOptions::default() }
 }
 
 #[test]
@@ -208,15 +208,42 @@ fn corrupt_wrong_n_and_nan_packages_are_rejected_while_the_old_model_serves() {
     nan_pkg.weights = encode_weights(&vs).expect("encode");
     assert!(matches!(registry.install(&nan_pkg.to_bytes().expect("b")), Err(PredictorError::CanaryFailed(_))));
 
-    // A model far worse than its recorded validation error fails the canary too.
-    let mut overclaimed = pkg_a.clone();
-    overclaimed.metadata.training.validation_mean_point_error_m /= 100.0;
-    assert!(matches!(registry.install(&overclaimed.to_bytes().expect("b")), Err(PredictorError::CanaryFailed(_))));
+    // An untrained network passes its own canary (it bundles what it predicts), but not
+    // the service's: on the serving model's canary set it is far worse.
+    let junk = untrained(&SpnConfig::new("cable", N), trajectory(1, 9, N).remove(0), 3, Device::Cpu).expect("untrained");
+    let refused = registry.install(&junk.to_bytes().expect("b"));
+    assert!(matches!(refused, Err(PredictorError::CanaryFailed(_))), "{refused:?}");
 
     assert_eq!(registry.active_model_id(), id_a);
     let p = handle.predict("cell-a", input).expect("still serving");
     assert_eq!(p.model_id, id_a);
     assert!(matches!(registry.rollback(), Err(PredictorError::NoPreviousModel)));
+}
+
+#[test]
+fn a_package_is_judged_by_the_services_canary_set_not_by_what_it_says_of_itself() {
+    let (a, _, pkg_a) = packages();
+    // Claiming a tiny validation error gains nothing, and costs nothing: the same weights
+    // measure the same on the service's set.
+    let registry = ModelRegistry::start(a, compat(), Device::Cpu, no_warm_up()).expect("start");
+    let mut modest = pkg_a.clone();
+    modest.metadata.training.validation_mean_point_error_m /= 100.0;
+    modest.metadata.producer = "another trainer".into();
+    registry.install(&modest.to_bytes().expect("b")).expect("the same weights pass whatever they claim");
+    // An untrained network that claims to be excellent is still refused.
+    let mut junk = untrained(&SpnConfig::new("cable", N), trajectory(1, 9, N).remove(0), 3, Device::Cpu).expect("untrained");
+    junk.metadata.training.validation_mean_point_error_m = 1e-9;
+    assert!(matches!(registry.install(&junk.to_bytes().expect("b")), Err(PredictorError::CanaryFailed(_))));
+
+    // A fixed bound from config: nothing passes a bound below every model's error.
+    let strict = WorkerOptions { canary_limit: CanaryLimit::Fixed(1e-12), ..no_warm_up() };
+    let registry = ModelRegistry::start(a, compat(), Device::Cpu, strict).expect("start");
+    assert!(matches!(registry.install(&modest.to_bytes().expect("b")), Err(PredictorError::CanaryFailed(_))));
+    // Extra canary samples are checked like any input.
+    let wrong = WorkerOptions { canary_samples: trajectory(1, 4, N + 1), ..no_warm_up() };
+    assert!(ModelRegistry::start(a, compat(), Device::Cpu, wrong).is_err());
+    let bad_limit = WorkerOptions { canary_limit: CanaryLimit::RelativeToActive(f64::NAN), ..no_warm_up() };
+    assert!(ModelRegistry::start(a, compat(), Device::Cpu, bad_limit).is_err());
 }
 
 #[test]
@@ -226,24 +253,34 @@ fn hot_swap_during_a_stream_of_1000_predictions_loses_none() {
     let handle = registry.handle();
     let id_a = registry.active_model_id();
     let input = pkg_a.metadata.canary.sample.input.clone();
+    // The stream makes 100 predictions, tells the test to swap, and goes on until it
+    // has made 1000 and the swap is done.
+    let (started_tx, started) = std::sync::mpsc::channel::<()>();
+    let installed = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let stream = {
-        let handle = handle.clone();
+        let (handle, installed) = (handle.clone(), installed.clone());
         std::thread::spawn(move || {
             let mut ids = Vec::with_capacity(1000);
-            for i in 0..1000 {
+            let mut i = 0;
+            while i < 1000 || !installed.load(std::sync::atomic::Ordering::SeqCst) {
                 let p = handle.predict("cell-1", input.clone()).map_err(|e| format!("request {i}: {e}"))?;
                 if p.points.len() != N || p.points.iter().flatten().any(|v| !v.is_finite()) {
                     return Err(format!("request {i}: bad output"));
                 }
                 ids.push(p.model_id);
+                i += 1;
+                if i == 100 {
+                    let _ = started_tx.send(());
+                }
             }
             Ok::<_, String>(ids)
         })
     };
-    std::thread::sleep(std::time::Duration::from_millis(200));
+    started.recv().expect("the stream made 100 predictions");
     let id_b = registry.install(b).expect("install b");
+    installed.store(true, std::sync::atomic::Ordering::SeqCst);
     let ids = stream.join().expect("stream thread").expect("every prediction succeeds");
-    assert_eq!(ids.len(), 1000);
+    assert!(ids.len() >= 1000);
     assert_ne!(id_a, id_b);
     let changes = ids.windows(2).filter(|w| w[0] != w[1]).count();
     assert_eq!(changes, 1, "the model id changes exactly once");

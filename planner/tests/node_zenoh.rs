@@ -52,12 +52,16 @@ fn peer_config(listen: &[String], connect: &[String]) -> zenoh::Config {
     config
 }
 
+/// Two linked peers. The listening port is picked free beforehand (Zenoh reports no
+/// loopback listener to read back); if another process takes it first, the next one.
 async fn linked_pair(_cell: &CellId) -> (zenoh::Session, zenoh::Session) {
-    let port = free_port();
-    let ep = format!("tcp/127.0.0.1:{port}");
-    let a = within("open listening peer", zenoh::open(peer_config(&[ep.clone()], &[]))).await.unwrap();
-    let b = within("open connecting peer", zenoh::open(peer_config(&[], &[ep]))).await.unwrap();
-    (a, b)
+    for _ in 0..8 {
+        let ep = format!("tcp/127.0.0.1:{}", free_port());
+        let Ok(a) = within("open listening peer", zenoh::open(peer_config(std::slice::from_ref(&ep), &[]))).await else { continue };
+        let b = within("open connecting peer", zenoh::open(peer_config(&[], &[ep]))).await.unwrap();
+        return (a, b);
+    }
+    panic!("no loopback port could be bound in 8 attempts")
 }
 
 fn plant_jacobian() -> Matrix6x3<f64> {
@@ -175,6 +179,8 @@ struct Harness {
     test_session: zenoh::Session,
     commands: Arc<Mutex<Vec<VelocityCommand>>>,
     statuses: Arc<Mutex<Vec<PlannerStatus>>>,
+    /// Woken whenever a command or a status arrives.
+    arrived: Arc<tokio::sync::Notify>,
     position: Arc<Mutex<Vector3<f64>>>,
     control: Arc<PlantControl>,
     stop_plant: Option<oneshot::Sender<()>>,
@@ -191,8 +197,9 @@ impl Harness {
 
         let commands = Arc::new(Mutex::new(Vec::<VelocityCommand>::new()));
         let statuses = Arc::new(Mutex::new(Vec::<PlannerStatus>::new()));
+        let arrived = Arc::new(tokio::sync::Notify::new());
         let command_sub = {
-            let commands = commands.clone();
+            let (commands, arrived) = (commands.clone(), arrived.clone());
             within(
                 "subscribe to commands",
                 test_session
@@ -200,13 +207,14 @@ impl Harness {
                     .callback(move |sample| {
                         let cmd: VelocityCommand = decode(&sample.payload().to_bytes()).unwrap();
                         commands.lock().unwrap().push(cmd);
+                        arrived.notify_waiters();
                     }),
             )
             .await
             .unwrap()
         };
         let status_sub = {
-            let statuses = statuses.clone();
+            let (statuses, arrived) = (statuses.clone(), arrived.clone());
             within(
                 "subscribe to status",
                 test_session
@@ -214,6 +222,7 @@ impl Harness {
                     .callback(move |sample| {
                         let st: PlannerStatus = decode(&sample.payload().to_bytes()).unwrap();
                         statuses.lock().unwrap().push(st);
+                        arrived.notify_waiters();
                     }),
             )
             .await
@@ -316,6 +325,7 @@ impl Harness {
             test_session,
             commands,
             statuses,
+            arrived,
             position,
             control,
             stop_plant: Some(stop_plant),
@@ -330,10 +340,12 @@ impl Harness {
     async fn wait_status(&self, what: &str, pred: impl Fn(&PlannerStatus) -> bool) -> PlannerStatus {
         within(what, async {
             loop {
+                // Registered before the check, so an arrival in between wakes it.
+                let arrival = self.arrived.notified();
                 if let Some(st) = self.statuses.lock().unwrap().iter().find(|s| pred(s)).cloned() {
                     return st;
                 }
-                tokio::time::sleep(Duration::from_millis(5)).await;
+                arrival.await;
             }
         })
         .await
@@ -342,6 +354,7 @@ impl Harness {
     async fn wait_commands(&self, what: &str, after_seq: u64, count: usize) -> Vec<VelocityCommand> {
         within(what, async {
             loop {
+                let arrival = self.arrived.notified();
                 let got: Vec<_> = self
                     .commands
                     .lock()
@@ -353,7 +366,7 @@ impl Harness {
                 if got.len() >= count {
                     return got;
                 }
-                tokio::time::sleep(Duration::from_millis(5)).await;
+                arrival.await;
             }
         })
         .await

@@ -34,10 +34,12 @@ pub struct ZenohArgs {
     /// Endpoints to listen on, e.g. tcp/0.0.0.0:7447 (repeat or comma-separate).
     #[arg(short = 'l', long, value_delimiter = ',', env = "SHAPESERVO_LISTEN")]
     pub listen: Vec<String>,
-    /// Session mode; the config file's, or peer, when absent.
+    /// Session mode; the config file's, or client (of the router in --connect, or of
+    /// one on this machine, tcp/127.0.0.1:7447), when absent.
     #[arg(long, value_enum, env = "SHAPESERVO_MODE")]
     pub mode: Option<Mode>,
-    /// Disable multicast scouting (use on shared lab networks and on one machine).
+    /// Disable multicast scouting. Without a config file it is off anyway; this turns off
+    /// what a config file turned on.
     #[arg(long, env = "SHAPESERVO_NO_MULTICAST_SCOUTING")]
     pub no_multicast_scouting: bool,
     /// The workcell this node belongs to.
@@ -70,6 +72,10 @@ impl ZenohArgs {
 
     /// Builds the session configuration. Nodes that start before their peers or router
     /// keep retrying in the background instead of exiting.
+    ///
+    /// Without a config file a node is closed by default: a client of one router
+    /// (`--connect`, or the one on this machine), with multicast scouting off, so that it
+    /// listens on nothing and nobody on the network can find it.
     pub fn zenoh_config(&self) -> Result<zenoh::Config, SessionError> {
         let mut config = match &self.config {
             Some(path) => {
@@ -84,17 +90,19 @@ impl ZenohArgs {
             }
             None => zenoh::Config::default(),
         };
-        let mode = self.mode.unwrap_or(Mode::Peer);
         if self.mode.is_some() || self.config.is_none() {
-            set(&mut config, "mode", &json_string(mode.as_str()))?;
+            set(&mut config, "mode", &json_string(self.mode.unwrap_or(Mode::Client).as_str()))?;
         }
+        let mode = configured_mode(&config)?;
         if !self.connect.is_empty() {
             set(&mut config, "connect/endpoints", &json_list(&self.connect))?;
+        } else if self.config.is_none() && mode == Mode::Client {
+            set(&mut config, "connect/endpoints", &json_list(&[DEFAULT_ROUTER.to_owned()]))?;
         }
         if !self.listen.is_empty() {
             set(&mut config, "listen/endpoints", &json_list(&self.listen))?;
         }
-        if self.no_multicast_scouting {
+        if self.no_multicast_scouting || self.config.is_none() {
             set(&mut config, "scouting/multicast/enabled", "false")?;
         }
         if let (Some(user), Some(password)) = (&self.zenoh_user, &self.zenoh_password) {
@@ -123,6 +131,78 @@ impl ZenohArgs {
             .await
             .map_err(|e| SessionError::Open(e.to_string()))
     }
+}
+
+/// The router a client connects to when neither `--connect` nor a config file names one.
+pub const DEFAULT_ROUTER: &str = "tcp/127.0.0.1:7447";
+
+/// The mode a configuration gives its session (Zenoh's own default, peer, if it sets none).
+fn configured_mode(config: &zenoh::Config) -> Result<Mode, SessionError> {
+    let json = get(config, "mode")?;
+    Ok(match serde_json::from_str::<Option<String>>(&json).ok().flatten().as_deref() {
+        Some("client") => Mode::Client,
+        Some("router") => Mode::Router,
+        _ => Mode::Peer,
+    })
+}
+
+fn get(config: &zenoh::Config, key: &str) -> Result<String, SessionError> {
+    config.get_json(key).map_err(|e| SessionError::Option { key: key.to_owned(), value: String::new(), reason: e.to_string() })
+}
+
+/// Why a session configured as `config` can be found and reached by anyone on its
+/// networks, or `None` when it cannot: it is a peer or router that listens beyond
+/// loopback or answers multicast scouting, with neither logins (`usrpwd`) nor mutual TLS
+/// to tell who connects. A client listens on nothing and is reached through its router
+/// only.
+pub fn open_to_the_network(config: &zenoh::Config) -> Result<Option<String>, SessionError> {
+    let mode = configured_mode(config)?;
+    if mode == Mode::Client {
+        return Ok(None);
+    }
+    let authenticated = {
+        let user: Option<String> = serde_json::from_str(&get(config, "transport/auth/usrpwd/user")?).unwrap_or(None);
+        let dictionary: Option<String> = serde_json::from_str(&get(config, "transport/auth/usrpwd/dictionary_file")?).unwrap_or(None);
+        let mtls: Option<bool> = serde_json::from_str(&get(config, "transport/link/tls/enable_mtls")?).unwrap_or(None);
+        let protocols: Option<Vec<String>> = serde_json::from_str(&get(config, "transport/link/protocols")?).unwrap_or(None);
+        let tls_only = protocols.is_some_and(|p| !p.is_empty() && p.iter().all(|p| p == "tls" || p == "quic"));
+        user.is_some() || dictionary.is_some() || (mtls == Some(true) && tls_only)
+    };
+    if authenticated {
+        return Ok(None);
+    }
+    let listens: Vec<String> = endpoints(&get(config, "listen/endpoints")?, mode);
+    let beyond_loopback: Vec<&String> = listens.iter().filter(|e| !on_loopback(e)).collect();
+    let multicast: bool = serde_json::from_str(&get(config, "scouting/multicast/enabled")?).unwrap_or(true);
+    let mode = mode.as_str();
+    Ok(match (beyond_loopback.is_empty(), multicast) {
+        (true, false) => None,
+        (false, _) => Some(format!("a {mode} listening on {beyond_loopback:?} without logins or mutual TLS")),
+        (true, true) => Some(format!("a {mode} with multicast scouting on, without logins or mutual TLS")),
+    })
+}
+
+/// The listen endpoints of a config's `listen/endpoints`, which is a list or a list per
+/// mode (`{ router: [...], peer: [...] }`); Zenoh's own default where it is unset.
+fn endpoints(json: &str, mode: Mode) -> Vec<String> {
+    let value: serde_json::Value = serde_json::from_str(json).unwrap_or(serde_json::Value::Null);
+    let list = match &value {
+        serde_json::Value::Object(per_mode) => per_mode.get(mode.as_str()).cloned().unwrap_or(serde_json::Value::Null),
+        other => other.clone(),
+    };
+    match serde_json::from_value::<Vec<String>>(list) {
+        Ok(list) => list,
+        // Zenoh's defaults listen on every interface.
+        Err(_) => vec!["tcp/[::]:0".to_owned()],
+    }
+}
+
+/// Whether an endpoint (`proto/host:port[#...]`) binds a loopback address only.
+fn on_loopback(endpoint: &str) -> bool {
+    let address = endpoint.split_once('/').map_or(endpoint, |(_, rest)| rest);
+    let address = address.split(['#', '?']).next().unwrap_or(address);
+    let host = address.rsplit_once(':').map_or(address, |(host, _)| host).trim_start_matches('[').trim_end_matches(']');
+    host == "localhost" || host.parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback())
 }
 
 fn set(config: &mut zenoh::Config, key: &str, value: &str) -> Result<(), SessionError> {
@@ -423,5 +503,75 @@ mod tests {
         a.connect.clear();
         a.listen.clear();
         a.zenoh_config().unwrap();
+    }
+
+    fn deploy_config(name: &str) -> Option<PathBuf> {
+        Some(PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/zenoh")).join(name))
+    }
+
+    /// What a node started with no Zenoh flags at all gets.
+    fn bare() -> ZenohArgs {
+        let mut a = args();
+        a.mode = None;
+        a.connect.clear();
+        a.listen.clear();
+        a.no_multicast_scouting = false;
+        a
+    }
+
+    #[test]
+    fn a_node_without_flags_is_a_client_of_the_local_router_that_nobody_can_find() {
+        let config = bare().zenoh_config().unwrap();
+        assert_eq!(config.get_json("mode").unwrap(), "\"client\"");
+        assert_eq!(config.get_json("connect/endpoints").unwrap(), format!("[\"{DEFAULT_ROUTER}\"]"));
+        assert_eq!(config.get_json("scouting/multicast/enabled").unwrap(), "false");
+        assert_eq!(open_to_the_network(&config).unwrap(), None);
+    }
+
+    #[test]
+    fn a_peer_is_open_when_it_listens_beyond_loopback_or_scouts_without_authentication() {
+        let peer = |listen: &str| {
+            let mut a = bare();
+            a.mode = Some(Mode::Peer);
+            a.listen = vec![listen.to_owned()];
+            a
+        };
+        // On loopback with scouting off (as the tests run): nobody else can reach it.
+        assert_eq!(open_to_the_network(&peer("tcp/127.0.0.1:0").zenoh_config().unwrap()).unwrap(), None);
+        assert_eq!(open_to_the_network(&peer("tcp/[::1]:7447").zenoh_config().unwrap()).unwrap(), None);
+        let every_interface = open_to_the_network(&peer("tcp/0.0.0.0:7447").zenoh_config().unwrap()).unwrap();
+        assert!(every_interface.as_deref().is_some_and(|why| why.contains("0.0.0.0")), "{every_interface:?}");
+        // A peer of Zenoh's own defaults listens everywhere and scouts.
+        let mut defaults = zenoh::Config::default();
+        defaults.insert_json5("mode", "\"peer\"").unwrap();
+        assert!(open_to_the_network(&defaults).unwrap().is_some());
+        // The shipped peer config listens on every interface.
+        let mut shipped = bare();
+        shipped.config = deploy_config("peer.json5");
+        assert!(open_to_the_network(&shipped.zenoh_config().unwrap()).unwrap().is_some());
+        // With logins it is not open.
+        let mut logged_in = peer("tcp/0.0.0.0:7447");
+        logged_in.zenoh_user = Some("robot".into());
+        logged_in.zenoh_password = Some("secret".into());
+        assert_eq!(open_to_the_network(&logged_in.zenoh_config().unwrap()).unwrap(), None);
+        // Scouting on, on loopback, is open too.
+        let mut scouting = zenoh::Config::default();
+        scouting.insert_json5("mode", "\"peer\"").unwrap();
+        scouting.insert_json5("listen/endpoints", "[\"tcp/127.0.0.1:0\"]").unwrap();
+        assert!(open_to_the_network(&scouting).unwrap().is_some_and(|why| why.contains("multicast")));
+    }
+
+    #[test]
+    fn every_shipped_client_and_router_config_is_closed() {
+        for name in ["client.json5", "client-tls.json5", "router-acl.json5", "router-tls.json5"] {
+            let mut a = bare();
+            a.config = deploy_config(name);
+            let config = a.zenoh_config().unwrap();
+            assert_eq!(open_to_the_network(&config).unwrap(), None, "{name}");
+        }
+        // The plain router is open: it is for a network nobody else is on.
+        let mut plain = bare();
+        plain.config = deploy_config("router.json5");
+        assert!(open_to_the_network(&plain.zenoh_config().unwrap()).unwrap().is_some());
     }
 }

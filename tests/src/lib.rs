@@ -5,6 +5,8 @@
 use std::future::IntoFuture;
 use std::time::Duration;
 
+pub mod routers;
+
 use shapeservo_protocol::CellId;
 use shapeservo_protocol::session::{Mode, ZenohArgs};
 
@@ -20,12 +22,37 @@ pub async fn within<T>(what: &str, fut: impl IntoFuture<Output = T>) -> T {
     }
 }
 
-/// A TCP port on 127.0.0.1 that was free a moment ago.
+/// A TCP port on 127.0.0.1 that was free a moment ago. Another process may take it
+/// before it is bound: bind through [`open_listening`], which tries another when that
+/// happens.
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .and_then(|l| l.local_addr())
         .map(|a| a.port())
         .unwrap_or_else(|e| panic!("no free loopback port: {e}"))
+}
+
+/// Opens the session `config_for(port)` describes, which listens on `port` of loopback,
+/// and returns it with the port. Zenoh 1.10's API reports only the non-loopback
+/// addresses a session listens on, so a port cannot be bound as 0 and read back: a
+/// free one is picked, and if another process takes it before Zenoh binds it, the open
+/// fails and the next free port is tried.
+pub async fn open_listening(what: &str, config_for: impl Fn(u16) -> zenoh::Config) -> (zenoh::Session, u16) {
+    const ATTEMPTS: usize = 8;
+    let mut errors = Vec::new();
+    for _ in 0..ATTEMPTS {
+        let port = free_port();
+        match within(what, zenoh::open(config_for(port))).await {
+            Ok(session) => return (session, port),
+            Err(error) => errors.push(format!("port {port}: {error}")),
+        }
+    }
+    panic!("{what}: no loopback port could be bound in {ATTEMPTS} attempts: {errors:?}")
+}
+
+/// A peer on loopback listening on a free port, connected to `connect`.
+pub async fn open_listening_peer(cell: &str, connect: &[u16]) -> (zenoh::Session, u16) {
+    open_listening("open a listening peer", |port| peer_args(cell, Some(port), connect).zenoh_config().unwrap_or_else(|e| panic!("{e}"))).await
 }
 
 pub fn endpoint(port: u16) -> String {
@@ -52,8 +79,7 @@ pub async fn open_peer(cell: &str, listen: Option<u16>, connect: &[u16]) -> zeno
 
 /// Two peers linked over loopback: the first listens, the second connects to it.
 pub async fn linked_pair(cell: &str) -> (zenoh::Session, zenoh::Session) {
-    let port = free_port();
-    let a = open_peer(cell, Some(port), &[]).await;
+    let (a, port) = open_listening_peer(cell, &[]).await;
     let b = open_peer(cell, None, &[port]).await;
     (a, b)
 }

@@ -1,73 +1,22 @@
-//! The router's access control (`deploy/zenoh/router-acl.json5`) on loopback: sessions log
-//! in with their role's user name, and only the planner's commands reach the robot edge.
+//! The shipped routers' access control on loopback, with a robot edge behind them:
+//! sessions log in with their role's user name (`deploy/zenoh/router-acl.json5`) or present
+//! their role's certificate (`router-tls.json5`), and only the planner's commands move the
+//! arm. `router_policy.rs` checks every role against every key; this file checks the arm.
 //!
 //! The robot edge here trusts any sender (`allowed_planner` unset), so what refuses the
 //! intruder is the router, not the node's own sender check.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::future::IntoFuture;
-use std::path::Path;
 use std::time::Duration;
 
 use shapeservo_edge_robot::{DriverConfig, KinematicDriver, NodeConfig, SafetyConfig, WorkspaceBox};
-use shapeservo_protocol::session::{Mode, ZenohArgs};
 use shapeservo_protocol::{
     CellId, Header, MessageKind, NodeId, RobotId, RobotState, VelocityCommand, decode, encode, keys, now_ns,
 };
-use shapeservo_tests::{endpoint, free_port, within};
+use shapeservo_tests::routers::{Authentication, ROLES, ShippedRouter};
+use shapeservo_tests::within;
 use tokio::sync::oneshot;
-
-const USERS: &[(&str, &str)] =
-    &[("planner", "pw-planner"), ("robot", "pw-robot"), ("camera", "pw-camera"), ("viewer", "pw-viewer")];
-
-fn router_config(port: u16, dictionary: &Path) -> zenoh::Config {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/zenoh/router-acl.json5");
-    let mut config = zenoh::Config::from_file(&path).unwrap();
-    config.insert_json5("listen/endpoints", &format!("[\"{}\"]", endpoint(port))).unwrap();
-    config
-        .insert_json5("transport/auth/usrpwd/dictionary_file", &serde_json::to_string(dictionary).unwrap())
-        .unwrap();
-    config
-}
-
-fn client(cell: &CellId, port: u16, user: &str, password: &str) -> ZenohArgs {
-    let mut args = ZenohArgs::loopback(cell.clone(), Mode::Client, vec![], vec![endpoint(port)]);
-    args.zenoh_user = Some(user.into());
-    args.zenoh_password = Some(password.into());
-    args
-}
-
-/// A router running `router-acl.json5` on loopback with the logins of `USERS`.
-struct AclRouter {
-    dir: std::path::PathBuf,
-    cell: CellId,
-    port: u16,
-    router: zenoh::Session,
-}
-
-impl AclRouter {
-    async fn start(cell: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!("shapeservo-{cell}-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let dictionary = dir.join("users.txt");
-        let lines: String = USERS.iter().map(|(u, p)| format!("{u}:{p}\n")).collect();
-        std::fs::write(&dictionary, lines).unwrap();
-        let port = free_port();
-        let router = within("open the router", zenoh::open(router_config(port, &dictionary))).await.unwrap();
-        Self { dir, cell: CellId::new(cell).unwrap(), port, router }
-    }
-
-    /// A client session logged in as `user` with its password from `USERS`.
-    async fn login(&self, user: &str) -> zenoh::Session {
-        let (_, password) = USERS.iter().find(|(u, _)| *u == user).unwrap();
-        within("open a client", client(&self.cell, self.port, user, password).open()).await.unwrap()
-    }
-
-    async fn stop(self) {
-        let _ = within("close the router", self.router.close()).await;
-        let _ = std::fs::remove_dir_all(&self.dir);
-    }
-}
 
 fn command(seq: u64, vx: f64) -> Vec<u8> {
     let now = now_ns();
@@ -93,21 +42,38 @@ async fn send_commands(session: &zenoh::Session, cell: &CellId, first: u64, vx: 
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn only_the_planner_login_can_command_the_arm() {
-    let acl = AclRouter::start("acl").await;
-    let (cell, port) = (acl.cell.clone(), acl.port);
-    let robot_session = acl.login("robot").await;
-    let planner = acl.login("planner").await;
-    let viewer = acl.login("viewer").await;
-    let intruder = acl.login("camera").await;
-
-    // A wrong password gets no session at all. (Bounded by Zenoh's own connect timeout:
-    // the shared flags would retry forever, as a node waiting for its router should.)
-    let mut wrong = client(&cell, port, "planner", "guess").zenoh_config().unwrap();
+async fn a_wrong_password_gets_no_session() {
+    let acl = ShippedRouter::start(Authentication::Logins, "aclpassword").await;
+    // Bounded by Zenoh's own connect timeout: the shared flags would retry forever, as a
+    // node waiting for its router should.
+    let mut args = acl.login_args("planner");
+    args.zenoh_password = Some("guess".into());
+    let mut wrong = args.zenoh_config().unwrap();
     wrong.insert_json5("connect/timeout_ms", "2000").unwrap();
     wrong.insert_json5("connect/retry", r#"{"period_init_ms": 500, "period_max_ms": 500, "period_increase_factor": 1.0}"#).unwrap();
     let refused = tokio::time::timeout(Duration::from_secs(8), zenoh::open(wrong).into_future()).await;
     assert!(matches!(refused, Ok(Err(_))), "a wrong password must be refused: {:?}", refused.map(|r| r.map(|s| s.zid())));
+    acl.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn through_the_login_router_only_the_planner_moves_the_arm() {
+    only_the_planner_moves_the_arm(Authentication::Logins, "acl").await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn through_the_tls_router_only_the_planners_certificate_moves_the_arm() {
+    only_the_planner_moves_the_arm(Authentication::Certificates, "acltls").await;
+}
+
+/// Every other role, then the planner, sends the arm 25 commands towards −x and +x; the
+/// robot edge behind the router must apply the planner's only.
+async fn only_the_planner_moves_the_arm(authentication: Authentication, name: &str) {
+    let acl = ShippedRouter::start(authentication, name).await;
+    let cell = acl.cell.clone();
+    let robot_session = acl.session("robot").await;
+    let planner = acl.session("planner").await;
+    let viewer = acl.session("viewer").await;
 
     let rate_hz = 50.0;
     let config = NodeConfig {
@@ -143,22 +109,27 @@ async fn only_the_planner_login_can_command_the_arm() {
     let next_state = async || decode::<RobotState>(&within("a robot state", states.recv_async()).await.unwrap().payload().to_bytes()).unwrap();
     let mut seen = vec![next_state().await];
 
-    // 25 commands from the camera's login (seq 1–25, towards −x), then 10 from the
-    // planner's (seq 1001–1010, towards +x). Every robot state up to the first that applies
-    // one of the planner's is kept: none may have applied one of the intruder's.
-    send_commands(&intruder, &cell, 1, -0.01, 25).await;
+    // 25 commands from each other role (seq 1–25, 101–125, …, towards −x), then 10 from
+    // the planner's (seq 1001–1010, towards +x). Every robot state up to the first that
+    // applies one of the planner's is kept: none may have applied an intruder's.
+    let mut intruders = Vec::new();
+    for (i, role) in ROLES.iter().filter(|r| **r != "planner").enumerate() {
+        let intruder = acl.session(role).await;
+        send_commands(&intruder, &cell, 1 + 100 * i as u64, -0.01, 25).await;
+        intruders.push(intruder);
+    }
     send_commands(&planner, &cell, 1001, 0.01, 10).await;
     while !seen.last().and_then(|s| s.last_command_seq).is_some_and(|seq| seq > 1000) {
         seen.push(next_state().await);
     }
-    let intruders = seen.iter().filter(|s| s.last_command_seq.is_some_and(|seq| seq <= 25)).count();
+    let intruders_applied = seen.iter().filter(|s| s.last_command_seq.is_some_and(|seq| seq <= 1000)).count();
     let most_negative = seen.iter().map(|s| s.position_m[0]).fold(0.0, f64::min);
     println!(
-        "{} robot states: {intruders} followed an intruder's command, lowest x {most_negative:.2e} m; the planner's command {:?} applied",
+        "{authentication:?}: {} robot states: {intruders_applied} followed an intruder's command, lowest x {most_negative:.2e} m; the planner's command {:?} applied",
         seen.len(),
         seen.last().and_then(|s| s.last_command_seq)
     );
-    assert_eq!(intruders, 0, "a command from the camera's login reached the arm");
+    assert_eq!(intruders_applied, 0, "{authentication:?}: a command from another role reached the arm");
     assert!(most_negative >= 0.0, "the arm moved towards the intruder's −x: {most_negative}");
     // The same commands from the planner's login are obeyed.
     while seen.last().is_some_and(|s| s.position_m[0] <= 0.0) {
@@ -167,7 +138,7 @@ async fn only_the_planner_login_can_command_the_arm() {
 
     let _ = stop.send(());
     within("robot edge stops", node).await.unwrap().unwrap();
-    for s in [viewer, planner, intruder, robot_session] {
+    for s in intruders.into_iter().chain([viewer, planner, robot_session]) {
         let _ = within("close", s.close()).await;
     }
     acl.stop().await;
@@ -178,10 +149,10 @@ async fn only_the_planner_login_can_command_the_arm() {
 /// the robot edge's world, and only the robot's login may publish it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_sim_world_passes_the_router_from_the_robot_login_only() {
-    let acl = AclRouter::start("aclsim").await;
-    let robot = acl.login("robot").await;
-    let camera = acl.login("camera").await;
-    let viewer = acl.login("viewer").await;
+    let acl = ShippedRouter::start(Authentication::Logins, "aclsim").await;
+    let robot = acl.session("robot").await;
+    let camera = acl.session("camera").await;
+    let viewer = acl.session("viewer").await;
     let key = keys::world(&acl.cell).unwrap();
     // The viewer listens as the camera edge would (a session's own puts reach its own
     // subscribers without the router, so the forger cannot be the listener).

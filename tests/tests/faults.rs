@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use shapeservo_protocol::session::{Mode, ZenohArgs};
 use shapeservo_protocol::{CameraId, CellId, Observation, decode, encode, keys, samples};
-use shapeservo_tests::{endpoint, free_port, within};
+use shapeservo_tests::{endpoint, open_listening, within};
 
 fn args(cell: &CellId, mode: Mode, port: u16) -> ZenohArgs {
     match mode {
@@ -21,8 +21,7 @@ fn args(cell: &CellId, mode: Mode, port: u16) -> ZenohArgs {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn nodes_reconnect_by_themselves_after_a_router_restart() {
     let cell = CellId::new("faults").unwrap();
-    let port = free_port();
-    let router = within("open the router", args(&cell, Mode::Router, port).open()).await.unwrap();
+    let (router, port) = open_listening("open the router", |port| args(&cell, Mode::Router, port).zenoh_config().unwrap()).await;
     let camera = within("open the camera", args(&cell, Mode::Client, port).open()).await.unwrap();
     let planner = within("open the planner", args(&cell, Mode::Client, port).open()).await.unwrap();
 
@@ -36,6 +35,7 @@ async fn nodes_reconnect_by_themselves_after_a_router_restart() {
                 obs.header.seq = seq;
                 // A put while the router is down fails or is dropped; the camera goes on.
                 let _ = tokio::time::timeout(Duration::from_millis(200), camera.put(&key, encode(&obs).unwrap()).into_future()).await;
+                // A camera's frame rate (pacing, not synchronisation).
                 tokio::time::sleep(Duration::from_millis(20)).await;
             }
         })
@@ -51,8 +51,14 @@ async fn nodes_reconnect_by_themselves_after_a_router_restart() {
     };
     let before = next(Duration::from_secs(10)).await.expect("data flows through the router");
 
+    // Both nodes see their link to the router close before it comes back, so the restart
+    // is one the clients had to recover from.
+    let camera_links = within("camera transport events", camera.info().transport_events_listener()).await.unwrap();
+    let planner_links = within("planner transport events", planner.info().transport_events_listener()).await.unwrap();
     within("stop the router", router.close()).await.unwrap();
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    for links in [&camera_links, &planner_links] {
+        while within("the link to the router closes", links.recv_async()).await.unwrap().kind() != zenoh::sample::SampleKind::Delete {}
+    }
     let _ = observations.drain().count();
     let restarted = Instant::now();
     let router = within("start the router again", args(&cell, Mode::Router, port).open()).await.unwrap();

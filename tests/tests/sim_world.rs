@@ -20,7 +20,7 @@ use shapeservo_protocol::{
     now_ns,
 };
 use shapeservo_sim::{Camera, ObjectKind, Scenario};
-use shapeservo_tests::{STEP_TIMEOUT, free_port, open_peer, within};
+use shapeservo_tests::{STEP_TIMEOUT, free_port, open_listening_peer, open_peer, within};
 use tokio::sync::oneshot;
 
 const RATE_HZ: f64 = 20.0;
@@ -80,9 +80,8 @@ async fn the_sim_driver_and_the_sim_camera_agree_on_the_world() {
 
     // A full mesh: the robot listens, the camera listens and dials the robot, the test
     // dials both.
-    let (robot_port, camera_port) = (free_port(), free_port());
-    let robot_session = open_peer(cell.as_str(), Some(robot_port), &[]).await;
-    let camera_session = open_peer(cell.as_str(), Some(camera_port), &[robot_port]).await;
+    let (robot_session, robot_port) = open_listening_peer(cell.as_str(), &[]).await;
+    let (camera_session, camera_port) = open_listening_peer(cell.as_str(), &[robot_port]).await;
     let test = open_peer(cell.as_str(), None, &[robot_port, camera_port]).await;
 
     let worlds: Arc<Mutex<HashMap<u64, WorldState>>> = Arc::default();
@@ -156,13 +155,26 @@ async fn the_sim_driver_and_the_sim_camera_agree_on_the_world() {
                     observation_seq: seq,
                 };
                 test.put(keys::command(&cell).unwrap(), encode(&cmd).unwrap()).await.unwrap();
+                // The planner's rate (pacing, not synchronisation).
                 tokio::time::sleep(Duration::from_secs_f64(1.0 / RATE_HZ)).await;
             }
         })
     };
     within("commands sent", commander).await.unwrap();
-    // Let the watchdog stop the arm and the cable settle.
-    tokio::time::sleep(Duration::from_millis(800)).await;
+    // The arm has stopped once a robot state reports the last command applied and
+    // then, the commands expired, a zero velocity: the sim's cable rests at every tick.
+    let last_seq = (1.5 * RATE_HZ) as u64 - 1;
+    within("the arm applies the last command, then stops", async {
+        let mut applied_last = false;
+        loop {
+            let state: RobotState = decode(&states.recv_async().await.unwrap().payload().to_bytes()).unwrap();
+            applied_last |= state.last_command_seq == Some(last_seq);
+            if applied_last && state.applied_velocity_mps == [0.0; 3] {
+                break;
+            }
+        }
+    })
+    .await;
 
     // Every observation from here on, matched to its tick's world state (those of the
     // motion, still queued, are dropped).

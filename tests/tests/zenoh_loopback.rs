@@ -7,7 +7,7 @@ use shapeservo_protocol::{
     CellId, ModelAction, ModelReply, ModelRequest, NodeId, Observation, PredictorId, decode,
     encode, keys, samples,
 };
-use shapeservo_tests::{STEP_TIMEOUT, free_port, linked_pair, open_peer, within};
+use shapeservo_tests::{STEP_TIMEOUT, linked_pair, open_peer, within};
 
 /// Waits until `sub_session`'s subscription is visible to `pub_session` by re-sending.
 async fn put_until_received(
@@ -91,10 +91,16 @@ async fn model_control_query_between_two_sessions() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn node_started_before_its_peer_connects_later() {
-    let port = free_port();
-    // The connecting side starts first; nothing listens on `port` yet.
+    // The port is held by a plain listener that takes the early peer's first attempt and
+    // hangs up on it, so that the early peer has been refused once before Zenoh listens.
+    let holder = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = holder.local_addr().unwrap().port();
     let early = open_peer("cell1", None, &[port]).await;
-    tokio::time::sleep(Duration::from_millis(600)).await;
+    let refused = tokio::task::spawn_blocking(move || {
+        let (stream, _) = holder.accept().unwrap();
+        drop(stream);
+    });
+    within("the early peer tries the port", refused).await.unwrap();
     let late = open_peer("cell1", Some(port), &[]).await;
     let cell = CellId::new("cell1").unwrap();
     let key = keys::command(&cell).unwrap();
@@ -121,6 +127,7 @@ async fn topic_tools_see_live_data_and_nodes() {
                 // One corrupt payload among the good ones: tools report it and go on.
                 let bytes = if i == 5 { vec![1, 3, 0xff] } else { encode(&cmd).unwrap() };
                 a.put(&key, bytes).await.unwrap();
+                // A 50 Hz stream for `hz` to measure (pacing, not synchronisation).
                 tokio::time::sleep(Duration::from_millis(20)).await;
             }
         }
@@ -176,6 +183,7 @@ async fn target_capture_takes_the_first_clean_observation_and_sends_it() {
             loop {
                 for bytes in [&hidden, &hidden, &clean] {
                     a.put(&key, bytes.clone()).await.unwrap();
+                    // A camera's frame rate (pacing, not synchronisation).
                     tokio::time::sleep(Duration::from_millis(30)).await;
                 }
             }

@@ -92,11 +92,16 @@ async fn a_live_cell_is_drawn_as_it_publishes() {
             (arrived, view.counts())
         })
     };
-    // Let the subscription reach the publishing side.
-    tokio::time::sleep(Duration::from_millis(800)).await;
+    // A publisher per key, each once the view's subscription has reached it.
+    let mut publishers = std::collections::HashMap::new();
+    for (key, _) in &sent {
+        if !publishers.contains_key(key) {
+            let owned = zenoh::key_expr::OwnedKeyExpr::try_from(key.clone()).unwrap();
+            publishers.insert(key.clone(), shapeservo_tests::matched_publisher(&node, owned).await);
+        }
+    }
     for (key, bytes) in &sent {
-        within("publish", node.put(key.as_str(), bytes.clone())).await.unwrap();
-        tokio::time::sleep(Duration::from_millis(5)).await;
+        within("publish", publishers[key].put(bytes.clone())).await.unwrap();
     }
     let (arrived, counts) = within("the view stops at its duration", following).await.unwrap();
     assert_eq!(arrived, sent.len() as u64);
