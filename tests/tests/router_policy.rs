@@ -53,12 +53,6 @@ fn marker_key(cell: &shapeservo_protocol::CellId, role: &str) -> OwnedKeyExpr {
     OwnedKeyExpr::try_from(format!("shapeservo/{cell}/marker/{role}")).unwrap()
 }
 
-/// Waits until some session's subscription on `key` reaches the watcher's publisher.
-async fn await_subscription(watcher: &zenoh::Session, key: OwnedKeyExpr) {
-    let publisher = shapeservo_tests::matched_publisher(watcher, key).await;
-    drop(publisher);
-}
-
 async fn forgeries_never_pass(authentication: Authentication, name: &str) {
     let router = ShippedRouter::start(authentication, name).await;
     let cell = router.cell.clone();
@@ -99,63 +93,86 @@ async fn forgeries_never_pass(authentication: Authentication, name: &str) {
         let put = async |key: &OwnedKeyExpr, payload: String| {
             within("put", session.put(key, payload).congestion_control(zenoh::qos::CongestionControl::Block)).await.unwrap();
         };
-        let drain_until = async |rx: &mut mpsc::UnboundedReceiver<(String, String)>, passed: &mut BTreeSet<(String, String)>, marker: &str| loop {
-            let Ok(Some((key, payload))) = tokio::time::timeout(shapeservo_tests::STEP_TIMEOUT, rx.recv()).await else {
-                panic!("timed out waiting for the marker {marker}; received so far: {passed:?}");
-            };
-            if payload == marker {
-                break;
+        // The role's allowed keys first: after the TLS router has refused a put, the
+        // session's next puts are now and then lost as well (and the marker below is
+        // put until one arrives).
+        let forge_puts = async || {
+            let (allowed, refused): (Vec<_>, Vec<_>) = guarded.iter().partition(|(_, allowed)| *allowed == role);
+            for (key, _) in allowed.into_iter().chain(refused) {
+                put(key, format!("from {role}")).await;
             }
-            passed.insert((key, payload));
         };
-        if let Some(own) = &own {
-            // Until the watcher's subscription has reached the router, nothing is seen.
-            let mut pace = tokio::time::interval(Duration::from_millis(20));
-            let mut round = 0;
-            loop {
-                pace.tick().await;
-                round += 1;
-                put(own, format!("{role}-ready-{round}")).await;
-                if let Ok(Some((_, payload))) = tokio::time::timeout(Duration::from_millis(1), rx.recv()).await
-                    && payload.starts_with(&format!("{role}-ready-"))
-                {
-                    break;
-                }
+        // Liveliness tokens under every role's name, then the control-lane marker: a
+        // subscription the watcher sees match, which the router forwards after them.
+        let declare_tokens_and_marker = async || {
+            let liveliness = session.liveliness();
+            let mut held = Vec::new();
+            for (alive_role, _) in ALIVE {
+                let key = keys::alive(&cell, alive_role, &NodeId::new(format!("forged-by-{role}")).unwrap()).unwrap();
+                held.push(within("declare a token", liveliness.declare_token(key)).await.unwrap());
             }
-            while rx.try_recv().is_ok() {}
-        }
-        for (key, _) in &guarded {
-            put(key, format!("from {role}")).await;
-        }
-        let liveliness = session.liveliness();
-        let mut held = Vec::new();
-        for (alive_role, _) in ALIVE {
-            let key = keys::alive(&cell, alive_role, &NodeId::new(format!("forged-by-{role}")).unwrap()).unwrap();
-            held.push(within("declare a token", liveliness.declare_token(key)).await.unwrap());
-        }
-        // The control-lane marker, after the tokens: a subscription the watcher sees match.
-        let _marker_subscription = within("marker subscription", session.declare_subscriber(marker_key(&cell, role))).await.unwrap();
-        await_subscription(&watcher, marker_key(&cell, role)).await;
-        match &own {
+            let subscription = within("marker subscription", session.declare_subscriber(marker_key(&cell, role))).await.unwrap();
+            let matched = shapeservo_tests::matched_publisher(&watcher, marker_key(&cell, role)).await;
+            (held, subscription, matched)
+        };
+        let declared = match &own {
             Some(own) => {
+                let declared = declare_tokens_and_marker().await;
+                // Then data: put until the watcher has one, so that the path through the
+                // router is up (a put right after a declaration was now and then lost on
+                // the TLS router), then every key, then the data-lane marker.
+                let mut pace = tokio::time::interval(Duration::from_millis(20));
+                let mut round = 0;
+                loop {
+                    pace.tick().await;
+                    round += 1;
+                    put(own, format!("{role}-ready-{round}")).await;
+                    if let Ok(Some((_, payload))) = tokio::time::timeout(Duration::from_millis(1), rx.recv()).await
+                        && payload.starts_with(&format!("{role}-ready-"))
+                    {
+                        break;
+                    }
+                }
+                forge_puts().await;
+                // The marker, until one arrives: every copy follows all the attempts.
                 let marker = format!("{role}-done");
-                put(own, marker.clone()).await;
-                drain_until(&mut rx, &mut passed, &marker).await;
+                let mut copies = 0;
+                within(&format!("the marker {marker}"), async {
+                    loop {
+                        copies += 1;
+                        put(own, marker.clone()).await;
+                        let next_copy = tokio::time::Instant::now() + Duration::from_millis(100);
+                        while let Ok(Some((key, payload))) = tokio::time::timeout_at(next_copy, rx.recv()).await {
+                            if payload == marker {
+                                return;
+                            }
+                            passed.insert((key, payload));
+                        }
+                    }
+                })
+                .await;
+                if copies > 1 {
+                    println!("{authentication:?}: {role}'s marker arrived after {copies} copies");
+                }
+                declared
             }
-            // The viewer may put nothing, so its marker is the subscription above, on
+            // The viewer may put nothing, so its only marker is the subscription, on
             // Zenoh's control lane: a put still queued on the data lane could overtake
             // it. Its puts are all refused at the router, so what the watcher holds now
             // has nothing from it, unless that ordering let one slip past this check.
             None => {
+                forge_puts().await;
+                let declared = declare_tokens_and_marker().await;
                 while let Ok(sample) = rx.try_recv() {
                     passed.insert(sample);
                 }
+                declared
             }
-        }
+        };
         while let Ok(key) = alive_rx.try_recv() {
             tokens.insert(key);
         }
-        drop(held);
+        drop(declared);
         let _ = within("close", session.close()).await;
     }
 
