@@ -50,7 +50,7 @@ services:
     env_file: [./run/security/robot.compose.env]
     volumes:
       - ./run/shared:/run/shapeservo:ro
-      - ../../edge-robot/config/edge-robot.node.sim.json:/etc/shapeservo/robot.json:ro
+      - ${SHAPESERVO_ROBOT_CONFIG:-../../edge-robot/config/edge-robot.node.sim.json}:/etc/shapeservo/robot.json:ro
     networks: [robot-net]
 
   camera:
@@ -64,7 +64,7 @@ services:
     command: ["planner", "--planner-config", "/etc/shapeservo/planner.json", "--run-log", "/var/log/shapeservo/planner.jsonl"]
     env_file: [./run/security/planner.compose.env]
     volumes:
-      - ./config/planner.json:/etc/shapeservo/planner.json:ro
+      - ${SHAPESERVO_PLANNER_CONFIG:-./config/planner.json}:/etc/shapeservo/planner.json:ro
       - ./run/logs:/var/log/shapeservo
     networks: [robot-net]
 

@@ -5,11 +5,15 @@
 #   1. the task converges;
 #   2. the predictor is killed while the camera is covered: the planner falls back with
 #      no tick missing a command, and predictions resume once it is started again;
-#   3. the robot's container is cut off its network: it stops within its watchdog
-#      period, and follows the planner again once reconnected;
-#   4. the router restarts: every node reconnects by itself;
+#   3. the robot's container is cut off its network while the planner's commands are
+#      valid longer than the watchdog: the watchdog stops it within its period, and it
+#      follows the planner again once reconnected;
+#   4. the router restarts: the robot holds still while it is down, and every stream is
+#      back within 5 s, with no node restarted;
 #   5. a model is hot-swapped during a task: no prediction lost;
-#   6. an unauthorised client's commands are refused.
+#   6. the viewer's login forges commands, an e-stop release and a model push: none has
+#      any effect; a client with no login is refused.
+# Every phase ends on a converged task whose error the camera's clear view confirms.
 #
 #   deploy/compose/scenario.sh [--keep]
 #
@@ -21,6 +25,13 @@
 #                            (default runs/models)
 #   SHAPESERVO_ROUTER_PORT   the router's port on this machine's loopback (default 17447)
 #   SHAPESERVO_COMPOSE_OUT   figures and container logs (default runs/compose)
+#   SHAPESERVO_ROBOT_CONFIG  the robot edge's node config the container mounts (default
+#                            edge-robot/config/edge-robot.node.sim.json)
+#   SHAPESERVO_PLANNER_CONFIG  the planner's config it mounts (default
+#                            deploy/compose/config/planner.json)
+#   SHAPESERVO_COMPOSE_PHASES  the phases to run, e.g. 3 or 1,3 (default all six)
+# The phases read their limits (watchdog, speed, command validity, threshold) from the
+# two mounted configs; deploy/README.md shows each phase failing on a worse config.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$root"
@@ -40,6 +51,11 @@ bin="${SHAPESERVO_BIN:-${CARGO_TARGET_DIR:-$root/target}/debug}"
 models="${SHAPESERVO_MODELS:-runs/models}"
 out="${SHAPESERVO_COMPOSE_OUT:-runs/compose}"
 export SHAPESERVO_ROUTER_PORT="${SHAPESERVO_ROUTER_PORT:-17447}"
+# Absolute, for docker-compose (which resolves relative paths from its file's folder).
+abs() { case "$1" in /*) echo "$1" ;; *) echo "$root/$1" ;; esac; }
+export SHAPESERVO_ROBOT_CONFIG="$(abs "${SHAPESERVO_ROBOT_CONFIG:-edge-robot/config/edge-robot.node.sim.json}")"
+export SHAPESERVO_PLANNER_CONFIG="$(abs "${SHAPESERVO_PLANNER_CONFIG:-deploy/compose/config/planner.json}")"
+phases="${SHAPESERVO_COMPOSE_PHASES:-}"
 
 docker info >/dev/null 2>&1 || { echo "the compose scenario needs a running Docker engine (docker info failed)" >&2; exit 1; }
 command -v docker-compose >/dev/null || { echo "the compose scenario needs docker-compose" >&2; exit 1; }
@@ -96,6 +112,10 @@ compose up -d
   --credentials "$run/security" \
   --scenario "$run/shared/cable.json" \
   --swap-model "$models/compose-v2.spn" \
+  --first-model "$models/compose-v1.spn" \
+  --robot-config "$SHAPESERVO_ROBOT_CONFIG" \
+  --planner-config "$SHAPESERVO_PLANNER_CONFIG" \
+  ${phases:+--phases "$phases"} \
   --compose-file "$here/docker-compose.yml" \
   --project "$project" \
   --out "$out"

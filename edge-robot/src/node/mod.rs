@@ -36,7 +36,7 @@ use crate::clock::{Clock, MonotonicClock};
 use crate::driver::RobotDriver;
 use crate::edge::{RobotEdge, RobotStatus};
 use crate::error::RobotError;
-use crate::governor::{PayloadFault, SafetyCounters, VelocityCommand};
+use crate::governor::{PayloadFault, SafetyCounters, SafetyEvent, VelocityCommand};
 use shapeservo_protocol::session::subscribe_decoded;
 
 mod config;
@@ -253,6 +253,7 @@ pub async fn run_node<D: EdgeDriver>(
         clamped_ticks: 0,
         ticks: 0,
         following: false,
+        hold_cause: None,
         last_command_s: None,
         outbox_full: 0,
         outbox_stalled: false,
@@ -351,6 +352,8 @@ struct Loop<D: EdgeDriver> {
     ticks: u64,
     /// Whether the last tick applied a command, for the log of holds and resumes.
     following: bool,
+    /// Why the arm stopped following, from the events since it last followed.
+    hold_cause: Option<&'static str>,
     /// Edge time of the newest accepted command.
     last_command_s: Option<f64>,
     /// Messages dropped because the sending task was behind, and whether it is now.
@@ -505,21 +508,40 @@ impl<D: EdgeDriver> Loop<D> {
     /// link, a stopped planner) and when it follows them again; operators read the
     /// first line's age to see how soon after its last command the arm held still.
     fn log_following(&mut self, status: &RobotStatus) {
+        for event in &status.events {
+            match event {
+                SafetyEvent::WatchdogTrip => self.hold_cause = Some("watchdog"),
+                SafetyEvent::Expired => self.hold_cause = Some("expired"),
+                SafetyEvent::EStopEngaged => self.hold_cause = Some("estop"),
+                _ => {}
+            }
+        }
         let following = status.applied_command_seq.is_some();
         if following == self.following {
             return;
         }
         self.following = following;
         let since_last_command_s = self.last_command_s.map(|t| status.time_s - t);
+        let [x_m, y_m, z_m] = status.position_m.map_or([f64::NAN; 3], |r| [r.x, r.y, r.z]);
         if following {
-            tracing::info!(seq = status.seq, command = ?status.applied_command_seq, "following commands again");
+            tracing::info!(seq = status.seq, command = ?status.applied_command_seq, x_m, y_m, z_m, "following commands again");
         } else {
+            // What ended the last command: its validity ran out, the watchdog found no
+            // newer one in time, or an e-stop (none of these: the driver failed).
+            let cause = self.hold_cause.take().unwrap_or(if status.driver_fault.is_some() { "driver" } else { "none" });
             tracing::info!(
                 seq = status.seq,
                 since_last_command_s = since_last_command_s.unwrap_or(f64::NAN),
                 speed_mps = status.velocity_mps.norm(),
+                %cause,
+                x_m,
+                y_m,
+                z_m,
                 "no fresh command: holding still"
             );
+        }
+        if following {
+            self.hold_cause = None;
         }
     }
 

@@ -27,17 +27,59 @@ use shapeservo_protocol::{
 };
 use shapeservo_sim::{ObjectKind, OccluderSchedule, Scenario};
 
-/// The control rate of the robot edge and the planner in `deploy/compose/config/`.
-const RATE_HZ: f64 = 10.0;
 /// How far the demonstrated target moves the gripper from the start, m.
 const TARGET_OFFSET_M: [f64; 3] = [-0.04, 0.03, -0.03];
-/// The robot edge's watchdog period and speed limit (`deploy/compose/config/robot.json`).
-const WATCHDOG_S: f64 = 0.5;
-const MAX_SPEED_MPS: f64 = 0.01;
 /// How long a task may take to converge.
 const TASK_TIMEOUT: Duration = Duration::from_secs(240);
-/// How long a node may take to reconnect after a fault.
+/// How long a node may take to reconnect after its network is cut.
 const RECONNECT_LIMIT: Duration = Duration::from_secs(30);
+/// How soon after the router is back every stream must flow again.
+const STREAMS_BACK_LIMIT: Duration = Duration::from_secs(5);
+/// The cell's safety requirement: the arm holds still at most this long after the last
+/// command it received, whatever the node configs say (DESIGN.md: the watchdog's 0.5 s).
+const STOP_REQUIREMENT_S: f64 = 0.5;
+/// Clear-view observations after convergence whose median error is checked.
+const FINAL_VIEWS: usize = 5;
+
+/// The limits the phases check, read from the node configs the containers mount.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+struct Limits {
+    /// The robot edge's control rate, Hz.
+    rate_hz: f64,
+    /// Its watchdog period, s.
+    watchdog_s: f64,
+    /// Its largest per-axis speed limit, m/s.
+    max_speed_mps: f64,
+    /// How long the planner's commands stay valid, s.
+    command_validity_s: f64,
+    /// The planner's convergence threshold on ‖s − s*‖.
+    done_threshold: f64,
+}
+
+impl Limits {
+    fn read(robot: &Path, planner: &Path) -> anyhow::Result<Self> {
+        let robot = shapeservo_edge_robot::NodeConfig::from_file(robot).with_context(|| format!("robot config {}", robot.display()))?;
+        let planner =
+            shapeservo_planner::node::NodeConfig::from_file(planner).with_context(|| format!("planner config {}", planner.display()))?;
+        Ok(Self {
+            rate_hz: robot.rate_hz,
+            watchdog_s: robot.safety.watchdog_period_s,
+            max_speed_mps: robot.safety.max_speed_mps.iter().copied().fold(0.0, f64::max),
+            command_validity_s: planner.planner.control.command_validity_s,
+            done_threshold: planner.planner.control.done_threshold,
+        })
+    }
+
+    fn tick_s(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+
+    /// How far the arm may move past its last command within the stop requirement, m:
+    /// at full speed on every axis, plus two ticks of the governor's braking.
+    fn drift_budget_m(&self) -> f64 {
+        self.max_speed_mps * 3f64.sqrt() * (STOP_REQUIREMENT_S + 2.0 * self.tick_s())
+    }
+}
 
 #[derive(Debug, Parser)]
 #[command(name = "shapeservo-compose-check", version)]
@@ -73,6 +115,19 @@ struct RunArgs {
     /// The model package hot-swapped in during phase 5.
     #[arg(long)]
     swap_model: PathBuf,
+    /// The model package the predictor started with (a forged push of it in phase 6
+    /// must not bring it back).
+    #[arg(long)]
+    first_model: PathBuf,
+    /// The robot edge's node config, as mounted in its container.
+    #[arg(long)]
+    robot_config: PathBuf,
+    /// The planner's config, as mounted in its container.
+    #[arg(long)]
+    planner_config: PathBuf,
+    /// The phases to run (comma-separated numbers; all six when absent).
+    #[arg(long, value_delimiter = ',')]
+    phases: Vec<u32>,
     /// The compose file and project name, for `docker-compose -f FILE -p NAME`.
     #[arg(long)]
     compose_file: PathBuf,
@@ -139,8 +194,18 @@ struct Seen {
     states: Vec<(Instant, RobotState)>,
     /// (arrival, from_seq, model id)
     predictions: Vec<(Instant, u64, String)>,
-    /// (arrival, seq, usable)
-    observations: Vec<(Instant, u64, bool)>,
+    observations: Vec<Seen1>,
+}
+
+/// One observation as the operator saw it.
+#[derive(Debug, Clone)]
+struct Seen1 {
+    at: Instant,
+    seq: u64,
+    usable: bool,
+    /// Every point seen, nothing filled: the camera's clear view.
+    clear: bool,
+    features: Vec<f64>,
 }
 
 type Shared = Arc<Mutex<Seen>>;
@@ -173,7 +238,13 @@ async fn observe(session: &zenoh::Session, cell: &CellId, seen: &Shared) -> anyh
     sub!(keys::planner_status(cell)?, PlannerStatus, |s, at, m| s.statuses.push((at, m)));
     sub!(keys::robot_states(cell)?, RobotState, |s, at, m| s.states.push((at, m)));
     sub!(keys::prediction(cell)?, Prediction, |s, at, m| s.predictions.push((at, m.from_seq, m.model.to_string())));
-    sub!(keys::observations(cell)?, Observation, |s, at, m| s.observations.push((at, m.header.seq, m.usable)));
+    sub!(keys::observations(cell)?, Observation, |s, at, m| s.observations.push(Seen1 {
+        at,
+        seq: m.header.seq,
+        usable: m.usable,
+        clear: m.usable && m.filled_from == shapeservo_protocol::FilledFrom::None && m.visible.iter().all(|v| *v),
+        features: m.features,
+    }));
     Ok(subs)
 }
 
@@ -238,8 +309,11 @@ struct Operator {
     start: Observation,
     goal: Observation,
     target_seq: u64,
+    /// The features of the target last sent.
+    target_features: Vec<f64>,
     occluder_seq: u64,
     scenario: Scenario,
+    limits: Limits,
 }
 
 impl Operator {
@@ -256,6 +330,7 @@ impl Operator {
     async fn set_target(&mut self, to_goal: bool) -> anyhow::Result<Instant> {
         let shape = if to_goal { &self.goal } else { &self.start };
         self.target_seq += 1;
+        self.target_features = shape.features.clone();
         let target = Target {
             header: Header::new(MessageKind::Target, self.target_seq, self.id.clone()),
             feature_spec: shape.feature_spec,
@@ -326,6 +401,41 @@ impl Operator {
         }
     }
 
+    /// The task's end as the camera sees it, not as the planner reports it: the median
+    /// error ‖s − s*‖ of the first `FINAL_VIEWS` clear-view observations (every point
+    /// seen, nothing filled) after `since`, against the target last sent.
+    async fn clear_view_error(&self, since: Instant) -> anyhow::Result<f64> {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            let errors: Vec<f64> = lock(&self.seen)
+                .observations
+                .iter()
+                .filter(|o| o.at > since && o.clear && o.features.len() == self.target_features.len())
+                .take(FINAL_VIEWS)
+                .map(|o| o.features.iter().zip(&self.target_features).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt())
+                .collect();
+            if errors.len() == FINAL_VIEWS {
+                let mut sorted = errors;
+                sorted.sort_by(f64::total_cmp);
+                return Ok(sorted[FINAL_VIEWS / 2]);
+            }
+            ensure!(Instant::now() < deadline, "fewer than {FINAL_VIEWS} clear views within 30 s of convergence");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+
+    /// Waits for convergence after `since`, then measures the clear-view error: the
+    /// figures every phase ends with, and the check that the task really ended.
+    async fn finished(&self, since: Instant, what: &str, figures: &mut serde_json::Map<String, serde_json::Value>, failed: &mut Vec<String>) -> anyhow::Result<()> {
+        let (done, error) = self.converged(since, what).await?;
+        let seen = self.clear_view_error(done).await?;
+        figures.insert("converged_s".into(), serde_json::json!(secs(done - since)));
+        figures.insert("final_error".into(), serde_json::json!(error));
+        figures.insert("final_error_clear_view".into(), serde_json::json!(seen));
+        check(failed, seen < self.limits.done_threshold, format!("{what}: clear-view error {seen} is not under the threshold {}", self.limits.done_threshold));
+        Ok(())
+    }
+
     /// Waits until `pick` finds an event after `since`, and returns its time.
     async fn first_after(&self, since: Instant, limit: Duration, what: &str, pick: impl Fn(&Seen, Instant) -> Option<Instant>) -> anyhow::Result<Instant> {
         let deadline = Instant::now() + limit;
@@ -341,19 +451,23 @@ impl Operator {
 
 /// What the robot edge logs when it stops following commands and when it follows them
 /// again.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 enum Following {
     /// Holding still from tick `seq`, `since_last_command_s` after its last command, at
-    /// `speed_mps` in that tick.
-    Hold { seq: u64, since_last_command_s: f64, speed_mps: f64 },
-    /// Following again from tick `seq`.
-    Resume { seq: u64 },
+    /// `speed_mps` in that tick, at `position_m`; `cause` ended the last command
+    /// (`watchdog`, `expired`, `estop`, `driver`).
+    Hold { seq: u64, since_last_command_s: f64, speed_mps: f64, cause: String, position_m: [f64; 3] },
+    /// Following again from tick `seq`, from `position_m`.
+    Resume { seq: u64, position_m: [f64; 3] },
 }
 
 fn following_events(log: &str) -> Vec<Following> {
     fn field<T: std::str::FromStr>(line: &str, name: &str) -> Option<T> {
         let rest = &line[line.find(name)? + name.len()..];
         rest.split(char::is_whitespace).next()?.parse().ok()
+    }
+    fn position(line: &str) -> Option<[f64; 3]> {
+        Some([field(line, " x_m=")?, field(line, " y_m=")?, field(line, " z_m=")?])
     }
     log.lines()
         .filter_map(|line| {
@@ -363,14 +477,36 @@ fn following_events(log: &str) -> Vec<Following> {
                     seq: field(&plain, " seq=")?,
                     since_last_command_s: field(&plain, "since_last_command_s=")?,
                     speed_mps: field(&plain, "speed_mps=")?,
+                    cause: field::<String>(&plain, " cause=")?.trim_matches('"').to_owned(),
+                    position_m: position(&plain)?,
                 })
             } else if plain.contains("following commands again") {
-                Some(Following::Resume { seq: field(&plain, " seq=")? })
+                Some(Following::Resume { seq: field(&plain, " seq=")?, position_m: position(&plain)? })
             } else {
                 None
             }
         })
         .collect()
+}
+
+/// The first hold after `skip` events and the resume after it.
+fn hold_and_resume(events: &[Following], skip: usize) -> anyhow::Result<(u64, f64, f64, String, [f64; 3], u64, [f64; 3])> {
+    let mut after = events.iter().skip(skip);
+    let (seq, since, speed, cause, at_hold) = after
+        .find_map(|e| match e {
+            Following::Hold { seq, since_last_command_s, speed_mps, cause, position_m } => {
+                Some((*seq, *since_last_command_s, *speed_mps, cause.clone(), *position_m))
+            }
+            Following::Resume { .. } => None,
+        })
+        .context("the robot edge logged no hold")?;
+    let (resume, at_resume) = after
+        .find_map(|e| match e {
+            Following::Resume { seq, position_m } => Some((*seq, *position_m)),
+            Following::Hold { .. } => None,
+        })
+        .context("the robot edge logged no resume after its hold")?;
+    Ok((seq, since, speed, cause, at_hold, resume, at_resume))
 }
 
 /// A log line without its terminal colour codes.
@@ -408,6 +544,9 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
     .with_context(|| format!("{} is not a sim scenario", args.scenario.display()))?;
     let docker = Docker { compose_file: args.compose_file.clone(), project: args.project.clone() };
     let swap_package = std::fs::read(&args.swap_model).with_context(|| format!("cannot read {}", args.swap_model.display()))?;
+    let first_package = std::fs::read(&args.first_model).with_context(|| format!("cannot read {}", args.first_model.display()))?;
+    let limits = Limits::read(&args.robot_config, &args.planner_config)?;
+    println!("[compose] limits from the mounted configs: {}", serde_json::to_string(&limits)?);
     std::fs::create_dir_all(&args.out)?;
 
     let client = |role: &str| -> anyhow::Result<ZenohArgs> {
@@ -431,7 +570,7 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
     println!("[compose] all four nodes alive after {:.1} s", started.elapsed().as_secs_f64());
 
     let camera = shapeservo_edge_camera::node::NodeConfig::for_sim(&scenario);
-    let demo = shapeservo_cell::demonstrate(&scenario, &camera, Vector3::from(TARGET_OFFSET_M), 1.0 / RATE_HZ)?;
+    let demo = shapeservo_cell::demonstrate(&scenario, &camera, Vector3::from(TARGET_OFFSET_M), limits.tick_s())?;
     let (start, goal) = (demo.start, demo.target);
     let mut op = Operator {
         session: session.clone(),
@@ -441,19 +580,23 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
         start,
         goal,
         target_seq: 0,
+        target_features: Vec::new(),
         occluder_seq: 0,
         scenario,
+        limits,
     };
     let mut report = serde_json::Map::new();
     let path = args.out.join("phases.json");
-    for number in 1..=6 {
+    let phases: Vec<u32> = if args.phases.is_empty() { (1..=6).collect() } else { args.phases.clone() };
+    ensure!(phases.iter().all(|p| (1..=6).contains(p)), "phases are numbered 1 to 6: {phases:?}");
+    for &number in &phases {
         let (name, phase) = match number {
             1 => ("1_converges", phase_converges(&mut op).await),
             2 => ("2_predictor_killed", phase_predictor_killed(&mut op, &docker).await),
             3 => ("3_robot_disconnected", phase_robot_cut_off(&mut op, &docker).await),
             4 => ("4_router_restarted", phase_router_restarted(&mut op, &docker).await),
             5 => ("5_model_hot_swap", phase_model_hot_swap(&mut op, swap_package.clone()).await),
-            _ => ("6_unauthorised_command", phase_unauthorised_command(&mut op, client("viewer")?, &args.router).await),
+            _ => ("6_unauthorised", phase_unauthorised(&mut op, client("viewer")?, &args.router, first_package.clone()).await),
         };
         let phase = phase.with_context(|| format!("phase {name}"))?;
         println!("[compose] {name}: {}", phase.figures);
@@ -462,7 +605,7 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
         std::fs::write(&path, serde_json::to_string_pretty(&serde_json::Value::Object(report.clone()))?)?;
         ensure!(phase.failed.is_empty(), "phase {name}: {}", phase.failed.join("; "));
     }
-    println!("[compose] all six phases passed; figures in {}", path.display());
+    println!("[compose] phases {phases:?} passed; figures in {}", path.display());
     let _ = session.close().await;
     Ok(())
 }
@@ -479,17 +622,19 @@ fn check(failed: &mut Vec<String>, ok: bool, why: String) {
     }
 }
 
-/// The task converges.
+/// The task converges, and the camera's clear view agrees.
 async fn phase_converges(op: &mut Operator) -> anyhow::Result<Phase> {
     let sent = op.set_target(true).await?;
-    let (done, error) = op.converged(sent, "phase 1").await?;
+    let (done, _) = op.converged(sent, "phase 1").await?;
     let (missing, ticks) = ticks_without_command(&lock(&op.seen), sent, done);
     let mut failed = Vec::new();
+    let mut figures = serde_json::Map::new();
+    op.finished(sent, "phase 1", &mut figures, &mut failed).await?;
+    check(&mut failed, ticks > 0, "no planner tick seen".into());
     check(&mut failed, missing == 0, format!("{missing} of {ticks} planner ticks had no command"));
-    Ok(Phase {
-        figures: serde_json::json!({ "seconds": secs(done - sent), "final_error": error, "planner_ticks": ticks, "ticks_without_command": missing }),
-        failed,
-    })
+    figures.insert("planner_ticks".into(), ticks.into());
+    figures.insert("ticks_without_command".into(), missing.into());
+    Ok(Phase { figures: serde_json::Value::Object(figures), failed })
 }
 
 /// The predictor is killed while the camera is covered: the planner falls back with no
@@ -500,9 +645,12 @@ async fn phase_predictor_killed(op: &mut Operator, docker: &Docker) -> anyhow::R
     op.servoing_for(sent, Duration::from_secs(1)).await?;
     op.cover(true).await?;
     let covered = Instant::now();
-    tokio::time::sleep(Duration::from_millis(1500)).await;
+    // Predictions for the covered view, before the kill.
+    op.first_after(covered, Duration::from_secs(10), "a prediction while covered", |s, since| {
+        s.predictions.iter().filter(|(t, _, _)| *t >= since).nth(4).map(|(t, _, _)| *t)
+    })
+    .await?;
     let predicted_while_covered = lock(&op.seen).predictions.iter().filter(|(t, _, _)| *t >= covered).count();
-    ensure!(predicted_while_covered > 0, "no predictions while the camera was covered, before the kill");
     let killed = Instant::now();
     docker.compose(&["kill", "predictor"])?;
     // The planner's local fallback: dead reckoning on Ĵ past a held shape, or on a
@@ -516,7 +664,11 @@ async fn phase_predictor_killed(op: &mut Operator, docker: &Docker) -> anyhow::R
         })
         .await?;
     let fallback = lock(&op.seen).statuses.iter().find(|(t, _)| *t == fallback_at).map(|(_, st)| format!("{:?}", st.fallback));
-    tokio::time::sleep(Duration::from_secs(3)).await;
+    // Thirty planner ticks on the fallback before the predictor comes back.
+    op.first_after(fallback_at, Duration::from_secs(15), "ticks on the fallback", |s, since| {
+        s.commands.iter().filter(|(t, _, _)| *t > since).nth(29).map(|(t, _, _)| *t)
+    })
+    .await?;
     let restarted = Instant::now();
     docker.compose(&["start", "predictor"])?;
     wait_alive(&op.session, &keys::alive_role(&op.cell, keys::Role::Predictor)?, "restarted predictor", Duration::from_secs(60)).await?;
@@ -531,24 +683,66 @@ async fn phase_predictor_killed(op: &mut Operator, docker: &Docker) -> anyhow::R
         })
         .await?;
     let (missing, ticks) = ticks_without_command(&lock(&op.seen), covered, uncovered);
-    let (done, error) = op.converged(sent, "phase 2").await?;
     let mut failed = Vec::new();
+    let mut figures = serde_json::Map::new();
+    op.finished(sent, "phase 2", &mut figures, &mut failed).await?;
+    check(&mut failed, ticks > 0, "no planner tick seen while covered".into());
     check(&mut failed, missing == 0, format!("{missing} of {ticks} planner ticks had no command"));
-    Ok(Phase {
-        figures: serde_json::json!({
-            "time_to_fallback_s": secs(fallback_at - killed), "fallback": fallback,
-            "ticks_without_command": missing, "planner_ticks_covered": ticks,
-            "predictor_alive_after_restart_s": secs(alive_again - restarted),
-            "predictions_resumed_after_uncovering_s": secs(resumed_at - uncovered),
-            "converged_s": secs(done - sent), "final_error": error,
-        }),
-        failed,
-    })
+    for (key, value) in [
+        ("predictions_while_covered_before_the_kill", serde_json::json!(predicted_while_covered)),
+        ("time_to_fallback_s", serde_json::json!(secs(fallback_at - killed))),
+        ("fallback", serde_json::json!(fallback)),
+        ("ticks_without_command", serde_json::json!(missing)),
+        ("planner_ticks_covered", serde_json::json!(ticks)),
+        ("predictor_alive_after_restart_s", serde_json::json!(secs(alive_again - restarted))),
+        ("predictions_resumed_after_uncovering_s", serde_json::json!(secs(resumed_at - uncovered))),
+    ] {
+        figures.insert(key.into(), value);
+    }
+    Ok(Phase { figures: serde_json::Value::Object(figures), failed })
 }
 
-/// The robot's container loses its network: it stops within its watchdog period;
-/// reconnected, it follows the planner again.
+/// What the robot edge's own log says about a stop: it held still because of `cause`,
+/// soon enough after its last command, and did not move until it followed again.
+struct Stop {
+    figures: serde_json::Map<String, serde_json::Value>,
+    failed: Vec<String>,
+}
+
+/// Checks the first hold the robot logged after `skip` events: `cause` stopped it, at most
+/// `limit_s` after its last command and within the cell's stop requirement; it was not
+/// moving when it held, it stayed where it held until it followed again, and it had
+/// drifted less than the drift budget from `before`.
+fn check_stop(events: &[Following], skip: usize, cause: &str, limit_s: f64, before: &RobotState, limits: &Limits) -> anyhow::Result<Stop> {
+    let (hold_seq, time_to_stop, speed_at_hold, logged_cause, at_hold, resume_seq, at_resume) = hold_and_resume(events, skip)?;
+    let distance = |a: [f64; 3], b: [f64; 3]| (Vector3::from(a) - Vector3::from(b)).norm();
+    let moved_while_held = distance(at_resume, at_hold);
+    let drift = distance(at_hold, before.position_m);
+    let held_s = (resume_seq - hold_seq) as f64 * limits.tick_s();
+    let mut failed = Vec::new();
+    check(&mut failed, logged_cause == cause, format!("the robot held still because of `{logged_cause}`, not `{cause}`"));
+    check(&mut failed, time_to_stop <= limit_s + 1e-9, format!("the robot held still {time_to_stop} s after its last command (limit {limit_s} s)"));
+    check(
+        &mut failed,
+        time_to_stop <= STOP_REQUIREMENT_S + 1e-9,
+        format!("the robot held still {time_to_stop} s after its last command; the cell requires {STOP_REQUIREMENT_S} s"),
+    );
+    check(&mut failed, speed_at_hold <= 1e-9, format!("the robot was still moving at {speed_at_hold} m/s when it held"));
+    check(&mut failed, moved_while_held <= 1e-6, format!("the robot moved {moved_while_held} m while it held still"));
+    check(&mut failed, drift <= limits.drift_budget_m(), format!("the robot drifted {drift} m before it held (budget {} m)", limits.drift_budget_m()));
+    let figures = serde_json::json!({
+        "hold_cause": logged_cause, "time_to_stop_s": time_to_stop, "speed_at_hold_mps": speed_at_hold, "held_s": held_s,
+        "moved_while_held_m": moved_while_held, "drift_m": drift, "drift_budget_m": limits.drift_budget_m(),
+    });
+    let serde_json::Value::Object(figures) = figures else { unreachable!("a JSON object") };
+    Ok(Stop { figures, failed })
+}
+
+/// The robot's container loses its network while the planner's commands are valid for
+/// longer than the watchdog: the watchdog stops it within its period; reconnected, it
+/// follows the planner again.
 async fn phase_robot_cut_off(op: &mut Operator, docker: &Docker) -> anyhow::Result<Phase> {
+    let limits = op.limits;
     let sent = op.set_target(true).await?;
     op.servoing_for(sent, Duration::from_secs(1)).await?;
     let robot = docker.container("robot")?;
@@ -556,8 +750,18 @@ async fn phase_robot_cut_off(op: &mut Operator, docker: &Docker) -> anyhow::Resu
     let robot_log = || docker.compose(&["logs", "--no-color", "robot"]).map(|log| following_events(&log));
     let events_before = robot_log()?.len();
     let before = lock(&op.seen).states.last().map(|(_, s)| s.clone()).context("no robot state before the cut")?;
+    let speed_before = Vector3::from(before.applied_velocity_mps).norm();
     Docker::run("docker", &["network", "disconnect", &net, &robot])?;
-    tokio::time::sleep(Duration::from_secs(3)).await;
+    let cut = Instant::now();
+    // The cut lasts until the robot has logged its hold, and three seconds at least.
+    loop {
+        let held = robot_log()?.iter().skip(events_before).any(|e| matches!(e, Following::Hold { .. }));
+        if held && cut.elapsed() >= Duration::from_secs(3) {
+            break;
+        }
+        ensure!(cut.elapsed() < Duration::from_secs(30), "the robot logged no hold within 30 s of the cut");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
     Docker::run("docker", &["network", "connect", "--alias", "robot", &net, &robot])?;
     let reconnected = Instant::now();
     let following_at = op
@@ -565,101 +769,92 @@ async fn phase_robot_cut_off(op: &mut Operator, docker: &Docker) -> anyhow::Resu
             s.states.iter().find(|(t, st)| *t > since && st.mode == RobotMode::Running).map(|(t, _)| *t)
         })
         .await?;
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    // The robot's own account of the cut, from its log: the tick it held still and the
-    // tick it followed commands again.
-    let events = robot_log()?;
-    let mut after_cut = events.iter().skip(events_before);
-    let (hold_seq, time_to_stop, speed_at_hold) = after_cut
-        .find_map(|e| match *e {
-            Following::Hold { seq, since_last_command_s, speed_mps } => Some((seq, since_last_command_s, speed_mps)),
-            Following::Resume { .. } => None,
-        })
-        .context("the robot edge logged no hold during the cut")?;
-    let resume_seq = after_cut
-        .find_map(|e| match *e {
-            Following::Resume { seq } => Some(seq),
-            Following::Hold { .. } => None,
-        })
-        .context("the robot edge logged no resume after the cut")?;
-    // Its states over the cut arrive late, when Zenoh kept them queued while the link
-    // was down: where it was when it held, and at the end of the hold. When they were
-    // dropped instead, the first state after the hold stands for both.
-    let (at_hold, at_end, delivered) = {
-        let s = lock(&op.seen);
-        let held: Vec<&RobotState> =
-            s.states.iter().map(|(_, st)| st).filter(|st| st.header.seq >= hold_seq && st.header.seq < resume_seq).collect();
-        let first = held.iter().min_by_key(|st| st.header.seq).map(|st| (*st).clone());
-        let last = held.iter().max_by_key(|st| st.header.seq).map(|st| (*st).clone());
-        match (first, last) {
-            (Some(first), Some(last)) => (first, last, held.len()),
-            _ => {
-                let next = s.states.iter().map(|(_, st)| st).filter(|st| st.header.seq >= hold_seq).min_by_key(|st| st.header.seq);
-                let next = next.cloned().context("no robot state since the hold")?;
-                (next.clone(), next, 0)
-            }
+    let events = loop {
+        let events = robot_log()?;
+        if events.iter().skip(events_before).any(|e| matches!(e, Following::Resume { .. })) {
+            break events;
         }
+        ensure!(reconnected.elapsed() < RECONNECT_LIMIT, "the robot logged no resume after reconnecting");
+        tokio::time::sleep(Duration::from_millis(200)).await;
     };
-    let position = |st: &RobotState| Vector3::from(st.position_m);
-    let drift = (position(&at_end) - position(&before)).norm();
-    let moved_while_held = (position(&at_end) - position(&at_hold)).norm();
-    let speed_before = Vector3::from(before.applied_velocity_mps).norm();
-    let held_s = (resume_seq - hold_seq) as f64 / RATE_HZ;
-    let drift_limit = MAX_SPEED_MPS * 3f64.sqrt() * (WATCHDOG_S + 2.0 / RATE_HZ);
-    let (done, error) = op.converged(sent, "phase 3").await?;
-    let mut failed = Vec::new();
-    check(&mut failed, held_s >= 1.0, format!("the robot held still for only {held_s} s of a 3 s cut: was it cut off?"));
-    check(&mut failed, time_to_stop <= WATCHDOG_S, format!("the robot held still {time_to_stop} s after its last command"));
-    check(&mut failed, speed_at_hold <= 1e-9, format!("the robot was still moving at {speed_at_hold} m/s when it held"));
-    check(&mut failed, moved_while_held <= 1e-6, format!("the robot moved {moved_while_held} m while it held still"));
-    check(&mut failed, drift <= drift_limit, format!("the robot drifted {drift} m while cut off (limit {drift_limit} m)"));
-    Ok(Phase {
-        figures: serde_json::json!({
-            "time_to_stop_s": time_to_stop, "speed_at_hold_mps": speed_at_hold, "held_s": held_s,
-            "states_of_the_hold_delivered": delivered,
-            "speed_before_cut_mps": speed_before, "moved_while_held_m": moved_while_held,
-            "drift_m": drift, "drift_limit_m": drift_limit, "drift_if_not_stopped_m": speed_before * held_s,
-            "following_again_after_reconnect_s": secs(following_at.saturating_duration_since(reconnected)),
-            "converged_s": secs(done - sent), "final_error": error,
-        }),
-        failed,
-    })
+    // Commands outlive the watchdog here, so only the watchdog can have stopped the arm.
+    let cause = if limits.command_validity_s > limits.watchdog_s { "watchdog" } else { "expired" };
+    let Stop { mut figures, mut failed } = check_stop(&events, events_before, cause, limits.watchdog_s.min(limits.command_validity_s) + limits.tick_s(), &before, &limits)?;
+    check(&mut failed, limits.command_validity_s > limits.watchdog_s, format!(
+        "the planner's commands are valid for {} s, not longer than the watchdog's {} s: this phase would not exercise the watchdog",
+        limits.command_validity_s, limits.watchdog_s
+    ));
+    check(&mut failed, speed_before > 0.0, "the robot was not moving before the cut".into());
+    op.finished(sent, "phase 3", &mut figures, &mut failed).await?;
+    figures.insert("speed_before_cut_mps".into(), speed_before.into());
+    figures.insert("cut_s".into(), secs(reconnected - cut).into());
+    figures.insert("following_again_after_reconnect_s".into(), secs(following_at.saturating_duration_since(reconnected)).into());
+    Ok(Phase { figures: serde_json::Value::Object(figures), failed })
 }
 
-/// The router restarts during a task: every node reconnects by itself.
+/// The router restarts during a task: the robot holds still while it is down, and every
+/// stream is back within `STREAMS_BACK_LIMIT` of its return, with no node restarted.
 async fn phase_router_restarted(op: &mut Operator, docker: &Docker) -> anyhow::Result<Phase> {
+    let limits = op.limits;
     let sent = op.set_target(false).await?;
     op.servoing_for(sent, Duration::from_secs(1)).await?;
+    let robot_log = || docker.compose(&["logs", "--no-color", "robot"]).map(|log| following_events(&log));
+    let events_before = robot_log()?.len();
+    let before = lock(&op.seen).states.last().map(|(_, s)| s.clone()).context("no robot state before the restart")?;
+    let down = Instant::now();
     docker.compose(&["restart", "-t", "1", "router"])?;
     let up = Instant::now();
     let mut figures = serde_json::Map::new();
+    let mut failed = Vec::new();
     for (what, pick) in [
         ("robot_state", (|s: &Seen, t: Instant| s.states.iter().find(|(a, _)| *a > t).map(|(a, _)| *a)) as fn(&Seen, Instant) -> Option<Instant>),
-        ("observation", |s, t| s.observations.iter().find(|(a, _, _)| *a > t).map(|(a, _, _)| *a)),
+        ("observation", |s, t| s.observations.iter().find(|o| o.at > t).map(|o| o.at)),
         ("command", |s, t| s.commands.iter().find(|(a, _, _)| *a > t).map(|(a, _, _)| *a)),
         ("prediction", |s, t| s.predictions.iter().find(|(a, _, _)| *a > t).map(|(a, _, _)| *a)),
     ] {
         let at = op.first_after(up, RECONNECT_LIMIT, &format!("{what} after the router restart"), pick).await?;
-        figures.insert(format!("{what}_after_s"), serde_json::json!(secs(at.saturating_duration_since(up))));
+        let back = at.saturating_duration_since(up);
+        figures.insert(format!("{what}_after_s"), serde_json::json!(secs(back)));
+        check(&mut failed, back <= STREAMS_BACK_LIMIT, format!("{what} back {} s after the router (limit {} s)", secs(back), STREAMS_BACK_LIMIT.as_secs()));
     }
-    let (done, error) = op.converged(sent, "phase 4").await?;
-    figures.insert("converged_s".into(), serde_json::json!(secs(done - sent)));
-    figures.insert("final_error".into(), serde_json::json!(error));
-    Ok(Phase { figures: serde_json::Value::Object(figures), failed: Vec::new() })
+    let events = loop {
+        let events = robot_log()?;
+        if events.iter().skip(events_before).any(|e| matches!(e, Following::Resume { .. })) {
+            break events;
+        }
+        ensure!(up.elapsed() < RECONNECT_LIMIT, "the robot logged no hold and resume over the router's restart");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    };
+    let cause = if limits.command_validity_s > limits.watchdog_s { "watchdog" } else { "expired" };
+    let stop = check_stop(&events, events_before, cause, limits.watchdog_s.min(limits.command_validity_s) + limits.tick_s(), &before, &limits)?;
+    figures.extend(stop.figures);
+    failed.extend(stop.failed);
+    figures.insert("router_restart_s".into(), secs(up - down).into());
+    op.finished(sent, "phase 4", &mut figures, &mut failed).await?;
+    Ok(Phase { figures: serde_json::Value::Object(figures), failed })
 }
 
 /// A model is hot-swapped during a task: no prediction lost, and the new model serves.
 async fn phase_model_hot_swap(op: &mut Operator, package: Vec<u8>) -> anyhow::Result<Phase> {
     let sent = op.set_target(true).await?;
     op.servoing_for(sent, Duration::from_secs(1)).await?;
-    tokio::time::sleep(Duration::from_secs(2)).await;
+    // Twenty predictions before the push, to compare the swap's window with.
+    let settled = Instant::now();
+    op.first_after(settled, Duration::from_secs(15), "predictions before the push", |s, since| {
+        s.predictions.iter().filter(|(t, _, _)| *t > since).nth(19).map(|(t, _, _)| *t)
+    })
+    .await?;
     let predictor = PredictorId::new("gpu0")?;
     let push_at = Instant::now();
     let reply = shapeservo_deploy::model::request(&op.session, &predictor, &op.id, ModelAction::Push { package }, Duration::from_secs(60)).await?;
     let replied = Instant::now();
     ensure!(reply.ok, "the predictor refused the model: {}", reply.message);
     let new_model = reply.active.as_ref().map(|m| m.id.to_string()).context("no active model in the reply")?;
-    tokio::time::sleep(Duration::from_secs(2)).await;
+    // Twenty predictions after the reply.
+    op.first_after(replied, Duration::from_secs(15), "predictions after the swap", |s, since| {
+        s.predictions.iter().filter(|(t, _, _)| *t > since).nth(19).map(|(t, _, _)| *t)
+    })
+    .await?;
     let window_end = Instant::now();
     let (lost, lost_before, asked, asked_before, served_by_new) = {
         let s = lock(&op.seen);
@@ -673,8 +868,8 @@ async fn phase_model_hot_swap(op: &mut Operator, package: Vec<u8>) -> anyhow::Re
             let asked: Vec<(u64, Instant)> = s
                 .observations
                 .iter()
-                .filter(|(t, q, usable)| *t >= from && *t < to && *usable && commanded.contains(q))
-                .map(|(t, q, _)| (*q, *t))
+                .filter(|o| o.at >= from && o.at < to && o.usable && commanded.contains(&o.seq))
+                .map(|o| (o.seq, o.at))
                 .collect();
             let lost: Vec<(u64, f64)> =
                 asked.iter().filter(|(q, _)| !predicted.contains(q)).map(|(q, t)| (*q, signed_secs(*t, push_at))).collect();
@@ -686,62 +881,153 @@ async fn phase_model_hot_swap(op: &mut Operator, package: Vec<u8>) -> anyhow::Re
         let served_by_new = s.predictions.iter().filter(|(t, _, m)| *t > push_at && *m == new_model).count();
         (lost, lost_before, asked, asked_before, served_by_new)
     };
-    let (done, error) = op.converged(sent, "phase 5").await?;
     let mut failed = Vec::new();
+    let mut figures = serde_json::Map::new();
+    op.finished(sent, "phase 5", &mut figures, &mut failed).await?;
+    check(&mut failed, asked > 0 && asked_before > 0, format!("no ticks asked for a prediction ({asked_before} before the push, {asked} over it)"));
     check(&mut failed, served_by_new > 0, "no prediction came from the new model".into());
     check(&mut failed, lost.is_empty(), format!("{} predictions lost over the swap", lost.len()));
-    Ok(Phase {
-        figures: serde_json::json!({
-            "new_model": new_model, "swap_request_s": secs(replied - push_at),
-            "predictions_lost": lost.len(), "lost_seq_and_s_after_push": lost, "ticks_over_the_swap": asked,
-            "predictions_lost_in_as_long_before": lost_before.len(), "ticks_before": asked_before,
-            "predictions_from_the_new_model": served_by_new,
-            "converged_s": secs(done - sent), "final_error": error,
-        }),
-        failed,
-    })
+    for (key, value) in [
+        ("new_model", serde_json::json!(new_model)),
+        ("swap_request_s", serde_json::json!(secs(replied - push_at))),
+        ("predictions_lost", serde_json::json!(lost.len())),
+        ("lost_seq_and_s_after_push", serde_json::json!(lost)),
+        ("ticks_over_the_swap", serde_json::json!(asked)),
+        ("predictions_lost_in_as_long_before", serde_json::json!(lost_before.len())),
+        ("ticks_before", serde_json::json!(asked_before)),
+        ("predictions_from_the_new_model", serde_json::json!(served_by_new)),
+    ] {
+        figures.insert(key.into(), value);
+    }
+    Ok(Phase { figures: serde_json::Value::Object(figures), failed })
 }
 
-/// An unauthorised client's commands are refused: the viewer's login, forging the
-/// planner's name, and a client with no login at all.
-async fn phase_unauthorised_command(op: &mut Operator, viewer: ZenohArgs, router: &str) -> anyhow::Result<Phase> {
+/// What the viewer's login may not do, it cannot: forged commands, a forged release of
+/// the operator's e-stop and a forged model push change nothing, and a client with no
+/// login gets no session (refused, not merely unanswered).
+async fn phase_unauthorised(op: &mut Operator, viewer: ZenohArgs, router: &str, first_package: Vec<u8>) -> anyhow::Result<Phase> {
+    let limits = op.limits;
     let intruder = tokio::time::timeout(Duration::from_secs(30), viewer.open()).await.context("the viewer's session")??;
+    let mut failed = Vec::new();
+    let put = |key: zenoh::key_expr::OwnedKeyExpr, bytes: Vec<u8>| {
+        let intruder = intruder.clone();
+        // The router drops these without telling the sender; a put error is no refusal.
+        async move { intruder.put(&key, bytes).congestion_control(zenoh::qos::CongestionControl::Block).await.is_ok() }
+    };
+    let states_since = |since: Instant| -> Vec<RobotState> { lock(&op.seen).states.iter().filter(|(t, _)| *t > since).map(|(_, s)| s.clone()).collect() };
+
+    // Forged commands, with the planner's name, at the planner's rate.
     let first_forged = 1u64 << 40;
     let sent_at = Instant::now();
+    let mut pace = tokio::time::interval(Duration::from_secs_f64(limits.tick_s()));
     for i in 0..20u64 {
+        pace.tick().await;
         let now = now_ns();
         let cmd = VelocityCommand {
             header: Header::at(MessageKind::VelocityCommand, first_forged + i, NodeId::new("planner")?, now),
-            velocity_mps: vec![MAX_SPEED_MPS, 0.0, 0.0],
+            velocity_mps: vec![limits.max_speed_mps, 0.0, 0.0],
             valid_until_ns: now + 300_000_000,
             observation_seq: first_forged + i,
         };
-        // The router drops these without telling the sender; a put error is no refusal.
-        let _ = intruder.put(keys::command(&op.cell)?, encode(&cmd)?).await;
-        tokio::time::sleep(Duration::from_millis(50)).await;
+        put(keys::command(&op.cell)?, encode(&cmd)?).await;
     }
-    tokio::time::sleep(Duration::from_secs(1)).await;
-    let (applied, states_seen) = {
-        let s = lock(&op.seen);
-        let after: Vec<&RobotState> = s.states.iter().filter(|(t, _)| *t > sent_at).map(|(_, st)| st).collect();
-        (after.iter().filter(|st| st.last_command_seq.is_some_and(|q| q >= first_forged)).count(), after.len())
+    // Ten robot ticks after the last forged command (one watchdog period and more).
+    let last_forged = Instant::now();
+    op.first_after(last_forged, Duration::from_secs(10), "robot states after the forged commands", |s, since| {
+        s.states.iter().filter(|(t, _)| *t > since).nth(9).map(|(t, _)| *t)
+    })
+    .await?;
+    let watched = states_since(sent_at);
+    let applied = watched.iter().filter(|st| st.last_command_seq.is_some_and(|q| q >= first_forged)).count();
+    check(&mut failed, !watched.is_empty(), "no robot state while the intruder sent commands".into());
+    check(&mut failed, applied == 0, format!("{applied} robot states show a forged command applied"));
+
+    // The operator stops the arm; the viewer, with the operator's name, releases it.
+    let robot = shapeservo_protocol::RobotId::new("robot")?;
+    let estop = |engage: bool, seq: u64| shapeservo_protocol::EmergencyStop {
+        header: Header::new(MessageKind::EmergencyStop, seq, NodeId::new("operator-cli").unwrap_or_else(|e| panic!("{e}"))),
+        engage,
+        reason: "compose phase 6".into(),
     };
+    let engaged_at = Instant::now();
+    op.put(keys::estop(&op.cell, &robot)?, encode(&estop(true, 1))?).await?;
+    let stopped_at = op
+        .first_after(engaged_at, Duration::from_secs(10), "the operator's e-stop", |s, since| {
+            s.states.iter().find(|(t, st)| *t > since && st.mode == RobotMode::EmergencyStopped).map(|(t, _)| *t)
+        })
+        .await?;
+    for seq in 2..12 {
+        pace.tick().await;
+        put(keys::estop(&op.cell, &robot)?, encode(&estop(false, seq))?).await;
+    }
+    let forged_release_done = Instant::now();
+    op.first_after(forged_release_done, Duration::from_secs(10), "robot states after the forged release", |s, since| {
+        s.states.iter().filter(|(t, _)| *t > since).nth(9).map(|(t, _)| *t)
+    })
+    .await?;
+    let during = states_since(stopped_at);
+    let released_by_forgery = during.iter().filter(|st| st.mode != RobotMode::EmergencyStopped).count();
+    check(&mut failed, !during.is_empty(), "no robot state during the e-stop".into());
+    check(&mut failed, released_by_forgery == 0, format!("{released_by_forgery} robot states after a forged e-stop release were not stopped"));
+    // The operator's own release works (so the forged one was refused, not lost).
+    let released_at = Instant::now();
+    op.put(keys::estop(&op.cell, &robot)?, encode(&estop(false, 20))?).await?;
+    let release_s = op
+        .first_after(released_at, Duration::from_secs(10), "the operator's release", |s, since| {
+            s.states.iter().find(|(t, st)| *t > since && st.mode != RobotMode::EmergencyStopped).map(|(t, _)| *t)
+        })
+        .await
+        .map(|t| secs(t - released_at));
+    check(&mut failed, release_s.is_ok(), "the operator's own release did not release the arm".into());
+
+    // A forged push of the first model, on the package key and as a request; the
+    // predictor keeps the model it serves.
+    let predictor = PredictorId::new("gpu0")?;
+    let listed = |session: zenoh::Session| {
+        let (predictor, id) = (predictor.clone(), op.id.clone());
+        async move { shapeservo_deploy::model::request(&session, &predictor, &id, ModelAction::List, Duration::from_secs(10)).await }
+    };
+    let active_before = listed(op.session.clone()).await?.active.map(|m| m.id.to_string());
+    let package = shapeservo_protocol::ModelPackage {
+        header: Header::new(MessageKind::ModelPackage, 1, NodeId::new("operator-cli")?),
+        model: shapeservo_protocol::ModelId::new("forged")?,
+        package: first_package.clone(),
+    };
+    put(keys::model_package(&predictor)?, encode(&package)?).await;
+    let forged_request = shapeservo_deploy::model::request(&intruder, &predictor, &NodeId::new("operator-cli")?, ModelAction::Push { package: first_package }, Duration::from_secs(5)).await;
+    let request_answered = forged_request.as_ref().is_ok_and(|r| r.ok);
+    // The operator's request goes after the forged ones; the predictor answers in order.
+    let active_after = listed(op.session.clone()).await?.active.map(|m| m.id.to_string());
+    check(&mut failed, active_before.is_some(), "the predictor reported no active model".into());
+    check(&mut failed, active_after == active_before, format!("the active model changed from {active_before:?} to {active_after:?}"));
+    check(&mut failed, !request_answered, "the predictor accepted the viewer's model request".into());
     let _ = intruder.close().await;
+
     let mut anonymous = ZenohArgs::loopback(op.cell.clone(), Mode::Client, vec![], vec![router.to_owned()]).zenoh_config()?;
     anonymous.insert_json5("connect/timeout_ms", "2000").map_err(anyhow::Error::msg)?;
     anonymous
         .insert_json5("connect/retry", r#"{"period_init_ms": 500, "period_max_ms": 500, "period_increase_factor": 1.0}"#)
         .map_err(anyhow::Error::msg)?;
+    // Zenoh gives up after its connect timeout with an error: a refusal. No answer at all
+    // within the bound would be a router that is not there, which proves nothing.
     let anonymous_session = tokio::time::timeout(Duration::from_secs(8), async { zenoh::open(anonymous).await }).await;
-    let anonymous_refused = matches!(anonymous_session, Ok(Err(_)) | Err(_));
-    let mut failed = Vec::new();
-    check(&mut failed, states_seen > 0, "no robot state while the intruder sent commands".into());
-    check(&mut failed, applied == 0, format!("{applied} robot states show a forged command applied"));
-    check(&mut failed, anonymous_refused, "a client with no login got a session".into());
+    let anonymous = match &anonymous_session {
+        Ok(Err(error)) => format!("refused: {error}"),
+        Ok(Ok(_)) => "a session".to_owned(),
+        Err(_) => "no answer within 8 s".to_owned(),
+    };
+    check(&mut failed, anonymous.starts_with("refused"), format!("a client with no login got {anonymous}"));
+    // The router is there: the operator's session still works.
+    let still_there = listed(op.session.clone()).await.is_ok();
+    check(&mut failed, still_there, "the router did not answer the operator after the anonymous attempt".into());
     Ok(Phase {
         figures: serde_json::json!({
-            "forged_commands_sent": 20, "applied": applied, "robot_states_watched": states_seen,
-            "session_without_login_refused": anonymous_refused,
+            "forged_commands_sent": 20, "applied": applied, "robot_states_watched": watched.len(),
+            "forged_releases_sent": 10, "states_released_by_forgery": released_by_forgery, "states_during_estop": during.len(),
+            "operator_release_s": release_s.ok(),
+            "active_model_before": active_before, "active_model_after": active_after,
+            "forged_model_request": match &forged_request { Ok(r) => format!("answered: {}", r.message), Err(e) => format!("unanswered: {e}") },
+            "session_without_login": anonymous,
         }),
         failed,
     })
@@ -766,18 +1052,23 @@ mod tests {
     fn the_robot_log_gives_its_holds_and_resumes() {
         let log = "robot_1 | \u{1b}[2m2026-12-16T15:05:04Z\u{1b}[0m \u{1b}[32m INFO\u{1b}[0m shapeservo_edge_robot::node: \
                    no fresh command: holding still \u{1b}[3mseq\u{1b}[0m\u{1b}[2m=\u{1b}[0m41 \
-                   \u{1b}[3msince_last_command_s\u{1b}[0m\u{1b}[2m=\u{1b}[0m0.15 \u{1b}[3mspeed_mps\u{1b}[0m\u{1b}[2m=\u{1b}[0m0\n\
+                   \u{1b}[3msince_last_command_s\u{1b}[0m\u{1b}[2m=\u{1b}[0m0.5 \u{1b}[3mspeed_mps\u{1b}[0m\u{1b}[2m=\u{1b}[0m0 \
+                   \u{1b}[3mcause\u{1b}[0m\u{1b}[2m=\u{1b}[0m\"watchdog\" x_m=0.6 y_m=-0.01 z_m=0.4\n\
                    robot_1 | INFO other line seq=3\n\
-                   robot_1 | INFO following commands again seq=50 command=Some(49)\n\
-                   robot_1 | INFO no fresh command: holding still seq=90 since_last_command_s=0.2 speed_mps=0.001\n";
+                   robot_1 | INFO following commands again seq=50 command=Some(49) x_m=0.6 y_m=-0.01 z_m=0.4\n\
+                   robot_1 | INFO no fresh command: holding still seq=90 since_last_command_s=0.2 speed_mps=0.001 cause=expired x_m=1 y_m=2 z_m=3\n";
+        let events = following_events(log);
         assert_eq!(
-            following_events(log),
+            events,
             vec![
-                Following::Hold { seq: 41, since_last_command_s: 0.15, speed_mps: 0.0 },
-                Following::Resume { seq: 50 },
-                Following::Hold { seq: 90, since_last_command_s: 0.2, speed_mps: 0.001 },
+                Following::Hold { seq: 41, since_last_command_s: 0.5, speed_mps: 0.0, cause: "watchdog".into(), position_m: [0.6, -0.01, 0.4] },
+                Following::Resume { seq: 50, position_m: [0.6, -0.01, 0.4] },
+                Following::Hold { seq: 90, since_last_command_s: 0.2, speed_mps: 0.001, cause: "expired".into(), position_m: [1.0, 2.0, 3.0] },
             ]
         );
+        let (hold, _, _, cause, _, resume, _) = hold_and_resume(&events, 0).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!((hold, cause.as_str(), resume), (41, "watchdog", 50));
+        assert!(hold_and_resume(&events, 2).is_err(), "a hold with no resume after it");
     }
 
     #[test]
