@@ -251,7 +251,7 @@ impl<'f> Cell<'f> {
         });
         let servo_tick = match planner.status.phase {
             Phase::WaitingForFeatures | Phase::Exploring | Phase::Failed => None,
-            Phase::Servoing | Phase::BlindStop | Phase::Done => {
+            Phase::Servoing | Phase::Settling | Phase::BlindStop | Phase::Done => {
                 self.servo_ticks += 1;
                 Some(self.servo_ticks - 1)
             }

@@ -21,7 +21,10 @@ pub use error::{PredictorError, Result};
 pub use eval::{evaluate, ErrorRow, EvalReport, LinearJacobian};
 pub use package::{ModelId, ModelPackage, PackageMetadata};
 pub use predictor::Predictor;
-pub use service::{CanaryLimit, Compatibility, ModelRegistry, Prediction, PredictorHandle, Ticket, WorkerOptions, CANARY_ERROR_FACTOR};
+pub use service::{
+    CanaryLimit, Compatibility, ModelRegistry, Prediction, PredictorHandle, Ticket, WorkerOptions, CANARY_ERROR_FACTOR, LIVE_CANARY_SAMPLES,
+    LIVE_CANARY_STRIDE,
+};
 pub use train::{train, TrainOptions};
 
 /// The compute device the predictor runs on: CUDA where libtorch sees one, else CPU.

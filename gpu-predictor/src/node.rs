@@ -6,7 +6,7 @@
 //! queryable (load, push, rollback, list) and an `ActiveModel` announcement on
 //! every swap.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::future::Future;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -16,14 +16,14 @@ use sha2::{Digest, Sha256};
 use shapeservo_protocol::keys::{self, Role};
 use shapeservo_protocol::session::{publisher_for, subscribe_decoded};
 use shapeservo_protocol::{
-    ActiveModel, CellId, Header, Message, MessageKind, ModelAction, ModelInfo, ModelReply, ModelRequest,
+    ActiveModel, CellId, FilledFrom, Header, Message, MessageKind, ModelAction, ModelInfo, ModelReply, ModelRequest,
     NodeId, Observation, PredictorId, RobotState, VelocityCommand, decode, encode,
 };
 use tch::Device;
 use tokio::sync::mpsc;
 use zenoh::Session;
 
-use crate::dataset::PredictInput;
+use crate::dataset::{PredictInput, Sample};
 use crate::error::{PredictorError, Result};
 use crate::package::{ModelPackage, id_of};
 use crate::service::{Compatibility, ModelRegistry, PredictorHandle, WorkerOptions};
@@ -138,6 +138,11 @@ struct CellInbox {
     observations: BTreeMap<u64, Vec<[f64; 3]>>,
     commands: BTreeMap<u64, [f64; 3]>,
     robot: Option<[f64; 3]>,
+    /// Observations seen whole (every point visible, nothing filled), by tick.
+    clear: BTreeSet<u64>,
+    /// The inputs of the last few clear ticks sent to the worker, by tick: with the next
+    /// tick's clear observation each makes a true transition for the canary set.
+    clear_inputs: BTreeMap<u64, PredictInput>,
 }
 
 impl CellInbox {
@@ -160,6 +165,19 @@ impl CellInbox {
         while self.commands.len() > MAX_PENDING_PER_CELL {
             self.commands.pop_first();
         }
+        while self.clear.len() > 2 * MAX_PENDING_PER_CELL {
+            self.clear.pop_first();
+        }
+        while self.clear_inputs.len() > 4 {
+            self.clear_inputs.pop_first();
+        }
+    }
+
+    /// A clear observation of tick `seq`: the transition from tick `seq − 1`, when that
+    /// tick was clear too and the arm was commanded to move (a still arm tells nothing).
+    fn clear_transition(&mut self, seq: u64, points: &[[f64; 3]]) -> Option<Sample> {
+        let input = self.clear_inputs.remove(&seq.checked_sub(1)?)?;
+        (input.u_k != [0.0; 3]).then(|| Sample { input, c_next: points.to_vec() })
     }
 }
 
@@ -239,11 +257,20 @@ pub async fn run_service(
     for (index, cell) in config.cells.iter().enumerate() {
         let inbox = Arc::new(Mutex::new(CellInbox::default()));
         let feed = CellFeed { session, inbox: &inbox, counters: &counters, jobs: &job_tx, cell: index };
+        let registry = shared.registry.clone();
         subscribers.push(
-            feed.subscribe::<Observation>(keys::observations(cell).map_err(protocol)?, |inbox, obs, counters| {
+            feed.subscribe::<Observation>(keys::observations(cell).map_err(protocol)?, move |inbox, obs, counters| {
                 if !obs.usable {
                     ServiceCounters::bump(&counters.unusable_observations);
                     return;
+                }
+                // What the camera saw whole feeds the canary set: the service's own
+                // record of how this cell's objects move, which pushed models are judged on.
+                if obs.filled_from == FilledFrom::None && obs.visible.iter().all(|v| *v) {
+                    inbox.clear.insert(obs.header.seq);
+                    if let Some(sample) = inbox.clear_transition(obs.header.seq, &obs.points) {
+                        registry.offer_canary(sample);
+                    }
                 }
                 inbox.observations.insert(obs.header.seq, obs.points);
             })
@@ -422,6 +449,9 @@ impl CellFeed<'_> {
 
 fn submit_ready(inbox: &mut CellInbox, cell: usize, tx: &mpsc::UnboundedSender<Job>) {
     if let Some((seq, input)) = inbox.take_ready() {
+        if inbox.clear.contains(&seq) {
+            inbox.clear_inputs.insert(seq, input.clone());
+        }
         // The receiver is gone only during shutdown; the tick is then moot.
         let _ = tx.send(Job { cell, seq, input, since: Instant::now() });
     }
@@ -606,6 +636,34 @@ mod tests {
         assert_eq!(input.r_k, [0.5, 0.0, 0.0]);
         assert!(inbox.observations.is_empty() && inbox.commands.is_empty(), "tick 3 is stale");
         assert!(inbox.take_ready().is_none());
+    }
+
+    #[test]
+    fn clear_consecutive_ticks_with_motion_make_canary_transitions() {
+        let mut inbox = CellInbox { robot: Some([0.5, 0.0, 0.0]), ..CellInbox::default() };
+        let (tx, mut rx) = mpsc::unbounded_channel();
+        let tick = |inbox: &mut CellInbox, seq: u64, x: f64, clear: bool, u: [f64; 3]| {
+            let points = vec![[x; 3]];
+            let sample = if clear {
+                inbox.clear.insert(seq);
+                inbox.clear_transition(seq, &points)
+            } else {
+                None
+            };
+            inbox.observations.insert(seq, points);
+            inbox.commands.insert(seq, u);
+            submit_ready(inbox, 0, &tx);
+            sample
+        };
+        let u = [0.01, 0.0, 0.0];
+        assert!(tick(&mut inbox, 1, 0.0, true, u).is_none(), "no tick before");
+        let sample = tick(&mut inbox, 2, 1.0, true, u).expect("ticks 1 and 2 were clear");
+        assert_eq!((sample.input.c_k.clone(), sample.c_next.clone(), sample.input.u_k), (vec![[0.0; 3]], vec![[1.0; 3]], u));
+        assert!(tick(&mut inbox, 3, 2.0, false, u).is_none(), "tick 3 was covered");
+        assert!(tick(&mut inbox, 4, 3.0, true, u).is_none(), "tick 3 was covered, so 3 → 4 is no clear transition");
+        assert!(tick(&mut inbox, 5, 4.0, true, [0.0; 3]).is_some(), "4 → 5: tick 4 moved");
+        assert!(tick(&mut inbox, 6, 5.0, true, u).is_none(), "5 → 6: the arm was still at tick 5");
+        assert_eq!(std::iter::from_fn(|| rx.try_recv().ok()).count(), 6, "every tick still went to the worker");
     }
 
     #[test]

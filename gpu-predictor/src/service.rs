@@ -16,10 +16,9 @@ use crate::package::{ModelId, ModelPackage};
 use crate::predictor::Predictor;
 
 /// How far a candidate's mean error on the service's canary set may exceed the serving
-/// model's error on the same set, by default. The set starts as the canary of the package
-/// the service was started with, which training picks as the validation sample of median
-/// error; a model trained like the serving one lands near 1×, and 2× still rejects one
-/// that merely keeps the shape where the serving model predicts its change.
+/// model's error on the same transitions, by default. A model trained like the serving
+/// one lands near 1×; 2× still rejects one that merely keeps the shape where the serving
+/// model predicts its change.
 pub const CANARY_ERROR_FACTOR: f64 = 2.0;
 
 /// The bound a candidate package's error on the service's canary set must meet. The set
@@ -330,50 +329,92 @@ pub struct ModelRegistry {
     canary: Arc<CanarySet>,
 }
 
-/// The service's own canary transitions, the limit pushed packages must meet on them, and
-/// the error of every model the service has served on them.
+/// The service's own canary transitions and the limit pushed packages must meet on them.
 #[derive(Debug)]
 struct CanarySet {
-    samples: Vec<Sample>,
+    /// The starting package's canary and those given in the options.
+    fixed: Vec<Sample>,
+    /// Transitions the service saw in its cells: the latest [`LIVE_CANARY_SAMPLES`].
+    live: Mutex<LiveCanary>,
     limit: CanaryLimit,
-    errors: Mutex<HashMap<ModelId, f64>>,
+}
+
+/// Live transitions kept for the canary.
+pub const LIVE_CANARY_SAMPLES: usize = 32;
+/// One offered transition in this many is kept, so that the set spans more of a task
+/// than a few consecutive ticks.
+pub const LIVE_CANARY_STRIDE: u64 = 5;
+
+#[derive(Debug, Default)]
+struct LiveCanary {
+    samples: VecDeque<Sample>,
+    offered: u64,
 }
 
 impl CanarySet {
-    /// Mean per-point error of `predictor` over the set; an error if any is not finite.
-    fn error_of(&self, predictor: &Predictor) -> Result<f64> {
-        let mut total = 0.0;
-        for sample in &self.samples {
-            let prediction = predictor.predict(&sample.input).map_err(|e| PredictorError::CanaryFailed(e.to_string()))?;
-            total += mean_point_error(&prediction, &sample.c_next);
-        }
-        let error = total / self.samples.len() as f64;
-        if !error.is_finite() {
-            return Err(PredictorError::CanaryFailed(format!("error {error} on the service's canary set")));
-        }
-        Ok(error)
+    fn samples(&self) -> Result<Vec<Sample>> {
+        let live = self.live.lock().map_err(|_| PredictorError::WorkerStopped)?;
+        Ok(self.fixed.iter().chain(live.samples.iter()).cloned().collect())
     }
+}
+
+/// Mean per-point error of `predict` over `samples`; an error if it is not finite.
+fn error_on(samples: &[Sample], mut predict: impl FnMut(usize, &PredictInput) -> Result<Vec<[f64; 3]>>) -> Result<f64> {
+    let mut total = 0.0;
+    for (i, sample) in samples.iter().enumerate() {
+        let prediction = predict(i, &sample.input).map_err(|e| PredictorError::CanaryFailed(e.to_string()))?;
+        total += mean_point_error(&prediction, &sample.c_next);
+    }
+    let error = total / samples.len() as f64;
+    if !error.is_finite() {
+        return Err(PredictorError::CanaryFailed(format!("error {error} on the service's canary set")));
+    }
+    Ok(error)
 }
 
 impl ModelRegistry {
     /// Verifies `initial` and starts a worker serving it. Its canary sample, with
-    /// `options.canary_samples`, becomes the service's canary set, and its error there
-    /// the first reference for [`CanaryLimit::RelativeToActive`].
+    /// `options.canary_samples`, starts the service's canary set; the transitions the
+    /// service then sees join it ([`Self::offer_canary`]).
     pub fn start(initial: &[u8], expected: Compatibility, device: Device, options: WorkerOptions) -> Result<Self> {
         options.canary_limit.validate()?;
         let warm_up_iterations = options.warm_up_iterations;
         let predictor = verify_package(initial, &expected, device)?;
-        let mut samples = vec![predictor.metadata().canary.sample.clone()];
+        let mut fixed = vec![predictor.metadata().canary.sample.clone()];
         for sample in &options.canary_samples {
             sample.validate(expected.n_points)?;
-            samples.push(sample.clone());
+            fixed.push(sample.clone());
         }
-        let canary = CanarySet { samples, limit: options.canary_limit.clone(), errors: Mutex::new(HashMap::new()) };
-        let error = canary.error_of(&predictor)?;
-        tracing::info!(samples = canary.samples.len(), error_m = error, limit = ?canary.limit, "canary set of the service");
-        canary.errors.lock().map_err(|_| PredictorError::WorkerStopped)?.insert(predictor.id().to_string(), error);
+        let error = error_on(&fixed, |_, input| predictor.predict(input))?;
+        tracing::info!(samples = fixed.len(), error_m = error, limit = ?options.canary_limit, "canary set of the service");
+        let canary = CanarySet { fixed, live: Mutex::new(LiveCanary::default()), limit: options.canary_limit.clone() };
         let handle = PredictorHandle::spawn(predictor, options)?;
         Ok(Self { handle, expected, device, warm_up_iterations, canary: Arc::new(canary) })
+    }
+
+    /// Offers a transition the service saw in one of its cells (c̄_k, r_k and u_k of a
+    /// tick, and c̄_{k+1} of the next) for the canary set. One in
+    /// [`LIVE_CANARY_STRIDE`] is kept, the latest [`LIVE_CANARY_SAMPLES`] of them.
+    /// Returns whether it was kept.
+    pub fn offer_canary(&self, sample: Sample) -> bool {
+        if sample.validate(self.expected.n_points).is_err() {
+            return false;
+        }
+        let Ok(mut live) = self.canary.live.lock() else { return false };
+        live.offered += 1;
+        if live.offered % LIVE_CANARY_STRIDE != 1 {
+            return false;
+        }
+        if live.samples.len() == LIVE_CANARY_SAMPLES {
+            live.samples.pop_front();
+        }
+        live.samples.push_back(sample);
+        true
+    }
+
+    /// How many transitions the canary set holds now.
+    pub fn canary_samples(&self) -> usize {
+        self.canary.fixed.len() + self.canary.live.lock().map_or(0, |l| l.samples.len())
     }
 
     /// A handle for predictions; cheap to clone.
@@ -385,39 +426,35 @@ impl ModelRegistry {
     /// running config, a finite answer on the package's own canary, then its mean error
     /// on the service's canary set against the service's [`CanaryLimit`].
     pub fn verify(&self, bytes: &[u8]) -> Result<Predictor> {
-        self.verify_measured(bytes).map(|(predictor, _)| predictor)
-    }
-
-    fn verify_measured(&self, bytes: &[u8]) -> Result<(Predictor, f64)> {
         let predictor = verify_package(bytes, &self.expected, self.device)?;
-        let error = self.canary.error_of(&predictor)?;
+        let samples = self.canary.samples()?;
+        let error = error_on(&samples, |_, input| predictor.predict(input))?;
         let limit = match self.canary.limit {
             CanaryLimit::Fixed(bound) => bound,
             CanaryLimit::RelativeToActive(factor) => {
-                let active = self.active_model_id();
-                let serving = self.canary.errors.lock().map_err(|_| PredictorError::WorkerStopped)?.get(&active).copied();
-                let serving = serving.ok_or_else(|| PredictorError::CanaryFailed(format!("no canary error of the serving model {active}")))?;
+                // The serving model on the same transitions, through the worker (under
+                // names of their own, so that no cell's request is superseded).
+                let serving = error_on(&samples, |i, input| self.handle.predict(&format!("canary-{i}"), input.clone()).map(|p| p.points))?;
                 // A floor keeps a perfectly fitted model (error ≈ 0) from failing on rounding.
                 factor * serving.max(1e-6)
             }
         };
+        tracing::info!(error_m = error, limit_m = limit, samples = samples.len(), "canary of a pushed package");
         if error > limit {
             return Err(PredictorError::CanaryFailed(format!(
                 "error {error:.3e} m on the service's {} canary transitions exceeds the limit {limit:.3e} m ({:?})",
-                self.canary.samples.len(),
+                samples.len(),
                 self.canary.limit
             )));
         }
-        Ok((predictor, error))
+        Ok(predictor)
     }
 
     /// Verifies, warms up and swaps in a package. On any error the old model keeps
     /// serving and the error says why.
     pub fn install(&self, bytes: &[u8]) -> Result<ModelId> {
-        let (predictor, error) = self.verify_measured(bytes).inspect_err(|e| tracing::warn!(error = %e, "spn package rejected"))?;
+        let predictor = self.verify(bytes).inspect_err(|e| tracing::warn!(error = %e, "spn package rejected"))?;
         predictor.warm_up(self.warm_up_iterations)?;
-        let id = predictor.id().to_string();
-        self.canary.errors.lock().map_err(|_| PredictorError::WorkerStopped)?.insert(id, error);
         self.handle.swap(predictor)
     }
 

@@ -239,6 +239,17 @@ fn a_package_is_judged_by_the_services_canary_set_not_by_what_it_says_of_itself(
     let strict = WorkerOptions { canary_limit: CanaryLimit::Fixed(1e-12), ..no_warm_up() };
     let registry = ModelRegistry::start(a, compat(), Device::Cpu, strict).expect("start");
     assert!(matches!(registry.install(&modest.to_bytes().expect("b")), Err(PredictorError::CanaryFailed(_))));
+    // The transitions the service sees join the set, one in LIVE_CANARY_STRIDE, up to
+    // LIVE_CANARY_SAMPLES; malformed ones never do.
+    let registry = ModelRegistry::start(a, compat(), Device::Cpu, no_warm_up()).expect("start");
+    assert_eq!(registry.canary_samples(), 1);
+    let seen = trajectory(60, 11, N);
+    let kept = seen.iter().filter(|s| registry.offer_canary((*s).clone())).count();
+    assert_eq!(kept, 60usize.div_ceil(LIVE_CANARY_STRIDE as usize).min(LIVE_CANARY_SAMPLES));
+    assert_eq!(registry.canary_samples(), 1 + kept);
+    assert!(!registry.offer_canary(trajectory(1, 12, N + 1).remove(0)), "a sample of another N");
+    registry.install(&modest.to_bytes().expect("b")).expect("the serving weights pass on the live set too");
+    assert!(matches!(registry.install(&junk.to_bytes().expect("b")), Err(PredictorError::CanaryFailed(_))));
     // Extra canary samples are checked like any input.
     let wrong = WorkerOptions { canary_samples: trajectory(1, 4, N + 1), ..no_warm_up() };
     assert!(ModelRegistry::start(a, compat(), Device::Cpu, wrong).is_err());

@@ -493,8 +493,11 @@ pub struct ControlConfig {
     pub max_blind_s: f64,
     /// Done when ‖s* − s_k‖ is below this (feature units) ...
     pub done_threshold: f64,
-    /// ... on this many fully visible observations in a row (≥ 1).
+    /// ... on this many fully visible observations in a row (≥ 1) while servoing ...
     pub done_after_ticks: u32,
+    /// Fully visible observations at rest under the threshold before the task is done.
+    /// The governor stops the arm within a tick and the camera sees it a tick later.
+    pub settle_ticks: u32,
     /// How long a command stays valid after its tick, seconds.
     pub command_validity_s: f64,
     /// Whether features filled from a fresh prediction also update the
@@ -510,6 +513,7 @@ impl Default for ControlConfig {
             max_blind_s: 2.0,
             done_threshold: 0.005,
             done_after_ticks: 3,
+            settle_ticks: 2,
             command_validity_s: 0.25,
             update_jacobian_from_filled: true,
         }
@@ -525,6 +529,9 @@ impl ControlConfig {
         positive("control.done_threshold", self.done_threshold)?;
         if self.done_after_ticks == 0 {
             return Err(invalid("control.done_after_ticks", "must be at least 1"));
+        }
+        if self.settle_ticks == 0 {
+            return Err(invalid("control.settle_ticks", "must be at least 1"));
         }
         positive("control.command_validity_s", self.command_validity_s)?;
         if self.command_validity_s < self.period_s {

@@ -69,7 +69,10 @@ pub enum Phase {
     Servoing,
     /// Blind longer than `max_blind_s`: holding still until a real observation.
     BlindStop,
-    /// ‖s* − s_k‖ < threshold: holding still until the target changes.
+    /// Under the threshold while moving: holding still, to see whether the error stays
+    /// under it at rest (then `Done`) or not (then `Servoing` again).
+    Settling,
+    /// ‖s* − s_k‖ < threshold at rest: holding still until the target changes.
     Done,
     /// The exploration failed: holding still until [`ControlCore::restart`].
     Failed,
@@ -151,6 +154,8 @@ pub struct Counters {
     pub blind_stop_ticks: u64,
     /// Ticks whose MPC command was a safe fallback.
     pub mpc_fallbacks: u64,
+    /// Settlings whose error at rest was over the threshold, so servoing resumed.
+    pub settle_resumes: u64,
 }
 
 /// Status record of one tick.
@@ -262,6 +267,8 @@ pub struct ControlCore<C: Clock> {
     target: Option<DVector<f64>>,
     /// Consecutive fully visible observations with ‖s* − s‖ under the done threshold.
     ticks_under_threshold: u32,
+    /// Observed ticks at rest under the threshold while settling.
+    ticks_settled: u32,
 }
 
 impl<C: Clock> std::fmt::Debug for ControlCore<C> {
@@ -321,6 +328,7 @@ impl<C: Clock> ControlCore<C> {
             open_loop: None,
             target: None,
             ticks_under_threshold: 0,
+            ticks_settled: 0,
         })
     }
 
@@ -396,7 +404,7 @@ impl<C: Clock> ControlCore<C> {
         if self.target.as_ref() != Some(input.target) {
             self.target = Some(input.target.clone());
             self.ticks_under_threshold = 0;
-            if self.phase == Phase::Done {
+            if matches!(self.phase, Phase::Done | Phase::Settling) {
                 self.phase = Phase::Servoing;
             }
         }
@@ -602,8 +610,26 @@ impl<C: Clock> ControlCore<C> {
         if feedback == FeedbackKind::Observed {
             self.ticks_under_threshold = if error_norm < cfg.done_threshold { self.ticks_under_threshold + 1 } else { 0 };
         }
-        if self.phase == Phase::Servoing && self.ticks_under_threshold >= cfg.done_after_ticks {
-            self.phase = Phase::Done;
+        // An arm that reaches the threshold at speed still moves for the tick it takes to
+        // brake; the task is done when the error is under the threshold at rest.
+        match self.phase {
+            Phase::Servoing if self.ticks_under_threshold >= cfg.done_after_ticks => {
+                self.phase = Phase::Settling;
+                self.ticks_settled = 0;
+            }
+            Phase::Settling if feedback == FeedbackKind::Observed => {
+                if error_norm < cfg.done_threshold {
+                    self.ticks_settled += 1;
+                    if self.ticks_settled >= cfg.settle_ticks {
+                        self.phase = Phase::Done;
+                    }
+                } else {
+                    self.phase = Phase::Servoing;
+                    self.ticks_under_threshold = 0;
+                    self.counters.settle_resumes += 1;
+                }
+            }
+            _ => {}
         }
         if matches!(self.phase, Phase::Servoing | Phase::BlindStop) && blind {
             self.phase = Phase::BlindStop;

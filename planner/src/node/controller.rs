@@ -276,7 +276,8 @@ fn planner_state(phase: Phase) -> PlannerState {
     match phase {
         Phase::WaitingForFeatures => PlannerState::Waiting,
         Phase::Exploring => PlannerState::Exploring,
-        Phase::Servoing => PlannerState::Servoing,
+        // Still working on the task: holding still to check the error at rest.
+        Phase::Servoing | Phase::Settling => PlannerState::Servoing,
         Phase::Done => PlannerState::Converged,
         Phase::BlindStop => PlannerState::BlindStop,
         // The wire has no failed state; a failed exploration holds still
