@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Builds every fuzz target (fuzz/, cargo-fuzz on the nightly toolchain) and runs each for
-# SECONDS (default 30), starting from its committed seed corpus (fuzz/corpus/TARGET). What
+# SECONDS (default 30), starting from its committed seeds (fuzz/seeds/TARGET). What
 # a run finds is kept in a scratch corpus, not in the repository. A crash fails the script;
 # its input is under fuzz/artifacts/TARGET/.
 #
@@ -29,7 +29,7 @@ for target in "${targets[@]}"; do
   log="$scratch/$target.log"
   echo "[fuzz] $target for ${seconds} s"
   # -max_len: the largest seed (a model package's body) plus room to grow.
-  if ! cargo +nightly fuzz run "$target" "$scratch/$target" "fuzz/corpus/$target" -- \
+  if ! cargo +nightly fuzz run "$target" "$scratch/$target" "fuzz/seeds/$target" -- \
       -max_total_time="$seconds" -max_len=65536 -rss_limit_mb=4096 -print_final_stats=1 >"$log" 2>&1; then
     tail -n 60 "$log"
     echo "[fuzz] $target FAILED: see fuzz/artifacts/$target/" >&2

@@ -4,7 +4,7 @@
 //! (the whole network's 8 MB would slow every run), so that the parser of the block is
 //! reached and loading it fails as a short or mismatched block must.
 //!
-//!   cargo run -p shapeservo-gpu-predictor --example fuzz_seed -- fuzz/corpus/model_package/untrained-n8
+//!   cargo run -p shapeservo-gpu-predictor --example fuzz_seed -- fuzz/seeds/model_package/untrained-n8
 
 use shapeservo_gpu_predictor::{PredictInput, Sample, SpnConfig};
 

@@ -1,8 +1,8 @@
-//! Writes the seed corpus of the fuzz targets (`fuzz/corpus/<target>/`): one valid input of
+//! Writes the seed corpus of the fuzz targets (`fuzz/seeds/<target>/`): one valid input of
 //! each kind the decoders meet, so that fuzzing starts from real messages, not from
 //! nothing. The seeds are committed; run this again after a wire format changes:
 //!
-//!   cargo run -p shapeservo-tests --bin shapeservo-fuzz-seeds -- fuzz/corpus
+//!   cargo run -p shapeservo-tests --bin shapeservo-fuzz-seeds -- fuzz/seeds
 //!
 //! The model package's seed comes from `gpu-predictor`'s `fuzz_seed` example (it needs
 //! libtorch).
@@ -77,7 +77,7 @@ fn rtde_session() -> anyhow::Result<Vec<u8>> {
 }
 
 fn main() -> anyhow::Result<()> {
-    let dir: PathBuf = std::env::args_os().nth(1).map(PathBuf::from).unwrap_or_else(|| PathBuf::from("fuzz/corpus"));
+    let dir: PathBuf = std::env::args_os().nth(1).map(PathBuf::from).unwrap_or_else(|| PathBuf::from("fuzz/seeds"));
     for (i, bytes) in shapeservo_protocol::samples::all_encoded().iter().enumerate() {
         write(&dir, "decode", &format!("sample-{i:02}"), bytes)?;
     }
