@@ -37,7 +37,7 @@ services:
     environment:
       RUST_LOG: ${RUST_LOG:-info}
     volumes:
-      - ../zenoh/router-acl.json5:/etc/shapeservo/router-acl.json5:ro
+      - ${SHAPESERVO_ROUTER_CONFIG:-../zenoh/router-acl.json5}:/etc/shapeservo/router-acl.json5:ro
       # router-acl.json5 names its dictionary relative to the working directory.
       - ./run/security/users.txt:/deploy/security/users.txt:ro
     networks: [camera-net, gpu-net, robot-net, operator-net]

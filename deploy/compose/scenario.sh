@@ -29,6 +29,8 @@
 #                            edge-robot/config/edge-robot.node.sim.json)
 #   SHAPESERVO_PLANNER_CONFIG  the planner's config it mounts (default
 #                            deploy/compose/config/planner.json)
+#   SHAPESERVO_ROUTER_CONFIG the router's config it mounts (default deploy/zenoh/router-acl.json5)
+#   SHAPESERVO_SWAP_MODEL    the package pushed in phase 5 (default the second trained model)
 #   SHAPESERVO_COMPOSE_PHASES  the phases to run, e.g. 3 or 1,3 (default all six)
 # The phases read their limits (watchdog, speed, command validity, threshold) from the
 # two mounted configs; deploy/README.md shows each phase failing on a worse config.
@@ -55,6 +57,7 @@ export SHAPESERVO_ROUTER_PORT="${SHAPESERVO_ROUTER_PORT:-17447}"
 abs() { case "$1" in /*) echo "$1" ;; *) echo "$root/$1" ;; esac; }
 export SHAPESERVO_ROBOT_CONFIG="$(abs "${SHAPESERVO_ROBOT_CONFIG:-edge-robot/config/edge-robot.node.sim.json}")"
 export SHAPESERVO_PLANNER_CONFIG="$(abs "${SHAPESERVO_PLANNER_CONFIG:-deploy/compose/config/planner.json}")"
+export SHAPESERVO_ROUTER_CONFIG="$(abs "${SHAPESERVO_ROUTER_CONFIG:-deploy/zenoh/router-acl.json5}")"
 phases="${SHAPESERVO_COMPOSE_PHASES:-}"
 
 docker info >/dev/null 2>&1 || { echo "the compose scenario needs a running Docker engine (docker info failed)" >&2; exit 1; }
@@ -111,7 +114,7 @@ compose up -d
   --router "tcp/127.0.0.1:$SHAPESERVO_ROUTER_PORT" \
   --credentials "$run/security" \
   --scenario "$run/shared/cable.json" \
-  --swap-model "$models/compose-v2.spn" \
+  --swap-model "${SHAPESERVO_SWAP_MODEL:-$models/compose-v2.spn}" \
   --first-model "$models/compose-v1.spn" \
   --robot-config "$SHAPESERVO_ROBOT_CONFIG" \
   --planner-config "$SHAPESERVO_PLANNER_CONFIG" \
