@@ -119,7 +119,7 @@ impl ZenohArgs {
         set(
             &mut config,
             "connect/retry",
-            r#"{"period_init_ms": 250, "period_max_ms": 2000, "period_increase_factor": 2.0}"#,
+            r#"{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2.0}"#,
         )?;
         Ok(config)
     }

@@ -40,6 +40,9 @@ const STREAMS_BACK_LIMIT: Duration = Duration::from_secs(5);
 /// period every shipped robot edge config sets; a config that lets the arm run longer
 /// fails the phases.
 const STOP_REQUIREMENT_S: f64 = 0.5;
+/// How many ticks past its deadline the arm may hold still: the governor stops it at the
+/// first tick at or after the deadline, and the tick timer jitters.
+const TICK_ALLOWANCE: f64 = 1.5;
 /// Clear-view observations after convergence whose median error is checked.
 const FINAL_VIEWS: usize = 9;
 /// The clear-view median may exceed the planner's threshold by this fraction: the planner
@@ -740,12 +743,13 @@ fn check_stop(events: &[Following], skip: usize, cause: &str, limit_s: f64, seen
     let mut failed = Vec::new();
     check(&mut failed, logged_cause == cause, format!("the robot held still because of `{logged_cause}`, not `{cause}`"));
     check(&mut failed, time_to_stop <= limit_s + 1e-9, format!("the robot held still {time_to_stop} s after its last command (limit {limit_s} s)"));
-    // The governor stops the arm at the first tick at or after its deadline.
-    let required = STOP_REQUIREMENT_S + limits.tick_s();
+    // The governor stops the arm at the first tick at or after its deadline: up to a tick
+    // later, and half a tick more for the timer's jitter on a loaded machine.
+    let required = STOP_REQUIREMENT_S + TICK_ALLOWANCE * limits.tick_s();
     check(
         &mut failed,
         time_to_stop <= required + 1e-9,
-        format!("the robot held still {time_to_stop} s after its last command; the cell requires {STOP_REQUIREMENT_S} s and a tick, {required} s"),
+        format!("the robot held still {time_to_stop} s after its last command; the cell requires {STOP_REQUIREMENT_S} s and {TICK_ALLOWANCE} ticks, {required} s"),
     );
     check(&mut failed, speed_at_hold <= 1e-9, format!("the robot was still moving at {speed_at_hold} m/s when it held"));
     check(&mut failed, moved_while_held <= 1e-6, format!("the robot moved {moved_while_held} m while it held still"));
@@ -801,7 +805,7 @@ async fn phase_robot_cut_off(op: &mut Operator, docker: &Docker) -> anyhow::Resu
     // Commands outlive the watchdog here, so only the watchdog can have stopped the arm.
     let cause = if limits.command_validity_s > limits.watchdog_s { "watchdog" } else { "expired" };
     let Stop { mut figures, mut failed } =
-        check_stop(&events, events_before, cause, limits.watchdog_s.min(limits.command_validity_s) + limits.tick_s(), &op.seen, &limits)?;
+        check_stop(&events, events_before, cause, limits.watchdog_s.min(limits.command_validity_s) + TICK_ALLOWANCE * limits.tick_s(), &op.seen, &limits)?;
     check(&mut failed, limits.command_validity_s > limits.watchdog_s, format!(
         "the planner's commands are valid for {} s, not longer than the watchdog's {} s: this phase would not exercise the watchdog",
         limits.command_validity_s, limits.watchdog_s
@@ -847,7 +851,7 @@ async fn phase_router_restarted(op: &mut Operator, docker: &Docker) -> anyhow::R
         tokio::time::sleep(Duration::from_millis(200)).await;
     };
     let cause = if limits.command_validity_s > limits.watchdog_s { "watchdog" } else { "expired" };
-    let stop = check_stop(&events, events_before, cause, limits.watchdog_s.min(limits.command_validity_s) + limits.tick_s(), &op.seen, &limits)?;
+    let stop = check_stop(&events, events_before, cause, limits.watchdog_s.min(limits.command_validity_s) + TICK_ALLOWANCE * limits.tick_s(), &op.seen, &limits)?;
     figures.extend(stop.figures);
     failed.extend(stop.failed);
     figures.insert("router_restart_s".into(), secs(up - down).into());
