@@ -4,7 +4,8 @@
 #     mold, the linker scripts/link uses),
 #   - PyTorch 2.11.0 (the version tch 0.24 is built against) into the project's
 #     virtualenv: ./.venv, or $SHAPESERVO_VENV when set,
-#   - cargo-nextest, if missing.
+#   - cargo-nextest, if missing, and cargo-fuzz where a nightly toolchain is installed
+#     (scripts/fuzz.sh).
 # Source scripts/env.sh afterwards (the Makefile does both).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -41,5 +42,9 @@ fi
 if ! cargo nextest --version >/dev/null 2>&1; then
   say "installing cargo-nextest"
   cargo install --locked cargo-nextest
+fi
+if cargo +nightly --version >/dev/null 2>&1 && ! cargo fuzz --version >/dev/null 2>&1; then
+  say "installing cargo-fuzz"
+  cargo install --locked cargo-fuzz
 fi
 say "ready"
