@@ -12,7 +12,6 @@
 //! Log time is when the recorder received the message; publish time is the sender's
 //! header stamp when the payload decodes.
 
-use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::io::{BufWriter, Seek, Write};
 use std::path::Path;
@@ -165,21 +164,45 @@ pub struct Recorded {
 }
 
 /// The wire messages of an MCAP recording, in file order.
+///
+/// The file is read with the `mcap` crate's sans-io reader and a record length limit of
+/// the file's own size: its message stream sets no limit inside chunks, and a record
+/// length near `u64::MAX` there overflowed its arithmetic (found by the `mcap` fuzz
+/// target). No record of a file this build can read is longer than the file, since it
+/// reads no compressed chunks.
 pub fn read_recording(bytes: &[u8]) -> anyhow::Result<Vec<Recorded>> {
+    use mcap::records::Record;
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default().with_record_length_limit(bytes.len()).with_validate_chunk_crcs(true),
+    );
+    let mut rest = bytes;
+    // Channel id → (topic, message encoding).
+    let mut channels: BTreeMap<u16, (String, String)> = BTreeMap::new();
     let mut out = Vec::new();
-    for message in mcap::MessageStream::new(bytes).map_err(mcap_err)? {
-        let message = message.map_err(mcap_err)?;
-        if message.channel.message_encoding != WIRE_ENCODING {
-            continue;
-        }
-        out.push(Recorded {
-            key: message.channel.topic.clone(),
-            log_time_ns: message.log_time,
-            payload: match message.data {
-                Cow::Borrowed(b) => b.to_vec(),
-                Cow::Owned(v) => v,
+    while let Some(event) = reader.next_event() {
+        match event.map_err(mcap_err)? {
+            LinearReadEvent::ReadRequest(need) => {
+                let n = need.min(rest.len());
+                reader.insert(n).copy_from_slice(&rest[..n]);
+                reader.notify_read(n);
+                rest = &rest[n..];
+            }
+            LinearReadEvent::Record { data, opcode } => match mcap::parse_record(opcode, data).map_err(mcap_err)? {
+                Record::Channel(channel) => {
+                    channels.insert(channel.id, (channel.topic, channel.message_encoding));
+                }
+                Record::Message { header, data } => {
+                    let (topic, encoding) = channels
+                        .get(&header.channel_id)
+                        .with_context(|| format!("a message on channel {} before that channel", header.channel_id))?;
+                    if encoding == WIRE_ENCODING {
+                        out.push(Recorded { key: topic.clone(), log_time_ns: header.log_time, payload: data.into_owned() });
+                    }
+                }
+                _ => {}
             },
-        });
+        }
     }
     Ok(out)
 }
@@ -235,6 +258,18 @@ pub async fn replay(
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    /// A recording whose chunk holds a record of length near `u64::MAX` (the `mcap` fuzz
+    /// target's find) is refused with an error; the crate's own message stream panicked
+    /// on it with an arithmetic overflow.
+    #[test]
+    fn a_record_longer_than_the_file_is_an_error_not_a_panic() {
+        let bytes = include_bytes!("../../fuzz/seeds/mcap/chunk-record-length-overflow");
+        assert!(read_recording(bytes).is_err());
+        // The good seed reads: the recorder's own file.
+        let good = read_recording(include_bytes!("../../fuzz/seeds/mcap/three-keys")).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(good.len(), 3);
+    }
 
     #[test]
     fn a_recording_reads_back_byte_identical_and_in_order_with_json_twins() {
