@@ -165,21 +165,19 @@ pub struct Recorded {
 
 /// The wire messages of an MCAP recording, in file order.
 ///
-/// The file is read with the `mcap` crate's sans-io reader and a record length limit of
-/// the file's own size: its message stream sets no limit inside chunks, and a record
-/// length near `u64::MAX` there overflowed its arithmetic (found by the `mcap` fuzz
-/// target). No record of a file this build can read is longer than the file, since it
-/// reads no compressed chunks.
+/// The file's records are read with the `mcap` crate's sans-io reader, with a record
+/// length limit of the file's own size, and the records inside each chunk are walked
+/// here, each checked against what is left of its chunk: the crate's own chunk reader
+/// checks neither, and a record length near `u64::MAX`, or one longer than its chunk,
+/// overflowed its arithmetic (found by the `mcap` fuzz target). Compressed chunks are
+/// refused: this build has no decompressor, and `shapeservo record` writes none.
 pub fn read_recording(bytes: &[u8]) -> anyhow::Result<Vec<Recorded>> {
-    use mcap::records::Record;
     use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
     let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default().with_record_length_limit(bytes.len()).with_validate_chunk_crcs(true),
+        LinearReaderOptions::default().with_record_length_limit(bytes.len()).with_emit_chunks(true),
     );
     let mut rest = bytes;
-    // Channel id → (topic, message encoding).
-    let mut channels: BTreeMap<u16, (String, String)> = BTreeMap::new();
-    let mut out = Vec::new();
+    let mut file = RecordingReader::default();
     while let Some(event) = reader.next_event() {
         match event.map_err(mcap_err)? {
             LinearReadEvent::ReadRequest(need) => {
@@ -188,23 +186,59 @@ pub fn read_recording(bytes: &[u8]) -> anyhow::Result<Vec<Recorded>> {
                 reader.notify_read(n);
                 rest = &rest[n..];
             }
-            LinearReadEvent::Record { data, opcode } => match mcap::parse_record(opcode, data).map_err(mcap_err)? {
-                Record::Channel(channel) => {
-                    channels.insert(channel.id, (channel.topic, channel.message_encoding));
-                }
-                Record::Message { header, data } => {
-                    let (topic, encoding) = channels
-                        .get(&header.channel_id)
-                        .with_context(|| format!("a message on channel {} before that channel", header.channel_id))?;
-                    if encoding == WIRE_ENCODING {
-                        out.push(Recorded { key: topic.clone(), log_time_ns: header.log_time, payload: data.into_owned() });
-                    }
-                }
-                _ => {}
-            },
+            LinearReadEvent::Record { data, opcode } => file.record(opcode, data)?,
         }
     }
-    Ok(out)
+    Ok(file.out)
+}
+
+/// The channels seen so far and the wire messages read.
+#[derive(Default)]
+struct RecordingReader {
+    /// Channel id → (topic, message encoding).
+    channels: BTreeMap<u16, (String, String)>,
+    out: Vec<Recorded>,
+}
+
+impl RecordingReader {
+    fn record(&mut self, opcode: u8, data: &[u8]) -> anyhow::Result<()> {
+        use mcap::records::{Record, op};
+        // Only the records replay needs are parsed: the crate's parser of the others
+        // (attachments among them) indexes past a short record's end.
+        if ![op::CHANNEL, op::MESSAGE, op::CHUNK].contains(&opcode) {
+            return Ok(());
+        }
+        match mcap::parse_record(opcode, data).map_err(mcap_err)? {
+            Record::Channel(channel) => {
+                self.channels.insert(channel.id, (channel.topic, channel.message_encoding));
+            }
+            Record::Message { header, data } => {
+                let (topic, encoding) = self
+                    .channels
+                    .get(&header.channel_id)
+                    .with_context(|| format!("a message on channel {} before that channel", header.channel_id))?;
+                if encoding == WIRE_ENCODING {
+                    self.out.push(Recorded { key: topic.clone(), log_time_ns: header.log_time, payload: data.into_owned() });
+                }
+            }
+            Record::Chunk { header, data } => {
+                anyhow::ensure!(header.compression.is_empty(), "a chunk compressed with {:?}: this build reads uncompressed chunks only", header.compression);
+                // opcode u8, length u64 little-endian, then that many bytes; repeated.
+                let mut records: &[u8] = &data;
+                while !records.is_empty() {
+                    anyhow::ensure!(records.len() >= 9, "a chunk ends inside a record header");
+                    let (opcode, len) = (records[0], u64::from_le_bytes(records[1..9].try_into().context("record length")?));
+                    let body = &records[9..];
+                    let len = usize::try_from(len).ok().filter(|len| *len <= body.len());
+                    let len = len.with_context(|| format!("a record of opcode {opcode:#04x} is longer than its chunk"))?;
+                    self.record(opcode, &body[..len])?;
+                    records = &body[len..];
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
 }
 
 pub use keys::remap_cell;
@@ -259,13 +293,21 @@ pub async fn replay(
 mod tests {
     use super::*;
 
-    /// A recording whose chunk holds a record of length near `u64::MAX` (the `mcap` fuzz
-    /// target's find) is refused with an error; the crate's own message stream panicked
-    /// on it with an arithmetic overflow.
+    /// Recordings whose chunk holds a record of length near `u64::MAX`, or one longer than
+    /// the chunk (the `mcap` fuzz target's finds), are refused with an error; the crate's
+    /// own message stream panicked on both with an arithmetic overflow.
     #[test]
     fn a_record_longer_than_the_file_is_an_error_not_a_panic() {
-        let bytes = include_bytes!("../../fuzz/seeds/mcap/chunk-record-length-overflow");
-        assert!(read_recording(bytes).is_err());
+        for bytes in [
+            &include_bytes!("../../fuzz/seeds/mcap/chunk-record-length-overflow")[..],
+            &include_bytes!("../../fuzz/seeds/mcap/chunk-record-longer-than-chunk")[..],
+        ] {
+            assert!(read_recording(bytes).is_err());
+        }
+        // An attachment too short for its own header: records replay does not use are
+        // skipped, not parsed (the crate's parser of them panicked).
+        let attachment = read_recording(include_bytes!("../../fuzz/seeds/mcap/short-attachment"));
+        assert!(attachment.as_ref().map_or(true, |m| m.is_empty()), "{attachment:?}");
         // The good seed reads: the recorder's own file.
         let good = read_recording(include_bytes!("../../fuzz/seeds/mcap/three-keys")).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(good.len(), 3);
