@@ -22,6 +22,10 @@ fi
 if [ "$#" -gt 0 ]; then targets=("$@"); else mapfile -t targets < <(cargo fuzz list); fi
 echo "[fuzz] building ${targets[*]}"
 cargo +nightly fuzz build
+# The model package target links libtorch, which its binary finds through this path
+# (the workspace's own binaries carry an rpath instead).
+torch_lib="$("$VIRTUAL_ENV/bin/python" -c 'import os, torch; print(os.path.join(os.path.dirname(torch.__file__), "lib"))')"
+export LD_LIBRARY_PATH="$torch_lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
 scratch="$(mktemp -d)"
 trap 'rm -rf "$scratch"' EXIT
 for target in "${targets[@]}"; do
