@@ -93,9 +93,10 @@ async fn forgeries_never_pass(authentication: Authentication, name: &str) {
         let put = async |key: &OwnedKeyExpr, payload: String| {
             within("put", session.put(key, payload).congestion_control(zenoh::qos::CongestionControl::Block)).await.unwrap();
         };
-        // The role's allowed keys first: after the TLS router has refused a put, the
-        // session's next puts are now and then lost as well (and the marker below is
-        // put until one arrives).
+        // The role's allowed keys first: after the TLS router had refused a put, the
+        // session's next puts were now and then lost as well (in about one run in five,
+        // allowed ones included), so the refused ones go last and the marker below is
+        // put until one arrives.
         let forge_puts = async || {
             let (allowed, refused): (Vec<_>, Vec<_>) = guarded.iter().partition(|(_, allowed)| *allowed == role);
             for (key, _) in allowed.into_iter().chain(refused) {
@@ -119,8 +120,7 @@ async fn forgeries_never_pass(authentication: Authentication, name: &str) {
             Some(own) => {
                 let declared = declare_tokens_and_marker().await;
                 // Then data: put until the watcher has one, so that the path through the
-                // router is up (a put right after a declaration was now and then lost on
-                // the TLS router), then every key, then the data-lane marker.
+                // router is known to be up, then every key, then the data-lane marker.
                 let mut pace = tokio::time::interval(Duration::from_millis(20));
                 let mut round = 0;
                 loop {
