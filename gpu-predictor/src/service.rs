@@ -17,8 +17,8 @@ use crate::predictor::Predictor;
 
 /// How far a candidate's mean error on the service's canary set may exceed the serving
 /// model's error on the same transitions, by default. A model trained like the serving
-/// one lands near 1×; 2× still rejects one that merely keeps the shape where the serving
-/// model predicts its change.
+/// one lands near 1×; 2× rejects broken and untrained weights. It cannot reject a model
+/// that keeps the shape when the serving one does little better (`README.md`).
 pub const CANARY_ERROR_FACTOR: f64 = 2.0;
 
 /// The bound a candidate package's error on the service's canary set must meet. The set

@@ -487,7 +487,7 @@ impl<C: Clock> ControlCore<C> {
                 let may_update =
                     feedback == FeedbackKind::Observed || cfg.update_jacobian_from_filled;
                 if may_update
-                    && matches!(self.phase, Phase::Servoing | Phase::Done | Phase::BlindStop)
+                    && matches!(self.phase, Phase::Servoing | Phase::Settling | Phase::Done | Phase::BlindStop)
                 {
                     match est.update(&ds, &dr) {
                         Ok(report) => {

@@ -301,6 +301,46 @@ fn done_needs_consecutive_seen_shapes_under_the_threshold() {
     assert!(done >= 5, "done after {done} seen shapes, with the count reset at the third: {phases:?}");
 }
 
+/// Under the threshold while moving is not done: the core holds still (`Settling`) and
+/// ends the task only if the error stays under the threshold at rest; a shape at rest
+/// above it sends it back to servoing, counted.
+#[test]
+fn done_needs_the_error_under_the_threshold_at_rest() {
+    let mut c = config();
+    c.control.done_after_ticks = 3;
+    c.control.settle_ticks = 2;
+    let mut rig = Rig::with_true_jacobian(c, 4);
+    rig.target = rig.plant.features(&rig.r);
+    let seen = |rig: &Rig, offset: f64| {
+        let mut obs = rig.observation(FeatureSource::FullyVisible);
+        obs.features[0] += offset;
+        obs
+    };
+    // Three shapes under the threshold: settling, holding still.
+    for _ in 0..3 {
+        let obs = seen(&rig, 0.0);
+        rig.step(Some(&obs));
+    }
+    let obs = seen(&rig, 0.0);
+    let out = rig.step(Some(&obs));
+    assert_eq!(out.status.phase, Phase::Settling);
+    assert_eq!(out.command.velocity_mps, Vector3::zeros(), "settling holds still");
+    // At rest the shape is over the threshold (as after a tick of braking past it).
+    let obs = seen(&rig, 2e-3);
+    let out = rig.step(Some(&obs));
+    assert_eq!(out.status.phase, Phase::Servoing, "an error over the threshold at rest is not done");
+    assert_eq!(rig.core.counters().settle_resumes, 1);
+    // Under it again: settling, then done after two shapes at rest.
+    let mut phases = Vec::new();
+    for _ in 0..8 {
+        let obs = seen(&rig, 0.0);
+        phases.push(rig.step(Some(&obs)).status.phase);
+    }
+    let settling = phases.iter().position(|p| *p == Phase::Settling).expect("never settling");
+    let done = phases.iter().position(|p| *p == Phase::Done).expect("never done");
+    assert_eq!(done, settling + 2, "{phases:?}");
+}
+
 /// Closed loop on a smooth nonlinear plant (p = 12) with RTM, starting from a
 /// Jacobian 30 % off, with a scripted 1.5 s blind interval while moving.
 #[test]
