@@ -232,6 +232,20 @@ pub enum FieldType {
 }
 
 impl FieldType {
+    /// Every type RTDE names.
+    pub const ALL: [FieldType; 10] = [
+        FieldType::Bool,
+        FieldType::Uint8,
+        FieldType::Uint32,
+        FieldType::Uint64,
+        FieldType::Int32,
+        FieldType::Double,
+        FieldType::Vector3d,
+        FieldType::Vector6d,
+        FieldType::Vector6Int32,
+        FieldType::Vector6Uint32,
+    ];
+
     /// The protocol's name for the type.
     pub fn name(self) -> &'static str {
         match self {
@@ -707,18 +721,7 @@ mod tests {
 
     #[test]
     fn type_names_round_trip() {
-        for t in [
-            FieldType::Bool,
-            FieldType::Uint8,
-            FieldType::Uint32,
-            FieldType::Uint64,
-            FieldType::Int32,
-            FieldType::Double,
-            FieldType::Vector3d,
-            FieldType::Vector6d,
-            FieldType::Vector6Int32,
-            FieldType::Vector6Uint32,
-        ] {
+        for t in FieldType::ALL {
             assert_eq!(FieldType::from_name(t.name()), Some(t));
         }
         assert_eq!(FieldType::from_name("NOT_FOUND"), None);

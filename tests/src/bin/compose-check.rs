@@ -301,6 +301,24 @@ impl Docker {
         Ok(id)
     }
 
+    /// The holds and resumes the robot edge has logged so far.
+    fn robot_events(&self) -> anyhow::Result<Vec<Following>> {
+        self.compose(&["logs", "--no-color", "robot"]).map(|log| following_events(&log))
+    }
+
+    /// The robot's events once it has logged a resume after its first `skip` events,
+    /// waiting up to `RECONNECT_LIMIT` from `since`.
+    async fn robot_events_through_resume(&self, skip: usize, since: Instant) -> anyhow::Result<Vec<Following>> {
+        loop {
+            let events = self.robot_events()?;
+            if events.iter().skip(skip).any(|e| matches!(e, Following::Resume { .. })) {
+                return Ok(events);
+            }
+            ensure!(since.elapsed() < RECONNECT_LIMIT, "the robot logged no hold and resume within {RECONNECT_LIMIT:?}");
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+    }
+
     /// Compose names networks `<project>_<name>`.
     fn network(&self, name: &str) -> String {
         format!("{}_{name}", self.project)
@@ -720,12 +738,16 @@ struct Stop {
     failed: Vec<String>,
 }
 
-/// Checks the first hold the robot logged after `skip` events: `cause` stopped it, at most
-/// `limit_s` after its last command and within the cell's stop requirement; it was not
+/// Checks the first hold the robot logged after `skip` events: the watchdog stopped it (the
+/// command's expiry, if commands expire first), at most that period after its last command
+/// and within the cell's stop requirement; it was not
 /// moving when it held, it stayed where it held until it followed again, and it had
 /// moved less than the drift budget since the last of its states that reached the
 /// operator before the hold (the fault cut the link at or after that state).
-fn check_stop(events: &[Following], skip: usize, cause: &str, limit_s: f64, seen: &Shared, limits: &Limits) -> anyhow::Result<Stop> {
+fn check_stop(events: &[Following], skip: usize, seen: &Shared, limits: &Limits) -> anyhow::Result<Stop> {
+    // Commands that outlive the watchdog can only be stopped by it.
+    let cause = if limits.command_validity_s > limits.watchdog_s { "watchdog" } else { "expired" };
+    let limit_s = limits.watchdog_s.min(limits.command_validity_s) + TICK_ALLOWANCE * limits.tick_s();
     let (hold_seq, time_to_stop, speed_at_hold, logged_cause, at_hold, resume_seq, at_resume) = hold_and_resume(events, skip)?;
     let before = lock(seen)
         .states
@@ -772,15 +794,14 @@ async fn phase_robot_cut_off(op: &mut Operator, docker: &Docker) -> anyhow::Resu
     op.servoing_for(sent, Duration::from_secs(1)).await?;
     let robot = docker.container("robot")?;
     let net = docker.network("robot-net");
-    let robot_log = || docker.compose(&["logs", "--no-color", "robot"]).map(|log| following_events(&log));
-    let events_before = robot_log()?.len();
+    let events_before = docker.robot_events()?.len();
     let before = lock(&op.seen).states.last().map(|(_, s)| s.clone()).context("no robot state before the cut")?;
     let speed_before = Vector3::from(before.applied_velocity_mps).norm();
     Docker::run("docker", &["network", "disconnect", &net, &robot])?;
     let cut = Instant::now();
     // The cut lasts until the robot has logged its hold, and three seconds at least.
     loop {
-        let held = robot_log()?.iter().skip(events_before).any(|e| matches!(e, Following::Hold { .. }));
+        let held = docker.robot_events()?.iter().skip(events_before).any(|e| matches!(e, Following::Hold { .. }));
         if held && cut.elapsed() >= Duration::from_secs(3) {
             break;
         }
@@ -794,18 +815,8 @@ async fn phase_robot_cut_off(op: &mut Operator, docker: &Docker) -> anyhow::Resu
             s.states.iter().find(|(t, st)| *t > since && st.mode == RobotMode::Running).map(|(t, _)| *t)
         })
         .await?;
-    let events = loop {
-        let events = robot_log()?;
-        if events.iter().skip(events_before).any(|e| matches!(e, Following::Resume { .. })) {
-            break events;
-        }
-        ensure!(reconnected.elapsed() < RECONNECT_LIMIT, "the robot logged no resume after reconnecting");
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    };
-    // Commands outlive the watchdog here, so only the watchdog can have stopped the arm.
-    let cause = if limits.command_validity_s > limits.watchdog_s { "watchdog" } else { "expired" };
-    let Stop { mut figures, mut failed } =
-        check_stop(&events, events_before, cause, limits.watchdog_s.min(limits.command_validity_s) + TICK_ALLOWANCE * limits.tick_s(), &op.seen, &limits)?;
+    let events = docker.robot_events_through_resume(events_before, reconnected).await?;
+    let Stop { mut figures, mut failed } = check_stop(&events, events_before, &op.seen, &limits)?;
     check(&mut failed, limits.command_validity_s > limits.watchdog_s, format!(
         "the planner's commands are valid for {} s, not longer than the watchdog's {} s: this phase would not exercise the watchdog",
         limits.command_validity_s, limits.watchdog_s
@@ -824,8 +835,7 @@ async fn phase_router_restarted(op: &mut Operator, docker: &Docker) -> anyhow::R
     let limits = op.limits;
     let sent = op.set_target(false).await?;
     op.servoing_for(sent, Duration::from_secs(1)).await?;
-    let robot_log = || docker.compose(&["logs", "--no-color", "robot"]).map(|log| following_events(&log));
-    let events_before = robot_log()?.len();
+    let events_before = docker.robot_events()?.len();
     let down = Instant::now();
     docker.compose(&["restart", "-t", "1", "router"])?;
     let up = Instant::now();
@@ -842,16 +852,8 @@ async fn phase_router_restarted(op: &mut Operator, docker: &Docker) -> anyhow::R
         figures.insert(format!("{what}_after_s"), serde_json::json!(secs(back)));
         check(&mut failed, back <= STREAMS_BACK_LIMIT, format!("{what} back {} s after the router (limit {} s)", secs(back), STREAMS_BACK_LIMIT.as_secs()));
     }
-    let events = loop {
-        let events = robot_log()?;
-        if events.iter().skip(events_before).any(|e| matches!(e, Following::Resume { .. })) {
-            break events;
-        }
-        ensure!(up.elapsed() < RECONNECT_LIMIT, "the robot logged no hold and resume over the router's restart");
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    };
-    let cause = if limits.command_validity_s > limits.watchdog_s { "watchdog" } else { "expired" };
-    let stop = check_stop(&events, events_before, cause, limits.watchdog_s.min(limits.command_validity_s) + TICK_ALLOWANCE * limits.tick_s(), &op.seen, &limits)?;
+    let events = docker.robot_events_through_resume(events_before, up).await?;
+    let stop = check_stop(&events, events_before, &op.seen, &limits)?;
     figures.extend(stop.figures);
     failed.extend(stop.failed);
     figures.insert("router_restart_s".into(), secs(up - down).into());
@@ -970,8 +972,9 @@ async fn phase_unauthorised(op: &mut Operator, viewer: ZenohArgs, router: &str, 
 
     // The operator stops the arm; the viewer, with the operator's name, releases it.
     let robot = shapeservo_protocol::RobotId::new("robot")?;
+    let operator = NodeId::new("operator-cli")?;
     let estop = |engage: bool, seq: u64| shapeservo_protocol::EmergencyStop {
-        header: Header::new(MessageKind::EmergencyStop, seq, NodeId::new("operator-cli").unwrap_or_else(|e| panic!("{e}"))),
+        header: Header::new(MessageKind::EmergencyStop, seq, operator.clone()),
         engage,
         reason: "compose phase 6".into(),
     };

@@ -55,18 +55,7 @@ fn rtde_session() -> anyhow::Result<Vec<u8>> {
         let values: Vec<FieldValue> = outputs.types.iter().map(|t| value(*t, k)).collect();
         push(wire::DATA_PACKAGE, &outputs.encode_data(&values)?)?;
     }
-    let every_type = [
-        FieldType::Bool,
-        FieldType::Uint8,
-        FieldType::Uint32,
-        FieldType::Uint64,
-        FieldType::Int32,
-        FieldType::Double,
-        FieldType::Vector3d,
-        FieldType::Vector6d,
-        FieldType::Vector6Int32,
-        FieldType::Vector6Uint32,
-    ];
+    let every_type = FieldType::ALL;
     push(wire::CONTROL_PACKAGE_SETUP_OUTPUTS, &wire::encode_setup_reply(3, &names(&every_type)))?;
     let all = Recipe { id: 3, names: Vec::new(), types: every_type.to_vec() };
     let values: Vec<FieldValue> = every_type.iter().map(|t| value(*t, 1)).collect();
