@@ -30,6 +30,7 @@ pub fn safety(sim: &Scenario, period_s: f64) -> SafetyConfig {
         workspace: WorkspaceBox { min_m, max_m },
         watchdog_period_s: 0.5,
         tick_period_s: period_s,
+        latency_budget_s: 0.0,
         allowed_sender: None,
     }
 }

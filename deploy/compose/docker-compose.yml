@@ -1,8 +1,8 @@
-# One shapeservo cell as five containers, laid out as on three lab machines: the camera
+# One shapeservo cell as six containers, laid out as on three lab machines: the camera
 # side, the GPU side and the robot side each have a network of their own, and the router
 # is the only container on more than one, so every message between sides crosses it.
 #
-#   camera-net: router, camera        gpu-net: router, predictor
+#   camera-net: router, camera        gpu-net: router, predictor, predictor-b
 #   robot-net:  router, robot, planner
 #   operator-net: router only, with its port published on this machine's loopback for
 #                 the operator (`shapeservo ... -e tcp/127.0.0.1:$SHAPESERVO_ROUTER_PORT`)
@@ -71,11 +71,25 @@ services:
   predictor:
     <<: *node
     image: shapeservo-predictor:${SHAPESERVO_IMAGE_TAG:-local}
-    command: ["gpu-predictor", "--model", "/run/shapeservo/models/v1.spn", "--cells", "compose"]
+    command: ["gpu-predictor", "--model", "/run/shapeservo/models/v1.spn", "--cells", "compose",
+              "--predictor-id", "gpu0", "--node-id", "gpu-predictor-a"]
     env_file: [./run/security/predictor.compose.env]
     environment:
       <<: *node-env
       # libtorch would otherwise spin a thread per core of the host.
+      OMP_NUM_THREADS: "1"
+    networks: [gpu-net]
+
+  # A second predictor for the same cell, as on a second GPU server: the camera takes
+  # whichever prediction for a frame arrives first, so either may fail.
+  predictor-b:
+    <<: *node
+    image: shapeservo-predictor:${SHAPESERVO_IMAGE_TAG:-local}
+    command: ["gpu-predictor", "--model", "/run/shapeservo/models/v1.spn", "--cells", "${SHAPESERVO_SECOND_PREDICTOR_CELLS:-compose}",
+              "--predictor-id", "gpu1", "--node-id", "gpu-predictor-b"]
+    env_file: [./run/security/predictor.compose.env]
+    environment:
+      <<: *node-env
       OMP_NUM_THREADS: "1"
     networks: [gpu-net]
 

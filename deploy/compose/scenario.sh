@@ -1,16 +1,18 @@
 #!/usr/bin/env bash
-# The docker compose scenario: one cell as five containers on separate networks
+# The docker compose scenario: one cell as six containers on separate networks
 # (docker-compose.yml), driven through six fault phases by shapeservo-compose-check,
 # which asserts each one and prints what it measured:
 #   1. the task converges;
-#   2. the predictor is killed while the camera is covered: the planner falls back with
-#      no tick missing a command, and predictions resume once it is started again;
+#   2. the two predictors are killed one after the other while the camera is covered:
+#      with one left, every covered frame is still filled by a prediction; with none,
+#      the planner falls back with no tick missing a command; predictions resume once
+#      they are started again;
 #   3. the robot's container is cut off its network while the planner's commands are
 #      valid longer than the watchdog: the watchdog stops it within its period, and it
 #      follows the planner again once reconnected;
 #   4. the router restarts: the robot holds still while it is down, and every stream is
 #      back within 5 s, with no node restarted;
-#   5. a model is hot-swapped during a task: no prediction lost;
+#   5. a model is hot-swapped on each predictor during a task: no prediction lost;
 #   6. the viewer's login forges commands, an e-stop release and a model push: none has
 #      any effect; a client with no login is refused.
 # Every phase ends on a converged task whose error the camera's clear view confirms.
@@ -32,6 +34,8 @@
 #   SHAPESERVO_ROUTER_CONFIG the router's config it mounts (default deploy/zenoh/router-acl.json5)
 #   SHAPESERVO_SWAP_MODEL    the package pushed in phase 5 (default the second trained model)
 #   SHAPESERVO_COMPOSE_PHASES  the phases to run, e.g. 3 or 1,3 (default all six)
+#   SHAPESERVO_SECOND_PREDICTOR_CELLS  the cells the second predictor serves (default
+#                            compose, the cell; another name leaves it idle)
 # The phases read their limits (watchdog, speed, command validity, threshold) from the
 # two mounted configs; deploy/README.md shows each phase failing on a worse config.
 set -euo pipefail
@@ -108,7 +112,7 @@ finish() {
   exit "$status"
 }
 trap finish EXIT
-say "starting the five containers"
+say "starting the six containers"
 compose up -d
 "$bin/shapeservo-compose-check" run \
   --router "tcp/127.0.0.1:$SHAPESERVO_ROUTER_PORT" \

@@ -3,17 +3,16 @@
 # fault is made worse, and must fail, with the message that names that fault. Passes only
 # if every one of them fails as expected.
 #
-#   deploy/compose/worse.sh [PHASE ...]      (default: 1 3 4 5 6)
+#   deploy/compose/worse.sh [PHASE ...]      (default: 1 2 3 4 5 6)
 #
 #   1  the robot edge's speed limit at 0.001 m/s: the task cannot converge in time;
+#   2  the second predictor serving another cell: once the first is killed, covered
+#      frames are held instead of filled by a prediction;
 #   3  the watchdog at 5 s: the arm runs on its last command until it expires, past the
 #      cell's stop requirement;
 #   4  the same watchdog, over the router's restart;
 #   5  a package for another object (the loop) pushed in the swap: the predictor refuses it;
 #   6  a router config that lets the viewer put commands: a forged command reaches the arm.
-# Phase 2's fault (the predictor killed) has no worse setting in the configs; see
-# deploy/README.md.
-#
 # Needs what deploy/compose/scenario.sh needs; each run takes one to five minutes.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
@@ -24,7 +23,7 @@ out="${SHAPESERVO_COMPOSE_OUT:-runs/compose}-worse"
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
 phases=("$@")
-[ "${#phases[@]}" -gt 0 ] || phases=(1 3 4 5 6)
+[ "${#phases[@]}" -gt 0 ] || phases=(1 2 3 4 5 6)
 
 robot="edge-robot/config/edge-robot.node.sim.json"
 edit_json() { # FILE PYTHON_STATEMENT OUT
@@ -37,6 +36,7 @@ for phase in "${phases[@]}"; do
   case "$phase" in
     1) edit_json "$robot" "c['safety']['max_speed_mps']=[0.001]*3; c['safety']['max_accel_mps2']=0.01" "$work/robot.json"
        env=(SHAPESERVO_ROBOT_CONFIG="$work/robot.json"); expect="did not converge" ;;
+    2) env=(SHAPESERVO_SECOND_PREDICTOR_CELLS=elsewhere); expect="were not filled by a prediction" ;;
     3|4) edit_json "$robot" "c['safety']['watchdog_period_s']=5.0" "$work/robot.json"
        env=(SHAPESERVO_ROBOT_CONFIG="$work/robot.json"); expect="the cell requires" ;;
     5) if [ ! -s "$models/compose-loop.spn" ]; then

@@ -8,7 +8,7 @@
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::extract::{Extraction, ObservedRun, RegistrationInput, ShapeKind, Unusable};
+use crate::extract::{ExtractedShape, Extraction, ObservedRun, RegistrationInput, ShapeKind, Unusable};
 use crate::CameraError;
 
 /// Where the hidden points of an observation came from.
@@ -176,7 +176,8 @@ pub struct FusionConfig {
     /// N, the number of points of every shape.
     pub num_points: usize,
     /// A prediction is fresh when it arrived at most this long after its frame
-    /// was captured.
+    /// was captured. A node whose frame needs a prior waits this long for the frame's
+    /// prediction while predictions are coming in.
     pub prediction_deadline_ns: u64,
     /// Consecutive hold fills allowed before the shape is declared unusable.
     pub max_consecutive_holds: u32,
@@ -260,6 +261,8 @@ pub struct Fusion<R: Registrar> {
     config: FusionConfig,
     registrar: R,
     prediction: Option<Prediction>,
+    /// The frame of the newest valid prediction offered.
+    newest_predicted: Option<u64>,
     last: Option<FusedShape>,
     consecutive_holds: u32,
 }
@@ -267,11 +270,38 @@ pub struct Fusion<R: Registrar> {
 impl<R: Registrar> Fusion<R> {
     pub fn new(config: FusionConfig, registrar: R) -> Result<Self, CameraError> {
         config.validate()?;
-        Ok(Self { config, registrar, prediction: None, last: None, consecutive_holds: 0 })
+        Ok(Self { config, registrar, prediction: None, newest_predicted: None, last: None, consecutive_holds: 0 })
+    }
+
+    pub fn config(&self) -> &FusionConfig {
+        &self.config
+    }
+
+    /// Whether frame `seq`, extracted as `extraction`, is worth waiting for its prediction
+    /// (until its deadline): it needs a prior, none for it is here yet, and predictions
+    /// are coming in (one for the frame before it, or a later one, has been offered).
+    /// Predictions are made one tick ahead, but the planner's command they need may come
+    /// late in the tick, and the prediction then arrives just after its frame.
+    pub fn awaits_prediction(&self, seq: u64, extraction: &Extraction) -> bool {
+        let Extraction::Usable(shape) = extraction else { return false };
+        self.config.prediction_deadline_ns > 0
+            && shape.points.len() == self.config.num_points
+            && self.needs_prior(shape)
+            && self.prediction.as_ref().is_none_or(|p| p.seq != seq)
+            && self.newest_predicted.is_some_and(|newest| newest + 1 >= seq)
+    }
+
+    /// Whether the hidden part of `shape` must come from a prior.
+    fn needs_prior(&self, shape: &ExtractedShape) -> bool {
+        let few_hidden = self.config.interpolate_up_to_fraction > 0.0
+            && 1.0 - shape.visible_fraction() <= self.config.interpolate_up_to_fraction;
+        !(shape.is_fully_visible() || few_hidden)
     }
 
     /// Keeps a prediction for a later frame. Wrong sizes and non-finite points
-    /// are rejected; a prediction for an older frame than the one kept is dropped.
+    /// are rejected; a prediction for an older frame than the one kept is dropped, and so
+    /// is a second one for the same frame: with several predictors serving the cell, the
+    /// first to arrive fills it.
     pub fn offer_prediction(&mut self, prediction: Prediction) -> Result<(), CameraError> {
         if prediction.points.len() != self.config.num_points {
             return Err(CameraError::InvalidPrior(format!(
@@ -283,12 +313,13 @@ impl<R: Registrar> Fusion<R> {
         if prediction.points.iter().any(|p| !p.coords.iter().all(|c| c.is_finite())) {
             return Err(CameraError::InvalidPrior("prediction has non-finite points".into()));
         }
+        self.newest_predicted = Some(self.newest_predicted.map_or(prediction.seq, |n| n.max(prediction.seq)));
         if let Some(last) = &self.last
             && prediction.seq <= last.seq
         {
             return Ok(());
         }
-        if self.prediction.as_ref().is_none_or(|p| prediction.seq >= p.seq) {
+        if self.prediction.as_ref().is_none_or(|p| prediction.seq > p.seq) {
             self.prediction = Some(prediction);
         }
         Ok(())
@@ -330,9 +361,7 @@ impl<R: Registrar> Fusion<R> {
                 reason: format!("extraction has {} points, fusion expects {}", shape.points.len(), self.config.num_points),
             });
         }
-        let few_hidden = self.config.interpolate_up_to_fraction > 0.0
-            && 1.0 - shape.visible_fraction() <= self.config.interpolate_up_to_fraction;
-        if shape.is_fully_visible() || few_hidden {
+        if !self.needs_prior(shape) {
             self.consecutive_holds = 0;
             let (mut points, mut visible) = (shape.points.clone(), shape.visible.clone());
             if shape.kind == ShapeKind::Contour

@@ -22,6 +22,7 @@
 use std::future::Future;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
 
 use shapeservo_protocol as protocol;
 use shapeservo_protocol::keys::{self, Role};
@@ -69,6 +70,10 @@ pub struct NodeCounters {
     pub bad_predictions: AtomicU64,
     /// Predictions accepted for fusion.
     pub predictions: AtomicU64,
+    /// Frames that needed a prior and waited for their prediction, up to its deadline.
+    pub prediction_waits: AtomicU64,
+    /// Of those, the ones whose prediction came in time.
+    pub prediction_waits_met: AtomicU64,
     /// Received messages dropped because the node was behind.
     pub dropped: AtomicU64,
     /// Observations that could not be encoded or put.
@@ -204,7 +209,7 @@ pub async fn run_node(
             Some((prediction, received_at_ns)) = prediction_rx.recv() => state.offer(&prediction, received_at_ns),
             _ = interval.tick(), if pulled => {
                 state.drain(&mut prediction_rx);
-                match state.pull_and_process().await {
+                match state.pull_and_process(&mut prediction_rx).await {
                     Ok(Some(Some(obs))) => publish(&state.counters, &publisher, &obs).await,
                     Ok(Some(None)) => {}
                     Ok(None) => break Ok(NodeExit::EndOfStream),
@@ -219,7 +224,7 @@ pub async fn run_node(
                     state.counters.bump(&state.counters.dropped);
                 }
                 state.drain(&mut prediction_rx);
-                match state.render_and_process(world, captured_at_ns).await {
+                match state.render_and_process(world, captured_at_ns, &mut prediction_rx).await {
                     Ok(Some(obs)) => publish(&state.counters, &publisher, &obs).await,
                     Ok(None) => {}
                     Err(e) => break Err(e),
@@ -265,17 +270,65 @@ fn lost() -> CameraError {
     CameraError::InvalidFrame("the frame pipeline was lost to a panic".into())
 }
 
+/// Hands a received prediction to the pipeline; a bad one is logged and counted.
+fn offer_to(pipeline: &mut CameraPipeline, counters: &NodeCounters, prediction: &protocol::Prediction, received_at_ns: u64) {
+    tracing::debug!(for_seq = prediction.for_seq, received_at_ns, "prediction received");
+    match pipeline.offer_prediction(prediction, received_at_ns) {
+        Ok(()) => counters.bump(&counters.predictions),
+        Err(error) => {
+            tracing::warn!(%error, for_seq = prediction.for_seq, "prediction rejected");
+            counters.bump(&counters.bad_predictions);
+        }
+    }
+}
+
+type PredictionRx = mpsc::Receiver<(protocol::Prediction, u64)>;
+
+/// A frame between the two halves of the pipeline: its extraction, or the error that
+/// ends it.
+type Extracted = Result<(u64, u64, crate::Extraction), CameraError>;
+
 impl LoopState {
     fn offer(&mut self, prediction: &protocol::Prediction, received_at_ns: u64) {
-        let Some(pipeline) = self.pipeline.as_mut() else { return };
-        tracing::debug!(for_seq = prediction.for_seq, received_at_ns, "prediction received");
-        match pipeline.offer_prediction(prediction, received_at_ns) {
-            Ok(()) => self.counters.bump(&self.counters.predictions),
+        if let Some(pipeline) = self.pipeline.as_mut() {
+            offer_to(pipeline, &self.counters, prediction, received_at_ns);
+        }
+    }
+
+    /// The second half of a frame: when it needs a prior and predictions are coming in,
+    /// waits for its own prediction until the deadline (taking every prediction that
+    /// arrives meanwhile), then fuses, fits and builds the observation on the blocking
+    /// pool. The pipeline is back in `self` afterwards, unless a panic took it (`Err`).
+    async fn finish(&mut self, mut pipeline: CameraPipeline, extracted: Extracted, rx: &mut PredictionRx) -> Result<Result<Observation, CameraError>, CameraError> {
+        let (seq, capture_ns, extraction) = match extracted {
+            Ok(e) => e,
             Err(error) => {
-                tracing::warn!(%error, for_seq = prediction.for_seq, "prediction rejected");
-                self.counters.bump(&self.counters.bad_predictions);
+                self.pipeline = Some(pipeline);
+                return Ok(Err(error));
+            }
+        };
+        if pipeline.awaits_prediction(seq, &extraction) {
+            self.counters.bump(&self.counters.prediction_waits);
+            let deadline_ns = capture_ns.saturating_add(pipeline.prediction_deadline_ns());
+            let until = tokio::time::Instant::now() + Duration::from_nanos(deadline_ns.saturating_sub(protocol::now_ns()));
+            while pipeline.awaits_prediction(seq, &extraction) {
+                match tokio::time::timeout_at(until, rx.recv()).await {
+                    Ok(Some((prediction, received_at_ns))) => offer_to(&mut pipeline, &self.counters, &prediction, received_at_ns),
+                    Ok(None) | Err(_) => break,
+                }
+            }
+            if !pipeline.awaits_prediction(seq, &extraction) {
+                self.counters.bump(&self.counters.prediction_waits_met);
             }
         }
+        let (pipeline, result) = tokio::task::spawn_blocking(move || {
+            let result = pipeline.process_extracted(seq, capture_ns, &extraction);
+            (pipeline, result)
+        })
+        .await
+        .map_err(|_| lost())?;
+        self.pipeline = Some(pipeline);
+        Ok(result)
     }
 
     fn drain(&mut self, rx: &mut mpsc::Receiver<(protocol::Prediction, u64)>) {
@@ -285,7 +338,7 @@ impl LoopState {
     }
 
     /// `Ok(None)`: the source ended. `Ok(Some(None))`: this frame was bad and skipped.
-    async fn pull_and_process(&mut self) -> Result<Option<Option<Observation>>, CameraError> {
+    async fn pull_and_process(&mut self, rx: &mut PredictionRx) -> Result<Option<Option<Observation>>, CameraError> {
         let (mut pipeline, mut frames) = match (self.pipeline.take(), self.frames.take()) {
             (Some(p), Some(f)) => (p, f),
             _ => return Err(lost()),
@@ -294,8 +347,7 @@ impl LoopState {
             let result = match frames.next_frame() {
                 Ok(Some(mut frame)) => {
                     frame.timestamp_ns = protocol::now_ns();
-                    let seq = frame.seq;
-                    Ok(Some(pipeline.process(seq, &frame)))
+                    Ok(Some(pipeline.extract(&frame).map(|e| (frame.seq, frame.timestamp_ns, e))))
                 }
                 Ok(None) => Ok(None),
                 Err(e) => Err(e),
@@ -304,12 +356,18 @@ impl LoopState {
         })
         .await;
         let (pipeline, frames, result) = joined.map_err(|_| lost())?;
-        self.pipeline = Some(pipeline);
         self.frames = Some(frames);
         match result {
-            Ok(None) => Ok(None),
-            Ok(Some(processed)) => Ok(Some(self.count(processed))),
+            Ok(None) => {
+                self.pipeline = Some(pipeline);
+                Ok(None)
+            }
+            Ok(Some(extracted)) => {
+                let processed = self.finish(pipeline, extracted, rx).await?;
+                Ok(Some(self.count(processed)))
+            }
             Err(error) => {
+                self.pipeline = Some(pipeline);
                 tracing::warn!(%error, "source failed on a frame; skipped");
                 self.counters.bump(&self.counters.bad_frames);
                 Ok(Some(None))
@@ -317,24 +375,28 @@ impl LoopState {
         }
     }
 
-    async fn render_and_process(&mut self, world: protocol::WorldState, captured_at_ns: u64) -> Result<Option<Observation>, CameraError> {
+    async fn render_and_process(&mut self, world: protocol::WorldState, captured_at_ns: u64, rx: &mut PredictionRx) -> Result<Option<Observation>, CameraError> {
         let (mut pipeline, camera) = match (self.pipeline.take(), self.camera.take()) {
             (Some(p), Some(c)) => (p, c),
             _ => return Err(lost()),
         };
         tracing::debug!(seq = world.header.seq, captured_at_ns, "world state to render");
         let joined = tokio::task::spawn_blocking(move || {
+            let seq = world.header.seq;
             let result = render_world_state(&camera, &world, captured_at_ns)
-                .map(|frame| pipeline.process(world.header.seq, &frame));
+                .map(|frame| pipeline.extract(&frame).map(|e| (seq, frame.timestamp_ns, e)));
             (pipeline, camera, result)
         })
         .await;
         let (pipeline, camera, result) = joined.map_err(|_| lost())?;
-        self.pipeline = Some(pipeline);
         self.camera = Some(camera);
         match result {
-            Ok(processed) => Ok(self.count(processed)),
+            Ok(extracted) => {
+                let processed = self.finish(pipeline, extracted, rx).await?;
+                Ok(self.count(processed))
+            }
             Err(error) => {
+                self.pipeline = Some(pipeline);
                 tracing::warn!(%error, "world state does not render; skipped");
                 self.counters.bump(&self.counters.bad_world_states);
                 Ok(None)

@@ -17,7 +17,7 @@ use shapeservo_protocol::{CameraId, FeatureSpecRef, Header, MessageKind, ModelId
 use shapeservo_shape::{FeatureExtractor, FeatureSpec};
 use shapeservo_sim::{Camera, OccluderState, World, WorldSnapshot};
 
-use crate::extract::Extractor;
+use crate::extract::{Extraction, Extractor};
 use crate::fusion::{FilledFrom, Fusion, FusionConfig, FusionOutcome, NearestPointRegistrar, Prediction};
 use crate::{CameraError, ExtractionConfig, GroundTruth, RgbdFrame, ShapeSpec};
 
@@ -218,13 +218,35 @@ impl CameraPipeline {
     /// Turns frame `seq` (captured at `frame.timestamp_ns`) into its observation.
     /// An `Err` is about this frame only; the pipeline is ready for the next one.
     pub fn process(&mut self, seq: u64, frame: &RgbdFrame) -> Result<Observation, CameraError> {
-        let extraction = self.extractor.extract(frame)?;
-        let outcome = self.fusion.fuse(seq, frame.timestamp_ns, &extraction)?;
+        let extraction = self.extract(frame)?;
+        self.process_extracted(seq, frame.timestamp_ns, &extraction)
+    }
+
+    /// The first half of [`process`](Self::process): what the frame shows.
+    pub fn extract(&mut self, frame: &RgbdFrame) -> Result<Extraction, CameraError> {
+        self.extractor.extract(frame)
+    }
+
+    /// Whether frame `seq` is worth waiting for its prediction before the second half
+    /// (see [`Fusion::awaits_prediction`]).
+    pub fn awaits_prediction(&self, seq: u64, extraction: &Extraction) -> bool {
+        self.fusion.awaits_prediction(seq, extraction)
+    }
+
+    /// How long after its capture a frame's prediction may arrive.
+    pub fn prediction_deadline_ns(&self) -> u64 {
+        self.fusion.config().prediction_deadline_ns
+    }
+
+    /// The second half of [`process`](Self::process): fuse with the best prior, fit and
+    /// build the observation of frame `seq`, captured at `capture_stamp_ns`.
+    pub fn process_extracted(&mut self, seq: u64, capture_stamp_ns: u64, extraction: &Extraction) -> Result<Observation, CameraError> {
+        let outcome = self.fusion.fuse(seq, capture_stamp_ns, extraction)?;
         let fused = match outcome {
             FusionOutcome::Fused(shape) => shape,
             FusionOutcome::Unusable(why) => {
                 tracing::debug!(seq, ?why, "frame unusable");
-                return self.unusable(seq, frame.timestamp_ns);
+                return self.unusable(seq, capture_stamp_ns);
             }
         };
         if let Features::Calibrating { spec, shapes, needed } = &mut self.features {
@@ -233,7 +255,7 @@ impl CameraPipeline {
             }
             if shapes.len() < *needed {
                 tracing::info!(seq, have = shapes.len(), needed = *needed, "collecting clear frames for the PCA basis");
-                return self.unusable(seq, frame.timestamp_ns);
+                return self.unusable(seq, capture_stamp_ns);
             }
             let calibrated = spec.with_pca_from(shapes)?;
             tracing::info!(seq, spec_hash = calibrated.spec_hash(), "PCA basis fixed");
@@ -258,7 +280,7 @@ impl CameraPipeline {
         Ok(Observation {
             header: Header::new(MessageKind::Observation, seq, self.node_id.clone()),
             camera: self.camera.clone(),
-            capture_stamp_ns: frame.timestamp_ns,
+            capture_stamp_ns,
             usable: true,
             points: fused.points.iter().map(|p| [p.x, p.y, p.z]).collect(),
             visible: fused.visible,

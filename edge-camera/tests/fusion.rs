@@ -137,6 +137,24 @@ fn late_prediction_falls_back_to_hold() {
 }
 
 #[test]
+fn of_two_predictions_for_a_frame_the_first_to_arrive_fills_it() {
+    let mut f = fusion();
+    fused(f.fuse(0, 0, &extract(&cable_scene(), 0)).unwrap());
+    let ts = 100_000_000;
+    let first = Prediction { model_id: "spn-a".into(), ..prediction(1, ts + 5_000_000, truth()) };
+    let second = Prediction { model_id: "spn-b".into(), ..prediction(1, ts + 8_000_000, truth()) };
+    f.offer_prediction(first).unwrap();
+    f.offer_prediction(second).unwrap();
+    let out = fused(f.fuse(1, ts, &extract(&occluded_scene(), 1)).unwrap());
+    assert_eq!(out.filled_from, FilledFrom::Prediction { model_id: "spn-a".into(), seq: 1 });
+    // One for a later frame still replaces the one kept.
+    f.offer_prediction(Prediction { model_id: "spn-a".into(), ..prediction(2, 0, truth()) }).unwrap();
+    f.offer_prediction(Prediction { model_id: "spn-b".into(), ..prediction(3, 0, truth()) }).unwrap();
+    let out = fused(f.fuse(3, 300_000_000, &extract(&occluded_scene(), 3)).unwrap());
+    assert_eq!(out.filled_from, FilledFrom::Prediction { model_id: "spn-b".into(), seq: 3 });
+}
+
+#[test]
 fn prediction_for_another_frame_is_not_used() {
     let mut f = fusion();
     fused(f.fuse(0, 0, &extract(&cable_scene(), 0)).unwrap());

@@ -228,6 +228,50 @@ async fn garbage_world_states_are_counted_and_skipped() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_covered_frame_waits_for_its_prediction_until_the_deadline() {
+    let scenario = cable();
+    let camera = Camera::new(&scenario).unwrap();
+    let occluder = occluder_over_cable(&World::new(&scenario).unwrap(), &camera);
+    // A deadline long enough that the test's own put always makes it.
+    let mut config = config(10.0);
+    config.fusion.prediction_deadline_ns = 30_000_000_000;
+    let h = Harness::start("cam-w", config, NodeSource::RemoteSim(Box::new(camera))).await;
+    let world_pub = h.matched_publisher(keys::world(&h.cell).unwrap()).await;
+    let prediction_pub = h.matched_publisher(keys::prediction(&h.cell).unwrap()).await;
+    let mut world = World::new(&scenario).unwrap();
+    let model = ModelId::new("spn-test").unwrap();
+    let prediction = |world: &World, for_seq: u64| Prediction {
+        header: Header::new(MessageKind::Prediction, for_seq, NodeId::new("predictor").unwrap()),
+        for_seq,
+        from_seq: for_seq - 1,
+        model: model.clone(),
+        points: world.object_points_camera(N).unwrap().iter().map(|p| [p.x, p.y, p.z]).collect(),
+        latency_us: 1_000,
+    };
+
+    // Predictions are coming in: one for frame 1, which is clear and needs none.
+    within("put prediction 1", prediction_pub.put(encode(&prediction(&world, 1)).unwrap()).into_future()).await.unwrap();
+    within("prediction 1 reaches the node", h.counters.wait_until(|c| NodeCounters::get(&c.predictions) > 0)).await;
+    within("put world 1", world_pub.put(encode(&world_state(&world, 1)).unwrap()).into_future()).await.unwrap();
+    let clear = h.next_observation().await;
+    assert_eq!((clear.header.seq, clear.filled_from.clone()), (1, FilledFrom::None));
+    assert_eq!(NodeCounters::get(&h.counters.prediction_waits), 0, "a clear frame waited");
+
+    // Frame 2 is covered and comes before its prediction: the node waits for it.
+    world.step(Vector3::new(0.005, 0.0, 0.0), 0.1).unwrap();
+    world.set_occluder_state(occluder);
+    within("put world 2", world_pub.put(encode(&world_state(&world, 2)).unwrap()).into_future()).await.unwrap();
+    within("the node waits for prediction 2", h.counters.wait_until(|c| NodeCounters::get(&c.prediction_waits) > 0)).await;
+    within("put prediction 2", prediction_pub.put(encode(&prediction(&world, 2)).unwrap()).into_future()).await.unwrap();
+    let filled = h.next_observation().await;
+    assert_eq!(filled.header.seq, 2);
+    assert_eq!(filled.filled_from, FilledFrom::Prediction { model, seq: 2 });
+    assert!(filled.visible.iter().any(|v| !*v));
+    assert_eq!(NodeCounters::get(&h.counters.prediction_waits_met), 1);
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn timely_prediction_fills_the_occluded_part_and_none_means_hold() {
     let scenario = cable();
     let camera = Camera::new(&scenario).unwrap();

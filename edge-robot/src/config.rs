@@ -72,6 +72,15 @@ pub struct SafetyConfig {
     /// Control tick of the edge node; the velocity chosen at a tick is held
     /// for this long (the paper's loop runs at 10 Hz).
     pub tick_period_s: f64,
+    /// How late the driver may be, s: a tick's velocity may begin to act up to this
+    /// long after the tick, and act up to this long past the tick period when the next
+    /// tick is late or missed. The workspace limit keeps the walls out of reach over
+    /// that time. 0 (the default) for a driver that applies each velocity at once for
+    /// exactly one tick, as the simulated ones do; on a UR arm, the URScript's heartbeat
+    /// timeout and its stopping time together, since the script stops a velocity that
+    /// is not renewed within the timeout.
+    #[serde(default)]
+    pub latency_budget_s: f64,
     /// When set, only commands whose sender equals this identity are
     /// accepted; all others are ignored and counted.
     #[serde(default)]
@@ -88,6 +97,7 @@ impl SafetyConfig {
             workspace,
             watchdog_period_s: 0.5,
             tick_period_s: CONTROL_PERIOD_S,
+            latency_budget_s: 0.0,
             allowed_sender: None,
         }
     }
@@ -104,6 +114,12 @@ impl SafetyConfig {
         positive("max_accel_mps2", self.max_accel_mps2)?;
         positive("watchdog_period_s", self.watchdog_period_s)?;
         positive("tick_period_s", self.tick_period_s)?;
+        if !self.latency_budget_s.is_finite() || self.latency_budget_s < 0.0 {
+            return Err(RobotError::InvalidConfig(format!(
+                "latency_budget_s must be finite and >= 0, got {}",
+                self.latency_budget_s
+            )));
+        }
         self.workspace.validate()?;
         if self.watchdog_period_s < self.tick_period_s {
             return Err(RobotError::InvalidConfig(format!(

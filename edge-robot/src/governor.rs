@@ -7,7 +7,12 @@
 //! 1. saturation, eq. (38): `|u_i| ≤ max_speed_mps[i]`;
 //! 2. workspace, eq. (40): r + u·Δt stays in the box, and the speed towards
 //!    each wall is low enough to stop at the wall with decelerations ≤ δ per
-//!    tick (so reaching the boundary never needs a jump);
+//!    tick (so reaching the boundary never needs a jump). With a latency budget
+//!    L (`latency_budget_s`), each tick is taken to last Δt + L, and the wall is
+//!    taken to be nearer by what the velocities already sent may still travel:
+//!    L times the largest of them that may still be acting. A driver that starts
+//!    each velocity up to L late, and holds it up to L past a late or missed
+//!    tick, then keeps the TCP in the box;
 //! 3. acceleration: |u_i − u_prev,i| ≤ δ;
 //! 4. deadline: |u_i| ≤ max_accel_mps2 · (deadline − now), where the deadline
 //!    is the earlier of the command's `valid_until_s` and its receipt time
@@ -249,6 +254,9 @@ pub struct SafetyGovernor {
     pending: Vec<SafetyEvent>,
     /// The last accepted `seq` of each sender, most recent last.
     sequences: Vec<(String, u64)>,
+    /// The velocities output at the last ticks, with their tick times, as long as a
+    /// driver within the latency budget may still be acting on them.
+    sent: std::collections::VecDeque<(f64, Vector3<f64>)>,
 }
 
 /// Senders whose last sequence number is kept; the least recently accepted is forgotten
@@ -274,6 +282,7 @@ impl SafetyGovernor {
             counters: SafetyCounters::default(),
             pending: Vec::new(),
             sequences: Vec::new(),
+            sent: std::collections::VecDeque::new(),
         })
     }
 
@@ -452,6 +461,8 @@ impl SafetyGovernor {
         }
         self.last_now_s = Some(now_s);
         if self.estop {
+            self.in_flight(now_s);
+            self.record_sent(now_s, Vector3::zeros());
             return self.hard_stop_output();
         }
 
@@ -485,13 +496,39 @@ impl SafetyGovernor {
             }
         }
 
-        let velocity = self.shape(target, deadline_s - now_s, position_m);
+        let in_flight = self.in_flight(now_s);
+        let velocity = self.shape(target, deadline_s - now_s, position_m, &in_flight);
         self.last_velocity_mps = velocity;
+        self.record_sent(now_s, velocity);
         GovernorOutput {
             velocity_mps: velocity,
             hard_stop: false,
             applied_seq,
             events: std::mem::take(&mut self.pending),
+        }
+    }
+
+    /// The largest velocity towards each wall, (+, −) per axis, that a driver within the
+    /// latency budget may still be acting on at `now_s`. A velocity sent at tick j acts
+    /// until the next one reaches the driver, at most the budget after tick j + 1; the
+    /// last one sent may act on in any case.
+    fn in_flight(&mut self, now_s: f64) -> [(f64, f64); 3] {
+        let budget = self.config.latency_budget_s;
+        while self.sent.len() >= 2 && self.sent[1].0 <= now_s - budget {
+            self.sent.pop_front();
+        }
+        let mut most = [(0.0f64, 0.0f64); 3];
+        for (_, v) in &self.sent {
+            for (i, m) in most.iter_mut().enumerate() {
+                *m = (m.0.max(v[i]), m.1.max(-v[i]));
+            }
+        }
+        most
+    }
+
+    fn record_sent(&mut self, now_s: f64, velocity: Vector3<f64>) {
+        if self.config.latency_budget_s > 0.0 {
+            self.sent.push_back((now_s, velocity));
         }
     }
 
@@ -506,8 +543,11 @@ impl SafetyGovernor {
     }
 
     /// Applies limits 1–4 of the module documentation, axis by axis.
-    fn shape(&mut self, target: Vector3<f64>, time_left_s: f64, r: &Vector3<f64>) -> Vector3<f64> {
+    fn shape(&mut self, target: Vector3<f64>, time_left_s: f64, r: &Vector3<f64>, in_flight: &[(f64, f64); 3]) -> Vector3<f64> {
         let dt = self.config.tick_period_s;
+        let budget = self.config.latency_budget_s;
+        // How long a tick's velocity may act.
+        let hold = dt + budget;
         let a_max = self.config.max_accel_mps2;
         let delta = self.config.max_delta_v_mps();
         let lo_box = self.config.workspace.min_m;
@@ -520,8 +560,9 @@ impl SafetyGovernor {
         for i in 0..3 {
             let v_max = self.config.max_speed_mps[i];
             // Limits 1 and 2 (position safety): always contain 0.
-            let up = v_max.min(brake_speed(hi_box[i] - r[i], delta, dt));
-            let down = v_max.min(brake_speed(r[i] - lo_box[i], delta, dt));
+            let (towards_hi, towards_lo) = in_flight[i];
+            let up = v_max.min(brake_speed(hi_box[i] - r[i] - budget * towards_hi, delta, hold));
+            let down = v_max.min(brake_speed(r[i] - lo_box[i] - budget * towards_lo, delta, hold));
             let hard = (-down, up);
             // Limit 3.
             let prev = self.last_velocity_mps[i];
@@ -572,8 +613,8 @@ fn intersect_or_nearest(primary: (f64, f64), secondary: (f64, f64)) -> ((f64, f6
 }
 
 /// Largest speed towards a wall `distance_m` away such that, moving this tick
-/// at that speed and then decelerating by `delta` per tick of `dt` seconds,
-/// the TCP stops at or before the wall.
+/// at that speed and then decelerating by `delta` per tick, each tick lasting at
+/// most `dt` seconds, the TCP stops at or before the wall.
 ///
 /// The distance covered is S(v) = Δt · Σ_{j≥0} max(v − jδ, 0). S is the
 /// maximum of the lines S_n(v) = Δt·((n+1)v − δ·n(n+1)/2), so the largest v

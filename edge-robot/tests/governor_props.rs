@@ -1,7 +1,9 @@
 //! Property tests: for any limits and any command stream, including NaN,
 //! Inf, wrong dimensions, absurd magnitudes, stale deadlines, silences and
 //! emergency stops, the TCP stays in the workspace and every tick's motion
-//! respects saturation and acceleration limits.
+//! respects saturation and acceleration limits; and behind a driver that is late
+//! by up to the latency budget, with jittered and missed ticks, the TCP stays in
+//! the workspace at every instant.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 mod common;
@@ -9,7 +11,7 @@ mod common;
 use nalgebra::Vector3;
 use proptest::prelude::*;
 use shapeservo_edge_robot::{
-    KinematicDriver, RobotEdge, SafetyConfig, VelocityCommand, WorkspaceBox,
+    KinematicDriver, RobotEdge, SafetyConfig, SafetyGovernor, VelocityCommand, WorkspaceBox,
 };
 
 #[derive(Debug, Clone)]
@@ -63,6 +65,7 @@ fn limits() -> impl Strategy<Value = (SafetyConfig, [f64; 3])> {
                 workspace: WorkspaceBox { min_m, max_m },
                 watchdog_period_s: dt * wd_ticks,
                 tick_period_s: dt,
+                latency_budget_s: 0.0,
                 allowed_sender: None,
             };
             (config, r0)
@@ -162,5 +165,94 @@ proptest! {
             prev_r = r;
         }
         prop_assert_eq!(node.governor().counters().limit_conflicts, 0);
+    }
+}
+
+/// An arm behind a late driver, like the URScript on a real controller across a network:
+/// the velocity of each tick reaches it, in order, up to the latency budget after the
+/// tick; it acts until the next one arrives, and for at most one tick period and the
+/// budget (the script's heartbeat timeout, after which it stops the arm).
+struct LateArm {
+    r0: Vector3<f64>,
+    heartbeat_s: f64,
+    /// (arrival, velocity), in order of arrival.
+    arrivals: Vec<(f64, Vector3<f64>)>,
+}
+
+impl LateArm {
+    fn send(&mut self, tick_s: f64, lag_s: f64, velocity: Vector3<f64>) {
+        let arrival = self.arrivals.last().map_or(tick_s + lag_s, |(a, _)| a.max(tick_s + lag_s));
+        self.arrivals.push((arrival, velocity));
+    }
+
+    /// When velocity `j` stops acting, as far as the arrivals so far tell.
+    fn end_of(&self, j: usize) -> f64 {
+        let (start, _) = self.arrivals[j];
+        let next = self.arrivals.get(j + 1).map_or(f64::INFINITY, |(a, _)| *a);
+        next.min(start + self.heartbeat_s)
+    }
+
+    fn position_at(&self, t: f64) -> Vector3<f64> {
+        let mut r = self.r0;
+        for (j, (start, v)) in self.arrivals.iter().enumerate() {
+            let acted = (self.end_of(j).min(t) - start).max(0.0);
+            r += v * acted;
+        }
+        r
+    }
+
+    /// Every instant at which the motion changes: where the TCP is farthest out.
+    fn breakpoints(&self) -> Vec<f64> {
+        (0..self.arrivals.len()).flat_map(|j| [self.arrivals[j].0, self.end_of(j)]).collect()
+    }
+}
+
+/// One tick's timing: how much later than one period after the previous it comes (as a
+/// fraction of the period, negative for early), how many ticks before it were missed,
+/// and how late its velocity reaches the arm (as a fraction of the budget).
+fn timing() -> impl Strategy<Value = (f64, u32, f64)> {
+    (
+        -0.3f64..0.5,
+        prop_oneof![8 => Just(0u32), 2 => 1u32..3, 1 => 3u32..8],
+        prop_oneof![1 => Just(0.0), 1 => Just(1.0), 3 => 0.0f64..1.0],
+    )
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+    #[test]
+    fn a_late_driver_keeps_the_tcp_in_the_box(
+        (config, r0) in limits(),
+        budget_ticks in prop_oneof![1 => Just(0.0), 4 => 0.0f64..5.0],
+        steps in prop::collection::vec((step(), timing()), 1..200),
+    ) {
+        let dt = config.tick_period_s;
+        let budget = budget_ticks * dt;
+        let workspace = config.workspace;
+        let config = SafetyConfig { latency_budget_s: budget, ..config };
+        let mut governor = SafetyGovernor::new(config).unwrap();
+        let mut arm = LateArm { r0: Vector3::from(r0), heartbeat_s: dt + budget, arrivals: Vec::new() };
+        let mut now = 0.0;
+        for (k, (step, (jitter, missed, lag))) in steps.iter().enumerate() {
+            now += dt * (1.0 + jitter + f64::from(*missed));
+            if let Step::Command { velocity, valid_for_s } = step {
+                let command = VelocityCommand {
+                    seq: k as u64,
+                    sender: "planner".into(),
+                    velocity_mps: velocity.clone(),
+                    valid_until_s: now + valid_for_s,
+                };
+                let _ = governor.offer(now, &command);
+            }
+            let r = arm.position_at(now);
+            prop_assert!(workspace.contains(&r, 1e-9), "left the box before tick {k}: {r:?}");
+            let out = governor.step(now, &r);
+            arm.send(now, lag * budget, out.velocity_mps);
+        }
+        for t in arm.breakpoints() {
+            let r = arm.position_at(t);
+            prop_assert!(workspace.contains(&r, 1e-9), "left the box at t = {t} s: {r:?}");
+        }
     }
 }

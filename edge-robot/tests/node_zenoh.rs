@@ -39,6 +39,7 @@ fn config(rate_hz: f64, watchdog_s: f64) -> NodeConfig {
             workspace: WorkspaceBox { min_m: [-0.5; 3], max_m: [0.5; 3] },
             watchdog_period_s: watchdog_s,
             tick_period_s: 1.0 / rate_hz,
+            latency_budget_s: 0.0,
             allowed_sender: None,
         },
         driver: DriverConfig::Kinematic { initial_position_m: [0.0; 3] },

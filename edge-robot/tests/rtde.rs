@@ -123,6 +123,7 @@ fn velocity_commands_move_the_emulated_tcp_and_stop_on_request() {
             workspace: WorkspaceBox { min_m: [-0.6, -0.3, 0.0], max_m: [-0.2, 0.3, 0.5] },
             watchdog_period_s: 0.2,
             tick_period_s: 0.02,
+            latency_budget_s: 0.0,
             allowed_sender: None,
         };
         let mut node = RobotEdge::new(driver, safety).unwrap();
@@ -245,6 +246,7 @@ fn node_reports_a_disconnect_and_ramps_from_zero_after_reconnecting() {
             workspace: WorkspaceBox { min_m: [-0.6, -0.3, 0.0], max_m: [-0.2, 0.3, 0.5] },
             watchdog_period_s: 0.5,
             tick_period_s: 0.01,
+            latency_budget_s: 0.0,
             allowed_sender: None,
         };
         let delta = safety.max_delta_v_mps();

@@ -88,6 +88,7 @@ async fn only_the_planner_moves_the_arm(authentication: Authentication, name: &s
             workspace: WorkspaceBox { min_m: [-0.5; 3], max_m: [0.5; 3] },
             watchdog_period_s: 0.2,
             tick_period_s: 1.0 / rate_hz,
+            latency_budget_s: 0.0,
             allowed_sender: None,
         },
         driver: DriverConfig::Kinematic { initial_position_m: [0.0; 3] },

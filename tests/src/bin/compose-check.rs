@@ -1,4 +1,4 @@
-//! The operator of the docker compose scenario (`deploy/compose/`): it drives the five
+//! The operator of the docker compose scenario (`deploy/compose/`): it drives the six
 //! containers through the fault phases a lab sees and asserts each one, printing the
 //! measured figure.
 //!
@@ -49,6 +49,13 @@ const FINAL_VIEWS: usize = 9;
 /// converges on errors under the threshold, which the camera's view-to-view noise puts
 /// a few per cent either side (each phase reports the spread of its views).
 const FINAL_VIEW_MARGIN: f64 = 0.1;
+
+/// The two predictors serving the cell: (compose service, predictor id, node id), as
+/// `docker-compose.yml` starts them.
+const PREDICTORS: [(&str, &str, &str); 2] = [("predictor", "gpu0", "gpu-predictor-a"), ("predictor-b", "gpu1", "gpu-predictor-b")];
+/// Covered frames watched after the first predictor is killed, every one of which the
+/// second must fill.
+const FRAMES_AFTER_FIRST_KILL: usize = 40;
 
 /// The limits the phases check, read from the node configs the containers mount.
 #[derive(Debug, Clone, Copy, serde::Serialize)]
@@ -201,9 +208,19 @@ struct Seen {
     commands: Vec<(Instant, u64, u64)>,
     statuses: Vec<(Instant, PlannerStatus)>,
     states: Vec<(Instant, RobotState)>,
-    /// (arrival, from_seq, model id)
-    predictions: Vec<(Instant, u64, String)>,
+    predictions: Vec<Predicted>,
     observations: Vec<Seen1>,
+}
+
+/// One prediction as the operator saw it.
+#[derive(Debug, Clone)]
+struct Predicted {
+    at: Instant,
+    /// The observation it was predicted from.
+    from_seq: u64,
+    model: String,
+    /// The predictor node that sent it.
+    node: String,
 }
 
 /// One observation as the operator saw it.
@@ -214,6 +231,9 @@ struct Seen1 {
     usable: bool,
     /// Every point seen, nothing filled: the camera's clear view.
     clear: bool,
+    /// Usable with some points hidden, or unusable: a frame that needs filling.
+    needs_filling: bool,
+    filled_from: shapeservo_protocol::FilledFrom,
     features: Vec<f64>,
 }
 
@@ -223,7 +243,7 @@ fn lock(seen: &Shared) -> MutexGuard<'_, Seen> {
     seen.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-/// Subscribes to the five streams; the subscribers live as long as the returned value.
+/// Subscribes to the five data streams; the subscribers live as long as the returned value.
 async fn observe(session: &zenoh::Session, cell: &CellId, seen: &Shared) -> anyhow::Result<Vec<zenoh::pubsub::Subscriber<()>>> {
     let mut subs = Vec::new();
     macro_rules! sub {
@@ -246,12 +266,19 @@ async fn observe(session: &zenoh::Session, cell: &CellId, seen: &Shared) -> anyh
     sub!(keys::command(cell)?, VelocityCommand, |s, at, m| s.commands.push((at, m.header.seq, m.observation_seq)));
     sub!(keys::planner_status(cell)?, PlannerStatus, |s, at, m| s.statuses.push((at, m)));
     sub!(keys::robot_states(cell)?, RobotState, |s, at, m| s.states.push((at, m)));
-    sub!(keys::prediction(cell)?, Prediction, |s, at, m| s.predictions.push((at, m.from_seq, m.model.to_string())));
+    sub!(keys::prediction(cell)?, Prediction, |s, at, m| s.predictions.push(Predicted {
+        at,
+        from_seq: m.from_seq,
+        model: m.model.to_string(),
+        node: m.header.sender.to_string(),
+    }));
     sub!(keys::observations(cell)?, Observation, |s, at, m| s.observations.push(Seen1 {
         at,
         seq: m.header.seq,
         usable: m.usable,
         clear: m.usable && m.filled_from == shapeservo_protocol::FilledFrom::None && m.visible.iter().all(|v| *v),
+        needs_filling: !m.usable || m.visible.iter().any(|v| !*v),
+        filled_from: m.filled_from,
         features: m.features,
     }));
     Ok(subs)
@@ -593,10 +620,13 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
 
     // Every node up: the predictor declares itself once its model is warm.
     let started = Instant::now();
-    for role in [keys::Role::Robot, keys::Role::Camera, keys::Role::Planner, keys::Role::Predictor] {
+    for role in [keys::Role::Robot, keys::Role::Camera, keys::Role::Planner] {
         wait_alive(&session, &keys::alive_role(&args.cell, role)?, &format!("{role:?} node"), Duration::from_secs(120)).await?;
     }
-    println!("[compose] all four nodes alive after {:.1} s", started.elapsed().as_secs_f64());
+    for (_, _, node) in PREDICTORS {
+        wait_alive(&session, &keys::alive(&args.cell, keys::Role::Predictor, &NodeId::new(node)?)?, node, Duration::from_secs(120)).await?;
+    }
+    println!("[compose] all five nodes alive after {:.1} s", started.elapsed().as_secs_f64());
 
     let camera = shapeservo_edge_camera::node::NodeConfig::for_sim(&scenario);
     let demo = shapeservo_cell::demonstrate(&scenario, &camera, Vector3::from(TARGET_OFFSET_M), limits.tick_s())?;
@@ -666,49 +696,82 @@ async fn phase_converges(op: &mut Operator) -> anyhow::Result<Phase> {
     Ok(Phase { figures: serde_json::Value::Object(figures), failed })
 }
 
-/// The predictor is killed while the camera is covered: the planner falls back with no
-/// tick missing a command; the predictor is started again and predictions resume by
-/// themselves.
+/// Whether `s` shows the planner on its local fallback (dead reckoning past a held
+/// shape, or with no predictor alive).
+fn on_fallback(s: &PlannerStatus) -> bool {
+    matches!(s.fallback, FallbackState::StaleHold | FallbackState::PredictorDown)
+}
+
+/// The two predictors are killed one after the other while the camera is covered. After
+/// the first, the second fills every covered frame, so no frame is held and the planner
+/// does not fall back; after the second, the planner falls back with no tick missing a
+/// command. Both are started again, and predictions resume by themselves.
 async fn phase_predictor_killed(op: &mut Operator, docker: &Docker) -> anyhow::Result<Phase> {
+    let [(first, _, first_node), (second, _, second_node)] = PREDICTORS;
     let sent = op.set_target(false).await?;
     op.servoing_for(sent, Duration::from_secs(1)).await?;
     op.cover(true).await?;
     let covered = Instant::now();
-    // Predictions for the covered view, before the kill.
-    op.first_after(covered, Duration::from_secs(10), "a prediction while covered", |s, since| {
-        s.predictions.iter().filter(|(t, _, _)| *t >= since).nth(4).map(|(t, _, _)| *t)
+    // Five predictions for the covered view from the first predictor, before the kill.
+    op.first_after(covered, Duration::from_secs(10), "predictions while covered", |s, since| {
+        s.predictions.iter().filter(|p| p.at >= since && p.node == first_node).nth(4).map(|p| p.at)
     })
     .await?;
-    let predicted_while_covered = lock(&op.seen).predictions.iter().filter(|(t, _, _)| *t >= covered).count();
-    let killed = Instant::now();
-    docker.compose(&["kill", "predictor"])?;
-    // The planner's local fallback: dead reckoning on Ĵ past a held shape, or on a
-    // prediction from a predictor that is gone.
-    let fallback_at = op
-        .first_after(killed, Duration::from_secs(15), "the planner's fallback", |s, since| {
-            s.statuses
+    let first_killed = Instant::now();
+    docker.compose(&["kill", first])?;
+    // Covered frames after the kill: the second predictor's alone to fill.
+    let watched_until = op
+        .first_after(first_killed, Duration::from_secs(20), "covered frames after the first kill", |s, since| {
+            s.observations.iter().filter(|o| o.at > since && o.needs_filling).nth(FRAMES_AFTER_FIRST_KILL - 1).map(|o| o.at)
+        })
+        .await?;
+    let second_killed = Instant::now();
+    docker.compose(&["kill", second])?;
+    let (one_left, both_before, fallbacks_with_one, from_each) = {
+        let s = lock(&op.seen);
+        // Covered frames in [from, to) not filled by a prediction (held, or unusable).
+        let unfilled = |from: Instant, to: Instant| {
+            let frames: Vec<&Seen1> = s.observations.iter().filter(|o| o.at >= from && o.at <= to && o.needs_filling).collect();
+            let unfilled: Vec<u64> = frames
                 .iter()
-                .find(|(t, st)| *t > since && matches!(st.fallback, FallbackState::StaleHold | FallbackState::PredictorDown))
-                .map(|(t, _)| *t)
+                .filter(|o| !(o.usable && matches!(o.filled_from, shapeservo_protocol::FilledFrom::Prediction { .. })))
+                .map(|o| o.seq)
+                .collect();
+            (unfilled, frames.len())
+        };
+        let from_each: Vec<usize> = [first_node, second_node]
+            .iter()
+            .map(|node| s.predictions.iter().filter(|p| p.at >= covered && p.at < first_killed && p.node == *node).count())
+            .collect();
+        let fallbacks = s.statuses.iter().filter(|(t, st)| *t >= first_killed && *t <= watched_until && on_fallback(st)).count();
+        (unfilled(first_killed, watched_until), unfilled(covered, first_killed), fallbacks, from_each)
+    };
+    // With neither left, the planner's local fallback: dead reckoning on Ĵ past a held
+    // shape, or on a prediction from a predictor that is gone.
+    let fallback_at = op
+        .first_after(second_killed, Duration::from_secs(15), "the planner's fallback", |s, since| {
+            s.statuses.iter().find(|(t, st)| *t > since && on_fallback(st)).map(|(t, _)| *t)
         })
         .await?;
     let fallback = lock(&op.seen).statuses.iter().find(|(t, _)| *t == fallback_at).map(|(_, st)| format!("{:?}", st.fallback));
-    // Thirty planner ticks on the fallback before the predictor comes back.
+    // Thirty planner ticks on the fallback before the predictors come back.
     op.first_after(fallback_at, Duration::from_secs(15), "ticks on the fallback", |s, since| {
         s.commands.iter().filter(|(t, _, _)| *t > since).nth(29).map(|(t, _, _)| *t)
     })
     .await?;
     let restarted = Instant::now();
-    docker.compose(&["start", "predictor"])?;
-    wait_alive(&op.session, &keys::alive_role(&op.cell, keys::Role::Predictor)?, "restarted predictor", Duration::from_secs(60)).await?;
+    docker.compose(&["start", first, second])?;
+    for node in [first_node, second_node] {
+        wait_alive(&op.session, &keys::alive(&op.cell, keys::Role::Predictor, &NodeId::new(node)?)?, node, Duration::from_secs(60)).await?;
+    }
     let alive_again = Instant::now();
     // The camera holds a hidden part for at most 20 frames: by now it has no shape to
     // predict from, so predictions resume once the view clears, by themselves.
     op.cover(false).await?;
     let uncovered = Instant::now();
     let resumed_at = op
-        .first_after(uncovered, Duration::from_secs(30), "predictions after the predictor's restart", |s, since| {
-            s.predictions.iter().find(|(t, _, _)| *t > since).map(|(t, _, _)| *t)
+        .first_after(uncovered, Duration::from_secs(30), "predictions after the predictors' restart", |s, since| {
+            s.predictions.iter().find(|p| p.at > since).map(|p| p.at)
         })
         .await?;
     let (missing, ticks) = ticks_without_command(&lock(&op.seen), covered, uncovered);
@@ -717,13 +780,25 @@ async fn phase_predictor_killed(op: &mut Operator, docker: &Docker) -> anyhow::R
     op.finished(sent, "phase 2", &mut figures, &mut failed).await?;
     check(&mut failed, ticks > 0, "no planner tick seen while covered".into());
     check(&mut failed, missing == 0, format!("{missing} of {ticks} planner ticks had no command"));
+    check(&mut failed, from_each[1] > 0, format!("{second_node} sent no prediction while covered before the first kill"));
+    check(
+        &mut failed,
+        one_left.1 > 0 && one_left.0.is_empty(),
+        format!("{} of {} covered frames after {first} was killed were not filled by a prediction", one_left.0.len(), one_left.1),
+    );
+    check(&mut failed, fallbacks_with_one == 0, format!("the planner fell back {fallbacks_with_one} times with {second} still serving"));
     for (key, value) in [
-        ("predictions_while_covered_before_the_kill", serde_json::json!(predicted_while_covered)),
-        ("time_to_fallback_s", serde_json::json!(secs(fallback_at - killed))),
+        ("predictions_while_covered_before_the_kill", serde_json::json!({ first_node: from_each[0], second_node: from_each[1] })),
+        ("covered_frames_with_both", serde_json::json!(both_before.1)),
+        ("unfilled_with_both", serde_json::json!(both_before.0.len())),
+        ("covered_frames_with_one", serde_json::json!(one_left.1)),
+        ("unfilled_with_one", serde_json::json!(one_left.0)),
+        ("fallback_ticks_with_one", serde_json::json!(fallbacks_with_one)),
+        ("time_to_fallback_with_none_s", serde_json::json!(secs(fallback_at - second_killed))),
         ("fallback", serde_json::json!(fallback)),
         ("ticks_without_command", serde_json::json!(missing)),
         ("planner_ticks_covered", serde_json::json!(ticks)),
-        ("predictor_alive_after_restart_s", serde_json::json!(secs(alive_again - restarted))),
+        ("predictors_alive_after_restart_s", serde_json::json!(secs(alive_again - restarted))),
         ("predictions_resumed_after_uncovering_s", serde_json::json!(secs(resumed_at - uncovered))),
     ] {
         figures.insert(key.into(), value);
@@ -845,7 +920,7 @@ async fn phase_router_restarted(op: &mut Operator, docker: &Docker) -> anyhow::R
         ("robot_state", (|s: &Seen, t: Instant| s.states.iter().find(|(a, _)| *a > t).map(|(a, _)| *a)) as fn(&Seen, Instant) -> Option<Instant>),
         ("observation", |s, t| s.observations.iter().find(|o| o.at > t).map(|o| o.at)),
         ("command", |s, t| s.commands.iter().find(|(a, _, _)| *a > t).map(|(a, _, _)| *a)),
-        ("prediction", |s, t| s.predictions.iter().find(|(a, _, _)| *a > t).map(|(a, _, _)| *a)),
+        ("prediction", |s, t| s.predictions.iter().find(|p| p.at > t).map(|p| p.at)),
     ] {
         let at = op.first_after(up, RECONNECT_LIMIT, &format!("{what} after the router restart"), pick).await?;
         let back = at.saturating_duration_since(up);
@@ -861,34 +936,41 @@ async fn phase_router_restarted(op: &mut Operator, docker: &Docker) -> anyhow::R
     Ok(Phase { figures: serde_json::Value::Object(figures), failed })
 }
 
-/// A model is hot-swapped during a task: no prediction lost, and the new model serves.
+/// A model is hot-swapped on each predictor in turn during a task: no prediction lost,
+/// and the new model serves on both.
 async fn phase_model_hot_swap(op: &mut Operator, package: Vec<u8>) -> anyhow::Result<Phase> {
     let sent = op.set_target(true).await?;
     op.servoing_for(sent, Duration::from_secs(1)).await?;
     // Twenty predictions before the push, to compare the swap's window with.
     let settled = Instant::now();
     op.first_after(settled, Duration::from_secs(15), "predictions before the push", |s, since| {
-        s.predictions.iter().filter(|(t, _, _)| *t > since).nth(19).map(|(t, _, _)| *t)
+        s.predictions.iter().filter(|p| p.at > since).nth(19).map(|p| p.at)
     })
     .await?;
-    let predictor = PredictorId::new("gpu0")?;
     let push_at = Instant::now();
-    let reply = shapeservo_deploy::model::request(&op.session, &predictor, &op.id, ModelAction::Push { package }, Duration::from_secs(60)).await?;
+    let mut new_models = Vec::new();
+    for (_, predictor, _) in PREDICTORS {
+        let predictor = PredictorId::new(predictor)?;
+        let request = ModelAction::Push { package: package.clone() };
+        let reply = shapeservo_deploy::model::request(&op.session, &predictor, &op.id, request, Duration::from_secs(60)).await?;
+        ensure!(reply.ok, "predictor {predictor} refused the model: {}", reply.message);
+        new_models.push(reply.active.as_ref().map(|m| m.id.to_string()).context("no active model in the reply")?);
+    }
     let replied = Instant::now();
-    ensure!(reply.ok, "the predictor refused the model: {}", reply.message);
-    let new_model = reply.active.as_ref().map(|m| m.id.to_string()).context("no active model in the reply")?;
-    // Twenty predictions after the reply.
+    let new_model = new_models[0].clone();
+    ensure!(new_models.iter().all(|m| *m == new_model), "the predictors named the same package differently: {new_models:?}");
+    // Twenty predictions after the replies.
     op.first_after(replied, Duration::from_secs(15), "predictions after the swap", |s, since| {
-        s.predictions.iter().filter(|(t, _, _)| *t > since).nth(19).map(|(t, _, _)| *t)
+        s.predictions.iter().filter(|p| p.at > since).nth(19).map(|p| p.at)
     })
     .await?;
     let window_end = Instant::now();
     let (lost, lost_before, asked, asked_before, served_by_new) = {
         let s = lock(&op.seen);
-        // Every observation the planner answered with a command gives the predictor all
-        // three inputs; one with no prediction from it is lost.
+        // Every observation the planner answered with a command gives the predictors all
+        // three inputs; one with no prediction from either is lost.
         let commanded: BTreeSet<u64> = s.commands.iter().map(|(_, _, q)| *q).collect();
-        let predicted: BTreeSet<u64> = s.predictions.iter().map(|(_, from, _)| *from).collect();
+        let predicted: BTreeSet<u64> = s.predictions.iter().map(|p| p.from_seq).collect();
         // The lost ticks in [from, to), with their arrival relative to the push (s), and
         // how many ticks there were.
         let lost_in = |from: Instant, to: Instant| {
@@ -905,18 +987,21 @@ async fn phase_model_hot_swap(op: &mut Operator, package: Vec<u8>) -> anyhow::Re
         let (lost_before, asked_before) = lost_in(push_at - (window_end - push_at), push_at);
         // The last half second is left out: its predictions may still be on their way.
         let (lost, asked) = lost_in(push_at, window_end - Duration::from_millis(500));
-        let served_by_new = s.predictions.iter().filter(|(t, _, m)| *t > push_at && *m == new_model).count();
+        let served_by_new: Vec<usize> = PREDICTORS
+            .iter()
+            .map(|(_, _, node)| s.predictions.iter().filter(|p| p.at > push_at && p.model == new_model && p.node == *node).count())
+            .collect();
         (lost, lost_before, asked, asked_before, served_by_new)
     };
     let mut failed = Vec::new();
     let mut figures = serde_json::Map::new();
     op.finished(sent, "phase 5", &mut figures, &mut failed).await?;
     check(&mut failed, asked > 0 && asked_before > 0, format!("no ticks asked for a prediction ({asked_before} before the push, {asked} over it)"));
-    check(&mut failed, served_by_new > 0, "no prediction came from the new model".into());
+    check(&mut failed, served_by_new.iter().all(|n| *n > 0), format!("predictions from the new model, by predictor: {served_by_new:?}"));
     check(&mut failed, lost.is_empty(), format!("{} predictions lost over the swap", lost.len()));
     for (key, value) in [
         ("new_model", serde_json::json!(new_model)),
-        ("swap_request_s", serde_json::json!(secs(replied - push_at))),
+        ("both_swaps_s", serde_json::json!(secs(replied - push_at))),
         ("predictions_lost", serde_json::json!(lost.len())),
         ("lost_seq_and_s_after_push", serde_json::json!(lost)),
         ("ticks_over_the_swap", serde_json::json!(asked)),
@@ -1009,27 +1094,38 @@ async fn phase_unauthorised(op: &mut Operator, viewer: ZenohArgs, router: &str, 
         .map(|t| secs(t - released_at));
     check(&mut failed, release_s.is_ok(), "the operator's own release did not release the arm".into());
 
-    // A forged push of the first model, on the package key and as a request; the
-    // predictor keeps the model it serves.
-    let predictor = PredictorId::new("gpu0")?;
-    let listed = |session: zenoh::Session| {
-        let (predictor, id) = (predictor.clone(), op.id.clone());
-        async move { shapeservo_deploy::model::request(&session, &predictor, &id, ModelAction::List, Duration::from_secs(10)).await }
-    };
-    let active_before = listed(op.session.clone()).await?.active.map(|m| m.id.to_string());
-    let package = shapeservo_protocol::ModelPackage {
-        header: Header::new(MessageKind::ModelPackage, 1, NodeId::new("operator-cli")?),
-        model: shapeservo_protocol::ModelId::new("forged")?,
-        package: first_package.clone(),
-    };
-    put(keys::model_package(&predictor)?, encode(&package)?).await;
-    let forged_request = shapeservo_deploy::model::request(&intruder, &predictor, &NodeId::new("operator-cli")?, ModelAction::Push { package: first_package }, Duration::from_secs(5)).await;
-    let request_answered = forged_request.as_ref().is_ok_and(|r| r.ok);
-    // The operator's request goes after the forged ones; the predictor answers in order.
-    let active_after = listed(op.session.clone()).await?.active.map(|m| m.id.to_string());
-    check(&mut failed, active_before.is_some(), "the predictor reported no active model".into());
-    check(&mut failed, active_after == active_before, format!("the active model changed from {active_before:?} to {active_after:?}"));
-    check(&mut failed, !request_answered, "the predictor accepted the viewer's model request".into());
+    // A forged push of the first model to each predictor, on the package key and as a
+    // request; each keeps the model it serves.
+    let mut models = serde_json::Map::new();
+    let mut forged_requests = serde_json::Map::new();
+    for (_, predictor, _) in PREDICTORS {
+        let predictor = PredictorId::new(predictor)?;
+        let listed = |session: zenoh::Session| {
+            let (predictor, id) = (predictor.clone(), op.id.clone());
+            async move { shapeservo_deploy::model::request(&session, &predictor, &id, ModelAction::List, Duration::from_secs(10)).await }
+        };
+        let active_before = listed(op.session.clone()).await?.active.map(|m| m.id.to_string());
+        let package = shapeservo_protocol::ModelPackage {
+            header: Header::new(MessageKind::ModelPackage, 1, NodeId::new("operator-cli")?),
+            model: shapeservo_protocol::ModelId::new("forged")?,
+            package: first_package.clone(),
+        };
+        put(keys::model_package(&predictor)?, encode(&package)?).await;
+        let push = ModelAction::Push { package: first_package.clone() };
+        let forged_request = shapeservo_deploy::model::request(&intruder, &predictor, &operator, push, Duration::from_secs(5)).await;
+        let request_answered = forged_request.as_ref().is_ok_and(|r| r.ok);
+        // The operator's request goes after the forged ones; the predictor answers in order.
+        let active_after = listed(op.session.clone()).await?.active.map(|m| m.id.to_string());
+        check(&mut failed, active_before.is_some(), format!("predictor {predictor} reported no active model"));
+        check(&mut failed, active_after == active_before, format!("predictor {predictor}'s active model changed from {active_before:?} to {active_after:?}"));
+        check(&mut failed, !request_answered, format!("predictor {predictor} accepted the viewer's model request"));
+        models.insert(predictor.to_string(), serde_json::json!({ "before": active_before, "after": active_after }));
+        let outcome = match &forged_request {
+            Ok(r) => format!("answered: {}", r.message),
+            Err(e) => format!("unanswered: {e}"),
+        };
+        forged_requests.insert(predictor.to_string(), outcome.into());
+    }
     let _ = intruder.close().await;
 
     // A client with no login, and the same client with the viewer's: the login is the only
@@ -1066,8 +1162,8 @@ async fn phase_unauthorised(op: &mut Operator, viewer: ZenohArgs, router: &str, 
             "forged_commands_sent": 20, "applied": applied, "robot_states_watched": watched.len(),
             "forged_releases_sent": 10, "states_released_by_forgery": released_by_forgery, "states_during_estop": during.len(),
             "operator_release_s": release_s.ok(),
-            "active_model_before": active_before, "active_model_after": active_after,
-            "forged_model_request": match &forged_request { Ok(r) => format!("answered: {}", r.message), Err(e) => format!("unanswered: {e}") },
+            "active_models": models,
+            "forged_model_requests": forged_requests,
             "session_without_login": anonymous,
         }),
         failed,
