@@ -620,13 +620,18 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
 
     // Every node up: the predictor declares itself once its model is warm.
     let started = Instant::now();
-    for role in [keys::Role::Robot, keys::Role::Camera, keys::Role::Planner] {
+    for role in [keys::Role::Robot, keys::Role::Camera, keys::Role::Planner, keys::Role::Predictor] {
         wait_alive(&session, &keys::alive_role(&args.cell, role)?, &format!("{role:?} node"), Duration::from_secs(120)).await?;
     }
+    // Both predictors, each by name; one that serves another cell is reported, and the
+    // phases that need it fail on what it did not do.
     for (_, _, node) in PREDICTORS {
-        wait_alive(&session, &keys::alive(&args.cell, keys::Role::Predictor, &NodeId::new(node)?)?, node, Duration::from_secs(120)).await?;
+        let key = keys::alive(&args.cell, keys::Role::Predictor, &NodeId::new(node)?)?;
+        if let Err(error) = wait_alive(&session, &key, node, Duration::from_secs(30)).await {
+            println!("[compose] {error}: the phases that need it will fail");
+        }
     }
-    println!("[compose] all five nodes alive after {:.1} s", started.elapsed().as_secs_f64());
+    println!("[compose] nodes alive after {:.1} s", started.elapsed().as_secs_f64());
 
     let camera = shapeservo_edge_camera::node::NodeConfig::for_sim(&scenario);
     let demo = shapeservo_cell::demonstrate(&scenario, &camera, Vector3::from(TARGET_OFFSET_M), limits.tick_s())?;
@@ -746,6 +751,31 @@ async fn phase_predictor_killed(op: &mut Operator, docker: &Docker) -> anyhow::R
         let fallbacks = s.statuses.iter().filter(|(t, st)| *t >= first_killed && *t <= watched_until && on_fallback(st)).count();
         (unfilled(first_killed, watched_until), unfilled(covered, first_killed), fallbacks, from_each)
     };
+    let mut failed = Vec::new();
+    let mut figures = serde_json::Map::new();
+    check(&mut failed, from_each[1] > 0, format!("{second_node} sent no prediction while covered before the first kill"));
+    check(
+        &mut failed,
+        one_left.1 > 0 && one_left.0.is_empty(),
+        format!("{} of {} covered frames after {first} was killed were not filled by a prediction", one_left.0.len(), one_left.1),
+    );
+    check(&mut failed, fallbacks_with_one == 0, format!("the planner fell back {fallbacks_with_one} times with {second} still serving"));
+    for (key, value) in [
+        ("predictions_while_covered_before_the_kill", serde_json::json!({ first_node: from_each[0], second_node: from_each[1] })),
+        ("covered_frames_with_both", serde_json::json!(both_before.1)),
+        ("unfilled_with_both", serde_json::json!(both_before.0.len())),
+        ("covered_frames_with_one", serde_json::json!(one_left.1)),
+        ("unfilled_with_one", serde_json::json!(one_left.0)),
+        ("fallback_ticks_with_one", serde_json::json!(fallbacks_with_one)),
+    ] {
+        figures.insert(key.into(), value);
+    }
+    if !failed.is_empty() {
+        // What follows would fail only on this failure's consequences.
+        docker.compose(&["start", first, second])?;
+        op.cover(false).await?;
+        return Ok(Phase { figures: serde_json::Value::Object(figures), failed });
+    }
     // With neither left, the planner's local fallback: dead reckoning on Ĵ past a held
     // shape, or on a prediction from a predictor that is gone.
     let fallback_at = op
@@ -775,25 +805,10 @@ async fn phase_predictor_killed(op: &mut Operator, docker: &Docker) -> anyhow::R
         })
         .await?;
     let (missing, ticks) = ticks_without_command(&lock(&op.seen), covered, uncovered);
-    let mut failed = Vec::new();
-    let mut figures = serde_json::Map::new();
     op.finished(sent, "phase 2", &mut figures, &mut failed).await?;
     check(&mut failed, ticks > 0, "no planner tick seen while covered".into());
     check(&mut failed, missing == 0, format!("{missing} of {ticks} planner ticks had no command"));
-    check(&mut failed, from_each[1] > 0, format!("{second_node} sent no prediction while covered before the first kill"));
-    check(
-        &mut failed,
-        one_left.1 > 0 && one_left.0.is_empty(),
-        format!("{} of {} covered frames after {first} was killed were not filled by a prediction", one_left.0.len(), one_left.1),
-    );
-    check(&mut failed, fallbacks_with_one == 0, format!("the planner fell back {fallbacks_with_one} times with {second} still serving"));
     for (key, value) in [
-        ("predictions_while_covered_before_the_kill", serde_json::json!({ first_node: from_each[0], second_node: from_each[1] })),
-        ("covered_frames_with_both", serde_json::json!(both_before.1)),
-        ("unfilled_with_both", serde_json::json!(both_before.0.len())),
-        ("covered_frames_with_one", serde_json::json!(one_left.1)),
-        ("unfilled_with_one", serde_json::json!(one_left.0)),
-        ("fallback_ticks_with_one", serde_json::json!(fallbacks_with_one)),
         ("time_to_fallback_with_none_s", serde_json::json!(secs(fallback_at - second_killed))),
         ("fallback", serde_json::json!(fallback)),
         ("ticks_without_command", serde_json::json!(missing)),
