@@ -252,6 +252,8 @@ pub async fn run_node(
         bad_world_states = NodeCounters::get(&counters.bad_world_states),
         bad_predictions = NodeCounters::get(&counters.bad_predictions),
         predictions = NodeCounters::get(&counters.predictions),
+        prediction_waits = NodeCounters::get(&counters.prediction_waits),
+        prediction_waits_met = NodeCounters::get(&counters.prediction_waits_met),
         "camera edge node stopped"
     );
     exit
