@@ -9,6 +9,10 @@
 //! - T1 and T2 (eq. 24): means over the ticks that report them.
 //! - Workspace violations: servo ticks whose robot position lies outside the task box.
 //! - Governed ticks: servo ticks on which the robot edge's governor changed the command.
+//! - Occlusion compensation, over the occluded ticks: the fill error (mean distance of the
+//!   fused hidden points from the same points in the clear view), the gap between the
+//!   planner's error and the clear-view error, and at each exit of the occluder the jump
+//!   of the planner's error; the last two as fractions of ‖s* − s_0‖.
 
 use serde::{Deserialize, Serialize};
 
@@ -37,6 +41,27 @@ pub struct TracePoint {
     pub visible_fraction: f64,
     /// Whether a fallback shaped the command.
     pub fallback: bool,
+    /// Mean distance, m, of the points the camera did not see (filled by the fusion) from
+    /// the same points of the clear view: how far the fill is from the truth.
+    #[serde(default)]
+    pub fill_error_m: Option<f64>,
+}
+
+/// The fill error of one observation: the mean distance of its hidden points (`visible`
+/// false) from the same points of the clear view, m. None when nothing is hidden or the
+/// shapes differ in size.
+pub fn fill_error(fused: &[[f64; 3]], visible: &[bool], clear: &[[f64; 3]]) -> Option<f64> {
+    if fused.len() != clear.len() || fused.len() != visible.len() {
+        return None;
+    }
+    mean(
+        fused
+            .iter()
+            .zip(clear)
+            .zip(visible)
+            .filter(|(_, seen)| !**seen)
+            .map(|((a, b), _)| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()),
+    )
 }
 
 /// An axis-aligned box, m.
@@ -81,6 +106,17 @@ pub struct Metrics {
     pub governed_ticks: u64,
     pub occluded_ticks: u64,
     pub fallback_ticks: u64,
+    /// Mean fill error over the occluded ticks with hidden points, m.
+    #[serde(default)]
+    pub fill_error_mean_m: Option<f64>,
+    /// Mean |planner's error − clear-view error| over the occluded ticks, as a fraction of
+    /// ‖s* − s_0‖.
+    #[serde(default)]
+    pub occluded_error_gap: Option<f64>,
+    /// Largest jump |e_k − e_{k−1}| of the planner's error at the first clear tick after an
+    /// occluded one, as a fraction of ‖s* − s_0‖.
+    #[serde(default)]
+    pub exit_jump: Option<f64>,
 }
 
 /// Tolerance of the workspace check: the MPC's solver tolerance and the sim's substeps
@@ -148,6 +184,17 @@ pub fn compute(trace: &[TracePoint], threshold: f64, converged: bool, final_erro
         governed_ticks: trace.iter().filter(|t| governed(&t.u, &t.applied)).count() as u64,
         occluded_ticks: trace.iter().filter(|t| t.occluded).count() as u64,
         fallback_ticks: trace.iter().filter(|t| t.fallback).count() as u64,
+        fill_error_mean_m: mean(trace.iter().filter(|t| t.occluded).filter_map(|t| t.fill_error_m)),
+        occluded_error_gap: mean(
+            trace.iter().filter(|t| t.occluded).filter_map(|t| t.error.map(|e| (e - t.true_error).abs() / initial_error)),
+        )
+        .filter(|g| g.is_finite()),
+        exit_jump: trace
+            .windows(2)
+            .filter(|w| w[0].occluded && !w[1].occluded)
+            .filter_map(|w| Some((w[1].error? - w[0].error?).abs() / initial_error))
+            .filter(|j| j.is_finite())
+            .reduce(f64::max),
     }
 }
 
@@ -178,6 +225,7 @@ mod tests {
             occluded: false,
             visible_fraction: 1.0,
             fallback: false,
+            fill_error_m: None,
         }
     }
 
@@ -223,6 +271,43 @@ mod tests {
         assert_eq!(m.governed_ticks, 1);
         assert_eq!((m.occluded_ticks, m.fallback_ticks), (1, 1));
         assert_eq!((m.initial_error, m.final_error, m.converged), (1.0, 0.0045, true));
+        // No fill measured; the occluder leaves at tick 6, where the error goes from 0.01
+        // to 0.004.
+        assert_eq!(m.fill_error_mean_m, None);
+        assert!((m.exit_jump.unwrap() - 0.006).abs() < 1e-12, "{:?}", m.exit_jump);
+        assert_eq!(m.occluded_error_gap, Some(0.0));
+    }
+
+    /// Two occlusions, worked out by hand, with ‖s* − s_0‖ = 2: the gaps |e − e_clear| of
+    /// the occluded ticks are 0.2, 0.4 and 0.6 (mean 0.4, a fraction 0.2); the exits jump
+    /// by |1.0 − 1.2| = 0.2 and |0.3 − 0.9| = 0.6 (the larger, 0.3 of the task).
+    #[test]
+    fn occlusion_metrics_match_a_hand_computed_log() {
+        let rows = [(2.0, 2.0, false, None), (1.2, 1.0, true, Some(0.004)), (1.0, 1.0, false, None), (0.9, 0.5, true, Some(0.002)), (0.9, 0.3, true, None), (0.3, 0.3, false, None)];
+        let trace: Vec<TracePoint> = rows
+            .iter()
+            .enumerate()
+            .map(|(k, &(error, true_error, occluded, fill))| TracePoint {
+                true_error,
+                occluded,
+                fill_error_m: fill,
+                ..point(k as u64, error, [0.0; 3])
+            })
+            .collect();
+        let m = compute(&trace, 0.01, true, 0.3, &Box3 { min_m: [-1.0; 3], max_m: [1.0; 3] });
+        assert!((m.fill_error_mean_m.unwrap() - 0.003).abs() < 1e-12);
+        assert!((m.occluded_error_gap.unwrap() - 0.2).abs() < 1e-12, "{:?}", m.occluded_error_gap);
+        assert!((m.exit_jump.unwrap() - 0.3).abs() < 1e-12, "{:?}", m.exit_jump);
+    }
+
+    #[test]
+    fn the_fill_error_is_measured_on_the_hidden_points_only() {
+        let clear = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]];
+        let fused = [[0.5, 0.0, 0.0], [1.0, 0.3, 0.0], [2.0, 0.0, 0.1]];
+        let e = fill_error(&fused, &[true, false, false], &clear).unwrap();
+        assert!((e - 0.2).abs() < 1e-12, "{e}");
+        assert_eq!(fill_error(&fused, &[true; 3], &clear), None);
+        assert_eq!(fill_error(&fused[..2], &[false; 2], &clear), None);
     }
 
     #[test]

@@ -40,7 +40,7 @@ for phase in "${phases[@]}"; do
     3|4) edit_json "$robot" "c['safety']['watchdog_period_s']=5.0" "$work/robot.json"
        env=(SHAPESERVO_ROBOT_CONFIG="$work/robot.json"); expect="the cell requires" ;;
     5) if [ ! -s "$models/compose-loop.spn" ]; then
-         OMP_NUM_THREADS=2 "$bin/shapeservo-train" --object loop --seed 3 --samples 100 --seconds 2 --out "$models/compose-loop.spn"
+         OMP_NUM_THREADS=2 "$bin/shapeservo-train" --object loop --seed 3 --samples 100 --seconds 2 --force --out "$models/compose-loop.spn"
        fi
        env=(SHAPESERVO_SWAP_MODEL="$models/compose-loop.spn"); expect="refused the model" ;;
     6) sed 's/{ rules: \["planner-publishes", "planner-is-alive"\], subjects: \["planner"\] }/{ rules: ["planner-publishes", "planner-is-alive"], subjects: ["planner", "viewer"] }/' \

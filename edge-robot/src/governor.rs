@@ -41,8 +41,9 @@
 //! Position limits (1, 2) take precedence over acceleration (3), which takes
 //! precedence over the deadline envelope (4). Position and acceleration can
 //! only conflict if the robot did not move as commanded (it was pushed
-//! outside the box, or its tracking lags); such ticks are counted as
-//! `limit_conflicts`.
+//! outside the box, or its tracking lags), or, with a latency budget, when a
+//! faster velocity sent a few ticks before still counts as acting; such ticks
+//! are counted as `limit_conflicts`.
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};

@@ -93,7 +93,7 @@ pub fn metrics_row(r: &RunResult) -> String {
     let m = &r.metrics;
     let opt = |v: Option<u64>| v.map_or("–".into(), |v| v.to_string());
     format!(
-        "| {} | {} | {} | {} | {} | {} | {} | {:.1} | {:.2e} | {:.2e} | {} | {} | {:.1} | {} |",
+        "| {} | {} | {} | {} | {} | {} | {} | {:.1} | {:.2e} | {:.2e} | {} | {} | {:.1} | {} | {} | {} | {} |",
         r.scenario.object.experiment(),
         r.scenario.method.label(),
         r.scenario.seed,
@@ -114,10 +114,13 @@ pub fn metrics_row(r: &RunResult) -> String {
         m.workspace_violations,
         m.max_workspace_excess_m * 1e3,
         m.occluded_ticks,
+        m.fill_error_mean_m.map_or("–".into(), |v| format!("{:.2}", v * 1e3)),
+        m.occluded_error_gap.map_or("–".into(), |v| format!("{:.1} %", v * 100.0)),
+        m.exit_jump.map_or("–".into(), |v| format!("{:.1} %", v * 100.0)),
     )
 }
 
-const METRICS_HEADER: &str = "| experiment | method | seed | converged | T_max | t_d | t_s | d_eff mm | ‖s*−s_0‖ | final ‖s*−s‖ (clear view) | Q3 mean | workspace violations | max excess mm | occluded ticks |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+const METRICS_HEADER: &str = "| experiment | method | seed | converged | T_max | t_d | t_s | d_eff mm | ‖s*−s_0‖ | final ‖s*−s‖ (clear view) | Q3 mean | workspace violations | max excess mm | occluded ticks | fill error mm | occluded gap | exit jump |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
 
 const SEEDS_HEADER: &str = "| experiment | method | converged | final ‖s*−s‖ / threshold | T_max | t_d | t_s | d_eff mm | workspace violations (ticks) | world failed | RTM updates at the iteration bound |\n|---|---|---|---|---|---|---|---|---|---|---|\n";
 

@@ -217,6 +217,10 @@ pub fn run(scenario: &ExperimentScenario, filler: &Filler, log: Option<&Path>) -
                 occluded: tick.occluded,
                 visible_fraction: tick.observation.as_ref().map_or(0.0, |o| o.visible_fraction()),
                 fallback: tick.planner.status.fallback,
+                fill_error_m: match (tick.observation.as_ref().filter(|o| o.usable), &tick.clear_points) {
+                    (Some(obs), Some(clear)) => shapeservo_cell::metrics::fill_error(&obs.points, &obs.visible, clear),
+                    _ => None,
+                },
             }),
         }
         // The world may refuse where a controller drove it (a quasi-static solve that does

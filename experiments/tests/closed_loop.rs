@@ -41,15 +41,24 @@ fn cm3_servoes_the_cable_to_its_target_under_the_occluder() {
     assert!(snapshot.visible.iter().any(|v| !v));
     // The camera edge sees the cable within a few millimetres of the truth.
     assert!(r.observation_error_m.unwrap() < 0.01, "{:?}", r.observation_error_m);
+    // Occlusion compensation is measured on the occluded ticks.
+    let filled = r.trace.iter().filter(|t| t.occluded && t.fill_error_m.is_some()).count();
+    assert!(filled > 0, "no occluded tick had its fill measured");
+    let fill = m.fill_error_mean_m.expect("a fill error");
+    assert!(fill.is_finite() && fill > 0.0, "fill error {fill}");
+    assert!(m.occluded_error_gap.is_some_and(f64::is_finite), "{:?}", m.occluded_error_gap);
     println!(
-        "CM3 cable: T_max {} t_d {:?} t_s {:?} d_eff {:.1} mm, error {:.3e} -> {:.3e}, {} occluded ticks",
+        "CM3 cable: T_max {} t_d {:?} t_s {:?} d_eff {:.1} mm, error {:.3e} -> {:.3e}, {} occluded ticks, fill error {:.2} mm, gap {:?}, exit jump {:?}",
         m.t_max,
         m.t_d,
         m.t_s,
         m.d_eff_m * 1e3,
         m.initial_error,
         m.final_error,
-        m.occluded_ticks
+        m.occluded_ticks,
+        fill * 1e3,
+        m.occluded_error_gap,
+        m.exit_jump
     );
 }
 

@@ -37,6 +37,10 @@ pub struct TrainingSummary {
     pub validation_mean_point_error_m: f64,
     /// The same for the "no change" predictor, for comparison, m.
     pub validation_no_change_error_m: f64,
+    /// The same for the linear model c̄_k + J_c·u_k, J_c fitted on the training split, m
+    /// (absent in packages written before it was measured, and where Σ u uᵀ is singular).
+    #[serde(default)]
+    pub validation_linear_error_m: Option<f64>,
     pub seconds: f64,
     pub seed: u64,
     pub learning_rate: f64,

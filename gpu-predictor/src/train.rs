@@ -242,6 +242,7 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
                 validation_loss,
                 validation_mean_point_error_m: 0.0,
                 validation_no_change_error_m: 0.0,
+                validation_linear_error_m: None,
                 seconds: 0.0,
                 seed: options.seed,
                 learning_rate: options.learning_rate,
@@ -266,12 +267,22 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
     let n_val = errors.len().max(1) as f64;
     let mean_error = errors.iter().sum::<f64>() / n_val;
     let no_change = val_set.iter().map(|s| mean_point_error(&s.input.c_k, &s.c_next)).sum::<f64>() / n_val;
+    // The linear baseline on the same split; a training set whose u does not excite every
+    // axis has no J_c, and then no figure.
+    let linear = match crate::eval::LinearJacobian::fit(&train_set) {
+        Ok(jc) => Some(val_set.iter().map(|s| mean_point_error(&jc.predict(&s.input), &s.c_next)).sum::<f64>() / n_val),
+        Err(error) => {
+            tracing::warn!(%error, "no linear J_c baseline");
+            None
+        }
+    };
     let mut order: Vec<usize> = (0..errors.len()).collect();
     order.sort_by(|&a, &b| errors[a].total_cmp(&errors[b]));
     let median = order.get(order.len() / 2).copied().unwrap_or(0);
     let t = &mut package.metadata;
     t.training.validation_mean_point_error_m = mean_error;
     t.training.validation_no_change_error_m = no_change;
+    t.training.validation_linear_error_m = linear;
     t.training.seconds = started.elapsed().as_secs_f64();
     if let (Some(sample), Some(pred)) = (val_set.get(median), predictions.get(median)) {
         t.canary = Canary { sample: sample.clone(), expected_prediction: pred.clone(), expected_error_m: errors[median] };
@@ -281,6 +292,7 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
         best_epoch,
         val_error_m = mean_error,
         no_change_m = no_change,
+        linear_m = ?linear,
         "spn trained"
     );
     Ok(package)
@@ -309,6 +321,7 @@ pub fn untrained(config: &SpnConfig, canary: Sample, seed: u64, device: Device) 
                 validation_loss: Vec::new(),
                 validation_mean_point_error_m: 0.0,
                 validation_no_change_error_m: mean_point_error(&canary.input.c_k, &canary.c_next),
+                validation_linear_error_m: None,
                 seconds: 0.0,
                 seed,
                 learning_rate: 0.0,

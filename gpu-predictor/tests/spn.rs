@@ -178,6 +178,28 @@ fn short_training_lowers_the_validation_loss() {
 }
 
 #[test]
+fn a_training_set_with_a_bad_sample_is_refused_naming_it() {
+    let cfg = SpnConfig::new("cable", N);
+    let train_on = |data: &[Sample]| train(data, &cfg, &quick_options(3, 1)).map(|_| ()).expect_err("a bad sample was trained on");
+    let mut nan = trajectory(40, 6, N);
+    nan[17].input.c_k[3][1] = f64::NAN;
+    let mut inf = trajectory(40, 6, N);
+    inf[5].c_next[0][2] = f64::INFINITY;
+    let mut short = trajectory(40, 6, N);
+    short[29].c_next.pop();
+    let mut bad_u = trajectory(40, 6, N);
+    bad_u[2].input.u_k[0] = f64::NEG_INFINITY;
+    let got_short = format!("got {}", N - 1);
+    for (data, sample, what) in [(&nan, 17, "non-finite"), (&inf, 5, "finite points"), (&short, 29, got_short.as_str()), (&bad_u, 2, "non-finite")] {
+        let error = train_on(data).to_string();
+        assert!(error.contains(&format!("sample {sample}:")) && error.contains(what), "{error}");
+    }
+    // The training set's N against the model's: the first wrong sample is named.
+    let error = train(&trajectory(40, 6, N), &SpnConfig::new("cable", 2 * N), &quick_options(3, 1)).map(|_| ()).unwrap_err().to_string();
+    assert!(error.contains("sample 0:") && error.contains(&format!("the model expects {}", 2 * N)), "{error}");
+}
+
+#[test]
 fn corrupt_wrong_n_and_nan_packages_are_rejected_while_the_old_model_serves() {
     let (a, _, pkg_a) = packages();
     let registry = ModelRegistry::start(a, compat(), Device::Cpu, no_warm_up()).expect("start");
@@ -430,17 +452,31 @@ fn pytorch_and_torchscript_agree_with_rust_on_the_same_weights() {
 }
 
 /// The trainer binary end to end: babble in the sim, train briefly, write a package that
-/// loads and predicts.
+/// loads and predicts; it prints the held-out comparison, and a model that loses to "no
+/// change" is written only with `--force`.
 #[test]
 fn the_trainer_writes_a_package_that_serves() {
     let out = std::env::temp_dir().join(format!("shapeservo-train-{}.spn", std::process::id()));
-    let status = std::process::Command::new(env!("CARGO_BIN_EXE_shapeservo-train"))
-        .args(["--object", "cable", "--samples", "40", "--seconds", "3", "--max-epochs", "2", "--batch-size", "16"])
-        .arg("--out")
-        .arg(&out)
-        .status()
-        .expect("the trainer runs");
-    assert!(status.success());
+    let trainer = |extra: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_shapeservo-train"))
+            .args(["--object", "cable", "--samples", "40", "--held-out", "12", "--batch-size", "16"])
+            .args(extra)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .expect("the trainer runs")
+    };
+    // Next to no training: it loses to "no change", and nothing is written.
+    let untrained = trainer(&["--max-epochs", "1", "--learning-rate", "1e-12"]);
+    let stderr = String::from_utf8_lossy(&untrained.stderr);
+    assert!(!untrained.status.success(), "a model that loses to \"no change\" was accepted");
+    assert!(stderr.contains("worse than \"no change\"") && stderr.contains("--force"), "{stderr}");
+    assert!(!out.exists(), "the losing package was written");
+    let forced = trainer(&["--max-epochs", "2", "--seconds", "3", "--force"]);
+    assert!(forced.status.success(), "{}", String::from_utf8_lossy(&forced.stderr));
+    let stdout = String::from_utf8_lossy(&forced.stdout);
+    assert!(stdout.contains("linear J_c") && stdout.contains("validation split"), "{stdout}");
+    assert_eq!(stdout.matches("rollouts of").count(), 3, "one held-out row per horizon: {stdout}");
     let package = shapeservo_gpu_predictor::ModelPackage::load(&out).expect("the package loads");
     assert_eq!(package.metadata.config.n_points, 64);
     let predictor = shapeservo_gpu_predictor::Predictor::from_package(&package, tch::Device::Cpu).expect("it serves");
