@@ -734,7 +734,7 @@ async fn phase_predictor_killed(op: &mut Operator, docker: &Docker) -> anyhow::R
     docker.compose(&["kill", second])?;
     let (one_left, both_before, fallbacks_with_one, from_each) = {
         let s = lock(&op.seen);
-        // Covered frames in [from, to) not filled by a prediction (held, or unusable).
+        // Covered frames in [from, to] not filled by a prediction (held, or unusable).
         let unfilled = |from: Instant, to: Instant| {
             let frames: Vec<&Seen1> = s.observations.iter().filter(|o| o.at >= from && o.at <= to && o.needs_filling).collect();
             let unfilled: Vec<u64> = frames
