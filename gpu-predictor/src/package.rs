@@ -39,7 +39,9 @@ pub struct TrainingSummary {
     pub validation_no_change_error_m: f64,
     /// The same for the linear model c̄_k + J_c·u_k, J_c fitted on the training split, m
     /// (absent in packages written before it was measured, and where Σ u uᵀ is singular).
-    #[serde(default)]
+    /// Left out of the file when absent, so that an older package reads back to the same
+    /// bytes, and keeps its id.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub validation_linear_error_m: Option<f64>,
     pub seconds: f64,
     pub seed: u64,

@@ -177,6 +177,24 @@ fn short_training_lowers_the_validation_loss() {
     assert!((err - pkg.metadata.canary.expected_error_m).abs() < 1e-6);
 }
 
+/// A package written before `validation_linear_error_m` existed reads back to the same
+/// bytes, so its id (the checksum's) does not change when a service loads and re-encodes it.
+#[test]
+fn a_package_without_the_linear_baseline_keeps_its_bytes_and_id() {
+    let (_, _, trained) = packages();
+    let mut old = trained.clone();
+    old.metadata.training.validation_linear_error_m = None;
+    let bytes = old.to_bytes().expect("bytes");
+    assert!(!String::from_utf8_lossy(&bytes).contains("validation_linear_error_m"));
+    let back = ModelPackage::from_bytes(&bytes).expect("parse");
+    assert_eq!(back.to_bytes().expect("bytes"), bytes);
+    assert_eq!(back.id().expect("id"), old.id().expect("id"));
+    // A new package carries the figure and keeps it.
+    assert!(trained.metadata.training.validation_linear_error_m.is_some());
+    let again = ModelPackage::from_bytes(&trained.to_bytes().expect("bytes")).expect("parse");
+    assert_eq!(again.metadata.training.validation_linear_error_m, trained.metadata.training.validation_linear_error_m);
+}
+
 #[test]
 fn a_training_set_with_a_bad_sample_is_refused_naming_it() {
     let cfg = SpnConfig::new("cable", N);
