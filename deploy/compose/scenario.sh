@@ -73,13 +73,13 @@ compose() { docker-compose -f "$here/docker-compose.yml" -p "$project" "$@"; }
 
 # Two models: the one the predictor starts with and the one swapped in during phase 5.
 mkdir -p "$models"
+# The trainer keeps them in $models/cache under a hash of their recipe, and trains only
+# what is not there.
 train() {
   local file="$1" seed="$2" samples="$3" seconds="$4"
-  if [ ! -s "$file" ]; then
-    say "training $file (seed $seed, $samples babbling transitions, up to $seconds s)"
-    OMP_NUM_THREADS=2 "$bin/shapeservo-train" --object cable --seed "$seed" --samples "$samples" --seconds "$seconds" --out "$file.part"
-    mv "$file.part" "$file"
-  fi
+  say "model $file (seed $seed, $samples babbling transitions, up to $seconds s of training when not cached)"
+  OMP_NUM_THREADS=2 "$bin/shapeservo-train" --object cable --seed "$seed" --samples "$samples" --seconds "$seconds" \
+    --cache "$models/cache" --out "$file"
 }
 train "$models/compose-v1.spn" 1 1000 60
 train "$models/compose-v2.spn" 2 500 30

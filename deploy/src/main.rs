@@ -43,7 +43,7 @@ enum Command {
         #[arg(long, conflicts_with_all = ["rate_hz", "model", "no_predictor"])]
         in_process: bool,
         /// The SPN package the predictor serves. Without it the demo uses
-        /// runs/models/demo-cable.spn, and trains it there first if it is missing.
+        /// runs/models/demo-cable.spn, trained on first use and kept in runs/models/cache.
         #[arg(long, value_name = "FILE.spn")]
         model: Option<std::path::PathBuf>,
         /// No predictor: hidden points are held and the planner dead-reckons.

@@ -6,13 +6,17 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use shapeservo_gpu_predictor::{LinearJacobian, ModelPackage, PredictInput, Predictor, Sample, SpnConfig, TrainOptions};
+use shapeservo_gpu_predictor::{
+    LinearJacobian, ModelPackage, PredictInput, Predictor, Sample, SpnConfig, TrainOptions, DEFAULT_ARCH,
+};
 use shapeservo_sim::Scenario as SimScenario;
 
 use crate::scenario::{ExperimentScenario, Fill};
 
 /// Babbling transitions the predictors learn from.
 pub const TRAINING_SAMPLES: usize = 1200;
+/// The seed of that babbling.
+const BABBLING_SEED: u64 = 7;
 
 /// A one-step shape predictor: ĉ_{k+1} from c̄_k, r_k and u_k.
 #[derive(Debug)]
@@ -107,20 +111,29 @@ pub fn camera_babbling(scenario: &ExperimentScenario, sim: &SimScenario, samples
 }
 
 fn babbling(scenario: &ExperimentScenario, sim: &SimScenario) -> anyhow::Result<Vec<Sample>> {
-    camera_babbling(scenario, sim, TRAINING_SAMPLES, 7).context("babbling in the sim for training data")
+    camera_babbling(scenario, sim, TRAINING_SAMPLES, BABBLING_SEED).context("babbling in the sim for training data")
 }
 
-/// The cached SPN's file name: the object, the scales, and a content hash of the sim world
-/// and the camera edge's configuration it was trained through (so that a change to
-/// either, such as how the camera samples a sheet, trains a new model).
-fn cache_name(s: &ExperimentScenario, sim: &SimScenario) -> anyhow::Result<String> {
+/// The cached SPN's file name: the object, the scales, the architecture, and a content
+/// hash of everything that decides the model: the sim world and the camera edge's
+/// configuration it was trained through (so that a change to either, such as how the
+/// camera samples a sheet, trains a new model), the architecture, the number of
+/// transitions, the seeds and the training settings.
+fn cache_name(s: &ExperimentScenario, sim: &SimScenario, plan: &TrainingPlan) -> anyhow::Result<String> {
     let camera = crate::setup::camera_config(s.object, sim)?;
     let mut sim = sim.clone();
     // The run's name and seed do not change what the model learns from.
     sim.name.clear();
     sim.seed = 0;
-    let hash = shapeservo_shape::fnv1a(&serde_json::to_vec(&(&sim, &camera))?);
-    Ok(format!("{}-k{}-l{}-{hash:016x}.spn", s.object.name(), s.stiffness_scale, s.size_scale))
+    let o = training_options(plan);
+    let recipe = (
+        DEFAULT_ARCH.name(),
+        TRAINING_SAMPLES,
+        BABBLING_SEED,
+        (o.seed, o.batch_size, o.learning_rate, o.max_epochs, o.patience, o.plateau_epochs, o.max_seconds, o.zeta_mre),
+    );
+    let hash = shapeservo_shape::fnv1a(&serde_json::to_vec(&(&sim, &camera, recipe))?);
+    Ok(format!("{}-k{}-l{}-{}-{hash:016x}.spn", s.object.name(), s.stiffness_scale, s.size_scale, DEFAULT_ARCH.name()))
 }
 
 /// The filler `scenario` asks for, training (or loading a cached) SPN when needed.
@@ -132,7 +145,7 @@ pub fn prepare(scenario: &ExperimentScenario, sim: &SimScenario, plan: &Training
             let path = match &scenario.model {
                 Some(path) => path.clone(),
                 None => {
-                    let path = plan.cache_dir.join(cache_name(scenario, sim)?);
+                    let path = plan.cache_dir.join(cache_name(scenario, sim, plan)?);
                     if !path.exists() {
                         train_into(&path, scenario, sim, plan)?;
                     }
@@ -152,6 +165,23 @@ pub fn prepare(scenario: &ExperimentScenario, sim: &SimScenario, plan: &Training
     }
 }
 
+/// How the experiments train an SPN. Small batches and a larger step than §VII-E's
+/// (500, 1e-4): on 1 200 transitions the paper's setting makes two steps per epoch and
+/// does not beat "no change" in minutes (gpu-predictor's `shapeservo-train --help`).
+fn training_options(plan: &TrainingPlan) -> TrainOptions {
+    TrainOptions {
+        batch_size: 32,
+        learning_rate: 1e-3,
+        max_epochs: 10_000,
+        patience: 15,
+        plateau_epochs: Some(5),
+        max_seconds: Some(plan.seconds),
+        progress: plan.progress,
+        seed: 1,
+        ..TrainOptions::default()
+    }
+}
+
 fn train_into(path: &Path, scenario: &ExperimentScenario, sim: &SimScenario, plan: &TrainingPlan) -> anyhow::Result<()> {
     if plan.progress {
         eprintln!(
@@ -163,23 +193,10 @@ fn train_into(path: &Path, scenario: &ExperimentScenario, sim: &SimScenario, pla
         );
     }
     let samples = babbling(scenario, sim)?;
-    // Small batches and a larger step than §VII-E's (500, 1e-4): on 1 200 transitions the
-    // paper's setting makes two steps per epoch and does not beat "no change" in minutes
-    // (gpu-predictor's `shapeservo-train --help`).
-    let options = TrainOptions {
-        batch_size: 32,
-        learning_rate: 1e-3,
-        max_epochs: 10_000,
-        patience: 15,
-        max_seconds: Some(plan.seconds),
-        progress: plan.progress,
-        seed: 1,
-        ..TrainOptions::default()
-    };
     let package: ModelPackage = shapeservo_gpu_predictor::train(
         &samples,
-        &SpnConfig::new(scenario.object.name(), sim.sample_points),
-        &options,
+        &SpnConfig::with_arch(scenario.object.name(), sim.sample_points, DEFAULT_ARCH),
+        &training_options(plan),
     )?;
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;

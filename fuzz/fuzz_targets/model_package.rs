@@ -15,7 +15,7 @@ fn try_package(bytes: &[u8]) {
     let again = package.to_bytes().expect("a parsed package serialises");
     assert_eq!(ModelPackage::from_bytes(&again).expect("and parses again"), package);
     let vs = tch::nn::VarStore::new(tch::Device::Cpu);
-    let _net = SpnNet::new(&vs.root(), package.metadata.config.n_points as i64);
+    let _net = SpnNet::for_config(&vs.root(), &package.metadata.config);
     let _ = decode_weights_into(&package.weights, &vs);
 }
 

@@ -32,13 +32,122 @@ pub struct SpnConfig {
     pub residual: bool,
     /// Standardise c, r and u (and the target) with training-set statistics.
     pub normalise: bool,
+    /// What a residual prediction is added to. Left out of the file at its default,
+    /// so that packages written before it keep their bytes and id.
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub base: ResidualBase,
+    /// How V becomes M (left out of the file at its default, as `base`).
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub head: Head,
+}
+
+fn is_default<T: Default + PartialEq>(value: &T) -> bool {
+    *value == T::default()
+}
+
+/// What the network's residual output is added to.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ResidualBase {
+    /// ĉ_{k+1} = c̄_k + σ_Δ·M: the network learns the whole step.
+    #[default]
+    Shape,
+    /// ĉ_{k+1} = c̄_k + J_c·u_k + σ_Δ·M, J_c the least-squares point Jacobian of the
+    /// training split (stored in the package): the network learns only what the
+    /// linear model misses, and starts out as that model.
+    Linear,
+}
+
+/// The layer from V (1920×3) to M (N×3).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Head {
+    /// Fig. 49 as drawn: a 1-D convolution of kernel 1, so column j of M (coordinate j
+    /// of every point) is read from column j of V (resolution j) alone.
+    #[default]
+    PerColumn,
+    /// One fully connected layer from all of V (5760) to all of M (3N): every
+    /// coordinate sees all three resolutions.
+    Mixed,
+}
+
+/// The architecture `shapeservo train` and the experiments train by default: the one the
+/// README's ablation table measured best.
+pub const DEFAULT_ARCH: Arch = Arch::Linear;
+
+/// The named architectures of `shapeservo train --arch`, measured against each other
+/// in the README's ablation table.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Arch {
+    /// The network of Fig. 49, residual on c̄_k (what every package before `--arch` holds).
+    Paper,
+    /// The paper's network as a correction of the linear J_c model.
+    Linear,
+    /// The paper's encoder with the mixing head, residual on c̄_k.
+    Mixed,
+    /// The mixing head, as a correction of the linear J_c model.
+    LinearMixed,
+}
+
+impl Arch {
+    /// Every named architecture, in the ablation table's order.
+    pub const ALL: [Arch; 4] = [Arch::Paper, Arch::Linear, Arch::Mixed, Arch::LinearMixed];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Arch::Paper => "paper",
+            Arch::Linear => "linear",
+            Arch::Mixed => "mixed",
+            Arch::LinearMixed => "linear-mixed",
+        }
+    }
+
+    fn parts(self) -> (ResidualBase, Head) {
+        match self {
+            Arch::Paper => (ResidualBase::Shape, Head::PerColumn),
+            Arch::Linear => (ResidualBase::Linear, Head::PerColumn),
+            Arch::Mixed => (ResidualBase::Shape, Head::Mixed),
+            Arch::LinearMixed => (ResidualBase::Linear, Head::Mixed),
+        }
+    }
+}
+
+impl std::fmt::Display for Arch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Arch {
+    type Err = PredictorError;
+
+    fn from_str(s: &str) -> Result<Self> {
+        Arch::ALL.into_iter().find(|a| a.name() == s).ok_or_else(|| {
+            let names: Vec<&str> = Arch::ALL.iter().map(|a| a.name()).collect();
+            PredictorError::InvalidConfig(format!("unknown architecture {s:?}: one of {}", names.join(", ")))
+        })
+    }
 }
 
 impl SpnConfig {
     /// The paper's setting (δ = 2) with residual prediction and normalisation on,
     /// which measured best here (see README).
     pub fn new(object_kind: impl Into<String>, n_points: usize) -> Self {
-        Self { object_kind: object_kind.into(), n_points, delta: 2, residual: true, normalise: true }
+        Self::with_arch(object_kind, n_points, Arch::Paper)
+    }
+
+    /// Residual and normalised, with the base and head of `arch`.
+    pub fn with_arch(object_kind: impl Into<String>, n_points: usize, arch: Arch) -> Self {
+        let (base, head) = arch.parts();
+        Self { object_kind: object_kind.into(), n_points, delta: 2, residual: true, normalise: true, base, head }
+    }
+
+    /// The named architecture this config is, if it is one (residual and normalised).
+    pub fn arch(&self) -> Option<Arch> {
+        if !(self.residual && self.normalise) {
+            return None;
+        }
+        Arch::ALL.into_iter().find(|a| a.parts() == (self.base, self.head))
     }
 
     /// Checks that the three resolutions N, N/δ, N/δ² are whole and non-empty.
@@ -55,6 +164,9 @@ impl SpnConfig {
                 "n_points {} must be a positive multiple of delta² = {d2}",
                 self.n_points
             )));
+        }
+        if self.base == ResidualBase::Linear && !self.residual {
+            return Err(PredictorError::InvalidConfig("a linear base needs residual prediction".into()));
         }
         if self.n_points > 4096 {
             return Err(PredictorError::InvalidConfig(format!("n_points {} is above 4096", self.n_points)));

@@ -5,8 +5,9 @@ use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
-use crate::config::{Normalisation, SpnConfig};
+use crate::config::{Normalisation, ResidualBase, SpnConfig};
 use crate::error::{PredictorError, Result};
+use crate::eval::LinearJacobian;
 
 /// What the SPN needs to predict one step: c̄_k, r_k and u_k.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -117,8 +118,45 @@ fn safe_scale(std: f64) -> f64 {
     if std.is_finite() && std > 1e-12 { std } else { 1.0 }
 }
 
+/// What a residual output is added to: c̄_k, or c̄_k + J_c·u_k for a linear base.
+#[derive(Clone, Copy, Debug)]
+pub struct Base<'a>(Option<&'a LinearJacobian>);
+
+impl<'a> Base<'a> {
+    /// The base of `config`, with the J_c a linear base needs; errors without one, or
+    /// with one for another N.
+    pub fn of(config: &SpnConfig, jacobian: Option<&'a LinearJacobian>) -> Result<Self> {
+        match (config.base, jacobian) {
+            (ResidualBase::Shape, _) => Ok(Base(None)),
+            (ResidualBase::Linear, Some(jc)) if jc.n_points() == config.n_points => Ok(Base(Some(jc))),
+            (ResidualBase::Linear, Some(jc)) => Err(PredictorError::Incompatible(format!(
+                "J_c maps onto {} points, the model has {}",
+                jc.n_points(),
+                config.n_points
+            ))),
+            (ResidualBase::Linear, None) => {
+                Err(PredictorError::InvalidConfig("a model on the linear base needs its J_c".into()))
+            }
+        }
+    }
+
+    /// c̄_k itself: the paper's residual, and what the "no change" predictor says.
+    pub fn shape() -> Self {
+        Base(None)
+    }
+
+    /// The shape the residual is added to, for one input.
+    pub fn of_input(&self, input: &PredictInput) -> Vec<[f64; 3]> {
+        match self.0 {
+            Some(jc) => jc.predict(input),
+            None => input.c_k.clone(),
+        }
+    }
+}
+
 /// Fits the normalisation on the training split (identity when `config.normalise` is off).
-pub fn fit_normalisation(train: &[Sample], config: &SpnConfig) -> Result<Normalisation> {
+/// σ_Δ is the RMS of what the network must learn: c̄_{k+1} − base.
+pub fn fit_normalisation(train: &[Sample], config: &SpnConfig, base: Base<'_>) -> Result<Normalisation> {
     if !config.normalise {
         return Ok(Normalisation::identity());
     }
@@ -146,7 +184,7 @@ pub fn fit_normalisation(train: &[Sample], config: &SpnConfig) -> Result<Normali
         / (train.len() * config.n_points) as f64;
     let delta_rms = (train
         .iter()
-        .flat_map(|s| s.input.c_k.iter().zip(&s.c_next))
+        .flat_map(|s| base.of_input(&s.input).into_iter().zip(&s.c_next))
         .map(|(a, b)| (0..3).map(|i| (b[i] - a[i]).powi(2)).sum::<f64>() / 3.0)
         .sum::<f64>()
         / (train.len() * config.n_points) as f64)
@@ -239,15 +277,22 @@ pub fn build_inputs(
 }
 
 /// The training target in the network's output space M (B×N×3), eq. (57).
-pub fn build_targets(samples: &[&Sample], config: &SpnConfig, norm: &Normalisation, device: Device) -> Result<Tensor> {
+pub fn build_targets(
+    samples: &[&Sample],
+    config: &SpnConfig,
+    norm: &Normalisation,
+    base: Base<'_>,
+    device: Device,
+) -> Result<Tensor> {
     let n = config.n_points;
     let mut out = vec![0f32; samples.len() * n * 3];
     for (s, sample) in samples.iter().enumerate() {
         sample.validate(n)?;
+        let b = if config.residual { base.of_input(&sample.input) } else { Vec::new() };
         for j in 0..n {
             for a in 0..3 {
                 let v = if config.residual {
-                    (sample.c_next[j][a] - sample.input.c_k[j][a]) / norm.delta_scale
+                    (sample.c_next[j][a] - b[j][a]) / norm.delta_scale
                 } else {
                     (sample.c_next[j][a] - norm.c_mean[a]) / norm.c_scale
                 };
@@ -267,6 +312,7 @@ pub fn decode_outputs(
     inputs: &[&PredictInput],
     config: &SpnConfig,
     norm: &Normalisation,
+    base: Base<'_>,
 ) -> Result<Vec<Vec<[f64; 3]>>> {
     let n = config.n_points;
     let flat: Vec<f32> = Vec::<f32>::try_from(m.f_to_device(Device::Cpu)?.f_contiguous()?.f_view([-1])?)?;
@@ -280,12 +326,13 @@ pub fn decode_outputs(
     let mut out = Vec::with_capacity(inputs.len());
     for (s, inp) in inputs.iter().enumerate() {
         let mut shape = Vec::with_capacity(n);
+        let b = if config.residual { base.of_input(inp) } else { Vec::new() };
         for j in 0..n {
             let mut p = [0.0; 3];
             for a in 0..3 {
                 let v = f64::from(flat[(s * n + j) * 3 + a]);
                 p[a] = if config.residual {
-                    inp.c_k[j][a] + norm.delta_scale * v
+                    b[j][a] + norm.delta_scale * v
                 } else {
                     norm.c_mean[a] + norm.c_scale * v
                 };
@@ -308,4 +355,40 @@ pub fn mean_point_error(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
         .map(|(p, q)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt())
         .sum::<f64>()
         / n
+}
+
+/// How far a shape's last point lies from its first, in mean spacings of consecutive
+/// points: about 1 for a closed contour, far more for an open centerline.
+fn closing_gap_in_spacings(points: &[[f64; 3]]) -> Option<f64> {
+    let d = |p: &[f64; 3], q: &[f64; 3]| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+    let (first, last) = (points.first()?, points.last()?);
+    let spacing = points.windows(2).map(|w| d(&w[0], &w[1])).sum::<f64>() / (points.len() - 1).max(1) as f64;
+    (spacing > 0.0).then(|| d(last, first) / spacing)
+}
+
+/// Checks that every sample's shapes are of the object kind a model is trained for: a
+/// `contour` (`loop`) is closed (its last point within 2 spacings of its first), a
+/// `centerline` (`cable`) is open (farther than that). Other kinds (`surface`, `sheet`)
+/// are told apart by N alone. The error names the first sample that does not fit.
+pub fn check_object_kind(samples: &[Sample], kind: &str) -> Result<()> {
+    const CLOSED_WITHIN: f64 = 2.0;
+    let closed = match kind {
+        "contour" | "loop" => true,
+        "centerline" | "cable" => false,
+        _ => return Ok(()),
+    };
+    for (i, s) in samples.iter().enumerate() {
+        for (name, shape) in [("c_k", &s.input.c_k), ("c_next", &s.c_next)] {
+            let Some(gap) = closing_gap_in_spacings(shape) else { continue };
+            if (gap <= CLOSED_WITHIN) != closed {
+                return Err(PredictorError::InvalidDataset(format!(
+                    "sample {i}: its {name} is {} (last point {gap:.1} spacings from the first), but a {kind} is {}: \
+                     is this a recording of another object?",
+                    if closed { "open" } else { "closed" },
+                    if closed { "closed" } else { "open" },
+                )));
+            }
+        }
+    }
+    Ok(())
 }

@@ -45,6 +45,32 @@ impl LinearJacobian {
         Ok(Self { jacobian: cu * inv })
     }
 
+    /// J_c from its 3N rows (point j's x, y, z rows are 3j, 3j + 1, 3j + 2), as a model
+    /// package stores it; the rows must be finite and exactly 3N.
+    pub fn from_rows(rows: &[[f64; 3]], n_points: usize) -> Result<Self> {
+        if rows.len() != 3 * n_points {
+            return Err(PredictorError::Incompatible(format!(
+                "the stored J_c has {} rows; {n_points} points of x, y, z need {}",
+                rows.len(),
+                3 * n_points
+            )));
+        }
+        if let Some(i) = rows.iter().position(|r| !r.iter().all(|v| v.is_finite())) {
+            return Err(PredictorError::NonFinite(format!("row {i} of the stored J_c")));
+        }
+        Ok(Self { jacobian: MatrixXx3::from_fn(rows.len(), |r, c| rows[r][c]) })
+    }
+
+    /// J_c's 3N rows, for the model package.
+    pub fn rows(&self) -> Vec<[f64; 3]> {
+        self.jacobian.row_iter().map(|r| [r[0], r[1], r[2]]).collect()
+    }
+
+    /// N: the points J_c maps u onto.
+    pub fn n_points(&self) -> usize {
+        self.jacobian.nrows() / 3
+    }
+
     /// c_k + J_c u_k.
     pub fn predict(&self, input: &PredictInput) -> Vec<[f64; 3]> {
         let u = Vector3::from(input.u_k);

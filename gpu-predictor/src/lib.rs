@@ -3,6 +3,8 @@
 //! covered. Training, model packages, a threaded inference engine with hot swap,
 //! and an honest evaluation against trivial baselines. See README.md.
 
+#[cfg(feature = "sim")]
+pub mod babbling;
 pub mod config;
 pub mod dataset;
 pub mod error;
@@ -15,7 +17,7 @@ pub mod predictor;
 pub mod service;
 pub mod train;
 
-pub use config::{Normalisation, SpnConfig};
+pub use config::{Arch, Head, Normalisation, ResidualBase, SpnConfig, DEFAULT_ARCH};
 pub use dataset::{PredictInput, Sample};
 pub use error::{PredictorError, Result};
 pub use eval::{evaluate, ErrorRow, EvalReport, LinearJacobian};

@@ -8,8 +8,8 @@ use tch::nn::{self, Module, ModuleT};
 use tch::Tensor;
 
 use crate::config::{
-    CMLP_FEATURE_DIM, CMLP_WIDTHS, DISCRIMINATOR_FC_WIDTHS, DISCRIMINATOR_LATENT_DIM, DISCRIMINATOR_WIDTHS,
-    INPUT_CHANNELS,
+    Head, ResidualBase, SpnConfig, CMLP_FEATURE_DIM, CMLP_WIDTHS, DISCRIMINATOR_FC_WIDTHS, DISCRIMINATOR_LATENT_DIM,
+    DISCRIMINATOR_WIDTHS, INPUT_CHANNELS,
 };
 
 /// A point-wise MLP of 1×1 convolutions with batch norm and ReLU after each layer.
@@ -47,24 +47,60 @@ impl PointMlp {
     }
 }
 
+/// The layer from V to M; both variants are named `head` (weight and bias).
+#[derive(Debug)]
+enum HeadLayer {
+    /// 1920 → N channels, kernel 1: M = head(V), B×N×3.
+    PerColumn(nn::Conv1D),
+    /// 5760 → 3N: M = head(flatten V) viewed B×N×3.
+    Mixed(nn::Linear, i64),
+}
+
 /// The multi-resolution encoder (§IV-B): one CMLP per resolution, V = [v̄1, v̄2, v̄3]
-/// (B×1920×3), then a 1-D convolution with N output channels gives M (B×N×3).
+/// (B×1920×3), then the head gives M (B×N×3): in Fig. 49 a 1-D convolution with N
+/// output channels.
 #[derive(Debug)]
 pub struct SpnNet {
     high: PointMlp,
     mid: PointMlp,
     low: PointMlp,
-    head: nn::Conv1D,
+    head: HeadLayer,
 }
 
 impl SpnNet {
-    /// Creates the encoder's variables under `p` for N points.
+    /// Creates the encoder's variables under `p` for the paper's network on N points.
     pub fn new(p: &nn::Path, n_points: i64) -> Self {
+        Self::for_config(p, &SpnConfig::new("any", n_points as usize))
+    }
+
+    /// Creates the variables of `config`'s network under `p`. A correction of the linear
+    /// model starts with a zero head, so that before training it is that model.
+    pub fn for_config(p: &nn::Path, config: &SpnConfig) -> Self {
+        let n_points = config.n_points as i64;
+        let zero = config.base == ResidualBase::Linear;
+        let head = match config.head {
+            Head::PerColumn => {
+                let mut c = nn::ConvConfig::default();
+                if zero {
+                    c.ws_init = nn::Init::Const(0.0);
+                    c.bs_init = nn::Init::Const(0.0);
+                }
+                HeadLayer::PerColumn(nn::conv1d(p / "head", CMLP_FEATURE_DIM, n_points, 1, c))
+            }
+            Head::Mixed => {
+                let mut c = nn::LinearConfig::default();
+                if zero {
+                    c.ws_init = nn::Init::Const(0.0);
+                    c.bs_init = Some(nn::Init::Const(0.0));
+                }
+                HeadLayer::Mixed(nn::linear(p / "head", 3 * CMLP_FEATURE_DIM, 3 * n_points, c), n_points)
+            }
+        };
         Self {
             high: PointMlp::new(&(p / "high"), INPUT_CHANNELS, &CMLP_WIDTHS),
             mid: PointMlp::new(&(p / "mid"), INPUT_CHANNELS, &CMLP_WIDTHS),
             low: PointMlp::new(&(p / "low"), INPUT_CHANNELS, &CMLP_WIDTHS),
-            head: nn::conv1d(p / "head", CMLP_FEATURE_DIM, n_points, 1, Default::default()),
+            head,
         }
     }
 
@@ -90,7 +126,11 @@ impl SpnNet {
 
     /// M (B×N×3) from the three B×9×L inputs; ĉ_{k+1} = vec(M) after de-normalisation.
     pub fn forward_t(&self, high: &Tensor, mid: &Tensor, low: &Tensor, train: bool) -> Tensor {
-        self.head.forward(&self.feature_matrix(high, mid, low, train))
+        let v = self.feature_matrix(high, mid, low, train);
+        match &self.head {
+            HeadLayer::PerColumn(conv) => conv.forward(&v),
+            HeadLayer::Mixed(linear, n) => linear.forward(&v.flatten(1, 2)).view([-1, *n, 3]),
+        }
     }
 }
 

@@ -71,6 +71,38 @@ pub struct PackageMetadata {
     pub canary: Canary,
     /// Version of this crate that wrote the package.
     pub producer: String,
+    /// J_c (3N rows of 3: point j's x, y, z rows are 3j, 3j + 1, 3j + 2), fitted on the
+    /// training split, for a model on the linear base (`config.base`). Left out of the
+    /// file when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub linear_jacobian: Option<Vec<[f64; 3]>>,
+}
+
+impl PackageMetadata {
+    /// Checks the config, the normalisation, and that a model on the linear base holds
+    /// a J_c that fits its N and the x, y, z layout of the features.
+    pub fn validate(&self) -> Result<()> {
+        self.config.validate()?;
+        self.normalisation.validate()?;
+        self.jacobian().map(|_| ())
+    }
+
+    /// The stored J_c, checked against the config: present for the linear base, and
+    /// 3N finite rows wherever present.
+    pub fn jacobian(&self) -> Result<Option<crate::eval::LinearJacobian>> {
+        let jc = match &self.linear_jacobian {
+            Some(rows) => Some(crate::eval::LinearJacobian::from_rows(rows, self.config.n_points).map_err(|e| {
+                PredictorError::MalformedPackage(format!("the package's J_c does not fit its model: {e}"))
+            })?),
+            None => None,
+        };
+        if self.config.base == crate::config::ResidualBase::Linear && jc.is_none() {
+            return Err(PredictorError::MalformedPackage(
+                "the model corrects the linear J_c model, but the package holds no J_c".into(),
+            ));
+        }
+        Ok(jc)
+    }
 }
 
 /// A model package in memory.
@@ -126,8 +158,7 @@ impl ModelPackage {
                 metadata.format_version
             )));
         }
-        metadata.config.validate()?;
-        metadata.normalisation.validate()?;
+        metadata.validate()?;
         Ok(Self { metadata, weights: weights.to_vec() })
     }
 

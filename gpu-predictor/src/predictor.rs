@@ -2,7 +2,8 @@
 
 use tch::{nn, Device, Tensor};
 
-use crate::dataset::{build_inputs, decode_outputs, mean_point_error, NetInputs, PredictInput};
+use crate::dataset::{build_inputs, decode_outputs, mean_point_error, Base, NetInputs, PredictInput};
+use crate::eval::LinearJacobian;
 use crate::error::{PredictorError, Result};
 use crate::model::SpnNet;
 use crate::package::{decode_weights_into, id_of, ModelId, ModelPackage, PackageMetadata};
@@ -15,6 +16,8 @@ pub struct Predictor {
     // Owns the variables the network's tensors point into.
     _vs: nn::VarStore,
     metadata: PackageMetadata,
+    /// J_c, for a model on the linear base.
+    jacobian: Option<LinearJacobian>,
     id: ModelId,
     device: Device,
 }
@@ -24,12 +27,12 @@ impl Predictor {
     pub fn from_package(package: &ModelPackage, device: Device) -> Result<Self> {
         let bytes = package.to_bytes()?;
         let config = &package.metadata.config;
-        config.validate()?;
-        package.metadata.normalisation.validate()?;
+        package.metadata.validate()?;
+        let jacobian = package.metadata.jacobian()?;
         let vs = nn::VarStore::new(device);
-        let net = SpnNet::new(&vs.root(), config.n_points as i64);
+        let net = SpnNet::for_config(&vs.root(), config);
         decode_weights_into(&package.weights, &vs)?;
-        Ok(Self { net, _vs: vs, metadata: package.metadata.clone(), id: id_of(&bytes), device })
+        Ok(Self { net, _vs: vs, metadata: package.metadata.clone(), jacobian, id: id_of(&bytes), device })
     }
 
     /// Reads, verifies and loads a package file on the default device.
@@ -71,7 +74,7 @@ impl Predictor {
         let norm = &self.metadata.normalisation;
         let x = build_inputs(inputs, cfg, norm, self.device)?;
         let m = tch::no_grad(|| self.net.forward_t(&x.high, &x.mid, &x.low, false));
-        decode_outputs(&m, inputs, cfg, norm)
+        decode_outputs(&m, inputs, cfg, norm, Base::of(cfg, self.jacobian.as_ref())?)
     }
 
     /// ĉ_{k+1} for one input.

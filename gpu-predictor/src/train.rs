@@ -8,7 +8,11 @@ use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::config::SpnConfig;
-use crate::dataset::{build_inputs, build_targets, fit_normalisation, mean_point_error, split, PredictInput, Sample};
+use crate::config::ResidualBase;
+use crate::dataset::{
+    build_inputs, build_targets, fit_normalisation, mean_point_error, split, Base, PredictInput, Sample,
+};
+use crate::eval::LinearJacobian;
 use crate::error::{PredictorError, Result};
 use crate::model::{Discriminator, SpnNet};
 use crate::package::{encode_weights, Canary, ModelPackage, PackageMetadata, TrainingSummary, FORMAT_VERSION};
@@ -28,6 +32,12 @@ pub struct TrainOptions {
     pub validation_fraction: f64,
     /// Stop (keeping the best epoch) once this much wall time has passed.
     pub max_seconds: Option<f64>,
+    /// Halve the learning rate after this many epochs without a better validation loss
+    /// (a plateau schedule); `None` keeps it fixed.
+    pub plateau_epochs: Option<usize>,
+    /// After training, re-estimate the batch-norm running statistics of the kept epoch's
+    /// weights over the training split (in the network's training mode, without a step).
+    pub recalibrate_batch_norm: bool,
     pub progress: bool,
     pub device: Device,
 }
@@ -43,6 +53,8 @@ impl Default for TrainOptions {
             seed: 0,
             validation_fraction: 0.2,
             max_seconds: None,
+            plateau_epochs: None,
+            recalibrate_batch_norm: false,
             progress: false,
             device: crate::default_device(),
         }
@@ -73,29 +85,49 @@ fn mre_loss(m: &Tensor, target: &Tensor) -> Tensor {
 }
 
 /// The shape the discriminator judges, in normalised c-space (B×N×3).
-fn as_shape(m: &Tensor, t_high: &Tensor, config: &SpnConfig, residual_gain: f64) -> Tensor {
-    if config.residual { t_high + m * residual_gain } else { m.shallow_clone() }
+fn as_shape(m: &Tensor, t_base: &Tensor, config: &SpnConfig, residual_gain: f64) -> Tensor {
+    if config.residual { t_base + m * residual_gain } else { m.shallow_clone() }
 }
 
 struct Split {
     high: Tensor,
     mid: Tensor,
     low: Tensor,
-    t_high: Tensor,
+    /// The residual's base shape, normalised like T (B×N×3).
+    t_base: Tensor,
     target: Tensor,
     len: i64,
 }
 
-fn prepare(samples: &[Sample], config: &SpnConfig, norm: &crate::config::Normalisation, device: Device) -> Result<Split> {
+fn prepare(
+    samples: &[Sample],
+    config: &SpnConfig,
+    norm: &crate::config::Normalisation,
+    base: Base<'_>,
+    device: Device,
+) -> Result<Split> {
     let inputs: Vec<&PredictInput> = samples.iter().map(|s| &s.input).collect();
     let refs: Vec<&Sample> = samples.iter().collect();
     let x = build_inputs(&inputs, config, norm, device)?;
+    let t_base = match config.base {
+        ResidualBase::Shape => x.t_high,
+        ResidualBase::Linear => {
+            let n = config.n_points;
+            let mut flat = Vec::with_capacity(samples.len() * n * 3);
+            for s in samples {
+                for p in base.of_input(&s.input) {
+                    flat.extend((0..3).map(|a| ((p[a] - norm.c_mean[a]) / norm.c_scale) as f32));
+                }
+            }
+            Tensor::f_from_slice(&flat)?.f_view([samples.len() as i64, n as i64, 3])?.f_to_device(device)?
+        }
+    };
     Ok(Split {
         high: x.high,
         mid: x.mid,
         low: x.low,
-        t_high: x.t_high,
-        target: build_targets(&refs, config, norm, device)?,
+        t_base,
+        target: build_targets(&refs, config, norm, base, device)?,
         len: samples.len() as i64,
     })
 }
@@ -109,19 +141,35 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
         s.validate(config.n_points)
             .map_err(|e| PredictorError::InvalidDataset(format!("sample {i}: {e}")))?;
     }
+    crate::dataset::check_object_kind(samples, &config.object_kind)?;
     let started = Instant::now();
     let (train_set, val_set) = split(samples, options.validation_fraction, options.seed)?;
     if train_set.len() < 2 {
         return Err(PredictorError::InvalidDataset("fewer than 2 training samples".into()));
     }
-    let norm = fit_normalisation(&train_set, config)?;
+    // The linear model on the training split: the base of a linear-base model, and a
+    // baseline for every model. A training set whose u does not excite every axis has
+    // none, and then cannot train a linear-base model.
+    let linear = LinearJacobian::fit(&train_set);
+    let jacobian = match (&linear, config.base) {
+        (Ok(jc), _) => Some(jc),
+        (Err(error), ResidualBase::Linear) => {
+            return Err(PredictorError::InvalidDataset(format!("no J_c for the linear base: {error}")));
+        }
+        (Err(error), ResidualBase::Shape) => {
+            tracing::warn!(%error, "no linear J_c baseline");
+            None
+        }
+    };
+    let base = Base::of(config, jacobian)?;
+    let norm = fit_normalisation(&train_set, config, base)?;
     let device = options.device;
     tch::manual_seed(options.seed as i64);
-    let tr = prepare(&train_set, config, &norm, device)?;
-    let va = prepare(&val_set, config, &norm, device)?;
+    let tr = prepare(&train_set, config, &norm, base, device)?;
+    let va = prepare(&val_set, config, &norm, base, device)?;
 
     let vs_g = nn::VarStore::new(device);
-    let net = SpnNet::new(&vs_g.root(), config.n_points as i64);
+    let net = SpnNet::for_config(&vs_g.root(), config);
     let mut opt_g = nn::Adam::default().build(&vs_g, options.learning_rate)?;
     let zeta_adv = 1.0 - options.zeta_mre;
     let vs_d = nn::VarStore::new(device);
@@ -143,6 +191,8 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
     let mut train_loss = Vec::new();
     let mut validation_loss = Vec::new();
     let mut best: Option<(f64, usize, Vec<u8>)> = None;
+    let mut learning_rate = options.learning_rate;
+    let mut since_lr_change = 0usize;
     for epoch in 0..options.max_epochs {
         let perm = Tensor::randperm(tr.len, (Kind::Int64, device));
         let mut epoch_loss = 0.0;
@@ -157,14 +207,14 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
             let idx = perm.narrow(0, start, len);
             start += len;
             let (high, mid, low) = (tr.high.index_select(0, &idx), tr.mid.index_select(0, &idx), tr.low.index_select(0, &idx));
-            let t_high = tr.t_high.index_select(0, &idx);
+            let t_base = tr.t_base.index_select(0, &idx);
             let target = tr.target.index_select(0, &idx);
             let m = net.forward_t(&high, &mid, &low, true);
             let l_mre = mre_loss(&m, &target);
             let loss = if zeta_adv > 0.0 {
                 // Discriminator step on real vs (detached) predicted shapes, eq. (58).
-                let real = as_shape(&target, &t_high, config, residual_gain);
-                let fake = as_shape(&m, &t_high, config, residual_gain);
+                let real = as_shape(&target, &t_base, config, residual_gain);
+                let fake = as_shape(&m, &t_base, config, residual_gain);
                 let ones = Tensor::ones([len, 1], (Kind::Float, device));
                 let zeros = Tensor::zeros([len, 1], (Kind::Float, device));
                 let d_real = disc.logits(&real, true);
@@ -212,18 +262,31 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
         let improved = best.as_ref().is_none_or(|(b, _, _)| val < *b);
         if improved {
             best = Some((val, epoch, encode_weights(&vs_g)?));
+            since_lr_change = 0;
+        } else {
+            since_lr_change += 1;
         }
         let best_epoch = best.as_ref().map_or(0, |b| b.1);
         if epoch - best_epoch >= options.patience {
             break;
+        }
+        if options.plateau_epochs.is_some_and(|p| since_lr_change >= p.max(1)) {
+            learning_rate *= 0.5;
+            opt_g.set_lr(learning_rate);
+            opt_d.set_lr(learning_rate);
+            since_lr_change = 0;
+            tracing::debug!(epoch, learning_rate, "learning rate halved on a plateau");
         }
         if options.max_seconds.is_some_and(|limit| started.elapsed().as_secs_f64() >= limit) {
             break;
         }
     }
     bar.finish_and_clear();
-    let (_, best_epoch, weights) =
+    let (_, best_epoch, mut weights) =
         best.ok_or_else(|| PredictorError::InvalidDataset("no epoch completed".into()))?;
+    if options.recalibrate_batch_norm {
+        weights = recalibrated(&vs_g, &net, &weights, &tr, batch)?;
+    }
 
     // Package once with a provisional canary, load it back, then pick as canary the
     // validation sample of median error: representative, not the easiest one.
@@ -251,6 +314,10 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
             },
             canary: Canary { sample: first.clone(), expected_prediction: first.c_next.clone(), expected_error_m: 0.0 },
             producer: format!("shapeservo-gpu-predictor {}", env!("CARGO_PKG_VERSION")),
+            linear_jacobian: match config.base {
+                ResidualBase::Linear => jacobian.map(LinearJacobian::rows),
+                ResidualBase::Shape => None,
+            },
         },
         weights,
     };
@@ -267,15 +334,9 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
     let n_val = errors.len().max(1) as f64;
     let mean_error = errors.iter().sum::<f64>() / n_val;
     let no_change = val_set.iter().map(|s| mean_point_error(&s.input.c_k, &s.c_next)).sum::<f64>() / n_val;
-    // The linear baseline on the same split; a training set whose u does not excite every
-    // axis has no J_c, and then no figure.
-    let linear = match crate::eval::LinearJacobian::fit(&train_set) {
-        Ok(jc) => Some(val_set.iter().map(|s| mean_point_error(&jc.predict(&s.input), &s.c_next)).sum::<f64>() / n_val),
-        Err(error) => {
-            tracing::warn!(%error, "no linear J_c baseline");
-            None
-        }
-    };
+    // The linear baseline on the same split (none where J_c could not be fitted).
+    let linear = jacobian
+        .map(|jc| val_set.iter().map(|s| mean_point_error(&jc.predict(&s.input), &s.c_next)).sum::<f64>() / n_val);
     let mut order: Vec<usize> = (0..errors.len()).collect();
     order.sort_by(|&a, &b| errors[a].total_cmp(&errors[b]));
     let median = order.get(order.len() / 2).copied().unwrap_or(0);
@@ -298,15 +359,54 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
     Ok(package)
 }
 
+/// `weights` with the batch-norm running statistics re-estimated over the training split:
+/// one pass in training mode without gradients, after the momentum average has been
+/// reset, so that the statistics are those of the kept weights rather than an average
+/// over the steps that led to them.
+fn recalibrated(vs: &nn::VarStore, net: &SpnNet, weights: &[u8], tr: &Split, batch: i64) -> Result<Vec<u8>> {
+    crate::package::decode_weights_into(weights, vs)?;
+    tch::no_grad(|| -> Result<()> {
+        for (name, mut var) in vs.variables() {
+            if name.ends_with("running_mean") {
+                let _ = var.f_zero_()?;
+            } else if name.ends_with("running_var") {
+                let _ = var.f_fill_(1.0)?;
+            }
+        }
+        // With momentum 0.1 the reset start fades to 0.9^k after k batches; pass over
+        // the split until it is below 1e-3 (k ≥ 66) and at least once.
+        let mut seen = 0;
+        while seen < 66 || seen * batch < tr.len {
+            let mut start = 0;
+            while start + 1 < tr.len {
+                let len = batch.min(tr.len - start);
+                let _ = net.forward_t(
+                    &tr.high.narrow(0, start, len),
+                    &tr.mid.narrow(0, start, len),
+                    &tr.low.narrow(0, start, len),
+                    true,
+                );
+                start += len;
+                seen += 1;
+            }
+        }
+        Ok(())
+    })?;
+    encode_weights(vs)
+}
+
 /// A package with freshly initialised (untrained) weights, for latency benchmarks
 /// and for exercising the plumbing. Its recorded validation error is the error
 /// it makes on `canary`, so it passes its own canary check and nothing more.
 pub fn untrained(config: &SpnConfig, canary: Sample, seed: u64, device: Device) -> Result<ModelPackage> {
     config.validate()?;
+    if config.base == ResidualBase::Linear {
+        return Err(PredictorError::InvalidConfig("an untrained package has no J_c: use the paper's base".into()));
+    }
     canary.validate(config.n_points)?;
     tch::manual_seed(seed as i64);
     let vs = nn::VarStore::new(device);
-    let _net = SpnNet::new(&vs.root(), config.n_points as i64);
+    let _net = SpnNet::for_config(&vs.root(), config);
     let mut package = ModelPackage {
         metadata: PackageMetadata {
             format_version: FORMAT_VERSION,
@@ -330,6 +430,7 @@ pub fn untrained(config: &SpnConfig, canary: Sample, seed: u64, device: Device) 
             },
             canary: Canary { expected_prediction: canary.c_next.clone(), sample: canary, expected_error_m: 0.0 },
             producer: format!("shapeservo-gpu-predictor {}", env!("CARGO_PKG_VERSION")),
+            linear_jacobian: None,
         },
         weights: encode_weights(&vs)?,
     };

@@ -7,7 +7,7 @@
 use std::sync::OnceLock;
 
 use shapeservo_gpu_predictor::config::{CMLP_FEATURE_DIM, DISCRIMINATOR_LATENT_DIM};
-use shapeservo_gpu_predictor::dataset::{build_inputs, fit_normalisation, split};
+use shapeservo_gpu_predictor::dataset::{build_inputs, fit_normalisation, mean_point_error, split, Base};
 use shapeservo_gpu_predictor::model::{Discriminator, SpnNet};
 use shapeservo_gpu_predictor::package::{decode_weights_into, encode_weights};
 use shapeservo_gpu_predictor::train::untrained;
@@ -150,9 +150,9 @@ fn normalisation_is_identity_when_off_and_finite_when_on() {
     let data = trajectory(40, 5, N);
     let mut cfg = SpnConfig::new("cable", N);
     cfg.normalise = false;
-    assert_eq!(fit_normalisation(&data, &cfg).expect("norm"), Normalisation::identity());
+    assert_eq!(fit_normalisation(&data, &cfg, Base::shape()).expect("norm"), Normalisation::identity());
     cfg.normalise = true;
-    let norm = fit_normalisation(&data, &cfg).expect("norm");
+    let norm = fit_normalisation(&data, &cfg, Base::shape()).expect("norm");
     norm.validate().expect("valid");
     assert!(norm.delta_scale < norm.c_scale, "steps are smaller than the shape");
 }
@@ -185,7 +185,12 @@ fn a_package_without_the_linear_baseline_keeps_its_bytes_and_id() {
     let mut old = trained.clone();
     old.metadata.training.validation_linear_error_m = None;
     let bytes = old.to_bytes().expect("bytes");
-    assert!(!String::from_utf8_lossy(&bytes).contains("validation_linear_error_m"));
+    let text = String::from_utf8_lossy(&bytes);
+    assert!(!text.contains("validation_linear_error_m"));
+    // Nor do the fields of the later architectures appear in a package of the paper's.
+    for field in ["\"base\"", "\"head\"", "linear_jacobian"] {
+        assert!(!text.contains(field), "{field} in a paper package");
+    }
     let back = ModelPackage::from_bytes(&bytes).expect("parse");
     assert_eq!(back.to_bytes().expect("bytes"), bytes);
     assert_eq!(back.id().expect("id"), old.id().expect("id"));
@@ -484,8 +489,9 @@ fn the_trainer_writes_a_package_that_serves() {
             .output()
             .expect("the trainer runs")
     };
-    // Next to no training: it loses to "no change", and nothing is written.
-    let untrained = trainer(&["--max-epochs", "1", "--learning-rate", "1e-12"]);
+    // Next to no training of the paper's network: it loses to "no change", and nothing is
+    // written. (The default, a correction of the linear model, starts as that model.)
+    let untrained = trainer(&["--arch", "paper", "--max-epochs", "1", "--learning-rate", "1e-12"]);
     let stderr = String::from_utf8_lossy(&untrained.stderr);
     assert!(!untrained.status.success(), "a model that loses to \"no change\" was accepted");
     assert!(stderr.contains("worse than \"no change\"") && stderr.contains("--force"), "{stderr}");
@@ -499,6 +505,24 @@ fn the_trainer_writes_a_package_that_serves() {
     assert_eq!(package.metadata.config.n_points, 64);
     let predictor = shapeservo_gpu_predictor::Predictor::from_package(&package, tch::Device::Cpu).expect("it serves");
     drop(predictor);
+    // The cache: the same recipe twice trains once and writes the same package.
+    let cache = std::env::temp_dir().join(format!("shapeservo-train-cache-{}", std::process::id()));
+    let cache_arg = cache.to_str().expect("utf-8 path").to_owned();
+    // Next to no steps, so that the model stays the linear one and beats "no change"
+    // (only such a model is kept in the cache).
+    let cached = |seed: &str| {
+        let run = trainer(&["--max-epochs", "1", "--learning-rate", "1e-12", "--seed", seed, "--cache", &cache_arg]);
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        (String::from_utf8_lossy(&run.stdout).into_owned(), std::fs::read(&out).expect("written"))
+    };
+    let (first, first_bytes) = cached("5");
+    let (second, second_bytes) = cached("5");
+    let (other, other_bytes) = cached("6");
+    assert!(!first.contains("reused"), "{first}");
+    assert!(second.contains("reused the cached model"), "{second}");
+    assert_eq!(first_bytes, second_bytes, "the cached package is not the one trained");
+    assert!(!other.contains("reused") && other_bytes != first_bytes, "another seed reused the cache: {other}");
+    let _ = std::fs::remove_dir_all(&cache);
     let bad = std::process::Command::new(env!("CARGO_BIN_EXE_shapeservo-train"))
         .args(["--object", "rope", "--out"])
         .arg(&out)
@@ -507,4 +531,79 @@ fn the_trainer_writes_a_package_that_serves() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown object"));
     let _ = std::fs::remove_file(&out);
+}
+
+/// A correction of the linear model starts as that model: before any real step its head
+/// is zero, and it predicts c̄_k + J_c·u_k with the J_c stored in its package.
+#[test]
+fn a_linear_base_model_starts_as_the_linear_model_and_carries_its_jacobian() {
+    let data = trajectory(60, 4, N);
+    let cfg = SpnConfig::with_arch("cable", N, Arch::Linear);
+    assert_eq!(cfg.arch(), Some(Arch::Linear));
+    let pkg = train(&data, &cfg, &TrainOptions { learning_rate: 1e-12, ..quick_options(1, 1) }).expect("train");
+    let rows = pkg.metadata.linear_jacobian.clone().expect("the package holds J_c");
+    assert_eq!(rows.len(), 3 * N);
+    let jc = LinearJacobian::from_rows(&rows, N).expect("3N rows");
+    let back = ModelPackage::from_bytes(&pkg.to_bytes().expect("bytes")).expect("parse");
+    let p = Predictor::from_package(&back, Device::Cpu).expect("load");
+    for s in &data[..10] {
+        let gap = mean_point_error(&p.predict(&s.input).expect("predict"), &jc.predict(&s.input));
+        assert!(gap < 1e-9, "{gap} m from the linear model");
+    }
+    let t = &pkg.metadata.training;
+    let linear = t.validation_linear_error_m.expect("linear baseline");
+    assert!((t.validation_mean_point_error_m - linear).abs() < 1e-9, "{} against {linear}", t.validation_mean_point_error_m);
+    // The mixing head has the same outputs, B×N×3.
+    let vs = nn::VarStore::new(Device::Cpu);
+    let mixed = SpnNet::for_config(&vs.root(), &SpnConfig::with_arch("cable", N, Arch::Mixed));
+    let inputs: Vec<&PredictInput> = data[..3].iter().map(|s| &s.input).collect();
+    let x = build_inputs(&inputs, &cfg, &Normalisation::identity(), Device::Cpu).expect("inputs");
+    assert_eq!(mixed.forward_t(&x.high, &x.mid, &x.low, false).size(), vec![3, N as i64, 3]);
+    for arch in Arch::ALL {
+        assert_eq!(arch.name().parse::<Arch>().expect("parses"), arch);
+    }
+    assert!("bigger".parse::<Arch>().expect_err("unknown").to_string().contains("linear-mixed"));
+}
+
+/// A package whose stored J_c does not fit its model (wrong row count, missing, NaN) is
+/// refused by the hot swap, and the old model keeps serving; a good one is installed.
+#[test]
+fn a_package_whose_jacobian_does_not_fit_is_refused_while_the_old_model_serves() {
+    let (a, _, pkg_a) = packages();
+    let registry = ModelRegistry::start(a, compat(), Device::Cpu, no_warm_up()).expect("start");
+    let id_a = registry.active_model_id();
+    let good = train(&trajectory(60, 1, N), &SpnConfig::with_arch("cable", N, Arch::Linear), &quick_options(1, 1)).expect("train");
+    let mut short = good.clone();
+    short.metadata.linear_jacobian.as_mut().expect("J_c").truncate(3 * N - 3);
+    let mut missing = good.clone();
+    missing.metadata.linear_jacobian = None;
+    let mut nan = good.clone();
+    nan.metadata.linear_jacobian.as_mut().expect("J_c")[7][1] = f64::NAN;
+    for (bad, what) in [(&short, "45 rows"), (&missing, "no J_c"), (&nan, "row 7")] {
+        // A NaN does not survive JSON (it becomes null), so that one fails to parse as well.
+        let error = registry.install(&bad.to_bytes().expect("bytes")).expect_err("a bad J_c was installed").to_string();
+        assert!(error.contains("J_c") || error.contains("null"), "{what}: {error}");
+        if what != "row 7" {
+            assert!(error.contains(what), "{error}");
+        }
+        assert_eq!(registry.active_model_id(), id_a);
+    }
+    assert!(registry.handle().predict("cell-a", pkg_a.metadata.canary.sample.input.clone()).is_ok());
+    let installed = registry.install(&good.to_bytes().expect("bytes")).expect("a fitting J_c installs");
+    assert_eq!(registry.active_model_id(), installed);
+}
+
+/// A recording of another object kind is refused, naming the first sample that does not fit.
+#[test]
+fn a_training_set_of_another_object_kind_is_refused_naming_the_sample() {
+    let mut data = trajectory(40, 6, N);
+    let first = data[23].input.c_k[0];
+    *data[23].input.c_k.last_mut().expect("points") = first;
+    let error = train(&data, &SpnConfig::new("cable", N), &quick_options(3, 1)).map(|_| ()).expect_err("a loop in a cable set").to_string();
+    assert!(error.contains("sample 23:") && error.contains("closed"), "{error}");
+    let error = train(&trajectory(40, 6, N), &SpnConfig::new("contour", N), &quick_options(3, 1))
+        .map(|_| ())
+        .expect_err("open curves as a contour")
+        .to_string();
+    assert!(error.contains("sample 0:") && error.contains("open"), "{error}");
 }

@@ -61,14 +61,18 @@ pub(crate) fn demo_predictor(model: Option<std::path::PathBuf>) -> anyhow::Resul
             path
         }
         None => {
+            // The trainer keeps its models under a hash of what decides them and reuses one
+            // with the same recipe, so this trains on first use (or after the recipe or the
+            // trainer changed) and otherwise only copies the cached package.
             let path = std::path::PathBuf::from("runs/models/demo-cable.spn");
-            if !path.exists() {
-                std::fs::create_dir_all("runs/models").context("cannot create runs/models")?;
-                println!("training the demo's SPN once (1000 babbling transitions, up to 60 s); it is kept in {}", path.display());
-                let args: Vec<std::ffi::OsString> =
-                    ["--object", "cable", "--samples", "1000", "--seconds", "60", "--out"].iter().map(Into::into).chain([path.clone().into_os_string()]).collect();
-                run_beside("shapeservo-train", "shapeservo-gpu-predictor", &args)?;
-            }
+            println!("the demo's SPN: 1000 babbling transitions, up to 60 s of training on first use (cached in runs/models/cache)");
+            let args: Vec<std::ffi::OsString> =
+                ["--object", "cable", "--samples", "1000", "--seconds", "60", "--cache", "runs/models/cache", "--out"]
+                    .iter()
+                    .map(Into::into)
+                    .chain([path.clone().into_os_string()])
+                    .collect();
+            run_beside("shapeservo-train", "shapeservo-gpu-predictor", &args)?;
             path
         }
     };

@@ -9,7 +9,8 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Parser;
-use shapeservo_gpu_predictor::{LinearJacobian, Predictor, Sample, SpnConfig, TrainOptions, evaluate, train};
+use shapeservo_gpu_predictor::babbling::babble_parallel;
+use shapeservo_gpu_predictor::{Arch, DEFAULT_ARCH, LinearJacobian, Predictor, Sample, SpnConfig, TrainOptions, evaluate, train};
 use shapeservo_sim::{BabbleSample, ObjectKind, Scenario, babble};
 
 /// Trains the shape prediction network (§IV) and writes a model package.
@@ -31,6 +32,26 @@ struct Cli {
     /// Seed of the babbling and of the training.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// The network: `paper` (Fig. 49, residual on c̄_k), `linear` (the same network as a
+    /// correction of the linear J_c model), `mixed` or `linear-mixed` (a head that mixes
+    /// the three resolutions). gpu-predictor/README.md measures them against each other.
+    #[arg(long, default_value_t = DEFAULT_ARCH, value_parser = parse_arch)]
+    arch: Arch,
+    /// ζ_mre of eq. (59); ζ_adv = 1 − ζ_mre, so 1 trains without the discriminator.
+    #[arg(long, default_value_t = 0.95)]
+    zeta_mre: f64,
+    /// Halve the learning rate after this many epochs without a better validation loss
+    /// (0 keeps it fixed).
+    #[arg(long, default_value_t = 5)]
+    plateau_epochs: usize,
+    /// Re-estimate the batch-norm statistics of the kept weights over the training split.
+    #[arg(long)]
+    recalibrate_bn: bool,
+    /// Keep trained packages in this folder under a hash of everything that decides the
+    /// model (scenario, object, architecture, transitions, seed, training settings, this
+    /// program's version), and reuse one that is there instead of training again.
+    #[arg(long, value_name = "DIR")]
+    cache: Option<PathBuf>,
     /// Stop after this much training time (the best epoch is kept).
     #[arg(long, default_value_t = 600.0)]
     seconds: f64,
@@ -62,8 +83,75 @@ struct Cli {
 
 /// Seeds the held-out babbling run apart from the training one.
 const HELD_OUT_SEED_OFFSET: u64 = 1_000_003;
+
+fn parse_arch(s: &str) -> Result<Arch, String> {
+    s.parse().map_err(|e: shapeservo_gpu_predictor::PredictorError| e.to_string())
+}
 /// The rollout horizons of the held-out comparison.
 const HELD_OUT_HORIZONS: [usize; 3] = [1, 5, 10];
+
+/// Everything that decides what `shapeservo train` writes, for the cache's file name.
+#[derive(serde::Serialize)]
+struct Recipe<'a> {
+    producer: &'static str,
+    object: &'a str,
+    /// The scenario babbled in, or the SHA-256 of the recording trained on.
+    scenario: Option<&'a Scenario>,
+    data_sha256: Option<String>,
+    arch: &'static str,
+    samples: usize,
+    seed: u64,
+    seconds: f64,
+    max_epochs: usize,
+    patience: usize,
+    learning_rate: f64,
+    batch_size: usize,
+    zeta_mre: f64,
+    plateau_epochs: usize,
+    recalibrate_bn: bool,
+}
+
+fn recipe_hash(recipe: &Recipe<'_>) -> anyhow::Result<String> {
+    use sha2::Digest;
+    let mut hash = hex::encode(sha2::Sha256::digest(serde_json::to_vec(recipe)?));
+    hash.truncate(16);
+    Ok(hash)
+}
+
+fn mm(m: f64) -> String {
+    format!("{:.3}", 1e3 * m)
+}
+
+fn print_summary(package: &shapeservo_gpu_predictor::ModelPackage, arch: Arch) -> anyhow::Result<()> {
+    let t = &package.metadata.training;
+    let config = &package.metadata.config;
+    println!(
+        "model {} ({}, N = {}, --arch {arch}): {} epochs in {:.0} s (best {})\n\n\
+         | held out | SPN (mm per point) | \"no change\" (mm) | linear J_c (mm) |\n|---|---|---|---|\n\
+         | validation split, 1 step, {} transitions | {} | {} | {} |",
+        package.id()?,
+        config.object_kind,
+        config.n_points,
+        t.epochs_run,
+        t.seconds,
+        t.best_epoch,
+        t.validation_samples,
+        mm(t.validation_mean_point_error_m),
+        mm(t.validation_no_change_error_m),
+        t.validation_linear_error_m.map_or("-".to_owned(), mm),
+    );
+    Ok(())
+}
+
+/// Writes `bytes` beside `path` and renames, so that no reader sees half a package.
+fn write_whole(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let partial = path.with_extension("spn.partial");
+    std::fs::write(&partial, bytes).with_context(|| format!("cannot write {}", partial.display()))?;
+    std::fs::rename(&partial, path).with_context(|| format!("cannot move the package to {}", path.display()))
+}
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     let (kind, shape) = match cli.object.as_str() {
@@ -75,36 +163,81 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let to_samples = |raw: &[BabbleSample]| -> Vec<Sample> {
         raw.iter().map(|s| Sample::from_points(&s.c_k, &s.r_k, &s.u_k, &s.c_next)).collect()
     };
-    let mut held_out: Option<Vec<Sample>> = None;
-    let raw: Vec<BabbleSample> = match &cli.data {
-        Some(path) => {
-            let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-            serde_json::from_slice(&bytes).with_context(|| format!("{} is not a babbling recording", path.display()))?
-        }
-        None => {
-            let mut scenario = match &cli.scenario {
-                Some(path) => Scenario::from_json_str(
-                    &std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?,
-                )?,
-                None => Scenario::default_for(kind),
-            };
-            anyhow::ensure!(scenario.kind() == kind, "the scenario holds a {:?}, not a {}", scenario.kind(), cli.object);
+    let data = match &cli.data {
+        Some(path) => Some(std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?),
+        None => None,
+    };
+    let scenario = match (&data, &cli.scenario) {
+        (Some(_), _) => None,
+        (None, Some(path)) => Some(Scenario::from_json_str(
+            &std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?,
+        )?),
+        (None, None) => {
+            let mut scenario = Scenario::default_for(kind);
             // §VII-C: N = 64 for curves, 32 for surfaces.
-            if cli.scenario.is_none() && kind == ObjectKind::Sheet {
+            if kind == ObjectKind::Sheet {
                 scenario.sample_points = 32;
             }
+            Some(scenario)
+        }
+    };
+    if let Some(scenario) = &scenario {
+        anyhow::ensure!(scenario.kind() == kind, "the scenario holds a {:?}, not a {}", scenario.kind(), cli.object);
+    }
+
+    let cached = match &cli.cache {
+        Some(dir) => {
+            let recipe = Recipe {
+                producer: concat!("shapeservo-gpu-predictor ", env!("CARGO_PKG_VERSION")),
+                object: &cli.object,
+                scenario: scenario.as_ref(),
+                data_sha256: data.as_ref().map(|d| {
+                    use sha2::Digest;
+                    hex::encode(sha2::Sha256::digest(d))
+                }),
+                arch: cli.arch.name(),
+                samples: if data.is_some() { 0 } else { cli.samples },
+                seed: cli.seed,
+                seconds: cli.seconds,
+                max_epochs: cli.max_epochs,
+                patience: cli.patience,
+                learning_rate: cli.learning_rate,
+                batch_size: cli.batch_size,
+                zeta_mre: cli.zeta_mre,
+                plateau_epochs: cli.plateau_epochs,
+                recalibrate_bn: cli.recalibrate_bn,
+            };
+            Some(dir.join(format!("{}-{}-{}.spn", cli.object, cli.arch.name(), recipe_hash(&recipe)?)))
+        }
+        None => None,
+    };
+    if let Some(path) = cached.as_ref().filter(|p| p.exists()) {
+        let package = shapeservo_gpu_predictor::ModelPackage::load(path)
+            .with_context(|| format!("the cached model {} does not load (delete it to train again)", path.display()))?;
+        print_summary(&package, cli.arch)?;
+        write_whole(&cli.out, &package.to_bytes()?)?;
+        println!("\nreused the cached model {} (same recipe); written to {}", path.display(), cli.out.display());
+        return Ok(());
+    }
+
+    let mut held_out: Option<Vec<Sample>> = None;
+    let raw: Vec<BabbleSample> = match (&data, &scenario) {
+        (Some(bytes), _) => serde_json::from_slice(bytes)
+            .with_context(|| format!("{} is not a babbling recording", cli.data.as_deref().unwrap_or(std::path::Path::new("-")).display()))?,
+        (None, Some(scenario)) => {
             eprintln!("babbling {} transitions in the sim ({:?}, N = {})", cli.samples, kind, scenario.sample_points);
             if cli.held_out > 0 {
                 let seed = cli.seed.wrapping_add(HELD_OUT_SEED_OFFSET);
-                held_out = Some(to_samples(&babble(&scenario, cli.held_out, seed)?));
+                held_out = Some(to_samples(&babble(scenario, cli.held_out, seed)?));
             }
-            babble(&scenario, cli.samples, cli.seed)?
+            babble_parallel(scenario, cli.samples, cli.seed)?
         }
+        (None, None) => anyhow::bail!("neither a recording nor a scenario to babble in"),
     };
     anyhow::ensure!(raw.len() >= 10, "{} transitions are too few to train on", raw.len());
     let samples = to_samples(&raw);
     let n = samples[0].input.c_k.len();
-    let config = SpnConfig::new(shape, n);
+    let config = SpnConfig::with_arch(shape, n, cli.arch);
     let options = TrainOptions {
         max_epochs: cli.max_epochs,
         patience: cli.patience,
@@ -113,24 +246,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         seed: cli.seed,
         learning_rate: cli.learning_rate,
         batch_size: cli.batch_size,
+        zeta_mre: cli.zeta_mre,
+        plateau_epochs: (cli.plateau_epochs > 0).then_some(cli.plateau_epochs),
+        recalibrate_batch_norm: cli.recalibrate_bn,
         ..TrainOptions::default()
     };
     let package = train(&samples, &config, &options)?;
     let t = &package.metadata.training;
-    let id = package.id()?;
-    let mm = |m: f64| format!("{:.3}", 1e3 * m);
-    println!(
-        "model {id} ({shape}, N = {n}): {} epochs in {:.0} s (best {})\n\n\
-         | held out | SPN (mm per point) | \"no change\" (mm) | linear J_c (mm) |\n|---|---|---|---|\n\
-         | validation split, 1 step, {} transitions | {} | {} | {} |",
-        t.epochs_run,
-        t.seconds,
-        t.best_epoch,
-        t.validation_samples,
-        mm(t.validation_mean_point_error_m),
-        mm(t.validation_no_change_error_m),
-        t.validation_linear_error_m.map_or("-".to_owned(), mm),
-    );
+    print_summary(&package, cli.arch)?;
     if let Some(trajectory) = &held_out {
         let predictor = Predictor::from_package(&package, shapeservo_gpu_predictor::default_device())?;
         let report = match LinearJacobian::fit(&samples) {
@@ -162,7 +285,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             mm(t.validation_no_change_error_m)
         );
     }
-    package.save(&cli.out).with_context(|| format!("cannot write {}", cli.out.display()))?;
+    let bytes = package.to_bytes()?;
+    // A model written only because of --force is not kept for others to reuse.
+    if let Some(path) = cached.as_ref().filter(|_| !loses) {
+        write_whole(path, &bytes)?;
+        println!("kept in the cache as {}", path.display());
+    }
+    write_whole(&cli.out, &bytes)?;
     if loses {
         println!("written to {} although it loses to \"no change\" (--force)", cli.out.display());
     } else {
