@@ -51,18 +51,27 @@ pub trait Registrar {
 /// is a cut end of a run and farther than `end_tolerance_m` (the prior point
 /// then lies beyond what was seen, under the occluder). Points
 /// without support move with the inverse-distance weighted displacement of
-/// their `neighbours` nearest supported points.
+/// their `neighbours` nearest supported points, so that the filled part joins
+/// what is seen at the visibility boundary (`correct_hidden`; off, they keep the
+/// prior's positions).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NearestPointRegistrar {
     pub match_radius_m: f64,
     pub end_tolerance_m: f64,
     pub neighbours: usize,
+    /// Shift the hidden points by the seen points' offsets from the prior (default on).
+    #[serde(default = "correct_hidden_default")]
+    pub correct_hidden: bool,
+}
+
+fn correct_hidden_default() -> bool {
+    true
 }
 
 impl Default for NearestPointRegistrar {
     fn default() -> Self {
-        Self { match_radius_m: 0.02, end_tolerance_m: 0.003, neighbours: 4 }
+        Self { match_radius_m: 0.02, end_tolerance_m: 0.003, neighbours: 4, correct_hidden: true }
     }
 }
 
@@ -119,7 +128,7 @@ impl Registrar for NearestPointRegistrar {
                 shifts.push((i, q - p));
             }
         }
-        if shifts.is_empty() {
+        if shifts.is_empty() || !self.correct_hidden {
             return Ok(Registered { points, visible });
         }
         let mut near: Vec<(f64, Vector3<f64>)> = Vec::with_capacity(shifts.len());

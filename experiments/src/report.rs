@@ -473,7 +473,15 @@ pub fn spn_evaluation(object: Object, filler: &Filler) -> anyhow::Result<EvalRep
     let held_out = crate::fill::camera_babbling(&scenario, &sim, 300, 99)?;
     let linear = LinearJacobian::fit(&train)?;
     let predictor: &Predictor = predictor;
-    Ok(shapeservo_gpu_predictor::evaluate(predictor, &linear, &held_out, &[1, 5, 10], 5)?)
+    Ok(shapeservo_gpu_predictor::evaluate(predictor, &linear, &held_out, &[1, 5, 10, 20], 5)?)
+}
+
+/// The experiments' SPN of `object` (trained or taken from the cache, as a run would) and
+/// its rollouts against hold and the linear J_c ([`spn_evaluation`]).
+pub fn spn_rollouts(object: Object, options: &Options) -> anyhow::Result<EvalReport> {
+    let scenario = ExperimentScenario::paper(object, Method::Cm3);
+    let filler = prepare(&scenario, &scenario.sim_scenario()?, &options.plan())?;
+    spn_evaluation(object, &filler)
 }
 
 /// Where `--all` leaves everything.

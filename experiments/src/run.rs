@@ -133,7 +133,8 @@ fn task_box(scenario: &ExperimentScenario, demo: &Demonstration) -> Box3 {
 pub fn run(scenario: &ExperimentScenario, filler: &Filler, log: Option<&Path>) -> anyhow::Result<RunResult> {
     scenario.validate()?;
     let sim = scenario.sim_scenario()?;
-    let camera = camera_config(scenario.object, &sim)?;
+    let mut camera = camera_config(scenario.object, &sim)?;
+    camera.registrar.correct_hidden = scenario.boundary_correction;
     let demo = demonstrate(&sim, &camera, Vector3::from(scenario.target_offset()), PERIOD_S)?;
     let initial_error = demo.initial_error();
     anyhow::ensure!(initial_error > 0.0, "the demonstrated target equals the start");

@@ -202,12 +202,24 @@ pub enum Fill {
 }
 
 impl Fill {
+    pub const ALL: [Fill; 3] = [Fill::Spn, Fill::Linear, Fill::Hold];
+
     pub fn name(self) -> &'static str {
         match self {
             Fill::Spn => "spn",
             Fill::Linear => "linear",
             Fill::Hold => "hold",
         }
+    }
+}
+
+impl std::str::FromStr for Fill {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> anyhow::Result<Self> {
+        Fill::ALL
+            .into_iter()
+            .find(|f| f.name() == s)
+            .ok_or_else(|| anyhow::anyhow!("unknown fill {s:?}: spn, linear or hold"))
     }
 }
 
@@ -259,6 +271,15 @@ pub struct ExperimentScenario {
     /// value shows the governor clamping the commands.
     #[serde(default)]
     pub controller_saturation_mps: Option<f64>,
+    /// The camera edge shifts filled points by the seen points' offsets from the prior, so
+    /// that the filled part joins the seen one (`NearestPointRegistrar::correct_hidden`);
+    /// false fills them with the prior as it is.
+    #[serde(default = "yes")]
+    pub boundary_correction: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 fn one() -> f64 {
@@ -296,6 +317,7 @@ impl ExperimentScenario {
             threshold_fraction: default_threshold_fraction(),
             sim: None,
             controller_saturation_mps: None,
+            boundary_correction: true,
         }
     }
 

@@ -1,10 +1,11 @@
 //! The SPN ablation of gpu-predictor/README.md: variants of the network and of its
 //! training, each trained on motor babbling in the simulator and scored on a held-out
 //! babbling run (another seed) by rollouts of 1, 5, 10 and 20 steps against "no change"
-//! and the linear J_c model fitted on the same training transitions.
+//! and the linear J_c model fitted on the same training transitions. Each cell of the
+//! table is SPN / linear J_c / "no change" in mm per point, and SPN ÷ linear.
 //!
 //! cargo run --profile test -p shapeservo-gpu-predictor --example ablation -- \
-//!     OBJECTS SECONDS VARIANTS [OUT.md]
+//!     OBJECTS SECONDS VARIANTS [OUT.md] [HELD_OUT_SEED]
 //!
 //! OBJECTS: comma-separated cable, loop, sheet. SECONDS: each model's training budget.
 //! VARIANTS: comma-separated names from the list printed by `--list` (e.g.
@@ -73,7 +74,7 @@ fn main() -> Result<()> {
             .map(|name| all.iter().find(|v| v.name == name).cloned().with_context(|| format!("no variant {name}")))
             .collect::<Result<_>>()?
     };
-    let mut out: Box<dyn Write> = match args.get(3) {
+    let mut out: Box<dyn Write> = match args.get(3).filter(|p| p.as_str() != "-") {
         Some(path) => Box::new(std::fs::OpenOptions::new().create(true).append(true).open(path)?),
         None => Box::new(std::io::stdout()),
     };
@@ -93,7 +94,8 @@ fn main() -> Result<()> {
         let most = chosen.iter().map(|v| v.samples).max().unwrap_or(1000);
         let t0 = Instant::now();
         let data = to_samples(&babble_parallel(&scenario, most, 1)?);
-        let held_out = to_samples(&babble(&scenario, HELD_OUT_SAMPLES, HELD_OUT_SEED)?);
+        let held_out_seed = args.get(4).map(|s| s.parse()).transpose().context("HELD_OUT_SEED")?.unwrap_or(HELD_OUT_SEED);
+        let held_out = to_samples(&babble(&scenario, HELD_OUT_SAMPLES, held_out_seed)?);
         eprintln!("{object}: babbled {most} + {HELD_OUT_SAMPLES} transitions in {:.1} s", t0.elapsed().as_secs_f64());
         for v in &chosen {
             let train_set = &data[..v.samples];
@@ -117,7 +119,15 @@ fn main() -> Result<()> {
             let cells: Vec<String> = report
                 .rows
                 .iter()
-                .map(|r| format!("{:.3} / {:.3} ({:.2}×)", r.spn_m * 1e3, r.linear_m * 1e3, r.spn_m / r.linear_m))
+                .map(|r| {
+                    format!(
+                        "{:.3} / {:.3} / {:.3} ({:.2}×)",
+                        r.spn_m * 1e3,
+                        r.linear_m * 1e3,
+                        r.no_change_m * 1e3,
+                        r.spn_m / r.linear_m
+                    )
+                })
                 .collect();
             writeln!(
                 out,

@@ -9,8 +9,9 @@ runs forward passes and exports TorchScript that tch::CModule can load.
   python spn.py info     PACKAGE
 
 The network maps the three B x 9 x L inputs (T, Lambda, Sigma at N, N/delta,
-N/delta^2 points) to M (B x N x 3); de-normalisation and the residual add are
-done by the caller, as in Rust (see the package's "normalisation").
+N/delta^2 points) to M (B x N x 3); de-normalisation and the residual add (to c_k,
+or to c_k + J_c u_k for a package with "base": "linear" and its "linear_jacobian")
+are done by the caller, as in Rust (see the package's "normalisation").
 """
 
 import argparse
@@ -54,17 +55,27 @@ class PointMlp(nn.Module):
 
 
 class SpnNet(nn.Module):
-    """Three CMLPs, V = [v1, v2, v3] (B x 1920 x 3), 1-D convolution to M (B x N x 3)."""
+    """Three CMLPs, V = [v1, v2, v3] (B x 1920 x 3), then the head to M (B x N x 3): the
+    paper's 1-D convolution ("per-column"), or one linear layer from all of V ("mixed")."""
 
-    def __init__(self, n_points):
+    def __init__(self, n_points, head="per-column"):
         super().__init__()
         self.high = PointMlp(INPUT_CHANNELS, CMLP_WIDTHS)
         self.mid = PointMlp(INPUT_CHANNELS, CMLP_WIDTHS)
         self.low = PointMlp(INPUT_CHANNELS, CMLP_WIDTHS)
-        self.head = nn.Conv1d(CMLP_FEATURE_DIM, n_points, 1)
+        self.n_points = n_points
+        self.mixed = head == "mixed"
+        if self.mixed:
+            self.head = nn.Linear(3 * CMLP_FEATURE_DIM, 3 * n_points)
+        elif head == "per-column":
+            self.head = nn.Conv1d(CMLP_FEATURE_DIM, n_points, 1)
+        else:
+            raise ValueError(f"unknown head {head!r}")
 
     def forward(self, high, mid, low):
         v = torch.stack([self.high(high), self.mid(mid), self.low(low)], 2)
+        if self.mixed:
+            return self.head(torch.flatten(v, 1)).view(-1, self.n_points, 3)
         return self.head(v)
 
 
@@ -105,7 +116,7 @@ def read_package(path):
 
 def load_net(path):
     meta, tensors = read_package(path)
-    net = SpnNet(meta["config"]["n_points"])
+    net = SpnNet(meta["config"]["n_points"], meta["config"].get("head", "per-column"))
     state = {k: torch.from_numpy(v) for k, v in tensors.items()}
     missing, unexpected = net.load_state_dict(state, strict=False)
     # tch keeps no num_batches_tracked counter; it only matters for momentum=None.

@@ -44,6 +44,10 @@ pub struct TrainingSummary {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub validation_linear_error_m: Option<f64>,
     pub seconds: f64,
+    /// Wall time of each epoch's training steps (validation not included), s. Left out of
+    /// the file when empty (packages written before it was measured).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub epoch_seconds: Vec<f64>,
     pub seed: u64,
     pub learning_rate: f64,
     pub batch_size: usize,

@@ -190,10 +190,12 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
 
     let mut train_loss = Vec::new();
     let mut validation_loss = Vec::new();
+    let mut epoch_seconds = Vec::new();
     let mut best: Option<(f64, usize, Vec<u8>)> = None;
     let mut learning_rate = options.learning_rate;
     let mut since_lr_change = 0usize;
     for epoch in 0..options.max_epochs {
+        let epoch_started = Instant::now();
         let perm = Tensor::randperm(tr.len, (Kind::Int64, device));
         let mut epoch_loss = 0.0;
         let mut epoch_batches = 0usize;
@@ -241,6 +243,10 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
             epoch_batches += 1;
             bar.inc(1);
         }
+        if let Device::Cuda(index) = device {
+            tch::Cuda::synchronize(index as i64);
+        }
+        epoch_seconds.push(epoch_started.elapsed().as_secs_f64());
         let val = tch::no_grad(|| -> Result<f64> {
             let mut sum = 0.0;
             let mut s = 0;
@@ -307,6 +313,7 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
                 validation_no_change_error_m: 0.0,
                 validation_linear_error_m: None,
                 seconds: 0.0,
+                epoch_seconds,
                 seed: options.seed,
                 learning_rate: options.learning_rate,
                 batch_size: options.batch_size,
@@ -423,6 +430,7 @@ pub fn untrained(config: &SpnConfig, canary: Sample, seed: u64, device: Device) 
                 validation_no_change_error_m: mean_point_error(&canary.input.c_k, &canary.c_next),
                 validation_linear_error_m: None,
                 seconds: 0.0,
+                epoch_seconds: Vec::new(),
                 seed,
                 learning_rate: 0.0,
                 batch_size: 0,

@@ -438,39 +438,45 @@ fn dataset_step(s: &Sample) -> f64 {
 
 #[test]
 fn pytorch_and_torchscript_agree_with_rust_on_the_same_weights() {
-    let (_, _, pkg) = packages();
+    let (_, _, trained) = packages();
+    // The paper's head, trained, and the mixing head (its layout and flattening order).
+    let mixed = untrained(&SpnConfig::with_arch("cable", N, Arch::Mixed), trajectory(1, 9, N).remove(0), 4, Device::Cpu)
+        .expect("mixed");
     let dir = std::env::temp_dir().join(format!("spn-interop-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("tmp dir");
-    let pkg_path = dir.join("model.spn");
-    pkg.save(&pkg_path).expect("save");
-    let p = Predictor::from_package(pkg, Device::Cpu).expect("load");
-    let data = trajectory(4, 14, N);
-    let inputs: Vec<&PredictInput> = data.iter().map(|s| &s.input).collect();
-    let x = build_inputs(&inputs, &pkg.metadata.config, &pkg.metadata.normalisation, Device::Cpu).expect("in");
-    let m_rust = p.raw_forward(&x);
-    let in_path = dir.join("inputs.npz");
-    Tensor::write_npz(&[("high", &x.high), ("mid", &x.mid), ("low", &x.low)], &in_path).expect("npz");
+    for pkg in [trained, &mixed] {
+        let pkg_path = dir.join("model.spn");
+        pkg.save(&pkg_path).expect("save");
+        let p = Predictor::from_package(pkg, Device::Cpu).expect("load");
+        let data = trajectory(4, 14, N);
+        let inputs: Vec<&PredictInput> = data.iter().map(|s| &s.input).collect();
+        let x = build_inputs(&inputs, &pkg.metadata.config, &pkg.metadata.normalisation, Device::Cpu).expect("in");
+        let m_rust = p.raw_forward(&x);
+        let in_path = dir.join("inputs.npz");
+        Tensor::write_npz(&[("high", &x.high), ("mid", &x.mid), ("low", &x.low)], &in_path).expect("npz");
 
-    let venv = std::env::var("VIRTUAL_ENV").unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv").into());
-    let python = format!("{venv}/bin/python");
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/spn.py");
-    let out_path = dir.join("out.npz");
-    let ts_path = dir.join("model.pt");
-    for args in [
-        vec!["forward", pkg_path.to_str().expect("p"), in_path.to_str().expect("p"), out_path.to_str().expect("p")],
-        vec!["export", pkg_path.to_str().expect("p"), ts_path.to_str().expect("p")],
-    ] {
-        let out = std::process::Command::new(&python).arg(script).args(&args).output().expect("run python");
-        assert!(out.status.success(), "python {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+        let venv = std::env::var("VIRTUAL_ENV").unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../.venv").into());
+        let python = format!("{venv}/bin/python");
+        let script = concat!(env!("CARGO_MANIFEST_DIR"), "/python/spn.py");
+        let out_path = dir.join("out.npz");
+        let ts_path = dir.join("model.pt");
+        for args in [
+            vec!["forward", pkg_path.to_str().expect("p"), in_path.to_str().expect("p"), out_path.to_str().expect("p")],
+            vec!["export", pkg_path.to_str().expect("p"), ts_path.to_str().expect("p")],
+        ] {
+            let out = std::process::Command::new(&python).arg(script).args(&args).output().expect("run python");
+            assert!(out.status.success(), "python {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+        }
+        let head = format!("{:?}", pkg.metadata.config.head);
+        let m_py = Tensor::read_npz(&out_path).expect("read").into_iter().find(|(n, _)| n == "m").expect("m").1;
+        let diff = (&m_py - &m_rust).abs().max().double_value(&[]);
+        assert!(diff < 1e-5, "{head}: PyTorch eager vs Rust: max |Δ| = {diff}");
+        let module = tch::CModule::load(&ts_path).expect("torchscript");
+        let m_ts = tch::no_grad(|| module.forward_ts(&[&x.high, &x.mid, &x.low])).expect("forward");
+        let diff = (&m_ts - &m_rust).abs().max().double_value(&[]);
+        assert!(diff < 1e-5, "{head}: TorchScript vs Rust: max |Δ| = {diff}");
+        assert!(m_rust.abs().max().double_value(&[]) > 1e-3, "{head}: the comparison is not between zeros");
     }
-    let m_py = Tensor::read_npz(&out_path).expect("read").into_iter().find(|(n, _)| n == "m").expect("m").1;
-    let diff = (&m_py - &m_rust).abs().max().double_value(&[]);
-    assert!(diff < 1e-5, "PyTorch eager vs Rust: max |Δ| = {diff}");
-    let module = tch::CModule::load(&ts_path).expect("torchscript");
-    let m_ts = tch::no_grad(|| module.forward_ts(&[&x.high, &x.mid, &x.low])).expect("forward");
-    let diff = (&m_ts - &m_rust).abs().max().double_value(&[]);
-    assert!(diff < 1e-5, "TorchScript vs Rust: max |Δ| = {diff}");
-    assert!(m_rust.abs().max().double_value(&[]) > 1e-3, "the comparison is not between zeros");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -57,6 +57,25 @@ enum Command {
         object: String,
         #[arg(long, default_value = "cm3")]
         method: String,
+        /// What fills the hidden points: spn, linear or hold (default: the experiment's).
+        #[arg(long)]
+        fill: Option<String>,
+        #[arg(long)]
+        seed: Option<u64>,
+        /// No occluder: the clear-view run to compare an occluded one with.
+        #[arg(long)]
+        clear: bool,
+        /// Fill hidden points with the prediction as it is, without shifting them by the
+        /// seen points' offsets at the visibility boundary.
+        #[arg(long)]
+        no_boundary_correction: bool,
+    },
+    /// The SPN's open-loop rollouts (1, 5, 10 and 20 steps) on a held-out babbling run,
+    /// against hold and the linear J_c: the report's §VII-E table alone.
+    Rollouts {
+        /// Objects (cable, loop and sheet when none is given).
+        #[arg(long = "object")]
+        objects: Vec<String>,
     },
     /// Fig. 23 only: the Jacobian estimators on babbling data.
     Jacobian {
@@ -130,10 +149,42 @@ fn main_inner(cli: Cli) -> anyhow::Result<()> {
         jobs: cli.common.jobs,
     };
     match cli.command {
-        Some(Command::Paper { object: o, method }) => {
-            let scenario = ExperimentScenario::paper(object(&o)?, method.parse()?);
+        Some(Command::Paper { object: o, method, fill, seed, clear, no_boundary_correction }) => {
+            let mut scenario = ExperimentScenario::paper(object(&o)?, method.parse()?);
+            if let Some(fill) = &fill {
+                scenario.fill = fill.parse()?;
+            }
+            if let Some(seed) = seed {
+                scenario.seed = seed;
+            }
+            if clear {
+                scenario.occluder = None;
+            }
+            scenario.boundary_correction = !no_boundary_correction;
+            // The variations run side by side in one output folder.
+            let suffix: String = [
+                fill.is_some().then(|| format!("-{}", scenario.fill.name())),
+                seed.map(|s| format!("-s{s}")),
+                clear.then(|| "-clear".to_owned()),
+                no_boundary_correction.then(|| "-raw".to_owned()),
+            ]
+            .into_iter()
+            .flatten()
+            .collect();
+            scenario.name.push_str(&suffix);
             let r = report::run_scenario(&scenario, &options)?;
             print_run(&r, &options.out_dir);
+        }
+        Some(Command::Rollouts { objects }) => {
+            let objects = if objects.is_empty() {
+                vec![Object::Cable, Object::Loop, Object::Sheet]
+            } else {
+                objects.iter().map(|o| object(o)).collect::<anyhow::Result<Vec<_>>>()?
+            };
+            for o in objects {
+                println!("\n{} (seed 99, 300 held-out transitions):\n", o.name());
+                print!("{}", report::spn_rollouts(o, &options)?.markdown());
+            }
         }
         Some(Command::Jacobian { steps }) => {
             std::fs::create_dir_all(&options.out_dir)?;
