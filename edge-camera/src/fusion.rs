@@ -63,6 +63,12 @@ pub struct NearestPointRegistrar {
     /// Shift the hidden points by the seen points' offsets from the prior (default on).
     #[serde(default = "correct_hidden_default")]
     pub correct_hidden: bool,
+    /// With a positive length ℓ, the shift fades with the distance d from the seen points:
+    /// a zero shift joins the inverse-distance average with weight 1/ℓ², so a hidden point
+    /// d ≫ ℓ from every seen one keeps the prior, and one at the boundary moves with it.
+    /// 0 (the default) shifts every hidden point by the full average.
+    #[serde(default)]
+    pub correction_length_m: f64,
 }
 
 fn correct_hidden_default() -> bool {
@@ -71,7 +77,7 @@ fn correct_hidden_default() -> bool {
 
 impl Default for NearestPointRegistrar {
     fn default() -> Self {
-        Self { match_radius_m: 0.02, end_tolerance_m: 0.003, neighbours: 4, correct_hidden: true }
+        Self { match_radius_m: 0.02, end_tolerance_m: 0.003, neighbours: 4, correct_hidden: true, correction_length_m: 0.0 }
     }
 }
 
@@ -113,6 +119,14 @@ impl Registrar for NearestPointRegistrar {
                 reason: "need positive finite distances and at least one neighbour".into(),
             });
         }
+        if !(self.correction_length_m.is_finite() && self.correction_length_m >= 0.0) {
+            return Err(CameraError::InvalidConfig {
+                field: "correction_length_m",
+                reason: format!("{} is not a finite length ≥ 0", self.correction_length_m),
+            });
+        }
+        // The weight of "no shift" in the average; 0 without a fade.
+        let anchor = if self.correction_length_m > 0.0 { 1.0 / (self.correction_length_m * self.correction_length_m) } else { 0.0 };
         let r2 = self.match_radius_m * self.match_radius_m;
         let e2 = self.end_tolerance_m * self.end_tolerance_m;
         let mut points = prior.to_vec();
@@ -140,7 +154,7 @@ impl Registrar for NearestPointRegistrar {
             near.extend(shifts.iter().map(|&(j, s)| ((prior[j] - prior[i]).norm_squared(), s)));
             let k = self.neighbours.min(near.len());
             near.select_nth_unstable_by(k - 1, |a, b| a.0.total_cmp(&b.0));
-            let (mut sum, mut weight) = (Vector3::zeros(), 0.0);
+            let (mut sum, mut weight) = (Vector3::zeros(), anchor);
             for &(d2, s) in &near[..k] {
                 let w = 1.0 / (d2 + 1e-9);
                 sum += s * w;
@@ -199,6 +213,12 @@ pub struct FusionConfig {
     /// leaves the shape on a hold prior forever. 0 (the default) turns it off: any hidden
     /// point needs a prior.
     pub interpolate_up_to_fraction: f64,
+    /// Resample a fused centerline or contour to N points equally spaced along its
+    /// length, as the camera edge samples a whole one, from the same first point. The
+    /// registration snaps a point to the nearest seen point, which corrects a prior across
+    /// the object but never along it; without this, a prior that slid along the object
+    /// keeps its slip for as long as the occluder stays. Surfaces are not resampled.
+    pub resample_fused: bool,
 }
 
 impl Default for FusionConfig {
@@ -210,6 +230,7 @@ impl Default for FusionConfig {
             max_consecutive_holds: 20,
             min_supported_fraction: 0.3,
             interpolate_up_to_fraction: 0.0,
+            resample_fused: false,
         }
     }
 }
@@ -411,7 +432,13 @@ impl<R: Registrar> Fusion<R> {
         } else {
             self.consecutive_holds = 0;
         }
-        Ok(self.accept(FusedShape { seq, timestamp_ns, points: registered.points, visible: registered.visible, filled_from }))
+        let (points, visible) = match shape.kind {
+            ShapeKind::Centerline | ShapeKind::Contour if self.config.resample_fused => {
+                resample_by_length(&registered.points, &registered.visible, shape.kind == ShapeKind::Contour)
+            }
+            _ => (registered.points, registered.visible),
+        };
+        Ok(self.accept(FusedShape { seq, timestamp_ns, points, visible, filled_from }))
     }
 
     fn accept(&mut self, shape: FusedShape) -> FusionOutcome {
@@ -430,6 +457,38 @@ impl<R: Registrar> Fusion<R> {
         let deadline = timestamp_ns.saturating_add(self.config.prediction_deadline_ns);
         (p.seq == seq && p.received_at_ns <= deadline).then_some(p)
     }
+}
+
+/// `points` resampled to as many points equally spaced along the polyline (closed: around
+/// it, back to the first), from the first point. A new point is flagged visible when both
+/// ends of the segment it falls on are.
+pub fn resample_by_length(points: &[Point3<f64>], visible: &[bool], closed: bool) -> (Vec<Point3<f64>>, Vec<bool>) {
+    let n = points.len();
+    if n < 2 || visible.len() != n {
+        return (points.to_vec(), visible.to_vec());
+    }
+    let segments = if closed { n } else { n - 1 };
+    let end = |k: usize| (k + 1) % n;
+    let lengths: Vec<f64> = (0..segments).map(|k| (points[end(k)] - points[k]).norm()).collect();
+    let total: f64 = lengths.iter().sum();
+    if !(total.is_finite() && total > 0.0) {
+        return (points.to_vec(), visible.to_vec());
+    }
+    // Open: N points from the first to the last; closed: N points a perimeter/N apart.
+    let step = total / if closed { n as f64 } else { (n - 1) as f64 };
+    let (mut out, mut flags) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    let (mut k, mut start) = (0, 0.0);
+    for i in 0..n {
+        let s = (i as f64 * step).min(total);
+        while k + 1 < segments && start + lengths[k] < s {
+            start += lengths[k];
+            k += 1;
+        }
+        let t = if lengths[k] > 0.0 { ((s - start) / lengths[k]).clamp(0.0, 1.0) } else { 0.0 };
+        out.push(points[k] + (points[end(k)] - points[k]) * t);
+        flags.push(visible[k] && visible[end(k)]);
+    }
+    (out, flags)
 }
 
 /// Re-indexes a closed contour so that it continues the order of `last`: the start and

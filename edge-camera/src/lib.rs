@@ -29,7 +29,7 @@ pub use extract::{
 pub use frame::{FrameMeta, FrameSource, Intrinsics, RgbdFrame, ThreadedSource};
 pub use fusion::{
     FilledFrom, FusedShape, Fusion, FusionConfig, FusionOutcome, FusionUnusable, NearestPointRegistrar, Prediction,
-    Registered, Registrar, ShapeRegistrar, keep_closed_order,
+    Registered, Registrar, ShapeRegistrar, keep_closed_order, resample_by_length,
 };
 pub use mask::HsvRange;
 pub use replay::{RecordingWriter, ReplaySource};

@@ -232,3 +232,29 @@ fn shape_crate_registrar_fills_from_a_shifted_prediction() {
     let max = max_error(&out.points, &truth());
     assert!(max < 0.006, "max error {max} m");
 }
+
+/// The fused curve resampled along its length: equal spacing, the first point (and, open,
+/// the last) kept, and a point visible only on a segment seen at both ends.
+#[test]
+fn a_fused_curve_is_resampled_equally_along_its_length() {
+    let p = |x: f64, y: f64| Point3::new(x, y, 0.0);
+    // An open polyline along x, its points bunched at the start: 0, 0.1, 0.2, 0.3, 3.
+    let open = [p(0.0, 0.0), p(0.1, 0.0), p(0.2, 0.0), p(0.3, 0.0), p(3.0, 0.0)];
+    let (points, visible) = shapeservo_edge_camera::resample_by_length(&open, &[true, true, true, false, true], false);
+    let xs: Vec<f64> = points.iter().map(|q| q.x).collect();
+    for (x, want) in xs.iter().zip([0.0, 0.75, 1.5, 2.25, 3.0]) {
+        assert!((x - want).abs() < 1e-12, "{xs:?}");
+    }
+    // 0.75 … 2.25 lie on the segment from the hidden fourth point.
+    assert_eq!(visible, [true, false, false, false, false]);
+    // A closed unit square given by 4 corners and 4 more points on its first side only.
+    let square = [
+        p(0.0, 0.0), p(0.25, 0.0), p(0.5, 0.0), p(0.75, 0.0), p(1.0, 0.0), p(1.0, 1.0), p(0.0, 1.0), p(0.0, 0.5),
+    ];
+    let (points, _) = shapeservo_edge_camera::resample_by_length(&square, &[true; 8], true);
+    // Perimeter 4, so a point every 0.5 from the first corner round.
+    let want = [p(0.0, 0.0), p(0.5, 0.0), p(1.0, 0.0), p(1.0, 0.5), p(1.0, 1.0), p(0.5, 1.0), p(0.0, 1.0), p(0.0, 0.5)];
+    for (got, w) in points.iter().zip(want) {
+        assert!((got - w).norm() < 1e-12, "{points:?}");
+    }
+}

@@ -135,6 +135,12 @@ pub fn run(scenario: &ExperimentScenario, filler: &Filler, log: Option<&Path>) -
     let sim = scenario.sim_scenario()?;
     let mut camera = camera_config(scenario.object, &sim)?;
     camera.registrar.correct_hidden = scenario.boundary_correction;
+    if let Some(length) = scenario.boundary_correction_length_m {
+        camera.registrar.correction_length_m = length;
+    }
+    if let Some(resample) = scenario.resample_fused {
+        camera.fusion.resample_fused = resample;
+    }
     let demo = demonstrate(&sim, &camera, Vector3::from(scenario.target_offset()), PERIOD_S)?;
     let initial_error = demo.initial_error();
     anyhow::ensure!(initial_error > 0.0, "the demonstrated target equals the start");

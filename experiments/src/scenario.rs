@@ -276,6 +276,14 @@ pub struct ExperimentScenario {
     /// false fills them with the prior as it is.
     #[serde(default = "yes")]
     pub boundary_correction: bool,
+    /// With the correction on, fade it over this length from the seen points, m
+    /// (`NearestPointRegistrar::correction_length_m`; absent: the camera edge's default).
+    #[serde(default)]
+    pub boundary_correction_length_m: Option<f64>,
+    /// Resample fused centerlines and contours along their length
+    /// (`FusionConfig::resample_fused`; absent: the camera edge's default).
+    #[serde(default)]
+    pub resample_fused: Option<bool>,
 }
 
 fn yes() -> bool {
@@ -318,6 +326,8 @@ impl ExperimentScenario {
             sim: None,
             controller_saturation_mps: None,
             boundary_correction: true,
+            boundary_correction_length_m: None,
+            resample_fused: None,
         }
     }
 
@@ -341,6 +351,12 @@ impl ExperimentScenario {
             "name {:?} must be non-empty ASCII letters, digits, '-', '_' or '.'",
             self.name
         );
+        if let Some(length) = self.boundary_correction_length_m {
+            anyhow::ensure!(
+                length.is_finite() && length >= 0.0,
+                "boundary_correction_length_m {length} must be a finite length ≥ 0"
+            );
+        }
         for (field, v, lo, hi) in [
             ("stiffness_scale", self.stiffness_scale, 0.05, 20.0),
             ("size_scale", self.size_scale, 0.5, 1.5),

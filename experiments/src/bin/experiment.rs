@@ -69,6 +69,13 @@ enum Command {
         /// seen points' offsets at the visibility boundary.
         #[arg(long)]
         no_boundary_correction: bool,
+        /// Fade the boundary correction over this length from the seen points, m.
+        #[arg(long, value_name = "M")]
+        correction_length: Option<f64>,
+        /// Resample fused curves along their length (true) or not (false); absent: the
+        /// camera edge's default.
+        #[arg(long, value_name = "BOOL")]
+        resample: Option<bool>,
     },
     /// The SPN's open-loop rollouts (1, 5, 10 and 20 steps) on a held-out babbling run,
     /// against hold and the linear J_c: the report's §VII-E table alone.
@@ -149,7 +156,7 @@ fn main_inner(cli: Cli) -> anyhow::Result<()> {
         jobs: cli.common.jobs,
     };
     match cli.command {
-        Some(Command::Paper { object: o, method, fill, seed, clear, no_boundary_correction }) => {
+        Some(Command::Paper { object: o, method, fill, seed, clear, no_boundary_correction, correction_length, resample }) => {
             let mut scenario = ExperimentScenario::paper(object(&o)?, method.parse()?);
             if let Some(fill) = &fill {
                 scenario.fill = fill.parse()?;
@@ -161,12 +168,16 @@ fn main_inner(cli: Cli) -> anyhow::Result<()> {
                 scenario.occluder = None;
             }
             scenario.boundary_correction = !no_boundary_correction;
+            scenario.boundary_correction_length_m = correction_length;
+            scenario.resample_fused = resample;
             // The variations run side by side in one output folder.
             let suffix: String = [
                 fill.is_some().then(|| format!("-{}", scenario.fill.name())),
                 seed.map(|s| format!("-s{s}")),
                 clear.then(|| "-clear".to_owned()),
                 no_boundary_correction.then(|| "-raw".to_owned()),
+                correction_length.map(|l| format!("-fade{}mm", (l * 1e3).round())),
+                resample.map(|r| if r { "-resampled".to_owned() } else { "-unresampled".to_owned() }),
             ]
             .into_iter()
             .flatten()
