@@ -44,6 +44,12 @@ pub struct Registered {
 /// support take the observation, the others follow the prior.
 pub trait Registrar {
     fn register(&self, observation: &RegistrationInput<'_>, prior: &[Point3<f64>]) -> Result<Registered, CameraError>;
+
+    /// The same for a prior that is a prediction for this frame rather than the last
+    /// shape held over; by default no different.
+    fn register_prediction(&self, observation: &RegistrationInput<'_>, prior: &[Point3<f64>]) -> Result<Registered, CameraError> {
+        self.register(observation, prior)
+    }
 }
 
 /// A simple registrar: each prior point snaps to its closest point on the
@@ -53,7 +59,10 @@ pub trait Registrar {
 /// without support move with the inverse-distance weighted displacement of
 /// their `neighbours` nearest supported points, so that the filled part joins
 /// what is seen at the visibility boundary (`correct_hidden`; off, they keep the
-/// prior's positions).
+/// prior's positions). A held shape does not move with the object, and this is what
+/// moves it; a prediction has moved already, and `correct_predictions` says whether it is
+/// shifted too (default on: in the cable's and the loop's CM3 the SPN converged sooner
+/// with it, while the linear model's fill was better without; experiments/README.md).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NearestPointRegistrar {
@@ -63,6 +72,9 @@ pub struct NearestPointRegistrar {
     /// Shift the hidden points by the seen points' offsets from the prior (default on).
     #[serde(default = "correct_hidden_default")]
     pub correct_hidden: bool,
+    /// Shift them too when the prior is a prediction (default on).
+    #[serde(default = "correct_hidden_default")]
+    pub correct_predictions: bool,
     /// With a positive length ℓ, the shift fades with the distance d from the seen points:
     /// a zero shift joins the inverse-distance average with weight 1/ℓ², so a hidden point
     /// d ≫ ℓ from every seen one keeps the prior, and one at the boundary moves with it.
@@ -77,7 +89,14 @@ fn correct_hidden_default() -> bool {
 
 impl Default for NearestPointRegistrar {
     fn default() -> Self {
-        Self { match_radius_m: 0.02, end_tolerance_m: 0.003, neighbours: 4, correct_hidden: true, correction_length_m: 0.0 }
+        Self {
+            match_radius_m: 0.02,
+            end_tolerance_m: 0.003,
+            neighbours: 4,
+            correct_hidden: true,
+            correct_predictions: true,
+            correction_length_m: 0.0,
+        }
     }
 }
 
@@ -112,6 +131,21 @@ fn closest_on(runs: &[ObservedRun], p: &Point3<f64>) -> Option<(f64, Point3<f64>
 
 impl Registrar for NearestPointRegistrar {
     fn register(&self, observation: &RegistrationInput<'_>, prior: &[Point3<f64>]) -> Result<Registered, CameraError> {
+        self.register_shifting(observation, prior, self.correct_hidden)
+    }
+
+    fn register_prediction(&self, observation: &RegistrationInput<'_>, prior: &[Point3<f64>]) -> Result<Registered, CameraError> {
+        self.register_shifting(observation, prior, self.correct_hidden && self.correct_predictions)
+    }
+}
+
+impl NearestPointRegistrar {
+    fn register_shifting(
+        &self,
+        observation: &RegistrationInput<'_>,
+        prior: &[Point3<f64>],
+        shift_hidden: bool,
+    ) -> Result<Registered, CameraError> {
         let valid = |x: f64| x.is_finite() && x > 0.0;
         if !valid(self.match_radius_m) || !valid(self.end_tolerance_m) || self.neighbours == 0 {
             return Err(CameraError::InvalidConfig {
@@ -142,7 +176,7 @@ impl Registrar for NearestPointRegistrar {
                 shifts.push((i, q - p));
             }
         }
-        if shifts.is_empty() || !self.correct_hidden {
+        if shifts.is_empty() || !shift_hidden {
             return Ok(Registered { points, visible });
         }
         let mut near: Vec<(f64, Vector3<f64>)> = Vec::with_capacity(shifts.len());
@@ -218,6 +252,8 @@ pub struct FusionConfig {
     /// registration snaps a point to the nearest seen point, which corrects a prior across
     /// the object but never along it; without this, a prior that slid along the object
     /// keeps its slip for as long as the occluder stays. Surfaces are not resampled.
+    /// On by default: in the cable's CM3 it lowered the fill error of every fill (hold
+    /// 5.76 → 2.56 mm, linear 4.23 → 1.93, SPN 4.39 → 3.49; experiments/README.md).
     pub resample_fused: bool,
 }
 
@@ -230,7 +266,7 @@ impl Default for FusionConfig {
             max_consecutive_holds: 20,
             min_supported_fraction: 0.3,
             interpolate_up_to_fraction: 0.0,
-            resample_fused: false,
+            resample_fused: true,
         }
     }
 }
@@ -411,7 +447,10 @@ impl<R: Registrar> Fusion<R> {
             }
             (None, None) => return Ok(FusionOutcome::Unusable(FusionUnusable::NoPrior)),
         };
-        let registered = self.registrar.register(&shape.registration_input(), prior)?;
+        let registered = match filled_from {
+            FilledFrom::Prediction { .. } => self.registrar.register_prediction(&shape.registration_input(), prior)?,
+            _ => self.registrar.register(&shape.registration_input(), prior)?,
+        };
         if registered.points.len() != self.config.num_points || registered.visible.len() != self.config.num_points {
             return Err(CameraError::Registration(format!(
                 "registrar returned {} points and {} flags for N = {}",

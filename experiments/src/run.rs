@@ -135,6 +135,9 @@ pub fn run(scenario: &ExperimentScenario, filler: &Filler, log: Option<&Path>) -
     let sim = scenario.sim_scenario()?;
     let mut camera = camera_config(scenario.object, &sim)?;
     camera.registrar.correct_hidden = scenario.boundary_correction;
+    if let Some(predictions) = scenario.correct_predictions {
+        camera.registrar.correct_predictions = predictions;
+    }
     if let Some(length) = scenario.boundary_correction_length_m {
         camera.registrar.correction_length_m = length;
     }

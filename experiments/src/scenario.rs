@@ -276,6 +276,10 @@ pub struct ExperimentScenario {
     /// false fills them with the prior as it is.
     #[serde(default = "yes")]
     pub boundary_correction: bool,
+    /// Shift them for a predicted prior too, not only a held one
+    /// (`NearestPointRegistrar::correct_predictions`; absent: the camera edge's default).
+    #[serde(default)]
+    pub correct_predictions: Option<bool>,
     /// With the correction on, fade it over this length from the seen points, m
     /// (`NearestPointRegistrar::correction_length_m`; absent: the camera edge's default).
     #[serde(default)]
@@ -326,6 +330,7 @@ impl ExperimentScenario {
             sim: None,
             controller_saturation_mps: None,
             boundary_correction: true,
+            correct_predictions: None,
             boundary_correction_length_m: None,
             resample_fused: None,
         }

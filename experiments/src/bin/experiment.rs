@@ -69,6 +69,10 @@ enum Command {
         /// seen points' offsets at the visibility boundary.
         #[arg(long)]
         no_boundary_correction: bool,
+        /// Shift predicted fills by the boundary offsets too (true), or only held ones
+        /// (false); absent: the camera edge's default.
+        #[arg(long, value_name = "BOOL")]
+        correct_predictions: Option<bool>,
         /// Fade the boundary correction over this length from the seen points, m.
         #[arg(long, value_name = "M")]
         correction_length: Option<f64>,
@@ -156,7 +160,7 @@ fn main_inner(cli: Cli) -> anyhow::Result<()> {
         jobs: cli.common.jobs,
     };
     match cli.command {
-        Some(Command::Paper { object: o, method, fill, seed, clear, no_boundary_correction, correction_length, resample }) => {
+        Some(Command::Paper { object: o, method, fill, seed, clear, no_boundary_correction, correct_predictions, correction_length, resample }) => {
             let mut scenario = ExperimentScenario::paper(object(&o)?, method.parse()?);
             if let Some(fill) = &fill {
                 scenario.fill = fill.parse()?;
@@ -170,12 +174,14 @@ fn main_inner(cli: Cli) -> anyhow::Result<()> {
             scenario.boundary_correction = !no_boundary_correction;
             scenario.boundary_correction_length_m = correction_length;
             scenario.resample_fused = resample;
+            scenario.correct_predictions = correct_predictions;
             // The variations run side by side in one output folder.
             let suffix: String = [
                 fill.is_some().then(|| format!("-{}", scenario.fill.name())),
                 seed.map(|s| format!("-s{s}")),
                 clear.then(|| "-clear".to_owned()),
                 no_boundary_correction.then(|| "-raw".to_owned()),
+                correct_predictions.map(|c| if c { "-shifted".to_owned() } else { "-unshifted".to_owned() }),
                 correction_length.map(|l| format!("-fade{}mm", (l * 1e3).round())),
                 resample.map(|r| if r { "-resampled".to_owned() } else { "-unresampled".to_owned() }),
             ]
