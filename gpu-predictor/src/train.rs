@@ -154,7 +154,9 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
     let jacobian = match (&linear, config.base) {
         (Ok(jc), _) => Some(jc),
         (Err(error), ResidualBase::Linear) => {
-            return Err(PredictorError::InvalidDataset(format!("no J_c for the linear base: {error}")));
+            return Err(PredictorError::InvalidDataset(format!(
+                "no J_c for the linear base (the paper's network, `--arch paper`, needs none): {error}"
+            )));
         }
         (Err(error), ResidualBase::Shape) => {
             tracing::warn!(%error, "no linear J_c baseline");
