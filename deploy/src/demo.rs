@@ -28,6 +28,10 @@ pub struct DemoConfig {
     pub occlusion_servo_ticks: std::ops::Range<u64>,
     /// Gripper offset of the demonstrated target, m.
     pub target_offset_m: Vector3<f64>,
+    /// Bound the planner's Jacobian update and MPC solve by wall time as a real cell
+    /// does (true), or by iterations only, so that the run does not depend on how busy
+    /// the machine is (false; as the experiments run).
+    pub wall_time_limits: bool,
 }
 
 impl Default for DemoConfig {
@@ -37,6 +41,7 @@ impl Default for DemoConfig {
             max_ticks: 400,
             occlusion_servo_ticks: 10..25,
             target_offset_m: Vector3::new(-0.04, 0.03, -0.03),
+            wall_time_limits: true,
         }
     }
 }
@@ -88,9 +93,16 @@ pub fn run(config: &DemoConfig, mut progress: impl FnMut(&TickLine)) -> anyhow::
     let threshold = 0.05 * initial_error;
     let window = &config.occlusion_servo_ticks;
     let occluder = (!window.is_empty()).then(|| OccluderSchedule::fixed(window.clone(), 0.55, 0.075, 0.4));
+    let mut planner = shapeservo_cell::config::planner(PERIOD_S, threshold, shapeservo_cell::config::planner_workspace(&scenario));
+    if !config.wall_time_limits {
+        planner.mpc.solver_time_limit_s = None;
+        if let shapeservo_planner::config::EstimatorConfig::Rtm(rtm) = &mut planner.estimator {
+            rtm.max_solve_time_s = None;
+        }
+    }
     let cell_config = CellConfig {
         safety: shapeservo_cell::config::safety(&scenario, PERIOD_S),
-        planner: shapeservo_cell::config::planner(PERIOD_S, threshold, shapeservo_cell::config::planner_workspace(&scenario)),
+        planner,
         camera,
         sim: scenario.clone(),
         occluder,
@@ -170,7 +182,9 @@ mod tests {
     fn the_in_process_demo_converges_through_the_held_occlusion() {
         let out = std::env::temp_dir().join(format!("shapeservo-inproc-demo-{}", std::process::id()));
         let mut lines = 0;
-        let summary = run(&DemoConfig { out_dir: out.clone(), ..DemoConfig::default() }, |_| lines += 1).unwrap();
+        // Iteration bounds only: on a loaded machine the wall-time bounds changed the run.
+        let config = DemoConfig { out_dir: out.clone(), wall_time_limits: false, ..DemoConfig::default() };
+        let summary = run(&config, |_| lines += 1).unwrap();
         assert!(summary.converged, "{summary:?}");
         assert!(summary.final_error <= summary.threshold, "clear-view error {} against {}", summary.final_error, summary.threshold);
         assert_eq!(summary.occluded_ticks, 15, "servo ticks 10..25 are covered");

@@ -174,6 +174,16 @@ fn default_io_timeout_s() -> f64 {
     0.5
 }
 
+/// The first of the RTDE input registers the driver writes (UR reserves 0–23 for
+/// fieldbus and PLC use; 24–47 are for external RTDE clients).
+pub const DEFAULT_INPUT_REGISTER_BASE: usize = 24;
+/// The RTDE input registers external clients may use, `FIRST..=LAST`.
+pub const EXTERNAL_INPUT_REGISTERS: (usize, usize) = (24, 47);
+
+fn default_input_register_base() -> usize {
+    DEFAULT_INPUT_REGISTER_BASE
+}
+
 /// Connection settings of the Universal Robots RTDE driver.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -196,6 +206,11 @@ pub struct RtdeConfig {
     /// What to do when the link drops.
     #[serde(default)]
     pub reconnect: ReconnectPolicy,
+    /// The driver writes the twist to `input_double_register_{b}..{b+5}` and the
+    /// mode/heartbeat word to `input_int_register_{b}`, b this base (24–42), and the
+    /// controller's program (`shapeservo_edge_robot::rtde::urscript`) must read the same.
+    #[serde(default = "default_input_register_base")]
+    pub input_register_base: usize,
 }
 
 impl RtdeConfig {
@@ -208,6 +223,7 @@ impl RtdeConfig {
             connect_timeout_s: default_connect_timeout_s(),
             io_timeout_s: default_io_timeout_s(),
             reconnect: ReconnectPolicy::default(),
+            input_register_base: DEFAULT_INPUT_REGISTER_BASE,
         }
     }
 
@@ -224,6 +240,15 @@ impl RtdeConfig {
         {
             return Err(RobotError::InvalidConfig(format!(
                 "output_frequency_hz must be within 1..=500 Hz, got {f}"
+            )));
+        }
+        let (first, last) = EXTERNAL_INPUT_REGISTERS;
+        if self.input_register_base < first || self.input_register_base + 5 > last {
+            return Err(RobotError::InvalidConfig(format!(
+                "input_register_base {} must be within {first}..={}: the driver writes registers base..base+5, \
+                 and UR keeps {first}..={last} for external RTDE clients (0..{first} are for fieldbus and PLC use)",
+                self.input_register_base,
+                last - 5
             )));
         }
         positive("connect_timeout_s", self.connect_timeout_s)?;

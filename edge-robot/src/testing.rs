@@ -108,12 +108,21 @@ pub struct TestServerConfig {
     pub sessions: Vec<SessionPlan>,
     /// The emulated URScript program's heartbeat timeout (s).
     pub heartbeat_timeout_s: f64,
+    /// The first input register the emulated program reads (the driver's
+    /// `input_register_base`).
+    pub input_register_base: usize,
 }
 
 impl TestServerConfig {
     /// A well-behaved controller of `model` with the TCP at `initial_tcp_m`.
     pub fn new(model: ControllerModel, initial_tcp_m: [f64; 3]) -> Self {
-        Self { model, initial_tcp_m, sessions: Vec::new(), heartbeat_timeout_s: 0.3 }
+        Self {
+            model,
+            initial_tcp_m,
+            sessions: Vec::new(),
+            heartbeat_timeout_s: 0.3,
+            input_register_base: crate::config::DEFAULT_INPUT_REGISTER_BASE,
+        }
     }
 }
 
@@ -157,6 +166,7 @@ struct Shared {
 #[derive(Debug)]
 pub struct RtdeTestServer {
     addr: SocketAddr,
+    input_register_base: usize,
     shared: Arc<Mutex<Shared>>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
@@ -193,13 +203,14 @@ impl RtdeTestServer {
             refuse: false,
         }));
         let stop = Arc::new(AtomicBool::new(false));
+        let input_register_base = config.input_register_base;
         let thread = {
             let (shared, stop) = (Arc::clone(&shared), Arc::clone(&stop));
             std::thread::Builder::new()
                 .name("rtde-test-server".into())
                 .spawn(move || serve(listener, config, shared, stop))?
         };
-        Ok(Self { addr, shared, stop, thread: Some(thread) })
+        Ok(Self { addr, input_register_base, shared, stop, thread: Some(thread) })
     }
 
     /// The bound address (127.0.0.1 and a free port).
@@ -217,6 +228,7 @@ impl RtdeTestServer {
             connect_timeout_s: 1.0,
             io_timeout_s: 0.5,
             reconnect: ReconnectPolicy { max_attempts: 3, initial_backoff_s: 0.05, max_backoff_s: 0.2 },
+            input_register_base: self.input_register_base,
         }
     }
 
@@ -562,14 +574,14 @@ impl<'a> Session<'a> {
     }
 
     fn double_register(&self, i: usize) -> f64 {
-        match self.registers.get(&format!("input_double_register_{i}")) {
+        match self.registers.get(&format!("input_double_register_{}", self.config.input_register_base + i)) {
             Some(FieldValue::Double(v)) => *v,
             _ => 0.0,
         }
     }
 
     fn int_register(&self, i: usize) -> i32 {
-        match self.registers.get(&format!("input_int_register_{i}")) {
+        match self.registers.get(&format!("input_int_register_{}", self.config.input_register_base + i)) {
             Some(FieldValue::Int32(v)) => *v,
             _ => 0,
         }

@@ -199,10 +199,13 @@ fn disconnect_mid_stream_reconnects_and_never_resumes_the_old_velocity() {
         let v = Vector3::new(0.02, 0.0, 0.0);
         let mut failure = None;
         for _ in 0..200 {
+            // Counted before the driver's calls, so that a fault injected while they run
+            // counts as progress (counted after, the wait below could start once the
+            // server has dropped the link and sends nothing more).
+            let (sent, faults) = (server.snapshot().data_packages_sent, server.snapshot().faults_injected);
             match driver.read_position().and_then(|_| driver.apply_velocity(&v, 0.01)) {
                 // On with the stream, until the server drops the link.
                 Ok(()) => {
-                    let (sent, faults) = (server.snapshot().data_packages_sent, server.snapshot().faults_injected);
                     assert!(server.wait_for(Duration::from_secs(5), |s| s.data_packages_sent > sent || s.faults_injected > faults));
                 }
                 Err(e) => {

@@ -25,18 +25,15 @@ pub const OUTPUT_TYPES: [FieldType; 5] = [
     FieldType::Int32,
     FieldType::Uint32,
 ];
-/// Inputs the driver writes: a speedl twist (linear xyz, angular xyz) and
-/// the mode/heartbeat word read by `urscript/shapeservo_speedl.script`.
-pub const INPUT_NAMES: [&str; 7] = [
-    "input_double_register_0",
-    "input_double_register_1",
-    "input_double_register_2",
-    "input_double_register_3",
-    "input_double_register_4",
-    "input_double_register_5",
-    "input_int_register_0",
-];
-/// Types of [`INPUT_NAMES`].
+/// Inputs the driver writes from register `base` on: a speedl twist (linear xyz,
+/// angular xyz) in `input_double_register_{base}..{base+5}` and the mode/heartbeat word
+/// in `input_int_register_{base}`, which the program of [`super::urscript`] reads.
+pub fn input_names(base: usize) -> [String; 7] {
+    std::array::from_fn(|i| {
+        if i < 6 { format!("input_double_register_{}", base + i) } else { format!("input_int_register_{base}") }
+    })
+}
+/// Types of [`input_names`].
 pub const INPUT_TYPES: [FieldType; 7] = [
     FieldType::Double,
     FieldType::Double,
@@ -201,12 +198,14 @@ impl RtdeClient {
         )?;
         client.outputs = recipe_from_reply(&reply, &OUTPUT_NAMES, &OUTPUT_TYPES, "output")?;
 
+        let input_names = input_names(config.input_register_base);
+        let input_refs: Vec<&str> = input_names.iter().map(String::as_str).collect();
         let reply = client.request(
             wire::CONTROL_PACKAGE_SETUP_INPUTS,
-            &wire::encode_setup_inputs(&INPUT_NAMES),
+            &wire::encode_setup_inputs(&input_refs),
             "setting up inputs",
         )?;
-        client.inputs = recipe_from_reply(&reply, &INPUT_NAMES, &INPUT_TYPES, "input")?;
+        client.inputs = recipe_from_reply(&reply, &input_refs, &INPUT_TYPES, "input")?;
 
         let reply = client.request(wire::CONTROL_PACKAGE_START, &[], "starting the stream")?;
         if !wire::decode_accepted(&reply, "start reply")? {

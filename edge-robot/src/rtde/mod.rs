@@ -5,6 +5,7 @@
 //! - [`driver`]: the [`RobotDriver`](crate::RobotDriver) with reconnect.
 
 pub mod client;
+pub mod urscript;
 pub mod driver;
 pub mod wire;
 
