@@ -184,6 +184,14 @@ fn default_input_register_base() -> usize {
     DEFAULT_INPUT_REGISTER_BASE
 }
 
+fn default_max_tcp_speed_mps() -> f64 {
+    0.25
+}
+
+fn default_stalled_reads() -> u32 {
+    3
+}
+
 /// Connection settings of the Universal Robots RTDE driver.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -211,6 +219,15 @@ pub struct RtdeConfig {
     /// controller's program (`shapeservo_edge_robot::rtde::urscript`) must read the same.
     #[serde(default = "default_input_register_base")]
     pub input_register_base: usize,
+    /// A TCP that moves farther than this speed × the controller time between two
+    /// states (plus 2 mm) has jumped: the driver stops the arm and reports it. Far above
+    /// any commanded speed (the program refuses more than 0.05 m/s).
+    #[serde(default = "default_max_tcp_speed_mps")]
+    pub max_tcp_speed_mps: f64,
+    /// Reads in a row whose controller timestamp does not advance before the driver
+    /// stops the arm and drops the session (every read waits for a new package).
+    #[serde(default = "default_stalled_reads")]
+    pub stalled_reads: u32,
 }
 
 impl RtdeConfig {
@@ -224,6 +241,8 @@ impl RtdeConfig {
             io_timeout_s: default_io_timeout_s(),
             reconnect: ReconnectPolicy::default(),
             input_register_base: DEFAULT_INPUT_REGISTER_BASE,
+            max_tcp_speed_mps: default_max_tcp_speed_mps(),
+            stalled_reads: default_stalled_reads(),
         }
     }
 
@@ -253,6 +272,10 @@ impl RtdeConfig {
         }
         positive("connect_timeout_s", self.connect_timeout_s)?;
         positive("io_timeout_s", self.io_timeout_s)?;
+        positive("max_tcp_speed_mps", self.max_tcp_speed_mps)?;
+        if self.stalled_reads == 0 {
+            return Err(RobotError::InvalidConfig("stalled_reads must be at least 1".into()));
+        }
         positive("reconnect.initial_backoff_s", self.reconnect.initial_backoff_s)?;
         positive("reconnect.max_backoff_s", self.reconnect.max_backoff_s)?;
         if self.reconnect.max_backoff_s < self.reconnect.initial_backoff_s {

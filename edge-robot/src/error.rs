@@ -71,6 +71,24 @@ pub enum RobotError {
         runtime_state: u32,
     },
 
+    /// The controller's timestamp did not advance over several reads, each of which
+    /// waited for a new data package: its state is frozen or replayed.
+    #[error("controller clock stalled at {timestamp_s} s over {reads} reads; stopping")]
+    ControllerStalled {
+        /// The timestamp that stopped advancing (s since the controller started).
+        timestamp_s: f64,
+        /// Consecutive reads it stayed there.
+        reads: u32,
+    },
+
+    /// The TCP moved farther between two controller states than the arm can.
+    #[error("TCP pose jumped {jump_m} m in {dt_s} s of controller time (at most {limit_m} m); stopping")]
+    PoseJump {
+        jump_m: f64,
+        dt_s: f64,
+        limit_m: f64,
+    },
+
     /// The simulated world refused a step (non-converged solve, bad input).
     #[error("simulated world: {0}")]
     Sim(#[from] shapeservo_sim::SimError),

@@ -85,6 +85,10 @@ pub enum StreamFault {
     Flood,
     /// Send a well-formed start reply nobody asked for.
     UnpromptedReply,
+    /// Keep streaming valid packages, with the controller timestamp frozen.
+    FrozenClock,
+    /// Keep streaming valid packages, the TCP reported 0.1 m off in x from then on.
+    PoseJump,
 }
 
 /// What one connection (session) of the server does.
@@ -229,6 +233,8 @@ impl RtdeTestServer {
             io_timeout_s: 0.5,
             reconnect: ReconnectPolicy { max_attempts: 3, initial_backoff_s: 0.05, max_backoff_s: 0.2 },
             input_register_base: self.input_register_base,
+            max_tcp_speed_mps: 0.25,
+            stalled_reads: 3,
         }
     }
 
@@ -356,6 +362,8 @@ struct Session<'a> {
     last_heartbeat: i32,
     last_heartbeat_change: Instant,
     origin: Instant,
+    /// The timestamp a `FrozenClock` fault keeps sending.
+    frozen_at: Option<f64>,
     last_step: Instant,
     next_send: Instant,
 }
@@ -388,6 +396,7 @@ impl<'a> Session<'a> {
             last_heartbeat: 0,
             last_heartbeat_change: now,
             origin: now,
+            frozen_at: None,
             last_step: now,
             next_send: now,
         }
@@ -684,14 +693,30 @@ impl<'a> Session<'a> {
                 self.hold_open()
             }
             StreamFault::Stall => self.hold_open(),
+            StreamFault::FrozenClock | StreamFault::PoseJump => {
+                let frozen = *self.frozen_at.get_or_insert(self.origin.elapsed().as_secs_f64());
+                let (time, x) = match fault {
+                    StreamFault::FrozenClock => (frozen, tcp[0]),
+                    _ => (self.origin.elapsed().as_secs_f64(), tcp[0] + 0.1),
+                };
+                let payload = encode_state(recipe, time, [x, tcp[1], tcp[2]], modes).map_err(|e| e.to_string())?;
+                self.send(wire::DATA_PACKAGE, &payload)?;
+                self.sent_this_session += 1;
+                lock(self.shared).snapshot.data_packages_sent += 1;
+                Ok(())
+            }
             StreamFault::UnpromptedReply => {
                 self.send(wire::CONTROL_PACKAGE_START, &[1])?;
                 self.hold_open()
             }
             StreamFault::Flood => {
-                let bytes = wire::encode_package(wire::DATA_PACKAGE, &good).map_err(|e| e.to_string())?;
-                let burst: Vec<u8> = std::iter::repeat_n(bytes.iter().copied(), 256).flatten().collect();
+                // Bursts of 256 valid packages, each burst stamped with the time it is
+                // made (a controller whose clock runs, sending far too much).
                 while !self.stop.load(Ordering::SeqCst) {
+                    let payload = encode_state(recipe, self.origin.elapsed().as_secs_f64(), tcp, modes)
+                        .map_err(|e| e.to_string())?;
+                    let bytes = wire::encode_package(wire::DATA_PACKAGE, &payload).map_err(|e| e.to_string())?;
+                    let burst: Vec<u8> = std::iter::repeat_n(bytes.iter().copied(), 256).flatten().collect();
                     self.send_raw(&burst)?;
                 }
                 Ok(())

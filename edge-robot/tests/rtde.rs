@@ -383,3 +383,44 @@ fn a_flooding_controller_cannot_hold_the_tick() {
         }
     });
 }
+
+/// Drives `driver` at 0.02 m/s, one read and write per new package, until it fails.
+fn drive_until_error(server: &RtdeTestServer, driver: &mut UrRtdeDriver<ManualClock>) -> RobotError {
+    let v = Vector3::new(0.02, 0.0, 0.0);
+    for _ in 0..200 {
+        let sent = server.snapshot().data_packages_sent;
+        match driver.read_position().and_then(|_| driver.apply_velocity(&v, 0.01)) {
+            Ok(()) => assert!(server.wait_for(Duration::from_secs(5), |s| s.data_packages_sent > sent), "the controller stopped streaming"),
+            Err(e) => return e,
+        }
+    }
+    panic!("the fault was not noticed in 200 reads");
+}
+
+/// A controller whose clock stops advancing (a frozen or replayed state) and a TCP that
+/// jumps 0.1 m between two packages each stop the arm; the frozen one also drops the
+/// session, the jump keeps it.
+#[test]
+fn a_frozen_controller_clock_or_a_jumping_pose_stops_the_arm() {
+    with_timeout(LIMIT, || {
+        let frozen = server(ControllerModel::ESeries, vec![stream_fault(StreamFault::FrozenClock, 20)]);
+        let mut driver = UrRtdeDriver::connect(frozen.rtde_config(), ManualClock::new()).unwrap();
+        let error = drive_until_error(&frozen, &mut driver);
+        assert!(matches!(error, RobotError::ControllerStalled { reads: 3, .. }), "{error}");
+        assert!(frozen.snapshot().faults_injected >= 3);
+        assert!(frozen.wait_for(Duration::from_secs(2), |s| s.last_input.map(|i| i.1) == Some(0)), "the arm was not stopped");
+        assert!(!driver.is_connected());
+
+        let jumping = server(ControllerModel::ESeries, vec![stream_fault(StreamFault::PoseJump, 20)]);
+        let mut driver = UrRtdeDriver::connect(jumping.rtde_config(), ManualClock::new()).unwrap();
+        let error = drive_until_error(&jumping, &mut driver);
+        match error {
+            RobotError::PoseJump { jump_m, limit_m, .. } => {
+                assert!((jump_m - 0.1).abs() < 0.01 && limit_m < 0.01, "jump {jump_m} m, limit {limit_m} m");
+            }
+            other => panic!("{other}"),
+        }
+        assert!(jumping.wait_for(Duration::from_secs(2), |s| s.last_input.map(|i| i.1) == Some(0)), "the arm was not stopped");
+        assert!(driver.is_connected(), "a pose jump keeps the link");
+    });
+}

@@ -40,6 +40,9 @@ pub struct UrRtdeDriver<C: Clock> {
     link: Link,
     heartbeat: i32,
     last_state: Option<UrState>,
+    /// The session (`stats.connects`) `last_state` came from, and the reads in a row
+    /// whose timestamp did not advance.
+    watched: Option<(u64, u32)>,
     stats: LinkStats,
 }
 
@@ -55,6 +58,7 @@ impl<C: Clock> UrRtdeDriver<C> {
             link: Link::Up(Box::new(client)),
             heartbeat: 0,
             last_state: None,
+            watched: None,
             stats: LinkStats { connects: 1, ..LinkStats::default() },
         })
     }
@@ -178,13 +182,58 @@ impl<C: Clock> UrRtdeDriver<C> {
 /// that is merely not ready (protective stop, program stopped) keeps its
 /// session.
 fn is_link_error(error: &RobotError) -> bool {
-    !matches!(error, RobotError::RobotNotReady { .. } | RobotError::NonFinite(_))
+    !matches!(error, RobotError::RobotNotReady { .. } | RobotError::NonFinite(_) | RobotError::PoseJump { .. })
+}
+
+/// Slack of the pose-jump check on top of speed × time (encoder noise, rounding), m.
+const POSE_JUMP_SLACK_M: f64 = 0.002;
+
+impl<C: Clock> UrRtdeDriver<C> {
+    /// Checks a new state against the previous one of the same session: the controller
+    /// clock must advance (within `stalled_reads` reads) and the TCP must not move
+    /// farther than `max_tcp_speed_mps` allows.
+    fn check_progress(&mut self, state: &UrState) -> Result<(), RobotError> {
+        let session = self.stats.connects;
+        let previous = match (self.watched, self.last_state) {
+            (Some((s, _)), Some(previous)) if s == session => Some(previous),
+            _ => None,
+        };
+        let Some(previous) = previous else {
+            self.watched = Some((session, 0));
+            return Ok(());
+        };
+        let dt_s = state.timestamp_s - previous.timestamp_s;
+        if dt_s <= 0.0 {
+            let reads = self.watched.map_or(0, |w| w.1) + 1;
+            self.watched = Some((session, reads));
+            if reads >= self.config.stalled_reads {
+                return Err(RobotError::ControllerStalled { timestamp_s: state.timestamp_s, reads });
+            }
+            return Ok(());
+        }
+        self.watched = Some((session, 0));
+        let jump_m = (state.position_m() - previous.position_m()).norm();
+        let limit_m = self.config.max_tcp_speed_mps * dt_s + POSE_JUMP_SLACK_M;
+        if jump_m > limit_m {
+            return Err(RobotError::PoseJump { jump_m, dt_s, limit_m });
+        }
+        Ok(())
+    }
 }
 
 impl<C: Clock> RobotDriver for UrRtdeDriver<C> {
     fn read_position(&mut self) -> Result<Vector3<f64>, RobotError> {
         let state = self.with_session(|c| c.receive_latest())?;
+        let checked = self.check_progress(&state);
         self.last_state = Some(state);
+        if let Err(error) = checked {
+            // Stop first (while the session is up), then drop a stalled session.
+            let _ = self.stop();
+            if is_link_error(&error) {
+                self.drop_link(&error);
+            }
+            return Err(error);
+        }
         Ok(state.position_m())
     }
 
