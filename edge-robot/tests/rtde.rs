@@ -117,16 +117,7 @@ fn velocity_commands_move_the_emulated_tcp_and_stop_on_request() {
     with_timeout(LIMIT, || {
         let server = server(ControllerModel::ESeries, vec![]);
         let driver = UrRtdeDriver::connect(server.rtde_config(), MonotonicClock::new()).unwrap();
-        let safety = SafetyConfig {
-            max_speed_mps: [0.05; 3],
-            max_accel_mps2: 5.0,
-            workspace: WorkspaceBox { min_m: [-0.6, -0.3, 0.0], max_m: [-0.2, 0.3, 0.5] },
-            watchdog_period_s: 0.2,
-            tick_period_s: 0.02,
-            latency_budget_s: 0.0,
-            allowed_sender: None,
-        };
-        let mut node = RobotEdge::new(driver, safety).unwrap();
+        let mut node = RobotEdge::new(driver, common::emulated_ur_safety()).unwrap();
         let clock = MonotonicClock::new();
 
         for k in 0..15 {

@@ -15,7 +15,7 @@ use shapeservo_edge_robot::rtde::client::input_names;
 use shapeservo_edge_robot::rtde::urscript::{speedl_program, ProgramSettings};
 use shapeservo_edge_robot::rtde::UrRtdeDriver;
 use shapeservo_edge_robot::testing::{ControllerModel, RtdeTestServer, TestServerConfig};
-use shapeservo_edge_robot::{Clock, MonotonicClock, RobotEdge, SafetyConfig, WorkspaceBox};
+use shapeservo_edge_robot::{Clock, MonotonicClock, RobotEdge};
 
 /// The numbers inside `call(` … `)` everywhere in `program`.
 fn call_arguments(program: &str, call: &str) -> Vec<usize> {
@@ -107,16 +107,7 @@ fn moved_with(driver_base: usize, program_base: usize) -> f64 {
     let mut config = server.rtde_config();
     config.input_register_base = driver_base;
     let driver = UrRtdeDriver::connect(config, MonotonicClock::new()).unwrap();
-    let safety = SafetyConfig {
-        max_speed_mps: [0.05; 3],
-        max_accel_mps2: 5.0,
-        workspace: WorkspaceBox { min_m: [-0.6, -0.3, 0.0], max_m: [-0.2, 0.3, 0.5] },
-        watchdog_period_s: 0.2,
-        tick_period_s: 0.02,
-        latency_budget_s: 0.0,
-        allowed_sender: None,
-    };
-    let mut node = RobotEdge::new(driver, safety).unwrap();
+    let mut node = RobotEdge::new(driver, common::emulated_ur_safety()).unwrap();
     let clock = MonotonicClock::new();
     for k in 0..15 {
         let now = clock.now_s();

@@ -5,15 +5,13 @@
 //!
 //! `cargo bench -p shapeservo-gpu-predictor --bench train_throughput [-- SAMPLES EPOCHS]`
 //! Set SPN_BENCH_DEVICE=cuda to train on the GPU (see bench-gpu.sh).
-// A benchmark binary: a failed setup should stop it loudly.
-#![allow(clippy::expect_used)]
-
+use anyhow::Context;
 use shapeservo_gpu_predictor::babbling::{babble_parallel, to_samples};
 use shapeservo_gpu_predictor::{train, Arch, SpnConfig, TrainOptions};
 use shapeservo_sim::{ObjectKind, Scenario};
 use tch::Device;
 
-fn main() {
+fn main() -> anyhow::Result<()> {
     // cargo bench passes `--bench`; the numbers are the arguments that parse.
     let numbers: Vec<usize> = std::env::args().skip(1).filter_map(|a| a.parse().ok()).collect();
     let samples = numbers.first().copied().unwrap_or(1000);
@@ -23,7 +21,7 @@ fn main() {
         _ => Device::Cpu,
     };
     let scenario = Scenario::default_for(ObjectKind::Cable);
-    let data = to_samples(&babble_parallel(&scenario, samples, 1).expect("babble"));
+    let data = to_samples(&babble_parallel(&scenario, samples, 1)?);
     println!(
         "tch (libtorch) training, device {device:?}, {} intra-op threads, N = {}, {samples} transitions (80 % trained on), batch 32",
         tch::get_num_threads(),
@@ -42,14 +40,15 @@ fn main() {
             device,
             ..TrainOptions::default()
         };
-        let package = train(&data, &SpnConfig::with_arch("centerline", scenario.sample_points, arch), &options).expect("train");
+        let package = train(&data, &SpnConfig::with_arch("centerline", scenario.sample_points, arch), &options)?;
         let t = &package.metadata.training;
         // The first epoch warms up libtorch's allocator and kernels.
         let mut timed: Vec<f64> = t.epoch_seconds.iter().skip(1).copied().collect();
         timed.sort_by(f64::total_cmp);
-        let median = timed[timed.len() / 2];
+        let median = timed.get(timed.len() / 2).copied().context("no epoch was timed")?;
         // Full batches only: a trailing batch of one is skipped, as batch norm needs two.
         let trained = t.train_samples - usize::from(t.train_samples % 32 == 1);
         println!("| {arch} | {zeta_mre} | {} | {:.0} | {median:.2} |", timed.len(), trained as f64 / median);
     }
+    Ok(())
 }

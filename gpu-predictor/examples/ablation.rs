@@ -15,9 +15,9 @@ use std::io::Write;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use shapeservo_gpu_predictor::babbling::{babble_parallel, to_samples};
+use shapeservo_gpu_predictor::babbling::{self, babble_parallel, to_samples};
 use shapeservo_gpu_predictor::{evaluate, train, Arch, LinearJacobian, Predictor, SpnConfig, TrainOptions};
-use shapeservo_sim::{babble, ObjectKind, Scenario};
+use shapeservo_sim::babble;
 
 /// The held-out run's seed, apart from every training chunk's.
 const HELD_OUT_SEED: u64 = 1_000_004;
@@ -80,17 +80,8 @@ fn main() -> Result<()> {
     };
     eprintln!("torch threads {}, device {:?}", tch::get_num_threads(), shapeservo_gpu_predictor::default_device());
     for object in args[0].split(',') {
-        let (kind, shape) = match object {
-            "cable" => (ObjectKind::Cable, "centerline"),
-            "loop" => (ObjectKind::Loop, "contour"),
-            "sheet" => (ObjectKind::Sheet, "surface"),
-            other => anyhow::bail!("unknown object {other}"),
-        };
-        let mut scenario = Scenario::default_for(kind);
-        // §VII-C: N = 64 for centerlines and contours, 32 for surfaces.
-        if kind == ObjectKind::Sheet {
-            scenario.sample_points = 32;
-        }
+        let (kind, shape) = babbling::object(object)?;
+        let scenario = babbling::default_scenario(kind);
         let most = chosen.iter().map(|v| v.samples).max().unwrap_or(1000);
         let t0 = Instant::now();
         let data = to_samples(&babble_parallel(&scenario, most, 1)?);

@@ -2,7 +2,7 @@
 //! core at once.
 
 use anyhow::Context;
-use shapeservo_sim::{babble, BabbleSample, Scenario};
+use shapeservo_sim::{babble, BabbleSample, ObjectKind, Scenario};
 
 use crate::dataset::Sample;
 
@@ -49,4 +49,25 @@ pub fn babble_parallel(scenario: &Scenario, samples: usize, seed: u64) -> anyhow
 /// The predictor's samples from the sim's transitions.
 pub fn to_samples(raw: &[BabbleSample]) -> Vec<Sample> {
     raw.iter().map(|s| Sample::from_points(&s.c_k, &s.r_k, &s.u_k, &s.c_next)).collect()
+}
+
+/// The sim's object of a trainer's object name (cable, loop, sheet), and the shape kind
+/// a model of it is trained for.
+pub fn object(name: &str) -> anyhow::Result<(ObjectKind, &'static str)> {
+    Ok(match name {
+        "cable" => (ObjectKind::Cable, "centerline"),
+        "loop" => (ObjectKind::Loop, "contour"),
+        "sheet" => (ObjectKind::Sheet, "surface"),
+        other => anyhow::bail!("unknown object {other:?}: cable, loop or sheet"),
+    })
+}
+
+/// The sim's default scenario of `kind`, sampled as §VII-C does: N = 64 for curves, 32
+/// for surfaces.
+pub fn default_scenario(kind: ObjectKind) -> Scenario {
+    let mut scenario = Scenario::default_for(kind);
+    if kind == ObjectKind::Sheet {
+        scenario.sample_points = 32;
+    }
+    scenario
 }

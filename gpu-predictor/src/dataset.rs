@@ -350,20 +350,19 @@ pub fn decode_outputs(
 /// Mean Euclidean distance between corresponding points, m.
 pub fn mean_point_error(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
     let n = a.len().min(b.len()).max(1) as f64;
-    a.iter()
-        .zip(b)
-        .map(|(p, q)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt())
-        .sum::<f64>()
-        / n
+    a.iter().zip(b).map(|(p, q)| distance(p, q)).sum::<f64>() / n
+}
+
+fn distance(p: &[f64; 3], q: &[f64; 3]) -> f64 {
+    ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
 }
 
 /// How far a shape's last point lies from its first, in mean spacings of consecutive
 /// points: about 1 for a closed contour, far more for an open centerline.
 fn closing_gap_in_spacings(points: &[[f64; 3]]) -> Option<f64> {
-    let d = |p: &[f64; 3], q: &[f64; 3]| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
     let (first, last) = (points.first()?, points.last()?);
-    let spacing = points.windows(2).map(|w| d(&w[0], &w[1])).sum::<f64>() / (points.len() - 1).max(1) as f64;
-    (spacing > 0.0).then(|| d(last, first) / spacing)
+    let spacing = points.windows(2).map(|w| distance(&w[0], &w[1])).sum::<f64>() / (points.len() - 1).max(1) as f64;
+    (spacing > 0.0).then(|| distance(last, first) / spacing)
 }
 
 /// Checks that every sample's shapes are of the object kind a model is trained for: a

@@ -84,16 +84,16 @@ pub struct PackageMetadata {
 
 impl PackageMetadata {
     /// Checks the config, the normalisation, and that a model on the linear base holds
-    /// a J_c that fits its N and the x, y, z layout of the features.
-    pub fn validate(&self) -> Result<()> {
+    /// a J_c that fits its N and the x, y, z layout of the features; returns that J_c.
+    pub fn validate(&self) -> Result<Option<crate::eval::LinearJacobian>> {
         self.config.validate()?;
         self.normalisation.validate()?;
-        self.jacobian().map(|_| ())
+        self.jacobian()
     }
 
     /// The stored J_c, checked against the config: present for the linear base, and
     /// 3N finite rows wherever present.
-    pub fn jacobian(&self) -> Result<Option<crate::eval::LinearJacobian>> {
+    fn jacobian(&self) -> Result<Option<crate::eval::LinearJacobian>> {
         let jc = match &self.linear_jacobian {
             Some(rows) => Some(crate::eval::LinearJacobian::from_rows(rows, self.config.n_points).map_err(|e| {
                 PredictorError::MalformedPackage(format!("the package's J_c does not fit its model: {e}"))

@@ -27,8 +27,7 @@ impl Predictor {
     pub fn from_package(package: &ModelPackage, device: Device) -> Result<Self> {
         let bytes = package.to_bytes()?;
         let config = &package.metadata.config;
-        package.metadata.validate()?;
-        let jacobian = package.metadata.jacobian()?;
+        let jacobian = package.metadata.validate()?;
         let vs = nn::VarStore::new(device);
         let net = SpnNet::for_config(&vs.root(), config);
         decode_weights_into(&package.weights, &vs)?;

@@ -36,6 +36,20 @@ pub fn paper_safety() -> SafetyConfig {
     SafetyConfig::paper_defaults(WorkspaceBox { min_m: [-0.1; 3], max_m: [0.1; 3] })
 }
 
+/// Limits for driving the emulated UR at 0.05 m/s: a box around the test server's start
+/// pose, 50 Hz ticks, a 0.2 s watchdog.
+pub fn emulated_ur_safety() -> SafetyConfig {
+    SafetyConfig {
+        max_speed_mps: [0.05; 3],
+        max_accel_mps2: 5.0,
+        workspace: WorkspaceBox { min_m: [-0.6, -0.3, 0.0], max_m: [-0.2, 0.3, 0.5] },
+        watchdog_period_s: 0.2,
+        tick_period_s: 0.02,
+        latency_budget_s: 0.0,
+        allowed_sender: None,
+    }
+}
+
 /// A command from the planner.
 pub fn cmd(seq: u64, v: [f64; 3], valid_until_s: f64) -> VelocityCommand {
     VelocityCommand { seq, sender: "planner".into(), velocity_mps: v.to_vec(), valid_until_s }

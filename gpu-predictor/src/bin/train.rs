@@ -9,9 +9,9 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Parser;
-use shapeservo_gpu_predictor::babbling::babble_parallel;
+use shapeservo_gpu_predictor::babbling::{self, babble_parallel, to_samples};
 use shapeservo_gpu_predictor::{Arch, DEFAULT_ARCH, LinearJacobian, Predictor, Sample, SpnConfig, TrainOptions, evaluate, train};
-use shapeservo_sim::{BabbleSample, ObjectKind, Scenario, babble};
+use shapeservo_sim::{BabbleSample, Scenario, babble};
 
 /// Trains the shape prediction network (§IV) and writes a model package.
 #[derive(Debug, Parser)]
@@ -154,15 +154,7 @@ fn write_whole(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
-    let (kind, shape) = match cli.object.as_str() {
-        "cable" => (ObjectKind::Cable, "centerline"),
-        "loop" => (ObjectKind::Loop, "contour"),
-        "sheet" => (ObjectKind::Sheet, "surface"),
-        other => anyhow::bail!("unknown object {other:?}: cable, loop or sheet"),
-    };
-    let to_samples = |raw: &[BabbleSample]| -> Vec<Sample> {
-        raw.iter().map(|s| Sample::from_points(&s.c_k, &s.r_k, &s.u_k, &s.c_next)).collect()
-    };
+    let (kind, shape) = babbling::object(&cli.object)?;
     let data = match &cli.data {
         Some(path) => Some(std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?),
         None => None,
@@ -172,14 +164,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         (None, Some(path)) => Some(Scenario::from_json_str(
             &std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?,
         )?),
-        (None, None) => {
-            let mut scenario = Scenario::default_for(kind);
-            // §VII-C: N = 64 for curves, 32 for surfaces.
-            if kind == ObjectKind::Sheet {
-                scenario.sample_points = 32;
-            }
-            Some(scenario)
-        }
+        (None, None) => Some(babbling::default_scenario(kind)),
     };
     if let Some(scenario) = &scenario {
         anyhow::ensure!(scenario.kind() == kind, "the scenario holds a {:?}, not a {}", scenario.kind(), cli.object);
