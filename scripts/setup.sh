@@ -3,7 +3,8 @@
 #   - Debian packages (fonts for plots, pkg-config, openssl for the TLS test certificates,
 #     mold, the linker scripts/link uses),
 #   - PyTorch 2.11.0 (the version tch 0.24 is built against) into the project's
-#     virtualenv: ./.venv, or $SHAPESERVO_VENV when set,
+#     virtualenv: ./.venv, or $SHAPESERVO_VENV when set, and the interop tests' Python
+#     readers (deploy/python/requirements.txt),
 #   - cargo-nextest, if missing, and cargo-fuzz where a nightly toolchain is installed
 #     (scripts/fuzz.sh).
 # Source scripts/env.sh afterwards (the Makefile does both).
@@ -37,6 +38,13 @@ fi
 if ! "$venv/bin/python" -c "import torch, sys; sys.exit(0 if torch.__version__.split('+')[0] == '$torch_version' else 1)" 2>/dev/null; then
   say "installing torch==$torch_version into $venv (a large download, once)"
   "$venv/bin/pip" install --quiet --disable-pip-version-check "torch==$torch_version" numpy
+fi
+
+# The Python readers the interop tests check our recordings and messages with.
+interop="$root/deploy/python/requirements.txt"
+if ! "$venv/bin/python" -c "import mcap, jsonschema, foxglove_schemas_protobuf, rosbags, mcap_ros2, zenoh" 2>/dev/null; then
+  say "installing the interop tests' Python readers into $venv"
+  "$venv/bin/pip" install --quiet --disable-pip-version-check -r "$interop"
 fi
 
 if ! cargo nextest --version >/dev/null 2>&1; then

@@ -107,9 +107,18 @@ enum Command {
         /// Stop after this many seconds.
         #[arg(long)]
         duration_s: Option<f64>,
-        /// Leave out the decoded JSON channels (the wire channels are always written).
+        /// Leave out the decoded JSON channels and the Foxglove views (the wire channels
+        /// are always written).
         #[arg(long)]
         no_json: bool,
+        /// The camera's pose in the robot base frame, for /tf: a JSON file
+        /// `{"translation_m": [x, y, z], "rotation_xyzw": [x, y, z, w]}`. Without it (or
+        /// --sim-scenario) /tf is an identity and the recorder warns.
+        #[arg(long, value_name = "POSE.json", conflicts_with = "sim_scenario")]
+        camera_pose: Option<std::path::PathBuf>,
+        /// Take the camera pose from the sim scenario the cell runs.
+        #[arg(long, value_name = "SCENARIO.json")]
+        sim_scenario: Option<std::path::PathBuf>,
         #[command(flatten)]
         zenoh: ZenohArgs,
     },
@@ -316,16 +325,18 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Topic { command } => topic(command).await,
-        Command::Record { out, all_cells, duration_s, no_json, zenoh } => {
+        Command::Record { out, all_cells, duration_s, no_json, camera_pose, sim_scenario, zenoh } => {
             use shapeservo_deploy::record;
             let cell = (!all_cells).then(|| zenoh.cell.clone());
             let duration = duration_s.map(|d| seconds(d, "--duration-s")).transpose()?;
+            let camera_in_base = record::camera_pose(camera_pose.as_deref(), sim_scenario.as_deref())?;
+            let options = record::RecordOptions { views: !no_json, camera_in_base };
             let session = open(&zenoh).await?;
             eprintln!("recording to {} (Ctrl-C stops)", out.display());
             let stop = async {
                 let _ = tokio::signal::ctrl_c().await;
             };
-            let summary = record::record(&session, cell.as_ref(), &out, duration, !no_json, stop).await?;
+            let summary = record::record(&session, cell.as_ref(), &out, duration, options, stop).await?;
             println!(
                 "{}: {} messages on {} keys ({} bytes, {} undecodable)",
                 out.display(),

@@ -190,14 +190,14 @@ fn disconnect_mid_stream_reconnects_and_never_resumes_the_old_velocity() {
         let v = Vector3::new(0.02, 0.0, 0.0);
         let mut failure = None;
         for _ in 0..200 {
-            // Counted before the driver's calls, so that a fault injected while they run
-            // counts as progress (counted after, the wait below could start once the
-            // server has dropped the link and sends nothing more).
-            let (sent, faults) = (server.snapshot().data_packages_sent, server.snapshot().faults_injected);
+            // Counted before the driver's calls. Once the fault is injected the server
+            // sends nothing more, and the driver may still drain a package or two before
+            // the socket closes, so an injected fault always counts as progress.
+            let sent = server.snapshot().data_packages_sent;
             match driver.read_position().and_then(|_| driver.apply_velocity(&v, 0.01)) {
                 // On with the stream, until the server drops the link.
                 Ok(()) => {
-                    assert!(server.wait_for(Duration::from_secs(5), |s| s.data_packages_sent > sent || s.faults_injected > faults));
+                    assert!(server.wait_for(Duration::from_secs(5), |s| s.data_packages_sent > sent || s.faults_injected > 0));
                 }
                 Err(e) => {
                     failure = Some(e);
@@ -249,6 +249,7 @@ fn node_reports_a_disconnect_and_ramps_from_zero_after_reconnecting() {
         let mut after_fault = Vec::new();
         for k in 0..400u64 {
             let now = clock.now_s();
+            let sent = server.snapshot().data_packages_sent;
             let status = node.tick(now, Some(&cmd(k, [0.05, 0.0, 0.0], now + 1.0)));
             let connected = status.driver_fault.is_none();
             if !connected {
@@ -263,9 +264,10 @@ fn node_reports_a_disconnect_and_ramps_from_zero_after_reconnecting() {
             clock.advance(Duration::from_secs_f64(0.01));
             // While the link is up, one tick per package of the controller's stream (it
             // drops the link after its 60th); the reconnection waits on the manual clock.
+            // Counted before the tick; an injected fault always counts as progress, since
+            // the driver may drain a package or two after it, before the socket closes.
             if connected {
-                let (sent, faults) = (server.snapshot().data_packages_sent, server.snapshot().faults_injected);
-                assert!(server.wait_for(Duration::from_secs(5), |s| s.data_packages_sent > sent || s.faults_injected > faults));
+                assert!(server.wait_for(Duration::from_secs(5), |s| s.data_packages_sent > sent || s.faults_injected > 0));
             }
         }
         assert!(fault_seen, "disconnect was not reported");

@@ -100,9 +100,23 @@ impl<'de> Deserialize<'de> for MessageKind {
     }
 }
 
+/// In JSON a kind is its name.
+#[cfg(feature = "schema")]
+impl schemars::JsonSchema for MessageKind {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "MessageKind".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        let names: Vec<&str> = Self::ALL.iter().map(|k| k.name()).collect();
+        schemars::json_schema!({ "type": "string", "enum": names })
+    }
+}
+
 /// The first field of every message. `version` and `kind` come first on the wire so a
 /// decoder can check both before it reads anything else.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Header {
     pub version: u16,
     pub kind: MessageKind,

@@ -103,6 +103,23 @@ macro_rules! id_type {
             }
         }
 
+        #[cfg(feature = "schema")]
+        impl schemars::JsonSchema for $name {
+            fn schema_name() -> std::borrow::Cow<'static, str> {
+                stringify!($name).into()
+            }
+
+            fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+                schemars::json_schema!({
+                    "type": "string",
+                    "minLength": 1,
+                    "maxLength": MAX_ID_LEN,
+                    "pattern": "^[A-Za-z0-9._-]+$",
+                    "description": concat!("A ", $what, " id: ASCII letters, digits, '-', '_' and '.'")
+                })
+            }
+        }
+
         // Deserialisation validates too: an id read off the wire or out of a config file
         // is as untrusted as one typed on the command line.
         impl<'de> Deserialize<'de> for $name {

@@ -24,6 +24,8 @@ pub mod limits;
 pub mod messages;
 #[cfg(feature = "samples")]
 pub mod samples;
+#[cfg(feature = "schema")]
+pub mod schema;
 #[cfg(feature = "zenoh")]
 pub mod session;
 

@@ -100,3 +100,34 @@ pub async fn matched_publisher(session: &zenoh::Session, key: zenoh::key_expr::O
     }
     publisher
 }
+
+/// The project's Python (the virtualenv of `scripts/setup.sh`: `$VIRTUAL_ENV`, which
+/// `scripts/env.sh` sets, or `./.venv`), for the tests that check our files and messages
+/// with independent Python readers.
+pub fn project_python() -> std::path::PathBuf {
+    let venv = std::env::var_os("VIRTUAL_ENV")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv"));
+    let python = venv.join("bin/python");
+    assert!(python.exists(), "no Python at {}: run scripts/setup.sh (or make setup) first", python.display());
+    python
+}
+
+/// Runs one of `deploy/python`'s checkers on `args` and returns its JSON report and exit
+/// status.
+pub fn run_python_check(script: &str, args: &[&std::ffi::OsStr]) -> (serde_json::Value, std::process::ExitStatus) {
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/python").join(script);
+    let out = std::process::Command::new(project_python())
+        .arg(&script)
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {}: {e}", script.display()));
+    let report = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "{} printed no JSON report ({e}); stderr:\n{}",
+            script.display(),
+            String::from_utf8_lossy(&out.stderr)
+        )
+    });
+    (report, out.status)
+}

@@ -36,7 +36,7 @@ async fn a_recorded_cell_replays_byte_identical_and_in_order() {
     let recording = {
         let (recorder, file, cell) = (recorder.clone(), file.clone(), cell.clone());
         tokio::spawn(async move {
-            record::record(&recorder, Some(&cell), &file, Some(Duration::from_secs(4)), true, std::future::pending()).await
+            record::record(&recorder, Some(&cell), &file, Some(Duration::from_secs(4)), record::RecordOptions::default(), std::future::pending()).await
         })
     };
     // Publish once the recorder's subscription has reached the publishing side, blocking

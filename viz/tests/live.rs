@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use shapeservo_deploy::record::{self, McapRecorder};
+use shapeservo_deploy::record::{self, McapRecorder, RecordOptions};
 use shapeservo_protocol::{CameraId, CellId, encode, keys, samples};
 use shapeservo_tests::{linked_pair, within};
 use shapeservo_viz::rerun::log::{Chunk, LogMsg};
@@ -52,7 +52,7 @@ fn a_recording_is_drawn_message_by_message() {
     let dir = std::env::temp_dir().join(format!("shapeservo-viz-rec-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("cell.mcap");
-    let mut recorder = McapRecorder::new(std::io::BufWriter::new(std::fs::File::create(&file).unwrap()), false).unwrap();
+    let mut recorder = McapRecorder::new(std::io::BufWriter::new(std::fs::File::create(&file).unwrap()), RecordOptions { views: false, camera_in_base: None }).unwrap();
     for (i, (key, bytes)) in sent.iter().enumerate() {
         recorder.record(key, bytes, 1_000 + i as u64).unwrap();
     }

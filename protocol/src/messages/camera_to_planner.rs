@@ -11,6 +11,7 @@ use crate::limits::{MAX_FEATURES, MAX_POINTS};
 /// Which feature specification a feature vector was fitted with. Features from two
 /// different specs live in different coordinates and must never be compared.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct FeatureSpecRef {
     /// Stable content hash of the spec (see the `shape` crate).
     pub hash: u64,
@@ -20,6 +21,7 @@ pub struct FeatureSpecRef {
 
 /// Where the hidden points of an observation came from.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum FilledFrom {
     /// Every point was visible.
     None,
@@ -42,6 +44,7 @@ impl FilledFrom {
 
 /// One camera frame turned into an ordered shape and its features (tick k).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Observation {
     pub header: Header,
     pub camera: CameraId,

@@ -10,6 +10,7 @@ use crate::limits::{MAX_MODEL_BYTES, MAX_TEXT};
 
 /// What a model package says about itself.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct ModelInfo {
     pub id: ModelId,
     /// SHA-256 of the package's weights, lowercase hex.
@@ -37,6 +38,7 @@ impl ModelInfo {
 
 /// A whole model package, put on the model key for hot swap.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct ModelPackage {
     pub header: Header,
     pub model: ModelId,
@@ -60,6 +62,7 @@ impl Message for ModelPackage {
 
 /// An operation on the predictor's model registry.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum ModelAction {
     /// Load a package from a path on the predictor's machine.
     Load { path: String },
@@ -73,6 +76,7 @@ pub enum ModelAction {
 
 /// A query to the predictor's model queryable.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct ModelRequest {
     pub header: Header,
     pub action: ModelAction,
@@ -100,6 +104,7 @@ impl Message for ModelRequest {
 
 /// The predictor's answer to a `ModelRequest`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct ModelReply {
     pub header: Header,
     pub ok: bool,
@@ -128,6 +133,7 @@ impl Message for ModelReply {
 
 /// Announced (and kept as the latest value) each time the serving model changes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct ActiveModel {
     pub header: Header,
     pub info: ModelInfo,

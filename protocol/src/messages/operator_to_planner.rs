@@ -9,6 +9,7 @@ use crate::limits::{MAX_FEATURES, MAX_POINTS};
 
 /// The desired feature vector s*, fitted with the same spec as the observations.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Target {
     pub header: Header,
     pub feature_spec: crate::messages::FeatureSpecRef,

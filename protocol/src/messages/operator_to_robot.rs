@@ -9,6 +9,7 @@ use crate::limits::MAX_TEXT;
 
 /// Engages (or, with `engage = false`, releases) the robot edge's emergency-stop latch.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct EmergencyStop {
     pub header: Header,
     pub engage: bool,

@@ -10,6 +10,7 @@ use crate::header::{Header, MessageKind};
 
 /// A rectangle facing the camera, world frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct OccluderRect {
     /// Centre, m.
     pub center_m: [f64; 3],
@@ -20,6 +21,7 @@ pub struct OccluderRect {
 /// Sets the sim world's occluder from the next tick on: `Some` places it there, `None`
 /// hands the occluder back to the scenario's own schedule.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct SimOccluder {
     pub header: Header,
     pub occluder: Option<OccluderRect>,

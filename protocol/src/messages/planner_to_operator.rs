@@ -8,6 +8,7 @@ use crate::header::{Header, MessageKind};
 
 /// The phase of the control loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum PlannerState {
     /// Waiting for the first usable observation, robot state or target.
     Waiting,
@@ -23,6 +24,7 @@ pub enum PlannerState {
 
 /// Why the planner is not using a fresh observation this tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum FallbackState {
     /// Fresh observation, fully visible or filled from a fresh prediction.
     None,
@@ -38,6 +40,7 @@ pub enum FallbackState {
 
 /// Outcome of the tick's MPC solve.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum SolverOutcome {
     Solved,
     AlmostSolved,
@@ -50,6 +53,7 @@ pub enum SolverOutcome {
 
 /// One status record per tick.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct PlannerStatus {
     pub header: Header,
     pub state: PlannerState,

@@ -9,6 +9,7 @@ use crate::header::{Header, MessageKind};
 /// The end effector's linear velocity u_k for one tick. The robot edge applies it until
 /// `valid_until_ns` at the latest, then stops.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct VelocityCommand {
     pub header: Header,
     /// u_k in the robot base frame, m/s. The robot moves Δr = u·Δt per tick.

@@ -10,6 +10,7 @@ use crate::limits::MAX_POINTS;
 
 /// ĉ_{k+1}, made from c_k, r_k and u_k before frame k+1 arrives.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Prediction {
     pub header: Header,
     /// The tick this prediction is for (k+1).

@@ -10,6 +10,7 @@ use crate::ids::RobotId;
 
 /// Counters of every safety intervention since the robot node started.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct SafetyCounters {
     /// Commands cut by the saturation, acceleration or workspace clamp.
     pub clamped: u64,
@@ -27,6 +28,7 @@ pub struct SafetyCounters {
 
 /// What the safety layer did on one tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum SafetyEvent {
     Clamped,
     Expired,
@@ -39,6 +41,7 @@ pub enum SafetyEvent {
 
 /// The state of the robot driver.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum RobotMode {
     /// Following commands.
     Running,
@@ -52,6 +55,7 @@ pub enum RobotMode {
 
 /// The end effector at tick k.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct RobotState {
     pub header: Header,
     pub robot: RobotId,

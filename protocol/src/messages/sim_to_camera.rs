@@ -9,6 +9,7 @@ use crate::limits::MAX_POINTS;
 
 /// What kind of object the sim world holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub enum SimObject {
     Cable,
     Loop,
@@ -19,6 +20,7 @@ pub enum SimObject {
 /// A snapshot of the simulated world after tick `header.seq`, enough for a remote camera
 /// to render exactly the frame an in-process camera would.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct WorldState {
     pub header: Header,
     pub object: SimObject,

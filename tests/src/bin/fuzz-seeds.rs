@@ -74,7 +74,7 @@ fn main() -> anyhow::Result<()> {
 
     // A short recording with every kind of message, as `shapeservo record` writes it.
     let mut recording = std::io::Cursor::new(Vec::new());
-    let mut recorder = shapeservo_deploy::record::McapRecorder::new(&mut recording, true)?;
+    let mut recorder = shapeservo_deploy::record::McapRecorder::new(&mut recording, shapeservo_deploy::record::RecordOptions::default())?;
     let cell = shapeservo_protocol::CellId::new("cell1")?;
     let keys = [
         shapeservo_protocol::keys::observation(&cell, &shapeservo_protocol::CameraId::new("d455")?)?,
