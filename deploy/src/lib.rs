@@ -6,6 +6,7 @@ pub mod fit;
 pub mod hz;
 pub mod model;
 pub mod record;
+pub mod ros2;
 pub mod stack;
 pub mod target;
 pub mod topic;

@@ -119,6 +119,30 @@ enum Command {
         /// Take the camera pose from the sim scenario the cell runs.
         #[arg(long, value_name = "SCENARIO.json")]
         sim_scenario: Option<std::path::PathBuf>,
+        /// Write a rosbag2-compatible file instead: profile ros2, ROS 2 messages in CDR
+        /// (the topics of `shapeservo ros2-bridge`). Replay cannot play such a file back.
+        #[arg(long, conflicts_with_all = ["no_json", "camera_pose", "sim_scenario"])]
+        ros2: bool,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
+    /// Republish a cell's data as ROS 2 topics in rmw_zenoh's format (PointCloud2,
+    /// PoseStamped, TwistStamped, Float64MultiArray), and take a target from ROS 2
+    /// (Float64MultiArray features on /shapeservo/<cell>/planner/target/set).
+    Ros2Bridge {
+        /// The ROS 2 domain (ROS_DOMAIN_ID).
+        #[arg(long, env = "ROS_DOMAIN_ID", default_value_t = 0)]
+        domain: u32,
+        /// The bridge's ROS 2 node name.
+        #[arg(long, default_value = "shapeservo_bridge")]
+        node: String,
+        /// Reach ROS 2 through this router (rmw_zenohd: tcp/localhost:7447) on a session
+        /// of its own; without it, the cell's session carries the ROS 2 topics too.
+        #[arg(long, value_name = "ENDPOINT")]
+        ros_router: Option<String>,
+        /// Do not take targets from ROS 2.
+        #[arg(long)]
+        no_targets: bool,
         #[command(flatten)]
         zenoh: ZenohArgs,
     },
@@ -325,12 +349,32 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Topic { command } => topic(command).await,
-        Command::Record { out, all_cells, duration_s, no_json, camera_pose, sim_scenario, zenoh } => {
+        Command::Ros2Bridge { domain, node, ros_router, no_targets, zenoh } => {
+            use shapeservo_deploy::ros2::bridge;
+            let session = open(&zenoh).await?;
+            let ros = match &ros_router {
+                Some(endpoint) => Some(bridge::open_ros_session(endpoint).await?),
+                None => None,
+            };
+            let options = bridge::BridgeOptions { domain, node, targets: !no_targets };
+            eprintln!(
+                "bridging cell {} to ROS 2 domain {domain} (targets from {}; Ctrl-C stops)",
+                zenoh.cell,
+                bridge::target_topic(&zenoh.cell)?
+            );
+            let stop = async {
+                let _ = tokio::signal::ctrl_c().await;
+            };
+            let summary = bridge::run(&session, ros.as_ref().unwrap_or(&session), &zenoh.cell, &options, stop).await?;
+            println!("{}", serde_json::to_string(&summary)?);
+            Ok(())
+        }
+        Command::Record { out, all_cells, duration_s, no_json, camera_pose, sim_scenario, ros2, zenoh } => {
             use shapeservo_deploy::record;
             let cell = (!all_cells).then(|| zenoh.cell.clone());
             let duration = duration_s.map(|d| seconds(d, "--duration-s")).transpose()?;
             let camera_in_base = record::camera_pose(camera_pose.as_deref(), sim_scenario.as_deref())?;
-            let options = record::RecordOptions { views: !no_json, camera_in_base };
+            let options = record::RecordOptions { views: !no_json, camera_in_base, ros2 };
             let session = open(&zenoh).await?;
             eprintln!("recording to {} (Ctrl-C stops)", out.display());
             let stop = async {

@@ -22,6 +22,16 @@ fn temp_file(name: &str) -> PathBuf {
     dir.join(name)
 }
 
+/// Removes a test's files, and their folder once it is empty.
+fn remove(files: &[&Path]) {
+    for file in files {
+        std::fs::remove_file(file).ok();
+    }
+    if let Some(dir) = files.first().and_then(|f| f.parent()) {
+        std::fs::remove_dir(dir).ok();
+    }
+}
+
 /// Every kind of message a cell (and, with `--all-cells`, a predictor) publishes, each on
 /// its key, a few times over, with the occluder both present and gone.
 fn every_published_kind() -> Vec<(String, Vec<u8>)> {
@@ -121,7 +131,7 @@ fn every_message_of_a_recording_decodes_with_independent_readers_and_the_readme_
     let missing: Vec<_> = channels.difference(&table).collect();
     let extra: Vec<_> = table.difference(&channels).collect();
     assert!(missing.is_empty() && extra.is_empty(), "in the file, not in the README: {missing:#?}\nin the README, not in the file: {extra:#?}");
-    std::fs::remove_file(&path).ok();
+    remove(&[&path]);
 }
 
 #[test]
@@ -153,7 +163,7 @@ fn the_checker_fails_a_recording_whose_messages_break_their_schemas() {
     let failures = report["failures"].to_string();
     assert!(failures.contains("child_frame_id"), "{failures}");
     assert!(failures.contains("q3"), "{failures}");
-    std::fs::remove_file(&path).ok();
+    remove(&[&path]);
 }
 
 #[test]
@@ -173,7 +183,7 @@ fn a_sim_scenarios_camera_pose_goes_into_tf() {
     assert!((axis - to_target).norm() < 1e-9, "{axis} vs {to_target}");
 
     let recording = temp_file("posed.mcap");
-    let options = RecordOptions { views: true, camera_in_base: Some(pose) };
+    let options = RecordOptions { camera_in_base: Some(pose), ..Default::default() };
     write_recording(&recording, options, &every_published_kind()[..1]);
     let bytes = std::fs::read(&recording).unwrap();
     let tf = mcap::MessageStream::new(&bytes).unwrap().map(Result::unwrap).find(|m| m.channel.topic == "/tf").unwrap();
@@ -184,6 +194,5 @@ fn a_sim_scenarios_camera_pose_goes_into_tf() {
     std::fs::write(&path, r#"{"translation_m": [0, 0, 0], "rotation_xyzw": [0, 0, 0, 3]}"#).unwrap();
     let err = record::camera_pose(Some(&path), None).unwrap_err();
     assert!(format!("{err:#}").contains("scenario.json"), "{err:#}");
-    std::fs::remove_file(&path).ok();
-    std::fs::remove_file(&recording).ok();
+    remove(&[&path, &recording]);
 }

@@ -58,6 +58,9 @@ async fn a_recorded_cell_replays_byte_identical_and_in_order() {
     let read: Vec<(String, Vec<u8>)> = messages.iter().map(|m| (m.key.clone(), m.payload.clone())).collect();
     assert_eq!(read, sent, "the file holds what was published, in order");
     assert!(messages.windows(2).all(|w| w[0].log_time_ns <= w[1].log_time_ns));
+    // An independent reader decodes every message of every channel against its schema.
+    let (report, status) = shapeservo_tests::run_python_check("check_recording.py", &[file.as_os_str()]);
+    assert!(status.success() && report["decoded"] == report["messages"], "{report:#}");
 
     // Replay into a subscriber of the cell, as fast as possible.
     let subscriber = within("subscribe", recorder.declare_subscriber(format!("shapeservo/{cell}/**"))).await.unwrap();

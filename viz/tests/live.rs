@@ -52,7 +52,7 @@ fn a_recording_is_drawn_message_by_message() {
     let dir = std::env::temp_dir().join(format!("shapeservo-viz-rec-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("cell.mcap");
-    let mut recorder = McapRecorder::new(std::io::BufWriter::new(std::fs::File::create(&file).unwrap()), RecordOptions { views: false, camera_in_base: None }).unwrap();
+    let mut recorder = McapRecorder::new(std::io::BufWriter::new(std::fs::File::create(&file).unwrap()), RecordOptions { views: false, ..Default::default() }).unwrap();
     for (i, (key, bytes)) in sent.iter().enumerate() {
         recorder.record(key, bytes, 1_000 + i as u64).unwrap();
     }

@@ -98,9 +98,11 @@ impl Color {
         Self { r, g, b, a: 1.0 }
     }
 
-    fn bytes(self) -> [u8; 4] {
-        [self.r, self.g, self.b, self.a].map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8)
-    }
+}
+
+/// A colour as four bytes, red, green, blue, alpha.
+pub fn colour_bytes(c: Color) -> [u8; 4] {
+    [c.r, c.g, c.b, c.a].map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
 }
 
 /// The colour of a point the camera saw.
@@ -109,9 +111,10 @@ pub const SEEN: Color = Color::rgb(0.15, 0.8, 0.25);
 pub const PREDICTED: Color = Color::rgb(1.0, 0.55, 0.0);
 /// The colour of a hidden point held from the last shape.
 pub const HELD: Color = Color::rgb(0.45, 0.55, 1.0);
-const TARGET: Color = Color::rgb(0.95, 0.2, 0.8);
-const PREDICTION: Color = Color::rgb(1.0, 0.55, 0.0);
-const TRUTH: Color = Color::rgb(0.85, 0.85, 0.85);
+/// The colour of a target.
+pub const TARGET: Color = Color::rgb(0.95, 0.2, 0.8);
+/// The colour of the sim's true shape.
+pub const TRUTH: Color = Color::rgb(0.85, 0.85, 0.85);
 const GRIPPER: Color = Color::rgb(0.2, 0.9, 0.3);
 const OCCLUDER: Color = Color { r: 0.3, g: 0.3, b: 0.3, a: 0.6 };
 const TCP: Color = Color::rgb(0.2, 0.6, 1.0);
@@ -299,7 +302,7 @@ pub fn point_cloud(stamp_ns: u64, frame_id: &str, points: &[[f64; 3]], colours: 
         for v in p {
             data.extend_from_slice(&(*v as f32).to_le_bytes());
         }
-        data.extend_from_slice(&c.bytes());
+        data.extend_from_slice(&colour_bytes(*c));
     }
     let field = |name: &str, offset, kind| PackedElementField { name: name.into(), offset, kind };
     PointCloud {
@@ -380,7 +383,7 @@ pub fn target(target: &Target) -> Vec<FoxgloveMessage> {
 /// A prediction's points.
 pub fn prediction(prediction: &Prediction) -> Vec<FoxgloveMessage> {
     let entity =
-        shape_entity(Time::from_ns(prediction.header.stamp_ns), CAMERA_FRAME, "prediction", &prediction.points, PREDICTION);
+        shape_entity(Time::from_ns(prediction.header.stamp_ns), CAMERA_FRAME, "prediction", &prediction.points, PREDICTED);
     vec![message("/scene", "foxglove.SceneUpdate", &scene(entity))]
 }
 
@@ -483,8 +486,8 @@ mod tests {
         assert_eq!(data.len(), 8 * 16);
         let x2 = f32::from_le_bytes(data[32..36].try_into().unwrap());
         assert_eq!(x2, obs.points[2][0] as f32);
-        assert_eq!(data[44..48], HELD.bytes());
-        assert_eq!(data[12..16], SEEN.bytes());
+        assert_eq!(data[44..48], colour_bytes(HELD));
+        assert_eq!(data[12..16], colour_bytes(SEEN));
     }
 
     #[test]

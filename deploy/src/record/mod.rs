@@ -54,11 +54,14 @@ pub struct RecordOptions {
     pub views: bool,
     /// The camera's pose in the base frame, for `/tf`; `None` writes an identity.
     pub camera_in_base: Option<CameraInBase>,
+    /// A rosbag2-compatible file instead ([`crate::ros2::Ros2Recorder`]): ROS 2 messages
+    /// only, which replay cannot play back.
+    pub ros2: bool,
 }
 
 impl Default for RecordOptions {
     fn default() -> Self {
-        Self { views: true, camera_in_base: None }
+        Self { views: true, camera_in_base: None, ros2: false }
     }
 }
 
@@ -285,12 +288,15 @@ pub async fn record(
     stop: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<RecordSummary> {
     let file = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-    let mut recorder = McapRecorder::new(BufWriter::new(file), options)?;
     let keys = record_keys(cell)?;
-    shapeservo_protocol::session::for_each_sample::<anyhow::Error>(session, &keys, duration, stop, |key, bytes, t| {
-        recorder.record(key, bytes, t)
-    })
-    .await?;
+    use shapeservo_protocol::session::for_each_sample;
+    if options.ros2 {
+        let mut recorder = crate::ros2::Ros2Recorder::new(BufWriter::new(file))?;
+        for_each_sample::<anyhow::Error>(session, &keys, duration, stop, |key, bytes, t| recorder.record(key, bytes, t)).await?;
+        return recorder.finish();
+    }
+    let mut recorder = McapRecorder::new(BufWriter::new(file), options)?;
+    for_each_sample::<anyhow::Error>(session, &keys, duration, stop, |key, bytes, t| recorder.record(key, bytes, t)).await?;
     recorder.finish()
 }
 
@@ -539,7 +545,7 @@ mod tests {
     fn without_views_only_the_wire_channels_are_written() {
         let a = shapeservo_protocol::encode(&shapeservo_protocol::samples::observation(8, 3)).unwrap();
         let mut buf = std::io::Cursor::new(Vec::new());
-        let mut rec = McapRecorder::new(&mut buf, RecordOptions { views: false, camera_in_base: None }).unwrap();
+        let mut rec = McapRecorder::new(&mut buf, RecordOptions { views: false, ..Default::default() }).unwrap();
         rec.record("shapeservo/c/camera/observation/cam", &a, 10).unwrap();
         rec.record("shapeservo/c/camera/observation/cam", &[1, 2], 20).unwrap();
         let summary = rec.finish().unwrap();
@@ -551,7 +557,7 @@ mod tests {
     #[test]
     fn a_camera_pose_that_is_not_a_rotation_is_refused() {
         let bad = CameraInBase { translation_m: [0.0; 3], rotation_xyzw: [0.0, 0.0, 0.5, 0.5] };
-        let options = RecordOptions { views: true, camera_in_base: Some(bad) };
+        let options = RecordOptions { camera_in_base: Some(bad), ..Default::default() };
         let err = McapRecorder::new(std::io::Cursor::new(Vec::new()), options).unwrap_err();
         assert!(format!("{err:#}").contains("norm"), "{err:#}");
     }
