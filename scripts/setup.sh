@@ -42,7 +42,7 @@ fi
 
 # The Python readers the interop tests check our recordings and messages with.
 interop="$root/deploy/python/requirements.txt"
-if ! "$venv/bin/python" -c "import mcap, jsonschema, foxglove_schemas_protobuf, rosbags, mcap_ros2, zenoh" 2>/dev/null; then
+if ! "$venv/bin/python" -c "import mcap, jsonschema, foxglove_schemas_protobuf, rosbags, mcap_ros2, zenoh, websockets" 2>/dev/null; then
   say "installing the interop tests' Python readers into $venv"
   "$venv/bin/pip" install --quiet --disable-pip-version-check -r "$interop"
 fi

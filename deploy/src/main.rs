@@ -126,6 +126,24 @@ enum Command {
         #[command(flatten)]
         zenoh: ZenohArgs,
     },
+    /// Serve a cell's keys live over the Foxglove WebSocket protocol, with the channels of
+    /// a recording (Foxglove: "Open connection", ws://HOST:PORT).
+    Foxglove {
+        /// Where to listen.
+        #[arg(long, default_value = "0.0.0.0:8765")]
+        listen: std::net::SocketAddr,
+        /// Every cell's keys, not only --cell's.
+        #[arg(long)]
+        all_cells: bool,
+        /// The camera's pose in the robot base frame, for /tf (as for `record`).
+        #[arg(long, value_name = "POSE.json", conflicts_with = "sim_scenario")]
+        camera_pose: Option<std::path::PathBuf>,
+        /// Take the camera pose from the sim scenario the cell runs.
+        #[arg(long, value_name = "SCENARIO.json")]
+        sim_scenario: Option<std::path::PathBuf>,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
     /// Republish a cell's data as ROS 2 topics in rmw_zenoh's format (PointCloud2,
     /// PoseStamped, TwistStamped, Float64MultiArray), and take a target from ROS 2
     /// (Float64MultiArray features on /shapeservo/<cell>/planner/target/set).
@@ -349,6 +367,20 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Topic { command } => topic(command).await,
+        Command::Foxglove { listen, all_cells, camera_pose, sim_scenario, zenoh } => {
+            use shapeservo_deploy::record::{self, live};
+            let cell = (!all_cells).then(|| zenoh.cell.clone());
+            let camera_in_base = record::camera_pose(camera_pose.as_deref(), sim_scenario.as_deref())?;
+            let session = open(&zenoh).await?;
+            let listener = live::bind(listen).await?;
+            eprintln!("serving Foxglove on ws://{} (Ctrl-C stops)", listener.local_addr()?);
+            let stop = async {
+                let _ = tokio::signal::ctrl_c().await;
+            };
+            let summary = live::serve(&session, cell.as_ref(), listener, camera_in_base, stop).await?;
+            println!("{}", serde_json::to_string(&summary)?);
+            Ok(())
+        }
         Command::Ros2Bridge { domain, node, ros_router, no_targets, zenoh } => {
             use shapeservo_deploy::ros2::bridge;
             let session = open(&zenoh).await?;

@@ -131,3 +131,17 @@ pub fn run_python_check(script: &str, args: &[&std::ffi::OsStr]) -> (serde_json:
     });
     (report, out.status)
 }
+
+/// A child process (a checker) that is killed if the test ends before it does, so that a
+/// failing test leaves nothing running.
+#[derive(Debug)]
+pub struct KillOnDrop(pub std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}

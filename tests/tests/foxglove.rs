@@ -196,3 +196,66 @@ fn a_sim_scenarios_camera_pose_goes_into_tf() {
     assert!(format!("{err:#}").contains("scenario.json"), "{err:#}");
     remove(&[&path, &recording]);
 }
+
+/// A Foxglove WebSocket client (the `websockets` package) sees the live view's channels
+/// (the recording's, for one cell) and decodes every message against its schema.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_live_view_serves_the_recordings_channels_to_a_foxglove_websocket_client() {
+    use shapeservo_deploy::record::live;
+    use shapeservo_tests::{linked_pair, within};
+
+    let (node, viewer) = linked_pair(CELL).await;
+    let listener = live::bind("127.0.0.1:0".parse().unwrap()).await.unwrap();
+    let url = format!("ws://{}", listener.local_addr().unwrap());
+    let cell = CellId::new(CELL).unwrap();
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(async move {
+        let stop = async {
+            let _ = stop_rx.await;
+        };
+        live::serve(&viewer, Some(&cell), listener, None, stop).await
+    });
+    // The cell's rows of the README's table: a live view of one cell has no predictor keys.
+    let topics: Vec<String> = readme_table().into_iter().map(|(t, _, _)| t).filter(|t| !t.contains("/predictor/gpu0/")).collect();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/python/check_foxglove_ws.py");
+    let mut child = shapeservo_tests::KillOnDrop(
+        std::process::Command::new(shapeservo_tests::project_python())
+            .arg(&script)
+            .arg(&url)
+            .args(&topics)
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    // Put the cell's messages until the client has seen every topic and left.
+    let messages: Vec<(String, Vec<u8>)> = every_published_kind().into_iter().filter(|(k, _)| k.starts_with("shapeservo/c1/")).collect();
+    let mut pace = tokio::time::interval(std::time::Duration::from_millis(20));
+    let exit = within("the client sees every topic", async {
+        loop {
+            pace.tick().await;
+            for (key, bytes) in &messages {
+                node.put(key, bytes.clone()).await.unwrap();
+            }
+            if let Some(status) = child.0.try_wait().unwrap() {
+                break status;
+            }
+        }
+    })
+    .await;
+    let mut out = String::new();
+    std::io::Read::read_to_string(&mut child.0.stdout.take().unwrap(), &mut out).unwrap();
+    let report: serde_json::Value = serde_json::from_str(&out).unwrap_or_else(|e| panic!("{e}: {out}"));
+    assert!(exit.success(), "{report:#}");
+    assert_eq!(report["subprotocol"], "foxglove.sdk.v1");
+    let served: BTreeSet<(String, String, String)> = report["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| (c["topic"].as_str().unwrap().into(), c["schemaName"].as_str().unwrap().into(), c["encoding"].as_str().unwrap().into()))
+        .collect();
+    let expected: BTreeSet<(String, String, String)> = readme_table().into_iter().filter(|(t, _, _)| topics.contains(t)).collect();
+    assert_eq!(served, expected, "the live view's channels are the recording's");
+    stop_tx.send(()).unwrap();
+    let summary = within("the server stops", server).await.unwrap().unwrap();
+    assert!(summary.clients == 1 && summary.sent > 0, "{summary:?}");
+}

@@ -11,7 +11,7 @@ use serde_json::{Value, json};
 use shapeservo_deploy::record::foxglove::{self, colour_bytes};
 use shapeservo_deploy::ros2::{Ros2Recorder, bridge};
 use shapeservo_protocol::{CameraId, CellId, RobotId, Target, encode, keys, samples};
-use shapeservo_tests::{free_port, linked_pair, run_python_check, within};
+use shapeservo_tests::{KillOnDrop, free_port, linked_pair, run_python_check, within};
 
 const CELL: &str = "c1";
 
@@ -108,18 +108,6 @@ fn a_ros2_recording_decodes_with_rosbags_and_mcap_ros2_to_the_values_it_came_fro
         }
     }
     std::fs::remove_dir_all(&dir).ok();
-}
-
-/// A child process that is killed if the test ends before it does.
-struct KillOnDrop(std::process::Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        if self.0.try_wait().ok().flatten().is_none() {
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
 }
 
 /// Reads the checker's stdout lines on a thread of their own.

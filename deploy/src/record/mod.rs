@@ -22,6 +22,7 @@
 //! payload decodes.
 
 pub mod foxglove;
+pub mod live;
 
 use std::collections::BTreeMap;
 use std::io::{BufWriter, Seek, Write};
@@ -33,6 +34,7 @@ use shapeservo_protocol::{CellId, MessageKind, decode, decode_to_json, keys};
 use zenoh::key_expr::OwnedKeyExpr;
 
 use foxglove::{CameraInBase, FoxgloveMessage};
+
 
 /// Message encoding of the channels replay publishes.
 pub const WIRE_ENCODING: &str = "x-postcard";
@@ -103,8 +105,50 @@ fn mcap_err(e: mcap::McapError) -> anyhow::Error {
     anyhow::anyhow!("MCAP: {e}")
 }
 
-/// The Foxglove views of one decoded message.
-fn views_of(kind: MessageKind, bytes: &[u8]) -> Vec<FoxgloveMessage> {
+/// Where a JSON channel's schema comes from; built once, when the channel is made.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SchemaSource {
+    /// A shapeservo message's JSON form ([`shapeservo_protocol::schema`]).
+    Message(MessageKind),
+    /// One of Foxglove's standard types ([`foxglove::schema`]).
+    Foxglove(&'static str),
+}
+
+impl SchemaSource {
+    /// The schema name viewers recognise the type by.
+    pub fn name(&self) -> String {
+        match self {
+            SchemaSource::Message(kind) => format!("shapeservo.{}", kind.name()),
+            SchemaSource::Foxglove(name) => (*name).to_owned(),
+        }
+    }
+
+    /// The JSON Schema, as text.
+    pub fn json_schema(&self) -> String {
+        match self {
+            SchemaSource::Message(kind) => shapeservo_protocol::schema::json_schema(*kind).to_string(),
+            SchemaSource::Foxglove(name) => foxglove::schema(name).map(|s| s.to_string()).unwrap_or_default(),
+        }
+    }
+}
+
+/// One JSON message of one viewer channel.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JsonView {
+    pub topic: String,
+    pub schema: SchemaSource,
+    pub json: serde_json::Value,
+}
+
+impl JsonView {
+    fn of(topic: String, message: FoxgloveMessage) -> Self {
+        Self { topic, schema: SchemaSource::Foxglove(message.schema_name), json: message.json }
+    }
+}
+
+/// The viewer channels' messages of one decoded sample on `key`: its JSON twin on
+/// `/<key>`, then its Foxglove views (`/<key>/points`, `/<key>/scene`).
+pub fn json_views(key: &str, kind: MessageKind, json: serde_json::Value, bytes: &[u8]) -> Vec<JsonView> {
     let views = match kind {
         MessageKind::Observation => decode(bytes).map(|m| foxglove::observation(&m)),
         MessageKind::Target => decode(bytes).map(|m| foxglove::target(&m)),
@@ -114,7 +158,25 @@ fn views_of(kind: MessageKind, bytes: &[u8]) -> Vec<FoxgloveMessage> {
         MessageKind::RobotState => decode(bytes).map(|m| foxglove::robot(&m)),
         _ => Ok(Vec::new()),
     };
-    views.unwrap_or_default()
+    let twin = JsonView { topic: format!("/{key}"), schema: SchemaSource::Message(kind), json };
+    let views = views.unwrap_or_default().into_iter().map(|v| JsonView::of(format!("/{key}{}", v.topic_suffix), v));
+    std::iter::once(twin).chain(views).collect()
+}
+
+/// The `/tf` message of a camera pose (an identity where there is none).
+pub fn transform_view(pose: Option<&CameraInBase>) -> JsonView {
+    let message = pose.unwrap_or(&CameraInBase::IDENTITY).frame_transform();
+    JsonView::of(message.topic_suffix.to_owned(), message)
+}
+
+/// The wire channel's schema name and description for a payload of `kind`.
+pub fn wire_schema(kind: Option<MessageKind>) -> (String, String) {
+    let name = kind.map_or("shapeservo.Undecodable".to_owned(), |k| format!("shapeservo.{}", k.name()));
+    let description = format!(
+        "{name}: shapeservo_protocol message, postcard wire format version {} (DESIGN.md)",
+        shapeservo_protocol::PROTOCOL_VERSION
+    );
+    (name, description)
 }
 
 impl<W: Write + Seek> McapRecorder<W> {
@@ -170,29 +232,30 @@ impl<W: Write + Seek> McapRecorder<W> {
         Ok(true)
     }
 
-    fn write_json(&mut self, topic: &str, schema_name: &str, schema: &serde_json::Value, value: &serde_json::Value, key: &str, times: (u64, u64)) -> anyhow::Result<bool> {
-        let schema = schema.to_string();
-        let channel = self.channel(topic, (schema_name, "jsonschema", schema.as_bytes()), JSON_ENCODING, key)?;
-        self.write(channel, times.0, times.1, value.to_string().as_bytes())
+    fn write_json(&mut self, view: &JsonView, key: &str, times: (u64, u64)) -> anyhow::Result<bool> {
+        let channel = match self.channels.get(&view.topic) {
+            // The schema text is only needed for a new channel.
+            Some(_) => self.channel(&view.topic, (&view.schema.name(), "jsonschema", &[]), JSON_ENCODING, key)?,
+            None => {
+                let schema = view.schema.json_schema();
+                self.channel(&view.topic, (&view.schema.name(), "jsonschema", schema.as_bytes()), JSON_ENCODING, key)?
+            }
+        };
+        self.write(channel, times.0, times.1, view.json.to_string().as_bytes())
     }
 
     /// The `base` → `camera` transform, once, before the first message.
     fn write_transform(&mut self, log_time: u64) -> anyhow::Result<()> {
-        let pose = match self.options.camera_in_base {
-            Some(pose) => pose,
-            None => {
-                tracing::warn!("no camera pose given: /tf places the camera frame on the base frame");
-                let note = mcap::records::Metadata {
-                    name: "shapeservo.extrinsics".into(),
-                    metadata: BTreeMap::from([("camera_in_base".to_owned(), "identity: no calibration was given".to_owned())]),
-                };
-                self.writer.write_metadata(&note).map_err(mcap_err)?;
-                CameraInBase::IDENTITY
-            }
-        };
-        let tf = pose.frame_transform();
-        let schema = foxglove::schema(tf.schema_name).context("the FrameTransform schema")?;
-        self.write_json(tf.topic_suffix, tf.schema_name, &schema, &tf.json, "", (log_time, log_time))?;
+        if self.options.camera_in_base.is_none() {
+            tracing::warn!("no camera pose given: /tf places the camera frame on the base frame");
+            let note = mcap::records::Metadata {
+                name: "shapeservo.extrinsics".into(),
+                metadata: BTreeMap::from([("camera_in_base".to_owned(), "identity: no calibration was given".to_owned())]),
+            };
+            self.writer.write_metadata(&note).map_err(mcap_err)?;
+        }
+        let tf = transform_view(self.options.camera_in_base.as_ref());
+        self.write_json(&tf, "", (log_time, log_time))?;
         self.wrote_transform = true;
         Ok(())
     }
@@ -215,13 +278,9 @@ impl<W: Write + Seek> McapRecorder<W> {
         // The wire channel keeps the kind of the key's first message; a later message of
         // another kind (or one that does not decode) is kept there all the same.
         let raw_topic = format!("{RAW_PREFIX}{key}");
-        let type_name = kind.map_or("shapeservo.Undecodable".to_owned(), |k| format!("shapeservo.{}", k.name()));
+        let (type_name, description) = wire_schema(kind);
         let existing = self.channels.get(&raw_topic).map(|(_, name, _)| name.clone());
         let wire_name = existing.unwrap_or(type_name);
-        let description = format!(
-            "{wire_name}: shapeservo_protocol message, postcard wire format version {} (DESIGN.md)",
-            shapeservo_protocol::PROTOCOL_VERSION
-        );
         let wire = self.channel(&raw_topic, (&wire_name, WIRE_SCHEMA_ENCODING, description.as_bytes()), WIRE_ENCODING, key)?;
         self.write(wire, log_time_ns, publish_time, bytes)?;
         self.summary.messages += 1;
@@ -230,16 +289,16 @@ impl<W: Write + Seek> McapRecorder<W> {
             self.summary.undecodable += 1;
         }
         let (Some((kind, value)), true) = (decoded, self.options.views) else { return Ok(()) };
-        let topic = format!("/{key}");
-        let schema = shapeservo_protocol::schema::json_schema(kind);
-        if !self.write_json(&topic, &format!("shapeservo.{}", kind.name()), &schema, &value, key, times)? {
+        let mut views = json_views(key, kind, value, bytes).into_iter();
+        // The twin first: a key whose kind changed writes no views.
+        if let Some(twin) = views.next()
+            && !self.write_json(&twin, key, times)?
+        {
             self.summary.off_kind += 1;
             return Ok(());
         }
-        for view in views_of(kind, bytes) {
-            let schema = foxglove::schema(view.schema_name).context("a Foxglove schema")?;
-            let topic = format!("/{key}{}", view.topic_suffix);
-            self.write_json(&topic, view.schema_name, &schema, &view.json, key, times)?;
+        for view in views {
+            self.write_json(&view, key, times)?;
         }
         Ok(())
     }
