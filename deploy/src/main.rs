@@ -397,7 +397,8 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             let stop = async {
                 let _ = tokio::signal::ctrl_c().await;
             };
-            let summary = bridge::run(&session, ros.as_ref().unwrap_or(&session), &zenoh.cell, &options, stop).await?;
+            let (progress, _) = tokio::sync::watch::channel(bridge::BridgeSummary::default());
+            let summary = bridge::run(&session, ros.as_ref().unwrap_or(&session), &zenoh.cell, &options, &progress, stop).await?;
             println!("{}", serde_json::to_string(&summary)?);
             Ok(())
         }

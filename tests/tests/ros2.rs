@@ -170,7 +170,8 @@ async fn the_bridge_speaks_rmw_zenoh_to_a_python_zenoh_client_and_takes_its_targ
             let stop = async {
                 let _ = stop_rx.await;
             };
-            bridge::run(&bridge_side, &ros, &cell, &bridge::BridgeOptions::default(), stop).await
+            let (progress, _) = tokio::sync::watch::channel(bridge::BridgeSummary::default());
+            bridge::run(&bridge_side, &ros, &cell, &bridge::BridgeOptions::default(), &progress, stop).await
         })
     };
     // Put the cell's messages until the client reports every topic (the bridge's
@@ -213,4 +214,99 @@ async fn the_bridge_speaks_rmw_zenoh_to_a_python_zenoh_client_and_takes_its_targ
     let summary = within("the bridge stops", bridge_task).await.unwrap().unwrap();
     assert!(summary.published >= expected.len() as u64 && summary.topics == expected.len(), "{summary:?}");
     assert!(summary.targets >= 1, "{summary:?}");
+}
+
+/// A target from ROS 2 is put on the cell with the bridge's own login, so the router's
+/// access control decides: through the operator's login it reaches the planner, through a
+/// camera's it does not. "Refused" is told from "not yet arrived" by order: once the
+/// bridge has put the target, a marker the login may put goes out on the same session and
+/// lane until the planner has it, and the router forwards in order.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_target_from_ros_2_reaches_the_planner_only_through_a_login_the_router_admits() {
+    use shapeservo_deploy::ros2::{msgs, rmw_zenoh, types};
+    use shapeservo_tests::routers::{Authentication, ShippedRouter};
+
+    let router = ShippedRouter::start(Authentication::Logins, "ros2acl").await;
+    let cell = router.cell.clone();
+    let camera_key = keys::observation(&cell, &CameraId::new("d455").unwrap()).unwrap();
+    // Each login's marker: a key it may put on.
+    let operator_marker = keys::sim_occluder(&cell).unwrap();
+    let camera_marker = keys::observation(&cell, &CameraId::new("marker").unwrap()).unwrap();
+    let planner = router.session("planner").await;
+    let (tx, mut seen) = tokio::sync::mpsc::unbounded_channel::<(String, Vec<u8>)>();
+    let mut subscriptions = Vec::new();
+    for key in [keys::target(&cell).unwrap(), operator_marker.clone(), camera_marker.clone()] {
+        let tx = tx.clone();
+        let subscriber = planner.declare_subscriber(key).callback(move |s| {
+            let _ = tx.send((s.key_expr().as_str().to_owned(), s.payload().to_bytes().into_owned()));
+        });
+        subscriptions.push(within("the planner subscribes", subscriber).await.unwrap());
+    }
+    // The camera gives the cell its feature spec.
+    let camera = router.session("camera").await;
+    let observation = encode(&samples::observation(32, 6)).unwrap();
+    let features: Vec<f64> = (0..6).map(f64::from).collect();
+    let cdr = msgs::float64_multi_array("features", &features);
+    let topic = bridge::target_topic(&cell).unwrap();
+    let ros_key = rmw_zenoh::data_key(0, &topic, &types::FLOAT64_MULTI_ARRAY);
+
+    for (login, marker, admitted) in [("operator", &operator_marker, true), ("camera", &camera_marker, false)] {
+        let cell_side = router.session(login).await;
+        let (ros_node, ros_side) = linked_pair("ros").await;
+        let (progress, mut watch) = tokio::sync::watch::channel(bridge::BridgeSummary::default());
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let task = {
+            let (cell, cell_side, ros_side) = (cell.clone(), cell_side.clone(), ros_side.clone());
+            tokio::spawn(async move {
+                let stop = async {
+                    let _ = stop_rx.await;
+                };
+                bridge::run(&cell_side, &ros_side, &cell, &bridge::BridgeOptions::default(), &progress, stop).await
+            })
+        };
+        // Observations and the ROS 2 node's target, until the bridge has put a target.
+        let mut pace = tokio::time::interval(Duration::from_millis(20));
+        let mut sequence = 0;
+        within("the bridge puts a target", async {
+            while watch.borrow_and_update().targets == 0 {
+                pace.tick().await;
+                sequence += 1;
+                camera.put(&camera_key, observation.clone()).await.unwrap();
+                let attachment = rmw_zenoh::attachment(sequence, 0, &[7; 16]).to_vec();
+                ros_node.put(&ros_key, cdr.clone()).attachment(attachment).await.unwrap();
+            }
+        })
+        .await;
+        // The marker, on the bridge's session, until the planner has it.
+        let marker_payload = encode(&samples::sim_occluder()).unwrap();
+        let marker_payload = if admitted { marker_payload } else { observation.clone() };
+        let mut targets = 0;
+        within(&format!("{login}'s marker"), async {
+            loop {
+                pace.tick().await;
+                cell_side.put(marker, marker_payload.clone()).congestion_control(zenoh::qos::CongestionControl::Block).await.unwrap();
+                while let Ok((key, payload)) = seen.try_recv() {
+                    if shapeservo_protocol::peek_kind(&payload).ok() != Some(shapeservo_protocol::MessageKind::Target) {
+                        // A copy of the previous login's marker may still arrive now.
+                        if key == marker.as_str() {
+                            return;
+                        }
+                        continue;
+                    }
+                    let target: Target = shapeservo_protocol::decode(&payload).unwrap();
+                    assert_eq!(target.header.sender.as_str(), "ros2-bridge");
+                    assert_eq!(target.features, features);
+                    targets += 1;
+                }
+            }
+        })
+        .await;
+        assert_eq!(targets > 0, admitted, "{login}: {targets} targets reached the planner");
+        stop_tx.send(()).unwrap();
+        let summary = within("the bridge stops", task).await.unwrap().unwrap();
+        assert!(summary.targets >= 1, "{login}: {summary:?}");
+        while seen.try_recv().is_ok() {}
+    }
+    drop(subscriptions);
+    router.stop().await;
 }

@@ -144,12 +144,14 @@ enum Input {
 }
 
 /// Bridges `cell` (on `cell_session`) to ROS 2 (on `ros_session`, which may be the same
-/// session) until `stop` resolves.
+/// session) until `stop` resolves. `progress` holds the summary so far, updated after each
+/// input.
 pub async fn run(
     cell_session: &zenoh::Session,
     ros_session: &zenoh::Session,
     cell: &CellId,
     options: &BridgeOptions,
+    progress: &tokio::sync::watch::Sender<BridgeSummary>,
     stop: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<BridgeSummary> {
     let zid = ros_session.zid().to_string();
@@ -237,6 +239,7 @@ pub async fn run(
                 }
             }
         }
+        progress.send_replace(bridge.summary.clone());
     }
     Ok(bridge.summary)
 }
