@@ -129,9 +129,9 @@ enum Command {
     /// Serve a cell's keys live over the Foxglove WebSocket protocol, with the channels of
     /// a recording (Foxglove: "Open connection", ws://HOST:PORT).
     Foxglove {
-        /// Where to listen.
-        #[arg(long, default_value = "0.0.0.0:8765")]
-        listen: std::net::SocketAddr,
+        /// The WebSocket address to serve on.
+        #[arg(long, value_name = "ADDR:PORT", default_value = "0.0.0.0:8765")]
+        bind: std::net::SocketAddr,
         /// Every cell's keys, not only --cell's.
         #[arg(long)]
         all_cells: bool,
@@ -343,6 +343,59 @@ enum RobotCommand {
         #[command(flatten)]
         zenoh: ZenohArgs,
     },
+    /// Bring a UR arm up with nothing typed on the pendant: power on, release the brakes,
+    /// and start the URScript program (generated for the robot edge's CONFIG: its register
+    /// base, speed limit and tick) over the secondary interface. The robot must be in
+    /// remote control.
+    Bringup {
+        /// The robot edge's node configuration (a `ur_rtde` driver).
+        #[arg(long, value_name = "CONFIG.json")]
+        config: std::path::PathBuf,
+        /// The controller, instead of the configuration's host.
+        #[arg(long)]
+        host: Option<String>,
+        /// Unlock a protective stop first (look at what caused it before).
+        #[arg(long)]
+        unlock_protective_stop: bool,
+        /// How long power-on, brake release and the program's start may take.
+        #[arg(long, default_value_t = 30.0)]
+        timeout_s: f64,
+        #[command(flatten)]
+        ports: UrPortArgs,
+    },
+    /// Print a UR controller's mode, safety status, program state and version (Dashboard
+    /// Server) as JSON.
+    Status {
+        #[arg(long)]
+        host: String,
+        #[command(flatten)]
+        ports: UrPortArgs,
+    },
+    /// Hold a UR arm in freedrive for SECONDS, so that it can be moved by hand; the
+    /// program ends by itself (start `robot bringup` again afterwards).
+    Freedrive {
+        #[arg(long)]
+        host: String,
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
+        #[command(flatten)]
+        ports: UrPortArgs,
+    },
+}
+
+/// The controller's text ports (UR's own unless forwarded elsewhere).
+#[derive(Debug, Clone, clap::Args)]
+struct UrPortArgs {
+    #[arg(long, default_value_t = shapeservo_edge_robot::rtde::dashboard::DASHBOARD_PORT)]
+    dashboard_port: u16,
+    #[arg(long, default_value_t = shapeservo_edge_robot::rtde::dashboard::SECONDARY_PORT)]
+    secondary_port: u16,
+}
+
+impl UrPortArgs {
+    fn ports(&self) -> shapeservo_edge_robot::rtde::dashboard::UrPorts {
+        shapeservo_edge_robot::rtde::dashboard::UrPorts { dashboard: self.dashboard_port, secondary: self.secondary_port }
+    }
 }
 
 async fn run(cli: Cli) -> anyhow::Result<()> {
@@ -367,12 +420,12 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Topic { command } => topic(command).await,
-        Command::Foxglove { listen, all_cells, camera_pose, sim_scenario, zenoh } => {
+        Command::Foxglove { bind, all_cells, camera_pose, sim_scenario, zenoh } => {
             use shapeservo_deploy::record::{self, live};
             let cell = (!all_cells).then(|| zenoh.cell.clone());
             let camera_in_base = record::camera_pose(camera_pose.as_deref(), sim_scenario.as_deref())?;
             let session = open(&zenoh).await?;
-            let listener = live::bind(listen).await?;
+            let listener = live::bind(bind).await?;
             eprintln!("serving Foxglove on ws://{} (Ctrl-C stops)", listener.local_addr()?);
             let stop = async {
                 let _ = tokio::signal::ctrl_c().await;

@@ -11,7 +11,8 @@
 //! - [`RobotEdge`]: one tick = latest command → governor → driver → status.
 //! - [`node::run_node`]: the node on Zenoh with the `shapeservo-protocol`
 //!   messages; the `edge-robot` binary runs it.
-//! - `testing` (feature `testing`): a protocol-level RTDE server for tests.
+//! - `testing` and `fake_controller` (feature `testing`): a protocol-level RTDE server and a
+//!   fake controller's Dashboard Server and secondary interface, for tests.
 //!
 //! See README.md for the safety table and the UR set-up.
 
@@ -26,6 +27,8 @@ pub mod rtde;
 pub mod sim;
 #[cfg(any(test, feature = "testing"))]
 pub mod testing;
+#[cfg(any(test, feature = "testing"))]
+pub mod fake_controller;
 
 pub use clock::{Clock, ManualClock, MonotonicClock};
 pub use config::{DriverConfig, EdgeConfig, ReconnectPolicy, RtdeConfig, SafetyConfig, WorkspaceBox};

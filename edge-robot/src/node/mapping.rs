@@ -81,11 +81,15 @@ pub fn protocol_mode(status: &RobotStatus) -> protocol::RobotMode {
     }
 }
 
-/// Maps a wall-clock deadline onto the edge clock, given both clocks read at
-/// the same moment.
-pub fn deadline_on_edge_clock(valid_until_ns: u64, now_wall_ns: u64, now_edge_s: f64) -> f64 {
-    let remaining_ns = i128::from(valid_until_ns) - i128::from(now_wall_ns);
-    now_edge_s + remaining_ns as f64 * 1e-9
+/// A command's deadline on the edge clock, timed from its arrival: the validity the
+/// planner gave it (`valid_until_ns − stamp_ns`, both on the planner's clock) less how much
+/// later than the fastest recent command it arrived (`lag_s`, from a
+/// [`SenderClock`](shapeservo_protocol::clock::SenderClock)). Neither depends on the two
+/// machines' clocks agreeing; a command delayed by its validity or more is expired on
+/// arrival.
+pub fn deadline_on_edge_clock(valid_until_ns: u64, stamp_ns: u64, lag_s: f64, now_edge_s: f64) -> f64 {
+    let validity_ns = i128::from(valid_until_ns) - i128::from(stamp_ns);
+    now_edge_s + validity_ns as f64 * 1e-9 - lag_s
 }
 
 /// Which counter a decode failure of a command belongs to.
@@ -98,16 +102,12 @@ pub fn payload_fault(error: &DecodeError) -> PayloadFault {
 }
 
 /// Turns a decoded wire command into the governor's input.
-pub fn governor_command(
-    command: &protocol::VelocityCommand,
-    now_wall_ns: u64,
-    now_edge_s: f64,
-) -> VelocityCommand {
+pub fn governor_command(command: &protocol::VelocityCommand, lag_s: f64, now_edge_s: f64) -> VelocityCommand {
     VelocityCommand {
         seq: command.header.seq,
         sender: command.header.sender.to_string(),
         velocity_mps: command.velocity_mps.clone(),
-        valid_until_s: deadline_on_edge_clock(command.valid_until_ns, now_wall_ns, now_edge_s),
+        valid_until_s: deadline_on_edge_clock(command.valid_until_ns, command.header.stamp_ns, lag_s, now_edge_s),
     }
 }
 
@@ -187,12 +187,15 @@ mod tests {
     }
 
     #[test]
-    fn wall_deadlines_map_onto_the_edge_clock() {
-        let now_wall = 1_700_000_000_000_000_000u64;
-        assert!((deadline_on_edge_clock(now_wall + 250_000_000, now_wall, 10.0) - 10.25).abs() < 1e-9);
-        assert!((deadline_on_edge_clock(now_wall - 1_000_000_000, now_wall, 10.0) - 9.0).abs() < 1e-9);
-        assert!(deadline_on_edge_clock(0, now_wall, 10.0).is_finite());
-        assert!(deadline_on_edge_clock(u64::MAX, 0, 0.0).is_finite());
+    fn deadlines_are_timed_from_arrival_less_the_extra_delay() {
+        let stamp = 1_700_000_000_000_000_000u64;
+        // 250 ms of validity, arriving on time, then 100 ms later than the fastest.
+        assert!((deadline_on_edge_clock(stamp + 250_000_000, stamp, 0.0, 10.0) - 10.25).abs() < 1e-9);
+        assert!((deadline_on_edge_clock(stamp + 250_000_000, stamp, 0.1, 10.0) - 10.15).abs() < 1e-9);
+        // Delayed past its validity, or valid until before it was sent: expired on arrival.
+        assert!(deadline_on_edge_clock(stamp + 250_000_000, stamp, 0.3, 10.0) < 10.0);
+        assert!(deadline_on_edge_clock(stamp - 1_000_000_000, stamp, 0.0, 10.0) < 10.0);
+        assert!(deadline_on_edge_clock(u64::MAX, 0, 0.0, 0.0).is_finite());
     }
 
     #[test]

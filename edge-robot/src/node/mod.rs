@@ -121,6 +121,8 @@ struct StopRequest {
 const COMMAND_QUEUE: usize = 64;
 const ESTOP_QUEUE: usize = 16;
 const OCCLUDER_QUEUE: usize = 16;
+/// A clock offset to the planner past which the node says so, once (ns).
+const OFFSET_WARNING_NS: i128 = 100_000_000;
 
 /// Runs `edge` on `session` for workcell `cell` until `shutdown` resolves,
 /// then stops the driver and returns it.
@@ -155,19 +157,35 @@ pub async fn run_node<D: EdgeDriver>(
         let clock = clock.clone();
         let allowed = config.allowed_sender();
         let key = command_key.clone();
+        // How late each command arrives, from its stamp and this machine's clock: the
+        // deadline never rests on the planner's clock agreeing with this one.
+        let planner_clock = std::sync::Mutex::new(protocol::clock::SenderClock::default());
+        let warned_offset = std::sync::atomic::AtomicBool::new(false);
         subscribe_decoded::<protocol::VelocityCommand, _, _>(
             session,
             &command_key,
             move |msg, _| {
-                // Both clocks read together, after decoding: the deadline maps onto the edge
-                // clock from one instant.
+                // Both clocks read together, after decoding.
                 let (now_wall_ns, now_edge_s) = (protocol::now_ns(), clock.now_s());
                 if allowed.as_deref().is_some_and(|a| a != msg.header.sender.as_str()) {
                     tracing::warn!(%key, sender = %msg.header.sender, "command from a sender that is not the allowed planner");
                     intake.unauthorised.fetch_add(1, Ordering::Relaxed);
                     return;
                 }
-                let command = governor_command(&msg, now_wall_ns, now_edge_s);
+                let (lag, offset_ns) = {
+                    let mut tracker = planner_clock.lock().unwrap_or_else(|p| p.into_inner());
+                    (tracker.observe(msg.header.stamp_ns, now_wall_ns), tracker.offset_ns().unwrap_or(0))
+                };
+                if offset_ns.abs() > OFFSET_WARNING_NS && !warned_offset.swap(true, Ordering::Relaxed) {
+                    tracing::warn!(
+                        offset_ms = offset_ns / 1_000_000,
+                        "this machine's clock minus the planner's (plus the link's latency) is {} ms: \
+                         commands are timed from their arrival, so the arm is not affected, but \
+                         logs and recordings of the two machines will not line up (set up chrony)",
+                        offset_ns / 1_000_000
+                    );
+                }
+                let command = governor_command(&msg, lag.as_secs_f64(), now_edge_s);
                 if command_tx.try_send(Received { received_s: now_edge_s, command }).is_err() {
                     intake.overflow.fetch_add(1, Ordering::Relaxed);
                     tracing::warn!(%key, "command queue full; command dropped");

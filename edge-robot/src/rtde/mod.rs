@@ -2,9 +2,12 @@
 //!
 //! - [`wire`]: the byte layout, no I/O;
 //! - [`client`]: a synchronous session (handshake, stream, inputs);
-//! - [`driver`]: the [`RobotDriver`](crate::RobotDriver) with reconnect.
+//! - [`driver`]: the [`RobotDriver`](crate::RobotDriver) with reconnect;
+//! - [`dashboard`]: the Dashboard Server and the secondary interface, to power the arm on,
+//!   release its brakes, start the URScript program and read the safety state.
 
 pub mod client;
+pub mod dashboard;
 pub mod urscript;
 pub mod driver;
 pub mod wire;

@@ -25,6 +25,22 @@ pub struct ProgramSettings {
     pub watchdog_min_hz: f64,
 }
 
+impl ProgramSettings {
+    /// The program for a robot edge's configuration: its register base, its speed limit,
+    /// and a heartbeat timeout of three of its ticks. `None` where the node drives no UR.
+    pub fn for_node(config: &crate::node::NodeConfig) -> Option<(String, Self)> {
+        let crate::config::DriverConfig::UrRtde(rtde) = &config.driver else { return None };
+        let settings = Self {
+            input_register_base: rtde.input_register_base,
+            // Whole milliseconds, so that the program reads as written.
+            heartbeat_timeout_s: (3000.0 * config.safety.tick_period_s).round() / 1000.0,
+            max_speed_mps: config.safety.max_speed_mps.iter().copied().fold(0.0, f64::max),
+            ..Self::default()
+        };
+        Some((rtde.host.clone(), settings))
+    }
+}
+
 impl Default for ProgramSettings {
     fn default() -> Self {
         Self {

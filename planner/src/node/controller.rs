@@ -51,11 +51,25 @@ pub struct ReceivedRobotState {
     pub received_at: Duration,
 }
 
+/// An observation with when it was captured, on the node's clock: its arrival, less the
+/// camera's own time from capture to publication (both on the camera's clock), less how
+/// much later than the camera's fastest recent observation it arrived
+/// ([`SenderClock`](shapeservo_protocol::clock::SenderClock)). Its age never rests on the
+/// camera's clock agreeing with the planner's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReceivedObservation {
+    pub observation: protocol::Observation,
+    /// Capture time, in the node clock's time base.
+    pub captured_at: Duration,
+}
+
 /// What arrived since the last tick. Subscriber callbacks write here; the
 /// tick takes a [`TickInbox`] out of it.
 #[derive(Debug, Default)]
 pub struct Inbox {
-    observation: Option<protocol::Observation>,
+    observation: Option<ReceivedObservation>,
+    /// Per camera node: how late its observations arrive.
+    camera_clocks: std::collections::BTreeMap<String, shapeservo_protocol::clock::SenderClock>,
     robot_state: Option<ReceivedRobotState>,
     target: Option<protocol::Target>,
     predictors: BTreeSet<String>,
@@ -67,7 +81,7 @@ pub struct Inbox {
 #[derive(Debug, Clone, Default)]
 pub struct TickInbox {
     /// The newest observation since the last tick, if any.
-    pub observation: Option<protocol::Observation>,
+    pub observation: Option<ReceivedObservation>,
     /// The newest robot state ever received (it is not consumed).
     pub robot_state: Option<ReceivedRobotState>,
     /// A target that arrived since the last tick.
@@ -86,25 +100,33 @@ impl Inbox {
         Self::default()
     }
 
-    /// An observation payload. A bad one is logged, counted and dropped.
-    pub fn on_observation(&mut self, key: &str, bytes: &[u8]) {
+    /// An observation payload, received at `now` (the node clock). A bad one is logged,
+    /// counted and dropped.
+    pub fn on_observation(&mut self, key: &str, bytes: &[u8], now: Duration) {
         match protocol::decode::<protocol::Observation>(bytes) {
             Err(error) => {
                 self.counters.observation_decode_errors += 1;
                 tracing::warn!(%key, %error, "bad observation dropped");
             }
             Ok(obs) => {
+                let lag = self
+                    .camera_clocks
+                    .entry(obs.header.sender.to_string())
+                    .or_default()
+                    .observe(obs.header.stamp_ns, u64::try_from(now.as_nanos()).unwrap_or(u64::MAX));
+                let in_camera = Duration::from_nanos(obs.header.stamp_ns.saturating_sub(obs.capture_stamp_ns));
+                let captured_at = now.saturating_sub(in_camera).saturating_sub(lag);
                 // Keep the newest capture: an older frame arriving late
-                // must not replace a newer one.
+                // must not replace a newer one (both stamps are the camera's).
                 let newer = self
                     .observation
                     .as_ref()
-                    .is_none_or(|held| obs.capture_stamp_ns > held.capture_stamp_ns);
+                    .is_none_or(|held| obs.capture_stamp_ns > held.observation.capture_stamp_ns);
                 if self.observation.is_some() {
                     self.counters.observations_superseded += 1;
                 }
                 if newer {
-                    self.observation = Some(obs);
+                    self.observation = Some(ReceivedObservation { observation: obs, captured_at });
                 }
             }
         }
@@ -455,7 +477,7 @@ impl<C: Clock + Clone> NodeController<C> {
         let mut unusable = false;
         let mut observation = None;
         let mut observation_seq = None;
-        if let Some(obs) = inbox.observation {
+        if let Some(ReceivedObservation { observation: obs, captured_at }) = inbox.observation {
             if !obs.usable {
                 unusable = true;
                 self.counters.unusable_observations += 1;
@@ -469,7 +491,7 @@ impl<C: Clock + Clone> NodeController<C> {
                 observation_seq = Some(obs.header.seq);
                 observation = Some(Observation {
                     features: DVector::from_vec(obs.features),
-                    captured_at: Duration::from_nanos(obs.capture_stamp_ns),
+                    captured_at,
                     source: feature_source(&obs.filled_from),
                 });
             }

@@ -24,7 +24,7 @@ use zenoh::sample::SampleKind;
 pub use config::NodeConfig;
 pub use controller::{
     EpochClock, HoldReason, Inbox, InboxCounters, NodeController, NodeCounters, NodeTick,
-    ReceivedRobotState, RunLogRecord, TickInbox,
+    ReceivedObservation, ReceivedRobotState, RunLogRecord, TickInbox,
 };
 pub use runlog::RunLog;
 
@@ -77,11 +77,13 @@ where
 
     let observation_sub = {
         let inbox = inbox.clone();
+        let clock = clock.clone();
         session
             .declare_subscriber(keys::observations(cell).map_err(key_error)?)
             .callback(move |sample| {
                 let bytes = sample.payload().to_bytes();
-                lock(&inbox).on_observation(sample.key_expr().as_str(), &bytes);
+                let now = clock.now();
+                lock(&inbox).on_observation(sample.key_expr().as_str(), &bytes, now);
             })
             .await
             .map_err(transport)?
