@@ -114,7 +114,11 @@ impl Rig {
     }
 
     fn command_bytes(seq: u64, v: &[f64], valid_for_s: f64, sender: &str) -> Vec<u8> {
-        let now = now_ns();
+        Self::command_bytes_at(now_ns(), seq, v, valid_for_s, sender)
+    }
+
+    /// A command stamped `now` on the sender's clock.
+    fn command_bytes_at(now: u64, seq: u64, v: &[f64], valid_for_s: f64, sender: &str) -> Vec<u8> {
         let valid_until_ns = if valid_for_s >= 0.0 {
             now + (valid_for_s * 1e9) as u64
         } else {
@@ -335,6 +339,31 @@ async fn watchdog_stops_motion_after_commands_stop_and_after_the_link_is_cut() {
 
     let exit = rig.finish().await;
     assert_eq!(exit.counters.watchdog_trips, 2);
+}
+
+/// A planner whose clock is 10 s ahead of or behind the robot's: its commands last the
+/// validity it gave them, timed from their arrival. Judged by the wall clocks, the first
+/// would have been valid for ten seconds and the second expired on arrival.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_planner_clock_ten_seconds_off_changes_neither_whether_nor_how_long_a_command_moves_the_arm() {
+    let rate_hz = 100.0;
+    let valid_s = 0.1;
+    for skew_ns in [10_000_000_000i64, -10_000_000_000] {
+        // A long watchdog, so that only expiry can stop motion here.
+        let mut rig = Rig::start(config(rate_hz, 2.0)).await;
+        let planner_now = (i128::from(now_ns()) + i128::from(skew_ns)) as u64;
+        let bytes = Rig::command_bytes_at(planner_now, 1, &[0.01, 0.0, 0.0], valid_s, "planner");
+        let put = rig.planner.put(keys::command(&rig.cell).unwrap(), bytes).congestion_control(CongestionControl::Block);
+        within("put command", put).await.unwrap();
+        let (running, _) = rig.wait_for("the command moves the arm", |s| moving(s) && s.last_command_seq == Some(1)).await;
+        let (stopped, _) = rig.wait_for("the command expires", |s| s.safety.expired >= 1 && !moving(s)).await;
+        // Stopped by its own deadline, within its 0.1 s of validity and a few ticks.
+        let moved_for = seconds_between(running.header.stamp_ns, stopped.header.stamp_ns);
+        assert!(moved_for < valid_s + 0.05, "skew {skew_ns} ns: still moving {moved_for} s after the first state in motion");
+        assert_eq!(stopped.safety.watchdog, 0, "expiry, not the watchdog, stopped it");
+        let exit = rig.finish().await;
+        assert_eq!(exit.counters.expired, 1);
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
