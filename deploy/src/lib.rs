@@ -2,6 +2,7 @@
 //! tested without a terminal.
 
 pub mod demo;
+pub mod doctor;
 pub mod fit;
 pub mod hz;
 pub mod model;

@@ -126,6 +126,25 @@ enum Command {
         #[command(flatten)]
         zenoh: ZenohArgs,
     },
+    /// Check a running cell from any machine: live nodes, protocol versions, clock
+    /// offsets, the rate on every key, the router's access control, the robot's mode and
+    /// safety state, the camera's stream. Prints a pass/fail table; exits 1 on a failure.
+    Doctor {
+        /// How long to listen.
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+        /// The least rate on the observation, robot state and command keys (Hz).
+        #[arg(long, default_value_t = 5.0)]
+        min_rate_hz: f64,
+        /// Leave out the access-control probe (a put this login should not be allowed).
+        #[arg(long)]
+        no_probe: bool,
+        /// The report as JSON.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
     /// Serve a cell's keys live over the Foxglove WebSocket protocol, with the channels of
     /// a recording (Foxglove: "Open connection", ws://HOST:PORT).
     Foxglove {
@@ -420,6 +439,22 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Topic { command } => topic(command).await,
+        Command::Doctor { seconds: window, min_rate_hz, no_probe, json, zenoh } => {
+            use shapeservo_deploy::doctor;
+            let expect = doctor::Expectations { window: seconds(window, "--seconds")?, min_rate_hz, ..Default::default() };
+            let session = open(&zenoh).await?;
+            let probe = if no_probe { None } else { Some(open(&zenoh).await?) };
+            let report = doctor::examine(&session, probe.as_ref(), &zenoh.cell, &expect).await?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{}", report.table());
+            }
+            if report.failed() {
+                std::process::exit(1);
+            }
+            Ok(())
+        }
         Command::Foxglove { bind, all_cells, camera_pose, sim_scenario, zenoh } => {
             use shapeservo_deploy::record::{self, live};
             let cell = (!all_cells).then(|| zenoh.cell.clone());
