@@ -111,20 +111,8 @@ pub async fn examine(
     cell: &CellId,
     expect: &Expectations,
 ) -> anyhow::Result<Report> {
-    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(String, Vec<u8>, u64)>();
-    let mut subscribers = Vec::new();
-    for key in crate::record::record_keys(Some(cell))? {
-        let tx = tx.clone();
-        let subscriber = session
-            .declare_subscriber(key.clone())
-            .callback(move |s| {
-                let _ = tx.send((s.key_expr().as_str().to_owned(), s.payload().to_bytes().into_owned(), shapeservo_protocol::now_ns()));
-            })
-            .await
-            .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?;
-        subscribers.push(subscriber);
-    }
-    drop(tx);
+    let (_subscribers, mut rx) =
+        shapeservo_protocol::session::subscribe_all(session, &crate::record::record_keys(Some(cell))?).await?;
     let alive = session
         .liveliness()
         .get(keys::alive_all(cell)?)
@@ -260,13 +248,7 @@ fn judge(
         };
         let rate = window.report().map_or(0.0, |r| r.rate_hz);
         let periodic = matches!(kind.as_str(), "Observation" | "RobotState" | "VelocityCommand");
-        let verdict = if kind == "undecodable" {
-            Verdict::Fail
-        } else if periodic && rate < expect.min_rate_hz {
-            Verdict::Fail
-        } else {
-            Verdict::Pass
-        };
+        let verdict = if kind == "undecodable" || periodic && rate < expect.min_rate_hz { Verdict::Fail } else { Verdict::Pass };
         checks.push(check(format!("rate {key}"), verdict, figure));
     }
     match (probe, seen.probe_seen) {

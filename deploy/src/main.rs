@@ -111,14 +111,8 @@ enum Command {
         /// are always written).
         #[arg(long)]
         no_json: bool,
-        /// The camera's pose in the robot base frame, for /tf: a JSON file
-        /// `{"translation_m": [x, y, z], "rotation_xyzw": [x, y, z, w]}`. Without it (or
-        /// --sim-scenario) /tf is an identity and the recorder warns.
-        #[arg(long, value_name = "POSE.json", conflicts_with = "sim_scenario")]
-        camera_pose: Option<std::path::PathBuf>,
-        /// Take the camera pose from the sim scenario the cell runs.
-        #[arg(long, value_name = "SCENARIO.json")]
-        sim_scenario: Option<std::path::PathBuf>,
+        #[command(flatten)]
+        pose: CameraPoseArgs,
         /// Write a rosbag2-compatible file instead: profile ros2, ROS 2 messages in CDR
         /// (the topics of `shapeservo ros2-bridge`). Replay cannot play such a file back.
         #[arg(long, conflicts_with_all = ["no_json", "camera_pose", "sim_scenario"])]
@@ -154,12 +148,8 @@ enum Command {
         /// Every cell's keys, not only --cell's.
         #[arg(long)]
         all_cells: bool,
-        /// The camera's pose in the robot base frame, for /tf (as for `record`).
-        #[arg(long, value_name = "POSE.json", conflicts_with = "sim_scenario")]
-        camera_pose: Option<std::path::PathBuf>,
-        /// Take the camera pose from the sim scenario the cell runs.
-        #[arg(long, value_name = "SCENARIO.json")]
-        sim_scenario: Option<std::path::PathBuf>,
+        #[command(flatten)]
+        pose: CameraPoseArgs,
         #[command(flatten)]
         zenoh: ZenohArgs,
     },
@@ -402,6 +392,25 @@ enum RobotCommand {
     },
 }
 
+/// Where `/tf` puts the camera (`record`, `foxglove`).
+#[derive(Debug, Clone, clap::Args)]
+struct CameraPoseArgs {
+    /// The camera's pose in the robot base frame: a JSON file
+    /// `{"translation_m": [x, y, z], "rotation_xyzw": [x, y, z, w]}`. Without it (or
+    /// --sim-scenario) /tf is an identity, with a warning.
+    #[arg(long, value_name = "POSE.json", conflicts_with = "sim_scenario")]
+    camera_pose: Option<std::path::PathBuf>,
+    /// Take the camera pose from the sim scenario the cell runs.
+    #[arg(long, value_name = "SCENARIO.json")]
+    sim_scenario: Option<std::path::PathBuf>,
+}
+
+impl CameraPoseArgs {
+    fn pose(&self) -> anyhow::Result<Option<shapeservo_deploy::record::foxglove::CameraInBase>> {
+        shapeservo_deploy::record::camera_pose(self.camera_pose.as_deref(), self.sim_scenario.as_deref())
+    }
+}
+
 /// The controller's text ports (UR's own unless forwarded elsewhere).
 #[derive(Debug, Clone, clap::Args)]
 struct UrPortArgs {
@@ -455,10 +464,10 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::Foxglove { bind, all_cells, camera_pose, sim_scenario, zenoh } => {
-            use shapeservo_deploy::record::{self, live};
+        Command::Foxglove { bind, all_cells, pose, zenoh } => {
+            use shapeservo_deploy::record::live;
             let cell = (!all_cells).then(|| zenoh.cell.clone());
-            let camera_in_base = record::camera_pose(camera_pose.as_deref(), sim_scenario.as_deref())?;
+            let camera_in_base = pose.pose()?;
             let session = open(&zenoh).await?;
             let listener = live::bind(bind).await?;
             eprintln!("serving Foxglove on ws://{} (Ctrl-C stops)", listener.local_addr()?);
@@ -490,11 +499,11 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             println!("{}", serde_json::to_string(&summary)?);
             Ok(())
         }
-        Command::Record { out, all_cells, duration_s, no_json, camera_pose, sim_scenario, ros2, zenoh } => {
+        Command::Record { out, all_cells, duration_s, no_json, pose, ros2, zenoh } => {
             use shapeservo_deploy::record;
             let cell = (!all_cells).then(|| zenoh.cell.clone());
             let duration = duration_s.map(|d| seconds(d, "--duration-s")).transpose()?;
-            let camera_in_base = record::camera_pose(camera_pose.as_deref(), sim_scenario.as_deref())?;
+            let camera_in_base = pose.pose()?;
             let options = record::RecordOptions { views: !no_json, camera_in_base, ros2 };
             let session = open(&zenoh).await?;
             eprintln!("recording to {} (Ctrl-C stops)", out.display());

@@ -26,7 +26,7 @@ fn bringup_powers_on_releases_the_brakes_and_starts_the_program() {
     assert!(done.status.program_state.starts_with("PLAYING shapeservo"), "{done:?}");
     let state = fake.state();
     let sent = dashboard::secondary_text(&program).unwrap();
-    assert_eq!(state.programs, [sent.clone()], "the controller received the program's def block");
+    assert_eq!(state.programs, std::slice::from_ref(&sent), "the controller received the program's def block");
     assert!(sent.starts_with("def shapeservo_speedl():") && !sent.contains("\nshapeservo_speedl()"), "{sent}");
     // Power on is waited for (IDLE) before the brakes are released.
     let commands = state.commands.join("|");

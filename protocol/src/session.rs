@@ -364,18 +364,18 @@ where
         .map_err(|e| SessionError::Subscribe { key: key.to_string(), reason: e.to_string() })
 }
 
-/// Subscribes to `keys` and hands every sample to `on_sample` (its key, payload and
-/// arrival time in ns since the Unix epoch), in arrival order, until `stop` resolves,
-/// `duration` passes or `on_sample` fails. What arrived before the subscribers closed is
-/// handed over too. Returns how many samples were handed over.
-pub async fn for_each_sample<E: From<SessionError>>(
+/// One sample as [`subscribe_all`] hands it over: its key, payload and arrival time (ns
+/// since the Unix epoch).
+pub type ReceivedSample = (String, Vec<u8>, u64);
+
+/// Subscribes to `keys` with callbacks that hand every sample to one unbounded channel, in
+/// arrival order: a slow reader never blocks Zenoh's delivery (nor, through a full queue,
+/// a publisher on the same session). The channel closes once the subscribers are gone.
+pub async fn subscribe_all(
     session: &zenoh::Session,
     keys: &[zenoh::key_expr::OwnedKeyExpr],
-    duration: Option<std::time::Duration>,
-    stop: impl std::future::Future<Output = ()>,
-    mut on_sample: impl FnMut(&str, &[u8], u64) -> Result<(), E>,
-) -> Result<u64, E> {
-    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(String, Vec<u8>, u64)>();
+) -> Result<(Vec<zenoh::pubsub::Subscriber<()>>, tokio::sync::mpsc::UnboundedReceiver<ReceivedSample>), SessionError> {
+    let (tx, rx) = tokio::sync::mpsc::unbounded_channel::<ReceivedSample>();
     let mut subscribers = Vec::with_capacity(keys.len());
     for key in keys {
         let tx = tx.clone();
@@ -388,7 +388,21 @@ pub async fn for_each_sample<E: From<SessionError>>(
             .map_err(|e| SessionError::Subscribe { key: key.to_string(), reason: e.to_string() })?;
         subscribers.push(subscriber);
     }
-    drop(tx);
+    Ok((subscribers, rx))
+}
+
+/// Subscribes to `keys` and hands every sample to `on_sample` (its key, payload and
+/// arrival time in ns since the Unix epoch), in arrival order, until `stop` resolves,
+/// `duration` passes or `on_sample` fails. What arrived before the subscribers closed is
+/// handed over too. Returns how many samples were handed over.
+pub async fn for_each_sample<E: From<SessionError>>(
+    session: &zenoh::Session,
+    keys: &[zenoh::key_expr::OwnedKeyExpr],
+    duration: Option<std::time::Duration>,
+    stop: impl std::future::Future<Output = ()>,
+    mut on_sample: impl FnMut(&str, &[u8], u64) -> Result<(), E>,
+) -> Result<u64, E> {
+    let (subscribers, mut rx) = subscribe_all(session, keys).await?;
     let deadline = async {
         match duration {
             Some(d) => tokio::time::sleep(d).await,

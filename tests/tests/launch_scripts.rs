@@ -38,7 +38,9 @@ fn started_with(args: &Path) -> Vec<String> {
 #[test]
 fn the_camera_script_takes_its_source_by_flag_or_environment() {
     let (bin, args) = stand_ins("camera", &["edge-camera"]);
-    let cases: [(&[(&str, &str)], &[&str], &[&str]); 4] = [
+    // (environment, arguments, what the node must be started with)
+    type Case<'a> = (&'a [(&'a str, &'a str)], &'a [&'a str], &'a [&'a str]);
+    let cases: [Case; 4] = [
         (&[], &[], &["--source", "remote-sim"]),
         (&[("CAMERA_SOURCE", "replay:/data/run1")], &[], &["--source", "replay", "--replay", "/data/run1"]),
         (&[("CAMERA_CONFIG", "/etc/cam.json")], &["--source", "realsense:123456"], &["--source", "realsense", "--serial", "123456", "--node-config", "/etc/cam.json"]),

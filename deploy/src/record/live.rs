@@ -178,12 +178,17 @@ fn client_request(state: &Shared, client_id: u64, text: &str) -> Vec<Message> {
                 let (id, channel) = (id as u32, channel as u32);
                 if channel >= channels {
                     replies.push(status(2, &format!("no channel {channel}")));
-                } else if client.subscriptions.contains_key(&id) {
-                    replies.push(status(2, &format!("subscription id {id} is in use")));
-                } else {
-                    client.subscriptions.insert(id, channel);
-                    if let Some(payload) = &latched[channel as usize] {
-                        replies.push(message_data(id, shapeservo_protocol::now_ns(), payload));
+                    continue;
+                }
+                match client.subscriptions.entry(id) {
+                    std::collections::btree_map::Entry::Occupied(_) => {
+                        replies.push(status(2, &format!("subscription id {id} is in use")));
+                    }
+                    std::collections::btree_map::Entry::Vacant(free) => {
+                        free.insert(channel);
+                        if let Some(payload) = &latched[channel as usize] {
+                            replies.push(message_data(id, shapeservo_protocol::now_ns(), payload));
+                        }
                     }
                 }
             }
@@ -275,20 +280,7 @@ pub async fn serve(
         let id = state.channel(&tf.topic, JSON_ENCODING, &tf.schema.name(), "jsonschema", || tf.schema.json_schema());
         state.channels[id as usize].latched = Some(tf.json.to_string().into_bytes());
     }
-    let (tx, mut samples) = mpsc::unbounded_channel::<(String, Vec<u8>)>();
-    let mut subscribers = Vec::new();
-    for key in super::record_keys(cell)? {
-        let tx = tx.clone();
-        let subscriber = session
-            .declare_subscriber(key.clone())
-            .callback(move |s| {
-                let _ = tx.send((s.key_expr().as_str().to_owned(), s.payload().to_bytes().into_owned()));
-            })
-            .await
-            .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?;
-        subscribers.push(subscriber);
-    }
-    drop(tx);
+    let (_subscribers, mut samples) = shapeservo_protocol::session::subscribe_all(session, &super::record_keys(cell)?).await?;
     tokio::pin!(stop);
     let mut next_client = 0u64;
     loop {
@@ -296,7 +288,7 @@ pub async fn serve(
             biased;
             _ = &mut stop => break,
             sample = samples.recv() => match sample {
-                Some((key, bytes)) => lock(&state).sample(&key, &bytes, shapeservo_protocol::now_ns()),
+                Some((key, bytes, received_ns)) => lock(&state).sample(&key, &bytes, received_ns),
                 None => break,
             },
             accepted = listener.accept() => match accepted {

@@ -85,9 +85,13 @@ struct Bridge<'a> {
 const NODE_ID: u64 = 0;
 
 impl Bridge<'_> {
+    fn node(&self) -> rmw_zenoh::Node<'_> {
+        rmw_zenoh::Node { domain: self.options.domain, zid: &self.zid, id: NODE_ID, name: &self.options.node }
+    }
+
     fn token(&mut self, kind: EntityKind, topic: &str, ros_type: &RosType) -> String {
         self.next_id += 1;
-        rmw_zenoh::entity_token(self.options.domain, &self.zid, NODE_ID, self.next_id, kind, &self.options.node, topic, ros_type)
+        self.node().entity_token(self.next_id, kind, topic, ros_type)
     }
 
     async fn publish(&mut self, message: RosMessage) -> anyhow::Result<()> {
@@ -155,25 +159,16 @@ pub async fn run(
     stop: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<BridgeSummary> {
     let zid = ros_session.zid().to_string();
-    let node_key = rmw_zenoh::node_token(options.domain, &zid, NODE_ID, &options.node);
+    let node_key = rmw_zenoh::Node { domain: options.domain, zid: &zid, id: NODE_ID, name: &options.node }.token();
     let _node = ros_session
         .liveliness()
         .declare_token(node_key.clone())
         .await
         .map_err(|e| anyhow::anyhow!("cannot declare {node_key}: {e}"))?;
-    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<Input>();
+    let (_cell_subscribers, mut from_cell) =
+        shapeservo_protocol::session::subscribe_all(cell_session, &crate::record::record_keys(Some(cell))?).await?;
+    let (tx, mut from_ros) = tokio::sync::mpsc::unbounded_channel::<Vec<u8>>();
     let mut subscribers = Vec::new();
-    for key in crate::record::record_keys(Some(cell))? {
-        let tx = tx.clone();
-        let subscriber = cell_session
-            .declare_subscriber(key.clone())
-            .callback(move |s| {
-                let _ = tx.send(Input::Cell(s.key_expr().as_str().to_owned(), s.payload().to_bytes().into_owned()));
-            })
-            .await
-            .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?;
-        subscribers.push(subscriber);
-    }
     let mut bridge = Bridge {
         ros: ros_session,
         options,
@@ -191,7 +186,7 @@ pub async fn run(
         let subscriber = ros_session
             .declare_subscriber(key.clone())
             .callback(move |s| {
-                let _ = tx.send(Input::Target(s.payload().to_bytes().into_owned()));
+                let _ = tx.send(s.payload().to_bytes().into_owned());
             })
             .await
             .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?;
@@ -206,8 +201,9 @@ pub async fn run(
     loop {
         let input = tokio::select! {
             biased;
-            input = rx.recv() => input,
             _ = &mut stop => None,
+            sample = from_cell.recv() => sample.map(|(key, bytes, _)| Input::Cell(key, bytes)),
+            cdr = from_ros.recv(), if options.targets => cdr.map(Input::Target),
         };
         match input {
             None => break,

@@ -75,23 +75,38 @@ impl EntityKind {
     }
 }
 
-/// A node in the default enclave and namespace (`/`):
-/// `@ros2_lv/<domain>/<zid>/<nid>/<nid>/NN/%/%/<node>`.
-pub fn node_token(domain: u32, zid: &str, node_id: u64, node: &str) -> String {
-    format!("@ros2_lv/{domain}/{zid}/{node_id}/{node_id}/NN/%/%/{}", mangle(node))
+/// A ROS 2 node as liveliness tokens name it, in the default enclave and namespace (`/`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Node<'a> {
+    /// `ROS_DOMAIN_ID`.
+    pub domain: u32,
+    /// The Zenoh session's id.
+    pub zid: &'a str,
+    /// The node's entity id within the session.
+    pub id: u64,
+    pub name: &'a str,
 }
 
-/// A publisher or subscription of that node:
-/// `@ros2_lv/<domain>/<zid>/<nid>/<id>/<MP|MS>/%/%/<node>/<topic>/<type>/<hash>/<qos>`.
-pub fn entity_token(domain: u32, zid: &str, node_id: u64, id: u64, kind: EntityKind, node: &str, topic: &str, ros_type: &RosType) -> String {
-    format!(
-        "@ros2_lv/{domain}/{zid}/{node_id}/{id}/{}/%/%/{}/{}/{}/{}/{QOS_RELIABLE_KEEP_LAST_10}",
-        kind.code(),
-        mangle(node),
-        mangle(topic),
-        mangle(&ros_type.dds_name()),
-        ros_type.type_hash()
-    )
+impl Node<'_> {
+    /// `@ros2_lv/<domain>/<zid>/<nid>/<nid>/NN/%/%/<node>`.
+    pub fn token(&self) -> String {
+        let Node { domain, zid, id, name } = *self;
+        format!("@ros2_lv/{domain}/{zid}/{id}/{id}/NN/%/%/{}", mangle(name))
+    }
+
+    /// A publisher or subscription of the node, entity `id`:
+    /// `@ros2_lv/<domain>/<zid>/<nid>/<id>/<MP|MS>/%/%/<node>/<topic>/<type>/<hash>/<qos>`.
+    pub fn entity_token(&self, id: u64, kind: EntityKind, topic: &str, ros_type: &RosType) -> String {
+        let Node { domain, zid, id: node_id, name } = *self;
+        format!(
+            "@ros2_lv/{domain}/{zid}/{node_id}/{id}/{}/%/%/{}/{}/{}/{}/{QOS_RELIABLE_KEEP_LAST_10}",
+            kind.code(),
+            mangle(name),
+            mangle(topic),
+            mangle(&ros_type.dds_name()),
+            ros_type.type_hash()
+        )
+    }
 }
 
 #[cfg(test)]
@@ -106,8 +121,9 @@ mod tests {
             data_key(0, "/velodyne_points", &types::POINT_CLOUD2),
             "0/velodyne_points/sensor_msgs::msg::dds_::PointCloud2_/RIHS01_9198cabf7da3796ae6fe19c4cb3bdd3525492988c70522628af5daa124bae2b5"
         );
-        assert_eq!(node_token(2, "aac3", 0, "listener"), "@ros2_lv/2/aac3/0/0/NN/%/%/listener");
-        let token = entity_token(0, "z", 0, 1, EntityKind::Publisher, "shapeservo_bridge", "/a/b", &types::TWIST_STAMPED);
+        assert_eq!(Node { domain: 2, zid: "aac3", id: 0, name: "listener" }.token(), "@ros2_lv/2/aac3/0/0/NN/%/%/listener");
+        let bridge = Node { domain: 0, zid: "z", id: 0, name: "shapeservo_bridge" };
+        let token = bridge.entity_token(1, EntityKind::Publisher, "/a/b", &types::TWIST_STAMPED);
         assert!(token.starts_with("@ros2_lv/0/z/0/1/MP/%/%/shapeservo_bridge/%a%b/geometry_msgs::msg::dds_::TwistStamped_/RIHS01_"), "{token}");
         assert!(token.ends_with("/::,10:,:,:,,"), "{token}");
     }

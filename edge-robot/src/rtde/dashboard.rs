@@ -128,7 +128,7 @@ impl Dashboard {
     }
 
     /// Asks `command` (expecting `reply`), then polls `robotmode` until it reads `mode`.
-    fn to_mode(&mut self, command: &str, reply: &str, mode: &str, timeout: Duration, poll: Duration) -> Result<(), RobotError> {
+    fn command_until_mode(&mut self, command: &str, reply: &str, mode: &str, timeout: Duration, poll: Duration) -> Result<(), RobotError> {
         self.expect(command, reply)?;
         let deadline = Instant::now() + timeout;
         loop {
@@ -144,11 +144,11 @@ impl Dashboard {
     }
 
     pub fn power_on(&mut self, timeout: Duration, poll: Duration) -> Result<(), RobotError> {
-        self.to_mode("power on", "Powering on", "IDLE", timeout, poll)
+        self.command_until_mode("power on", "Powering on", "IDLE", timeout, poll)
     }
 
     pub fn brake_release(&mut self, timeout: Duration, poll: Duration) -> Result<(), RobotError> {
-        self.to_mode("brake release", "Brake releasing", "RUNNING", timeout, poll)
+        self.command_until_mode("brake release", "Brake releasing", "RUNNING", timeout, poll)
     }
 
     pub fn unlock_protective_stop(&mut self) -> Result<String, RobotError> {

@@ -30,7 +30,7 @@ fn value(t: FieldType, k: u32) -> FieldValue {
         FieldType::Int32 => FieldValue::Int32(7),
         FieldType::Double => FieldValue::Double(x),
         FieldType::Vector3d => FieldValue::Vector3d([x, -0.2, 0.3]),
-        FieldType::Vector6d => FieldValue::Vector6d([x, -0.2, 0.3, 0.0, 3.14, 0.0]),
+        FieldType::Vector6d => FieldValue::Vector6d([x, -0.2, 0.3, 0.0, std::f64::consts::PI, 0.0]),
         FieldType::Vector6Int32 => FieldValue::Vector6Int32([1, -2, 3, -4, 5, -6]),
         FieldType::Vector6Uint32 => FieldValue::Vector6Uint32([1, 2, 3, 4, 5, 6]),
     }
