@@ -39,6 +39,18 @@ pub struct BridgeOptions {
     pub targets: bool,
 }
 
+impl BridgeOptions {
+    /// A node name ROS 2 accepts (letters, digits and `_`, not starting with a digit) and
+    /// a domain id in ROS 2's range (0–232).
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let valid = self.node.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+            && self.node.chars().next().is_some_and(|c| !c.is_ascii_digit());
+        anyhow::ensure!(valid, "{:?} is not a ROS 2 node name (letters, digits and _, not starting with a digit)", self.node);
+        anyhow::ensure!(self.domain <= 232, "ROS 2 domain ids run from 0 to 232, not {}", self.domain);
+        Ok(())
+    }
+}
+
 impl Default for BridgeOptions {
     fn default() -> Self {
         Self { domain: 0, node: "shapeservo_bridge".into(), targets: true }
@@ -158,6 +170,7 @@ pub async fn run(
     progress: &tokio::sync::watch::Sender<BridgeSummary>,
     stop: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<BridgeSummary> {
+    options.validate()?;
     let zid = ros_session.zid().to_string();
     let node_key = rmw_zenoh::Node { domain: options.domain, zid: &zid, id: NODE_ID, name: &options.node }.token();
     let _node = ros_session

@@ -225,6 +225,16 @@ mod tests {
     }
 
     #[test]
+    fn bridge_options_refuse_names_and_domains_ros_2_does_not_take() {
+        use crate::ros2::bridge::BridgeOptions;
+        assert!(BridgeOptions::default().validate().is_ok());
+        for node in ["", "2fast", "my/node", "a-b"] {
+            assert!(BridgeOptions { node: node.into(), ..BridgeOptions::default() }.validate().is_err(), "{node}");
+        }
+        assert!(BridgeOptions { domain: 233, ..BridgeOptions::default() }.validate().is_err());
+    }
+
+    #[test]
     fn keys_become_valid_ros_names() {
         assert_eq!(ros_topic("shapeservo/c1/@sim/world", &["truth"]), "/shapeservo/c1/sim/world/truth");
         assert_eq!(ros_topic("shapeservo/lab-2/camera/d4.5/observation", &[]), "/shapeservo/lab_2/camera/d4_5/observation");
