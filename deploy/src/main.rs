@@ -120,6 +120,17 @@ enum Command {
         #[command(flatten)]
         zenoh: ZenohArgs,
     },
+    /// The camera's pose in the robot base frame from the gripper marker at several
+    /// gripper positions (`[{"base_m": [x, y, z], "camera_m": [x, y, z]}, ...]`, at least
+    /// four, not in one plane). Prints each pose's residual and writes the pose file that
+    /// `record` and `foxglove` take as --camera-pose.
+    Calibrate {
+        #[arg(long, value_name = "PAIRS.json")]
+        pairs: std::path::PathBuf,
+        /// Where the pose goes.
+        #[arg(short, long, value_name = "POSE.json")]
+        out: std::path::PathBuf,
+    },
     /// Check a running cell from any machine: live nodes, protocol versions, clock
     /// offsets, the rate on every key, the router's access control, the robot's mode and
     /// safety state, the camera's stream. Prints a pass/fail table; exits 1 on a failure.
@@ -448,6 +459,16 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Topic { command } => topic(command).await,
+        Command::Calibrate { pairs, out } => {
+            let (fit, pose) = shapeservo_deploy::calibrate::from_file(&pairs)?;
+            for (i, r) in fit.residuals_m.iter().enumerate() {
+                println!("pose {i}: residual {:.2} mm", 1e3 * r);
+            }
+            println!("rms residual {:.2} mm over {} poses", 1e3 * fit.rms_m, fit.residuals_m.len());
+            std::fs::write(&out, serde_json::to_string_pretty(&pose)? + "\n").with_context(|| format!("cannot write {}", out.display()))?;
+            println!("camera pose written to {}", out.display());
+            Ok(())
+        }
         Command::Doctor { seconds: window, min_rate_hz, no_probe, json, zenoh } => {
             use shapeservo_deploy::doctor;
             let expect = doctor::Expectations { window: seconds(window, "--seconds")?, min_rate_hz, ..Default::default() };

@@ -51,6 +51,9 @@ pub enum CameraError {
     /// The registrar could not register the observation to its prior.
     #[error("registration failed: {0}")]
     Registration(String),
+    /// Hand-eye calibration could not be done (too few or degenerate poses, no marker).
+    #[error("calibration: {0}")]
+    Calibration(String),
     /// Errors from the simulator behind `SimSource`.
     #[error("simulator: {0}")]
     Sim(String),

@@ -5,6 +5,7 @@
 //! → `Fusion::fuse`, then the feature fit: [`pipeline::CameraPipeline`]. Only [`node`]
 //! touches the network: it runs that pipeline and publishes observations over Zenoh.
 
+pub mod calibration;
 mod config;
 mod contour;
 mod error;
@@ -33,4 +34,4 @@ pub use fusion::{
 };
 pub use mask::HsvRange;
 pub use replay::{RecordingWriter, ReplaySource};
-pub use sim_source::{GroundTruth, SimSource};
+pub use sim_source::{GroundTruth, SimSource, rendered_to_frame};

@@ -80,7 +80,7 @@ impl SimSource {
 }
 
 /// A frame of the sim's virtual camera as an `RgbdFrame` (depth in millimetres).
-pub(crate) fn rendered_to_frame(r: &RenderedFrame, seq: u64, timestamp_ns: u64) -> Result<RgbdFrame, CameraError> {
+pub fn rendered_to_frame(r: &RenderedFrame, seq: u64, timestamp_ns: u64) -> Result<RgbdFrame, CameraError> {
     let k = r.intrinsics;
     RgbdFrame::new(
         FrameMeta {

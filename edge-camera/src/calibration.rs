@@ -1,0 +1,168 @@
+//! Hand-eye calibration of the fixed camera: where it sits in the robot's base frame,
+//! from the gripper marker seen at K gripper positions.
+//!
+//! Control needs no such calibration: the Jacobian is estimated online (§V), in whatever
+//! frames the features and the gripper position come in. It is needed where points must be
+//! put into the base frame: the workspace box drawn over the camera's view, the viewers'
+//! `/tf` (`shapeservo record --camera-pose`), and anything that compares camera points
+//! with the robot's position.
+//!
+//! [`locate_marker`] finds the marker's centre in one frame (camera frame, m);
+//! [`solve_hand_eye`] fits the rigid transform from those camera points to the gripper's
+//! base-frame positions (Kabsch: the SVD of the cross-covariance, with the reflection
+//! removed) and reports the residual of every pair.
+
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+
+use crate::error::CameraError;
+use crate::frame::RgbdFrame;
+use crate::mask::HsvRange;
+
+/// The marker's centre in `frame` (camera frame, m): the centroid of the pixels of its
+/// colour that have depth, at their median depth, pushed back along the viewing ray by the
+/// marker's radius (the camera sees the sphere's front). At least `min_px` such pixels.
+pub fn locate_marker(frame: &RgbdFrame, marker: &HsvRange, min_px: usize, marker_radius_m: f64) -> Result<Point3<f64>, CameraError> {
+    let (w, h) = (frame.width as usize, frame.height as usize);
+    let (mut su, mut sv, mut depths) = (0.0, 0.0, Vec::new());
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            let (r, g, b) = (frame.rgb[3 * i], frame.rgb[3 * i + 1], frame.rgb[3 * i + 2]);
+            let d = frame.depth_mm[i];
+            if d > 0 && marker.contains_rgb(r, g, b) {
+                su += u as f64;
+                sv += v as f64;
+                depths.push(f64::from(d) * frame.depth_scale_m);
+            }
+        }
+    }
+    if depths.len() < min_px.max(1) {
+        return Err(CameraError::Calibration(format!(
+            "the marker shows on {} pixels with depth, fewer than {min_px}",
+            depths.len()
+        )));
+    }
+    let n = depths.len() as f64;
+    depths.sort_by(f64::total_cmp);
+    let z = depths[depths.len() / 2];
+    let surface = frame.intrinsics.deproject(su / n, sv / n, z);
+    let ray = surface.coords.normalize();
+    Ok(Point3::from(surface.coords + ray * marker_radius_m))
+}
+
+/// The camera's pose in the base frame, and how well it fits.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HandEye {
+    /// Maps camera-frame points into the base frame.
+    pub base_from_camera: Isometry3<f64>,
+    /// Each pair's distance after the fit, m.
+    pub residuals_m: Vec<f64>,
+    /// Their root mean square, m.
+    pub rms_m: f64,
+}
+
+/// Fits `base ≈ R · camera + t` to the pairs (base-frame gripper position, camera-frame
+/// marker position). Refuses fewer than four pairs, non-finite values, and positions that
+/// do not span 3D (all on a line or in a plane leave the rotation undetermined): the
+/// smallest spread of either set must be at least 1 % of its largest.
+pub fn solve_hand_eye(pairs: &[(Point3<f64>, Point3<f64>)]) -> Result<HandEye, CameraError> {
+    if pairs.len() < 4 {
+        return Err(CameraError::Calibration(format!("{} poses: at least 4, not all in one plane", pairs.len())));
+    }
+    if pairs.iter().any(|(b, c)| !b.coords.iter().chain(c.coords.iter()).all(|v| v.is_finite())) {
+        return Err(CameraError::Calibration("a pose has a non-finite coordinate".into()));
+    }
+    let n = pairs.len() as f64;
+    let base_mean = pairs.iter().fold(Vector3::zeros(), |s, (b, _)| s + b.coords) / n;
+    let camera_mean = pairs.iter().fold(Vector3::zeros(), |s, (_, c)| s + c.coords) / n;
+    let spread = |points: &mut dyn Iterator<Item = Vector3<f64>>| {
+        let cov = points.fold(Matrix3::zeros(), |s, d| s + d * d.transpose());
+        let sv = cov.svd(false, false).singular_values;
+        (sv.min(), sv.max())
+    };
+    for (what, (least, most)) in [
+        ("gripper positions", spread(&mut pairs.iter().map(|(b, _)| b.coords - base_mean))),
+        ("marker positions", spread(&mut pairs.iter().map(|(_, c)| c.coords - camera_mean))),
+    ] {
+        if !(least >= 1e-4 * most && most > 0.0) {
+            return Err(CameraError::Calibration(format!(
+                "the {what} do not span 3D (spreads {:.2e} to {:.2e} m²): move the gripper out of one plane",
+                least, most
+            )));
+        }
+    }
+    // Cross-covariance H = Σ (c − c̄)(b − b̄)ᵀ; R = V·diag(1, 1, det(V·Uᵀ))·Uᵀ.
+    let h = pairs.iter().fold(Matrix3::zeros(), |s, (b, c)| s + (c.coords - camera_mean) * (b.coords - base_mean).transpose());
+    let svd = h.svd(true, true);
+    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+        return Err(CameraError::Calibration("the SVD did not converge".into()));
+    };
+    let v = v_t.transpose();
+    let d = (v * u.transpose()).determinant().signum();
+    let r = v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
+    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    let translation = base_mean - rotation * camera_mean;
+    let base_from_camera = Isometry3::from_parts(Translation3::from(translation), rotation);
+    let residuals_m: Vec<f64> = pairs.iter().map(|(b, c)| (base_from_camera * c - b).norm()).collect();
+    let rms_m = (residuals_m.iter().map(|r| r * r).sum::<f64>() / n).sqrt();
+    Ok(HandEye { base_from_camera, residuals_m, rms_m })
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn truth() -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(0.4, -0.9, 0.7),
+            UnitQuaternion::from_euler_angles(-2.0, 0.1, 0.3),
+        )
+    }
+
+    fn cube(half: f64) -> Vec<Point3<f64>> {
+        let mut out = Vec::new();
+        for x in [-half, half] {
+            for y in [-half, half] {
+                for z in [-half, half] {
+                    out.push(Point3::new(0.45 + x, 0.0 + y, 0.2 + z));
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn exact_pairs_give_back_the_pose_with_no_residual() {
+        let camera_from_base = truth().inverse();
+        let pairs: Vec<_> = cube(0.05).into_iter().map(|b| (b, camera_from_base * b)).collect();
+        let fit = solve_hand_eye(&pairs).unwrap();
+        assert!((fit.base_from_camera.translation.vector - truth().translation.vector).norm() < 1e-9);
+        assert!(fit.base_from_camera.rotation.angle_to(&truth().rotation) < 1e-9);
+        assert!(fit.rms_m < 1e-9);
+    }
+
+    #[test]
+    fn a_bad_pair_shows_in_its_residual() {
+        let camera_from_base = truth().inverse();
+        let mut pairs: Vec<_> = cube(0.05).into_iter().map(|b| (b, camera_from_base * b)).collect();
+        pairs[3].1.x += 0.02;
+        let fit = solve_hand_eye(&pairs).unwrap();
+        let worst = fit.residuals_m.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).unwrap().0;
+        assert_eq!(worst, 3);
+        assert!(fit.rms_m > 0.003, "{}", fit.rms_m);
+    }
+
+    #[test]
+    fn too_few_flat_or_non_finite_poses_are_refused() {
+        let camera_from_base = truth().inverse();
+        let flat: Vec<_> = cube(0.05).into_iter().filter(|b| b.z > 0.2).map(|b| (b, camera_from_base * b)).collect();
+        assert_eq!(flat.len(), 4);
+        let err = solve_hand_eye(&flat).unwrap_err();
+        assert!(err.to_string().contains("do not span 3D"), "{err}");
+        assert!(solve_hand_eye(&flat[..3]).unwrap_err().to_string().contains("at least 4"));
+        let mut nan: Vec<_> = cube(0.05).into_iter().map(|b| (b, camera_from_base * b)).collect();
+        nan[0].1.y = f64::NAN;
+        assert!(solve_hand_eye(&nan).unwrap_err().to_string().contains("non-finite"));
+    }
+}

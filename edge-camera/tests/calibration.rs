@@ -1,0 +1,54 @@
+//! Hand-eye calibration on the sim: the gripper is moved to the corners of a cube, the
+//! marker is found in each rendered RGB-D frame (with the sim's depth noise), and the
+//! camera's pose in the base frame is solved and compared with the sim camera's own.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use nalgebra::Vector3;
+use shapeservo_edge_camera::calibration::{locate_marker, solve_hand_eye};
+use shapeservo_edge_camera::{HsvRange, rendered_to_frame};
+use shapeservo_sim::{Camera, ObjectKind, OccluderSchedule, Scenario, World};
+
+#[test]
+fn the_camera_pose_is_found_from_the_gripper_marker_at_eight_poses() {
+    let mut scenario = Scenario::default_for(ObjectKind::Cable);
+    scenario.occluder.schedule = OccluderSchedule::Off;
+    let mut world = World::new(&scenario).unwrap();
+    let camera = Camera::new(&scenario).unwrap();
+    let start = world.gripper_position();
+    let mut pairs = Vec::new();
+    for dx in [-0.03, 0.03] {
+        for dy in [-0.03, 0.03] {
+            for dz in [-0.02, 0.03] {
+                // Slowly, as `calibrate` moves the arm: 0.5 s per move.
+                let target = start + Vector3::new(dx, dy, dz);
+                for step in 0..10 {
+                    let u = (target - world.gripper_position()) / (0.05 * f64::from(10 - step));
+                    world.step(u, 0.05).unwrap();
+                }
+                let frame = rendered_to_frame(&camera.render(&world, world.occluder_state()).unwrap(), 0, 0).unwrap();
+                let seen = locate_marker(&frame, &HsvRange::SIM_MARKER, 20, scenario.gripper.marker_radius_m).unwrap();
+                pairs.push((world.gripper_position(), seen));
+            }
+        }
+    }
+    let fit = solve_hand_eye(&pairs).unwrap();
+    let truth = world.camera_from_world().inverse();
+    let position_error = (fit.base_from_camera.translation.vector - truth.translation.vector).norm();
+    let angle_error = fit.base_from_camera.rotation.angle_to(&truth.rotation).to_degrees();
+    println!("8 poses: rms residual {:.2} mm, camera position off by {:.2} mm, rotation by {:.3}°", 1e3 * fit.rms_m, 1e3 * position_error, angle_error);
+    assert!(fit.rms_m < 0.005, "{fit:?}");
+    assert!(position_error < 0.02 && angle_error < 1.0, "{position_error} m, {angle_error}°");
+    // A frame without the marker: refused, not a guess.
+    let blank = shapeservo_edge_camera::RgbdFrame { rgb: vec![0; frame_len(&camera)], ..rendered_frame(&camera, &world) };
+    let err = locate_marker(&blank, &HsvRange::SIM_MARKER, 20, 0.01).unwrap_err();
+    assert!(err.to_string().contains("fewer than 20"), "{err}");
+}
+
+fn rendered_frame(camera: &Camera, world: &World) -> shapeservo_edge_camera::RgbdFrame {
+    rendered_to_frame(&camera.render(world, world.occluder_state()).unwrap(), 0, 0).unwrap()
+}
+
+fn frame_len(camera: &Camera) -> usize {
+    let k = camera.intrinsics();
+    3 * (k.width * k.height) as usize
+}
