@@ -366,6 +366,23 @@ async fn a_planner_clock_ten_seconds_off_changes_neither_whether_nor_how_long_a_
     }
 }
 
+/// A recording's commands played back into a cell with no planner: stamped two minutes
+/// ago, they are refused as expired and the arm never moves, though the first of them
+/// arrives "on time" for the arrival-timed deadline.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn commands_replayed_from_minutes_ago_never_move_the_arm() {
+    let mut rig = Rig::start(config(100.0, 2.0)).await;
+    let recorded_at = now_ns() - 120_000_000_000;
+    for seq in 1..=5u64 {
+        let bytes = Rig::command_bytes_at(recorded_at + seq * 10_000_000, seq, &[0.01, 0.0, 0.0], 0.3, "planner");
+        let put = rig.planner.put(keys::command(&rig.cell).unwrap(), bytes).congestion_control(CongestionControl::Block);
+        within("put command", put).await.unwrap();
+    }
+    let (counted, before) = rig.wait_for("five refused commands", |s| s.safety.expired >= 5).await;
+    assert!(before.iter().chain([&counted]).all(|s| !moving(s) && s.position_m == [0.0; 3]), "the arm moved");
+    rig.finish().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn expired_commands_are_not_applied() {
     let rate_hz = 100.0;

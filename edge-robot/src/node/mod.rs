@@ -123,6 +123,10 @@ const ESTOP_QUEUE: usize = 16;
 const OCCLUDER_QUEUE: usize = 16;
 /// A clock offset to the planner past which the node says so, once (ns).
 const OFFSET_WARNING_NS: i128 = 100_000_000;
+/// A command stamped further than this from this machine's clock, either way, is refused
+/// as expired (ns): no planner's clock is a minute off, but a recording's commands played
+/// back into a cell with no planner are, and must not move the arm.
+const STAMP_REFUSAL_NS: i128 = 60_000_000_000;
 
 /// Runs `edge` on `session` for workcell `cell` until `shutdown` resolves,
 /// then stops the driver and returns it.
@@ -185,7 +189,14 @@ pub async fn run_node<D: EdgeDriver>(
                         offset_ns / 1_000_000
                     );
                 }
-                let command = governor_command(&msg, lag.as_secs_f64(), now_edge_s);
+                let transit_ns = i128::from(now_wall_ns) - i128::from(msg.header.stamp_ns);
+                let lag_s = if transit_ns.abs() > STAMP_REFUSAL_NS {
+                    tracing::warn!(%key, seq = msg.header.seq, "a command stamped {} s from this machine's clock: refused as expired", transit_ns / 1_000_000_000);
+                    f64::MAX
+                } else {
+                    lag.as_secs_f64()
+                };
+                let command = governor_command(&msg, lag_s, now_edge_s);
                 if command_tx.try_send(Received { received_s: now_edge_s, command }).is_err() {
                     intake.overflow.fetch_add(1, Ordering::Relaxed);
                     tracing::warn!(%key, "command queue full; command dropped");
