@@ -315,6 +315,7 @@ impl<'f> Cell<'f> {
         let input = FillInput { c_k: obs.points.clone(), r_k: [r.x, r.y, r.z], u_k: [u.x, u.y, u.z] };
         let Some(points) = self.fill.predict(&input)? else { return Ok(()) };
         let prediction = protocol::Prediction {
+            frame: shapeservo_protocol::Frame::Camera,
             header: protocol::Header::new(protocol::MessageKind::Prediction, obs.header.seq, obs.header.sender.clone()),
             for_seq: obs.header.seq + 1,
             from_seq: obs.header.seq,

@@ -380,6 +380,7 @@ pub async fn run(config: &StackConfig, mut progress: impl FnMut(&ProgressLine)) 
     }
 
     let target = Target {
+        frame: target_obs.frame,
         header: Header::new(MessageKind::Target, 1, ids.operator.clone()),
         feature_spec: target_obs.feature_spec,
         features: target_obs.features.clone(),

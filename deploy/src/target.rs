@@ -25,12 +25,16 @@ pub struct TargetFile {
     /// Convergence threshold on ‖s* − s_k‖; the planner's own when absent.
     #[serde(default)]
     pub tolerance: Option<f64>,
+    /// The frame of `points` (the camera's unless said otherwise).
+    #[serde(default)]
+    pub frame: shapeservo_protocol::Frame,
 }
 
 impl TargetFile {
     /// The target message, validated as a receiver would.
     pub fn to_message(&self, seq: u64, sender: &NodeId) -> anyhow::Result<Target> {
         let target = Target {
+            frame: self.frame,
             header: Header::new(MessageKind::Target, seq, sender.clone()),
             feature_spec: self.feature_spec,
             features: self.features.clone(),
@@ -58,6 +62,7 @@ impl TargetFile {
             features,
             points: fitted.iter().map(|p| [p.x, p.y, p.z]).collect(),
             tolerance,
+            frame: shapeservo_protocol::Frame::Camera,
         })
     }
 
@@ -69,7 +74,7 @@ impl TargetFile {
             "the observation is partly hidden ({:.0} % seen); a target must be seen whole",
             100.0 * obs.visible_fraction()
         );
-        Ok(Self { feature_spec: obs.feature_spec, features: obs.features.clone(), points: obs.points.clone(), tolerance })
+        Ok(Self { feature_spec: obs.feature_spec, features: obs.features.clone(), points: obs.points.clone(), tolerance, frame: obs.frame })
     }
 }
 

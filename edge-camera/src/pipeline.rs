@@ -278,6 +278,7 @@ impl CameraPipeline {
             },
         };
         Ok(Observation {
+            frame: shapeservo_protocol::Frame::Camera,
             header: Header::new(MessageKind::Observation, seq, self.node_id.clone()),
             camera: self.camera.clone(),
             capture_stamp_ns,
@@ -296,6 +297,7 @@ impl CameraPipeline {
             Features::Calibrating { .. } => FeatureSpecRef { hash: 0, dim: 0 },
         };
         Ok(Observation {
+            frame: shapeservo_protocol::Frame::Camera,
             header: Header::new(MessageKind::Observation, seq, self.node_id.clone()),
             camera: self.camera.clone(),
             capture_stamp_ns,

@@ -241,6 +241,7 @@ async fn a_covered_frame_waits_for_its_prediction_until_the_deadline() {
     let mut world = World::new(&scenario).unwrap();
     let model = ModelId::new("spn-test").unwrap();
     let prediction = |world: &World, for_seq: u64| Prediction {
+        frame: shapeservo_protocol::Frame::Camera,
         header: Header::new(MessageKind::Prediction, for_seq, NodeId::new("predictor").unwrap()),
         for_seq,
         from_seq: for_seq - 1,
@@ -292,6 +293,7 @@ async fn timely_prediction_fills_the_occluded_part_and_none_means_hold() {
     world.set_occluder_state(occluder.clone());
     let model = ModelId::new("spn-test").unwrap();
     let prediction = Prediction {
+        frame: shapeservo_protocol::Frame::Camera,
         header: Header::new(MessageKind::Prediction, 1, NodeId::new("predictor").unwrap()),
         for_seq: 2,
         from_seq: 1,

@@ -205,6 +205,7 @@ pub async fn run(service: Arc<zenoh::Session>, driver: zenoh::Session, config: &
                 events: Vec::new(),
             };
             let obs = Observation {
+                frame: shapeservo_protocol::Frame::Camera,
                 header: Header::new(MessageKind::Observation, tick, sender.clone()),
                 camera: camera.clone(),
                 capture_stamp_ns: shapeservo_protocol::now_ns(),

@@ -495,6 +495,7 @@ async fn predict_and_publish(
     };
     let for_seq = seq.wrapping_add(1);
     let msg = shapeservo_protocol::Prediction {
+        frame: shapeservo_protocol::Frame::Camera,
         header: Header::new(MessageKind::Prediction, for_seq, shared.node_id.clone()),
         for_seq,
         from_seq: seq,

@@ -110,6 +110,7 @@ impl Rig {
             events: Vec::new(),
         };
         let obs = Observation {
+            frame: shapeservo_protocol::Frame::Camera,
             header: Header::new(MessageKind::Observation, seq, node()),
             camera: cam.clone(),
             capture_stamp_ns: 0,

@@ -126,6 +126,7 @@ fn node(name: &str) -> NodeId {
 fn target_message(seq: u64) -> Target {
     let s_star = features_at(&(r0() + target_displacement()));
     Target {
+        frame: shapeservo_protocol::Frame::Camera,
         header: Header::new(MessageKind::Target, seq, node("operator")),
         feature_spec: SPEC,
         features: s_star.as_slice().to_vec(),
@@ -138,6 +139,7 @@ fn observation_message(seq: u64, r: &Vector3<f64>, filled_from: FilledFrom) -> O
     let s = features_at(r);
     let now = now_ns();
     Observation {
+        frame: shapeservo_protocol::Frame::Camera,
         header: Header::at(MessageKind::Observation, seq, node("camera"), now),
         camera: CameraId::new("d455").unwrap(),
         capture_stamp_ns: now,

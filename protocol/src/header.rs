@@ -6,7 +6,7 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use crate::ids::NodeId;
 
 /// The wire protocol version this build speaks. Bump it on any change to a message layout.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 
 /// Which message a payload holds. The discriminants are part of the wire format: never
 /// reorder or reuse them.

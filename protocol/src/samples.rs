@@ -32,6 +32,7 @@ pub fn observation(n_points: usize, feature_dim: usize) -> Observation {
         .collect();
     let visible = (0..n_points).map(|i| i % 3 != 0).collect();
     Observation {
+        frame: crate::Frame::Camera,
         header: header(MessageKind::Observation, 42, "camera-d455"),
         camera: CameraId::new("d455").expect("valid literal id"),
         capture_stamp_ns: 1_700_000_000_000_000_000,
@@ -77,6 +78,7 @@ pub fn velocity_command() -> VelocityCommand {
 
 pub fn prediction(n_points: usize) -> Prediction {
     Prediction {
+        frame: crate::Frame::Camera,
         header: header(MessageKind::Prediction, 42, "predictor-gpu0"),
         for_seq: 43,
         from_seq: 42,
@@ -88,6 +90,7 @@ pub fn prediction(n_points: usize) -> Prediction {
 
 pub fn target(feature_dim: usize) -> Target {
     Target {
+        frame: crate::Frame::Camera,
         header: header(MessageKind::Target, 1, "operator"),
         feature_spec: FeatureSpecRef {
             hash: 0x5eed_f00d,

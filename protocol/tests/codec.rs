@@ -94,7 +94,8 @@ fn rejects_unknown_and_wrong_kind() {
 #[test]
 fn rejects_empty_and_truncated() {
     assert_eq!(decode::<VelocityCommand>(&[]), Err(DecodeError::Truncated));
-    assert_eq!(decode::<VelocityCommand>(&[1]), Err(DecodeError::Truncated));
+    // The version alone, then nothing.
+    assert_eq!(decode::<VelocityCommand>(&[shapeservo_protocol::PROTOCOL_VERSION as u8]), Err(DecodeError::Truncated));
     let bytes = encode(&samples::observation(64, 18)).unwrap();
     for cut in [3, bytes.len() / 2, bytes.len() - 1] {
         assert!(

@@ -5,9 +5,9 @@
 //! enum values); their JSON Schemas are derived from them and carry the Foxglove schema
 //! name as title, which is what Foxglove recognises a type by.
 //!
-//! Frames: points (observations, predictions, targets) are in the camera frame (`camera`),
-//! as DESIGN.md fixes; the robot, the sim's truth and its occluder are in the robot base
-//! frame (`base`). [`FrameTransform`] links the two.
+//! Frames: points (observations, predictions, targets) are in the frame they name
+//! (`camera`, as the camera edge publishes them, or `base`); the robot, the sim's truth and
+//! its occluder are in the robot base frame (`base`). [`FrameTransform`] links the two.
 
 use base64::Engine;
 use schemars::JsonSchema;
@@ -366,24 +366,24 @@ fn shape_entity(stamp: Time, frame: &str, id: &str, points: &[[f64; 3]], color: 
 /// the features were fitted on, as a line.
 pub fn observation(obs: &Observation) -> Vec<FoxgloveMessage> {
     let stamp = obs.header.stamp_ns;
-    let mut shape = shape_entity(Time::from_ns(stamp), CAMERA_FRAME, "shape", &obs.points, SEEN);
+    let mut shape = shape_entity(Time::from_ns(stamp), obs.frame.name(), "shape", &obs.points, SEEN);
     shape.metadata.push(KeyValuePair { key: "filled_from".into(), value: obs.filled_from.label().into() });
     vec![
-        message("/points", "foxglove.PointCloud", &point_cloud(stamp, CAMERA_FRAME, &obs.points, &point_colours(obs))),
+        message("/points", "foxglove.PointCloud", &point_cloud(stamp, obs.frame.name(), &obs.points, &point_colours(obs))),
         message("/scene", "foxglove.SceneUpdate", &scene(shape)),
     ]
 }
 
 /// A target's points (a target given by features alone draws nothing).
 pub fn target(target: &Target) -> Vec<FoxgloveMessage> {
-    let entity = shape_entity(Time::from_ns(target.header.stamp_ns), CAMERA_FRAME, "target", &target.points, TARGET);
+    let entity = shape_entity(Time::from_ns(target.header.stamp_ns), target.frame.name(), "target", &target.points, TARGET);
     vec![message("/scene", "foxglove.SceneUpdate", &scene(entity))]
 }
 
 /// A prediction's points.
 pub fn prediction(prediction: &Prediction) -> Vec<FoxgloveMessage> {
     let entity =
-        shape_entity(Time::from_ns(prediction.header.stamp_ns), CAMERA_FRAME, "prediction", &prediction.points, PREDICTED);
+        shape_entity(Time::from_ns(prediction.header.stamp_ns), prediction.frame.name(), "prediction", &prediction.points, PREDICTED);
     vec![message("/scene", "foxglove.SceneUpdate", &scene(entity))]
 }
 
@@ -488,6 +488,16 @@ mod tests {
         assert_eq!(x2, obs.points[2][0] as f32);
         assert_eq!(data[44..48], colour_bytes(HELD));
         assert_eq!(data[12..16], colour_bytes(SEEN));
+    }
+
+    #[test]
+    fn points_go_in_the_frame_their_message_names() {
+        let mut obs = samples::observation(8, 3);
+        assert_eq!(observation(&obs)[0].json["frame_id"], "camera");
+        obs.frame = shapeservo_protocol::Frame::Base;
+        let views = observation(&obs);
+        assert_eq!(views[0].json["frame_id"], "base");
+        assert_eq!(views[1].json["entities"][0]["frame_id"], "base");
     }
 
     #[test]

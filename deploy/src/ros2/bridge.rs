@@ -149,7 +149,7 @@ impl Bridge<'_> {
             features.len(),
             spec.dim
         );
-        let file = TargetFile { feature_spec: spec, features, points: Vec::new(), tolerance: None };
+        let file = TargetFile { feature_spec: spec, features, points: Vec::new(), tolerance: None, frame: shapeservo_protocol::Frame::Camera };
         file.to_message(seq, &NodeId::new("ros2-bridge")?)
     }
 }

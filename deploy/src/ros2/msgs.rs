@@ -17,7 +17,7 @@ use shapeservo_protocol::{Observation, Prediction, RobotState, Target, VelocityC
 
 use super::cdr::{CdrError, CdrReader, CdrWriter};
 use super::types::{self, RosType};
-use crate::record::foxglove::{self, BASE_FRAME, CAMERA_FRAME, Color};
+use crate::record::foxglove::{self, BASE_FRAME, Color};
 
 /// One ROS 2 message, ready for a topic.
 #[derive(Debug, Clone)]
@@ -139,7 +139,7 @@ pub fn observation(key: &str, obs: &Observation) -> Vec<RosMessage> {
     let colours = foxglove::point_colours(obs);
     let base = key.trim_end_matches("/observation");
     vec![
-        message(base, &["points"], &types::POINT_CLOUD2, point_cloud2(stamp, CAMERA_FRAME, &obs.points, &colours)),
+        message(base, &["points"], &types::POINT_CLOUD2, point_cloud2(stamp, obs.frame.name(), &obs.points, &colours)),
         message(base, &["features"], &types::FLOAT64_MULTI_ARRAY, float64_multi_array("features", &obs.features)),
     ]
 }
@@ -164,14 +164,14 @@ pub fn target(key: &str, target: &Target) -> Vec<RosMessage> {
     let mut out = vec![message(key, &["features"], &types::FLOAT64_MULTI_ARRAY, float64_multi_array("features", &target.features))];
     if !target.points.is_empty() {
         let colours = uniform(foxglove::TARGET, target.points.len());
-        out.push(message(key, &["points"], &types::POINT_CLOUD2, point_cloud2(target.header.stamp_ns, CAMERA_FRAME, &target.points, &colours)));
+        out.push(message(key, &["points"], &types::POINT_CLOUD2, point_cloud2(target.header.stamp_ns, target.frame.name(), &target.points, &colours)));
     }
     out
 }
 
 pub fn prediction(key: &str, prediction: &Prediction) -> Vec<RosMessage> {
     let colours = uniform(foxglove::PREDICTED, prediction.points.len());
-    let cdr = point_cloud2(prediction.header.stamp_ns, CAMERA_FRAME, &prediction.points, &colours);
+    let cdr = point_cloud2(prediction.header.stamp_ns, prediction.frame.name(), &prediction.points, &colours);
     vec![message(key, &[], &types::POINT_CLOUD2, cdr)]
 }
 

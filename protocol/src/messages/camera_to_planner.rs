@@ -19,6 +19,27 @@ pub struct FeatureSpecRef {
     pub dim: u32,
 }
 
+/// The frame a message's points are in. The camera edge publishes in the camera frame
+/// (the calibration between the two is a config value, DESIGN.md); `Base` is for points
+/// already mapped into the robot base frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
+pub enum Frame {
+    #[default]
+    Camera,
+    Base,
+}
+
+impl Frame {
+    /// The frame's name in viewers' transforms (`camera`, `base`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Frame::Camera => "camera",
+            Frame::Base => "base",
+        }
+    }
+}
+
 /// Where the hidden points of an observation came from.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
@@ -54,8 +75,10 @@ pub struct Observation {
     /// False when the object is fully hidden or the mask is too small to trust. An unusable
     /// observation carries no points and no features, and nobody may act on it.
     pub usable: bool,
-    /// The fused ordered points c_k in the camera frame, metres.
+    /// The fused ordered points c_k in `frame`, metres.
     pub points: Vec<[f64; 3]>,
+    /// The frame of `points`.
+    pub frame: Frame,
     /// Per point: seen in this frame (true) or filled in from a prior (false).
     pub visible: Vec<bool>,
     pub filled_from: FilledFrom,

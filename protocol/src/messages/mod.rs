@@ -11,7 +11,7 @@ pub mod robot_to_planner;
 pub mod operator_to_sim;
 pub mod sim_to_camera;
 
-pub use camera_to_planner::{FeatureSpecRef, FilledFrom, Observation};
+pub use camera_to_planner::{FeatureSpecRef, FilledFrom, Frame, Observation};
 pub use model::{ActiveModel, ModelAction, ModelInfo, ModelPackage, ModelReply, ModelRequest};
 pub use operator_to_planner::Target;
 pub use operator_to_robot::EmergencyStop;

@@ -16,6 +16,8 @@ pub struct Target {
     pub features: Vec<f64>,
     /// The points s* was fitted from, if known (for display and evaluation).
     pub points: Vec<[f64; 3]>,
+    /// The frame of `points`.
+    pub frame: crate::messages::Frame,
     /// Convergence threshold on ‖s* − s_k‖; the planner's configured one when absent.
     pub tolerance: Option<f64>,
 }

@@ -18,8 +18,10 @@ pub struct Prediction {
     /// The observation tick it was made from (k).
     pub from_seq: u64,
     pub model: ModelId,
-    /// Predicted ordered points in the camera frame, metres.
+    /// Predicted ordered points in `frame`, metres.
     pub points: Vec<[f64; 3]>,
+    /// The frame of `points` (the observations').
+    pub frame: crate::messages::Frame,
     /// Time from the last input arriving to the prediction being published.
     pub latency_us: u64,
 }

@@ -386,6 +386,7 @@ impl Operator {
         self.target_seq += 1;
         self.target_features = shape.features.clone();
         let target = Target {
+            frame: shapeservo_protocol::Frame::Camera,
             header: Header::new(MessageKind::Target, self.target_seq, self.id.clone()),
             feature_spec: shape.feature_spec,
             features: shape.features.clone(),
