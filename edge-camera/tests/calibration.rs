@@ -10,7 +10,18 @@ use shapeservo_sim::{Camera, ObjectKind, OccluderSchedule, Scenario, World};
 
 #[test]
 fn the_camera_pose_is_found_from_the_gripper_marker_at_eight_poses() {
-    let mut scenario = Scenario::default_for(ObjectKind::Cable);
+    // The cable's scene, and the sheet's with a camera moved 10 cm aside and 5 cm up.
+    for (kind, camera_shift) in [(ObjectKind::Cable, Vector3::zeros()), (ObjectKind::Sheet, Vector3::new(0.1, 0.0, 0.05))] {
+        let mut scenario = Scenario::default_for(kind);
+        for (p, d) in scenario.camera.position_m.iter_mut().zip(camera_shift.iter()) {
+            *p += d;
+        }
+        calibrate_on(&format!("{kind:?}"), &scenario);
+    }
+}
+
+fn calibrate_on(name: &str, scenario: &Scenario) {
+    let mut scenario = scenario.clone();
     scenario.occluder.schedule = OccluderSchedule::Off;
     let mut world = World::new(&scenario).unwrap();
     let camera = Camera::new(&scenario).unwrap();
@@ -35,9 +46,9 @@ fn the_camera_pose_is_found_from_the_gripper_marker_at_eight_poses() {
     let truth = world.camera_from_world().inverse();
     let position_error = (fit.base_from_camera.translation.vector - truth.translation.vector).norm();
     let angle_error = fit.base_from_camera.rotation.angle_to(&truth.rotation).to_degrees();
-    println!("8 poses: rms residual {:.2} mm, camera position off by {:.2} mm, rotation by {:.3}°", 1e3 * fit.rms_m, 1e3 * position_error, angle_error);
-    assert!(fit.rms_m < 0.005, "{fit:?}");
-    assert!(position_error < 0.02 && angle_error < 1.0, "{position_error} m, {angle_error}°");
+    println!("{name}, 8 poses: rms residual {:.2} mm, camera position off by {:.2} mm, rotation by {:.3}°", 1e3 * fit.rms_m, 1e3 * position_error, angle_error);
+    assert!(fit.rms_m < 0.005, "{name}: {fit:?}");
+    assert!(position_error < 0.02 && angle_error < 1.0, "{name}: {position_error} m, {angle_error}°");
     // A frame without the marker: refused, not a guess.
     let blank = shapeservo_edge_camera::RgbdFrame { rgb: vec![0; frame_len(&camera)], ..rendered_frame(&camera, &world) };
     let err = locate_marker(&blank, &HsvRange::SIM_MARKER, 20, 0.01).unwrap_err();

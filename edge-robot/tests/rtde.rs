@@ -14,7 +14,7 @@ use shapeservo_edge_robot::testing::{
     ControllerModel, HandshakeFault, RtdeTestServer, SessionPlan, StreamFault, TestServerConfig,
 };
 use shapeservo_edge_robot::{
-    Clock, ManualClock, MonotonicClock, RobotDriver, RobotEdge, RobotError, SafetyConfig, WorkspaceBox,
+    Clock, ManualClock, MonotonicClock, RobotDriver, RobotEdge, RobotError, SafetyConfig,
 };
 
 const LIMIT: Duration = Duration::from_secs(20);
@@ -235,13 +235,10 @@ fn node_reports_a_disconnect_and_ramps_from_zero_after_reconnecting() {
         let clock = ManualClock::new();
         let driver = UrRtdeDriver::connect(server.rtde_config(), clock.clone()).unwrap();
         let safety = SafetyConfig {
-            max_speed_mps: [0.05; 3],
             max_accel_mps2: 1.0,
-            workspace: WorkspaceBox { min_m: [-0.6, -0.3, 0.0], max_m: [-0.2, 0.3, 0.5] },
             watchdog_period_s: 0.5,
             tick_period_s: 0.01,
-            latency_budget_s: 0.0,
-            allowed_sender: None,
+            ..common::emulated_ur_safety()
         };
         let delta = safety.max_delta_v_mps();
         let mut node = RobotEdge::new(driver, safety).unwrap();

@@ -14,33 +14,37 @@ use crate::messages::*;
 
 /// The JSON Schema (draft 2020-12) of messages of `kind`, in their JSON form.
 pub fn json_schema(kind: MessageKind) -> Value {
+    let title = format!("shapeservo.{}", kind.name());
     let mut schema = match kind {
-        MessageKind::Observation => schema_of::<Observation>(),
-        MessageKind::RobotState => schema_of::<RobotState>(),
-        MessageKind::VelocityCommand => schema_of::<VelocityCommand>(),
-        MessageKind::Prediction => schema_of::<Prediction>(),
-        MessageKind::Target => schema_of::<Target>(),
-        MessageKind::PlannerStatus => schema_of::<PlannerStatus>(),
-        MessageKind::EmergencyStop => schema_of::<EmergencyStop>(),
-        MessageKind::WorldState => schema_of::<WorldState>(),
-        MessageKind::ModelPackage => schema_of::<ModelPackage>(),
-        MessageKind::ModelRequest => schema_of::<ModelRequest>(),
-        MessageKind::ModelReply => schema_of::<ModelReply>(),
-        MessageKind::ActiveModel => schema_of::<ActiveModel>(),
-        MessageKind::SimOccluder => schema_of::<SimOccluder>(),
+        MessageKind::Observation => titled_schema::<Observation>(&title),
+        MessageKind::RobotState => titled_schema::<RobotState>(&title),
+        MessageKind::VelocityCommand => titled_schema::<VelocityCommand>(&title),
+        MessageKind::Prediction => titled_schema::<Prediction>(&title),
+        MessageKind::Target => titled_schema::<Target>(&title),
+        MessageKind::PlannerStatus => titled_schema::<PlannerStatus>(&title),
+        MessageKind::EmergencyStop => titled_schema::<EmergencyStop>(&title),
+        MessageKind::WorldState => titled_schema::<WorldState>(&title),
+        MessageKind::ModelPackage => titled_schema::<ModelPackage>(&title),
+        MessageKind::ModelRequest => titled_schema::<ModelRequest>(&title),
+        MessageKind::ModelReply => titled_schema::<ModelReply>(&title),
+        MessageKind::ActiveModel => titled_schema::<ActiveModel>(&title),
+        MessageKind::SimOccluder => titled_schema::<SimOccluder>(&title),
     };
     summarise_blob_schemas(&mut schema);
-    if let Value::Object(map) = &mut schema {
-        map.insert("title".into(), Value::String(format!("shapeservo.{}", kind.name())));
-    }
     schema
 }
 
-fn schema_of<T: JsonSchema>() -> Value {
+/// The JSON Schema (draft 2020-12, every subschema inlined) of any type, titled `title`:
+/// the form viewers take, for types other than the messages (Foxglove's, say).
+pub fn titled_schema<T: JsonSchema>(title: &str) -> Value {
     let generator = schemars::generate::SchemaSettings::draft2020_12()
         .with(|s| s.inline_subschemas = true)
         .into_generator();
-    generator.into_root_schema_for::<T>().to_value()
+    let mut schema = generator.into_root_schema_for::<T>().to_value();
+    if let Value::Object(map) = &mut schema {
+        map.insert("title".into(), Value::String(title.into()));
+    }
+    schema
 }
 
 /// The schema side of `codec::summarise_blobs`: `package` and `snapshot` properties become

@@ -256,26 +256,15 @@ pub struct FoxgloveMessage {
     pub json: Value,
 }
 
-/// The schema name and JSON Schema of each Foxglove type this view writes.
+/// The JSON Schema of each Foxglove type this view writes, by schema name.
 pub fn schema(name: &str) -> Option<Value> {
-    let mut schema = match name {
-        "foxglove.PointCloud" => schema_of::<PointCloud>(),
-        "foxglove.SceneUpdate" => schema_of::<SceneUpdate>(),
-        "foxglove.FrameTransform" => schema_of::<FrameTransform>(),
+    use shapeservo_protocol::schema::titled_schema;
+    Some(match name {
+        "foxglove.PointCloud" => titled_schema::<PointCloud>(name),
+        "foxglove.SceneUpdate" => titled_schema::<SceneUpdate>(name),
+        "foxglove.FrameTransform" => titled_schema::<FrameTransform>(name),
         _ => return None,
-    };
-    if let Value::Object(map) = &mut schema {
-        map.insert("title".into(), Value::String(name.into()));
-    }
-    Some(schema)
-}
-
-fn schema_of<T: JsonSchema>() -> Value {
-    schemars::generate::SchemaSettings::draft2020_12()
-        .with(|s| s.inline_subschemas = true)
-        .into_generator()
-        .into_root_schema_for::<T>()
-        .to_value()
+    })
 }
 
 fn message<T: Serialize>(topic_suffix: &'static str, schema_name: &'static str, value: &T) -> FoxgloveMessage {

@@ -222,13 +222,20 @@ pub async fn run(
             None => break,
             Some(Input::Cell(key, bytes)) => {
                 bridge.summary.received += 1;
-                if peek_kind(&bytes).ok() == Some(MessageKind::Observation)
-                    && let Ok(obs) = decode::<Observation>(&bytes)
-                    && obs.usable
-                {
-                    bridge.spec = Some(obs.feature_spec);
-                }
-                for message in msgs::ros_messages(&key, &bytes) {
+                // An observation is decoded once: for its spec, and for its ROS messages.
+                let messages = match peek_kind(&bytes) {
+                    Ok(MessageKind::Observation) => match decode::<Observation>(&bytes) {
+                        Ok(obs) => {
+                            if obs.usable {
+                                bridge.spec = Some(obs.feature_spec);
+                            }
+                            msgs::observation(&key, &obs)
+                        }
+                        Err(_) => Vec::new(),
+                    },
+                    _ => msgs::ros_messages(&key, &bytes),
+                };
+                for message in messages {
                     if let Err(e) = bridge.publish(message).await {
                         tracing::warn!("{e:#}");
                     }
