@@ -3,8 +3,9 @@
 #
 #   scripts/setup-role.sh ROLE [--dry-run]
 #
-#   router     shapeservo (the router, and the operator's tools)
-#   robot      edge-robot, planner, shapeservo: no libtorch (none of them links it)
+#   router     shapeservo (the router, and the operator's tools), for a router of its own
+#   robot      edge-robot, planner, shapeservo (the router too, in the lab guide): no
+#              libtorch (none of them links it)
 #   camera     edge-camera with --features realsense (librealsense2 and its udev rules),
 #              shapeservo
 #   predictor  PyTorch in the virtualenv (libtorch), gpu-predictor, shapeservo

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs what shapeservo needs on a fresh Debian machine, idempotently:
 #   - Debian packages (fonts for plots, pkg-config, openssl for the TLS test certificates,
-#     mold, the linker scripts/link uses),
+#     mold, the linker scripts/link uses, faketime for the layout test's skewed clock),
 #   - PyTorch 2.11.0 (the version tch 0.24 is built against) into the project's
 #     virtualenv: ./.venv, or $SHAPESERVO_VENV when set, and the interop tests' Python
 #     readers (deploy/python/requirements.txt),
@@ -15,7 +15,7 @@ cd "$root"
 say() { printf '[setup] %s\n' "$*"; }
 
 need_apt=()
-for pkg in pkg-config fonts-dejavu-core openssl mold; do
+for pkg in pkg-config fonts-dejavu-core openssl mold faketime; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need_apt+=("$pkg")
 done
 if [ "${#need_apt[@]}" -gt 0 ]; then

@@ -25,7 +25,7 @@ cargo nextest run --workspace --exclude shapeservo-viz --no-fail-fast "$@"
 cargo test --workspace --exclude shapeservo-viz --doc --quiet
 step "tests"
 # The docker compose scenario (deploy/compose/): the nodes as six containers on separate
-# networks, through six fault phases, on the binaries the test build just made.
+# networks, through seven fault phases, on the binaries the test build just made.
 # CI sets SHAPESERVO_COMPOSE=required, so that a machine without a Docker engine fails
 # instead of skipping it.
 if docker info >/dev/null 2>&1 && command -v docker-compose >/dev/null; then

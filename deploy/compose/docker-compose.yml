@@ -1,6 +1,8 @@
 # One shapeservo cell as six containers, laid out as on three lab machines: the camera
 # side, the GPU side and the robot side each have a network of their own, and the router
-# is the only container on more than one, so every message between sides crosses it.
+# is the only container on more than one, so every message between sides crosses it. As in
+# the lab guide, the router belongs to the robot side (the robot PC): restarting the
+# predictors or the camera (phases 2 and 7) leaves the planner's path to the robot intact.
 #
 #   camera-net: router, camera        gpu-net: router, predictor, predictor-b
 #   robot-net:  router, robot, planner

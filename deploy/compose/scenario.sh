@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The docker compose scenario: one cell as six containers on separate networks
-# (docker-compose.yml), driven through six fault phases by shapeservo-compose-check,
+# (docker-compose.yml), driven through seven fault phases by shapeservo-compose-check,
 # which asserts each one and prints what it measured:
 #   1. the task converges;
 #   2. the two predictors are killed one after the other while the camera is covered:
@@ -14,7 +14,9 @@
 #      back within 5 s, with no node restarted;
 #   5. a model is hot-swapped on each predictor during a task: no prediction lost;
 #   6. the viewer's login forges commands, an e-stop release and a model push: none has
-#      any effect; a client with no login is refused.
+#      any effect; a client with no login is refused;
+#   7. the camera restarts (the camera PC rebooted): the planner stops the arm within its
+#      blind limit, the arm holds still, and the task goes on once the camera is back.
 # Every phase ends on a converged task whose error the camera's clear view confirms.
 #
 #   deploy/compose/scenario.sh [--keep]
@@ -33,7 +35,7 @@
 #                            deploy/compose/config/planner.json)
 #   SHAPESERVO_ROUTER_CONFIG the router's config it mounts (default deploy/zenoh/router-acl.json5)
 #   SHAPESERVO_SWAP_MODEL    the package pushed in phase 5 (default the second trained model)
-#   SHAPESERVO_COMPOSE_PHASES  the phases to run, e.g. 3 or 1,3 (default all six)
+#   SHAPESERVO_COMPOSE_PHASES  the phases to run, e.g. 3 or 1,3 (default all seven)
 #   SHAPESERVO_SECOND_PREDICTOR_CELLS  the cells the second predictor serves (default
 #                            compose, the cell; another name leaves it idle)
 # The phases read their limits (watchdog, speed, command validity, threshold) from the

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The Zenoh router every node connects to (the GPU server in the lab guide).
+# The Zenoh router every node connects to (the robot PC in the lab guide, so that the
+# planner's commands reach the robot edge without leaving that machine).
 # Extra arguments go to `shapeservo router` (for example --config deploy/zenoh/router.json5).
 set -euo pipefail
 . "$(dirname "${BASH_SOURCE[0]}")/common.sh"

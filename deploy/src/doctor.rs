@@ -72,6 +72,8 @@ pub struct Expectations {
     pub max_offset: Duration,
     /// The roles whose liveliness must be present.
     pub roles: Vec<&'static str>,
+    /// A periodic key silent this long at the end of the window has stalled.
+    pub stall_after: Duration,
 }
 
 impl Default for Expectations {
@@ -81,6 +83,7 @@ impl Default for Expectations {
             min_rate_hz: 5.0,
             max_offset: Duration::from_millis(100),
             roles: vec!["camera", "robot", "planner"],
+            stall_after: Duration::from_secs(1),
         }
     }
 }
@@ -242,13 +245,19 @@ fn judge(
     }
     for (key, window) in &seen.rates {
         let kind = seen.kinds.get(key).copied().flatten().map_or("undecodable".to_owned(), |k| k.name().to_owned());
-        let figure = match window.report() {
+        let mut figure = match window.report() {
             Some(r) => format!("{:.2} Hz ({kind}), {} missed sequence numbers", r.rate_hz, r.missed_seq),
             None => format!("one message ({kind})"),
         };
         let rate = window.report().map_or(0.0, |r| r.rate_hz);
         let periodic = matches!(kind.as_str(), "Observation" | "RobotState" | "VelocityCommand");
-        let verdict = if kind == "undecodable" || periodic && rate < expect.min_rate_hz { Verdict::Fail } else { Verdict::Pass };
+        // A key that stopped part-way through the window still shows its earlier rate.
+        let silent = elapsed.saturating_sub(window.last_arrival().unwrap_or_default());
+        let stalled = periodic && silent > expect.stall_after;
+        if stalled {
+            figure.push_str(&format!(", then nothing for the last {:.1} s: stalled", silent.as_secs_f64()));
+        }
+        let verdict = if kind == "undecodable" || periodic && rate < expect.min_rate_hz || stalled { Verdict::Fail } else { Verdict::Pass };
         checks.push(check(format!("rate {key}"), verdict, figure));
     }
     match (probe, seen.probe_seen) {

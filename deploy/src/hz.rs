@@ -54,6 +54,11 @@ impl RateWindow {
         }
     }
 
+    /// When the last sample arrived (the origin of `record`'s times).
+    pub fn last_arrival(&self) -> Option<Duration> {
+        self.arrivals.back().copied()
+    }
+
     /// Statistics of the gaps in the window, once it holds two samples.
     pub fn report(&self) -> Option<RateReport> {
         if self.arrivals.len() < 2 {

@@ -15,7 +15,7 @@ use commands::model::model;
 use commands::robot::robot;
 use commands::target::target;
 use commands::topic::topic;
-use commands::{open, seconds};
+use commands::{open, open_within, seconds};
 
 #[derive(Debug, Parser)]
 #[command(name = "shapeservo", version, about = "Shape servoing of deformable objects over Zenoh")]
@@ -141,6 +141,12 @@ enum Command {
         /// The least rate on the observation, robot state and command keys (Hz).
         #[arg(long, default_value_t = 5.0)]
         min_rate_hz: f64,
+        /// One of those keys silent this long at the end of the window has stalled (s).
+        #[arg(long, default_value_t = 1.0)]
+        stall_s: f64,
+        /// The largest clock offset to a sender before a warning (ms).
+        #[arg(long, default_value_t = 100.0)]
+        max_offset_ms: f64,
         /// Leave out the access-control probe (a put this login should not be allowed).
         #[arg(long)]
         no_probe: bool,
@@ -273,8 +279,29 @@ enum TargetCommand {
         /// Convergence threshold sent with the target; the planner's own when absent.
         #[arg(long)]
         tolerance: Option<f64>,
+        /// Follow the planner until it has converged on the target, for at most this many
+        /// seconds (exit 1 if it has not): the target is sent again until the planner takes it.
+        #[arg(long, value_name = "SECONDS")]
+        wait: Option<f64>,
         #[command(flatten)]
         zenoh: ZenohArgs,
+    },
+    /// On the sim: teach a target offline, as an operator would by moving the object. The
+    /// gripper of a fresh copy of the scenario's world is moved by --offset-m and what the
+    /// camera edge makes of the view there is written as a target file for `target set`.
+    Demonstrate {
+        /// The sim scenario the robot edge and the camera edge run.
+        #[arg(long, value_name = "SCENARIO.json")]
+        scenario: std::path::PathBuf,
+        /// The gripper's displacement, m (base frame): X,Y,Z.
+        #[arg(long, value_delimiter = ',', num_args = 3, allow_hyphen_values = true, default_values_t = [-0.04, 0.03, -0.03])]
+        offset_m: Vec<f64>,
+        /// Convergence threshold written with the target; the planner's own when absent.
+        #[arg(long)]
+        tolerance: Option<f64>,
+        /// The target file to write.
+        #[arg(short, long, value_name = "FILE.json")]
+        output: std::path::PathBuf,
     },
 }
 
@@ -469,11 +496,20 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             println!("camera pose written to {}", out.display());
             Ok(())
         }
-        Command::Doctor { seconds: window, min_rate_hz, no_probe, json, zenoh } => {
+        Command::Doctor { seconds: window, min_rate_hz, stall_s, max_offset_ms, no_probe, json, zenoh } => {
             use shapeservo_deploy::doctor;
-            let expect = doctor::Expectations { window: seconds(window, "--seconds")?, min_rate_hz, ..Default::default() };
-            let session = open(&zenoh).await?;
-            let probe = if no_probe { None } else { Some(open(&zenoh).await?) };
+            let expect = doctor::Expectations {
+                window: seconds(window, "--seconds")?,
+                min_rate_hz,
+                stall_after: seconds(stall_s, "--stall-s")?,
+                max_offset: std::time::Duration::try_from_secs_f64(max_offset_ms / 1e3)
+                    .map_err(|_| anyhow::anyhow!("--max-offset-ms must be a non-negative number of milliseconds, got {max_offset_ms}"))?,
+                ..Default::default()
+            };
+            // A client waits for its router for ever; a doctor says why it cannot check.
+            let limit = std::time::Duration::from_secs(15);
+            let session = open_within(&zenoh, limit).await?;
+            let probe = if no_probe { None } else { Some(open_within(&zenoh, limit).await?) };
             let report = doctor::examine(&session, probe.as_ref(), &zenoh.cell, &expect).await?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&report)?);

@@ -3,14 +3,18 @@
 //! A target is taught by demonstration, as in the paper: put the object in the wanted
 //! shape (by hand, or by jogging the arm), `capture` the camera edge's next clean
 //! observation as s*, and the planner servoes back to it from wherever the object is
-//! later. `capture --save FILE` keeps it as JSON; `set FILE` sends it again.
+//! later. `capture --save FILE` keeps it as JSON; `set FILE` sends it again, and
+//! `set --wait` follows the planner until it has converged on it. On the sim,
+//! `demonstrate` does the operator's part offline: it moves the gripper of a copy of the
+//! scenario's world and writes what the camera edge makes of the view there.
 
 use std::time::Duration;
 
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use shapeservo_protocol::{
-    CameraId, CellId, FeatureSpecRef, FilledFrom, Header, MessageKind, NodeId, Observation, Target, decode, encode, keys,
+    CameraId, CellId, FeatureSpecRef, FilledFrom, Header, MessageKind, NodeId, Observation, PlannerState, PlannerStatus, Target,
+    decode, encode, keys,
 };
 
 /// A target as a file: what `Target` carries, without the header.
@@ -117,6 +121,80 @@ pub async fn publish(session: &zenoh::Session, cell: &CellId, target: &Target) -
         .congestion_control(zenoh::qos::CongestionControl::Block)
         .await
         .map_err(|e| anyhow::anyhow!("cannot publish on {key}: {e}"))
+}
+
+/// A sim target taught as an operator would: the gripper of a fresh copy of `scenario`'s
+/// world moved by `offset_m`, and the camera edge's view of the object there (clear of
+/// any occluder), with the camera edge configured for that scenario.
+pub fn demonstrate(
+    scenario: &shapeservo_sim::Scenario,
+    offset_m: [f64; 3],
+    period_s: f64,
+    tolerance: Option<f64>,
+) -> anyhow::Result<TargetFile> {
+    let camera = shapeservo_edge_camera::node::NodeConfig::for_sim(scenario);
+    let demo = shapeservo_cell::demonstrate(scenario, &camera, offset_m.into(), period_s)?;
+    TargetFile::from_observation(&demo.target, tolerance)
+}
+
+/// How the planner took a target `send_and_wait` sent.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TaskOutcome {
+    /// From the first put to the first status working on it.
+    pub taken_after: Duration,
+    /// From the first put to the first converged status after that.
+    pub converged_after: Duration,
+    /// ‖s* − s_k‖ as the planner reported it then.
+    pub error: Option<f64>,
+}
+
+/// Sends `target` until the planner works on it (exploring or servoing), then waits for
+/// its converged status, `timeout` in all. A planner not yet subscribed misses a put, so
+/// the target is sent again every `resend` until it is taken.
+pub async fn send_and_wait(
+    session: &zenoh::Session,
+    cell: &CellId,
+    target: &Target,
+    resend: Duration,
+    timeout: Duration,
+) -> anyhow::Result<TaskOutcome> {
+    let status_key = keys::planner_status(cell)?;
+    let statuses = session
+        .declare_subscriber(&status_key)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot subscribe to {status_key}: {e}"))?;
+    let started = tokio::time::Instant::now();
+    let deadline = started + timeout;
+    let mut next_put = started;
+    let mut taken: Option<Duration> = None;
+    let mut last: Option<PlannerStatus> = None;
+    loop {
+        if taken.is_none() && tokio::time::Instant::now() >= next_put {
+            publish(session, cell, target).await?;
+            next_put += resend;
+        }
+        let wake = if taken.is_none() { next_put.min(deadline) } else { deadline };
+        let sample = match tokio::time::timeout_at(wake, statuses.recv_async()).await {
+            Ok(Ok(sample)) => sample,
+            Ok(Err(_)) => anyhow::bail!("the subscription to {status_key} closed"),
+            Err(_) if wake < deadline => continue,
+            Err(_) => {
+                let what = if taken.is_some() { "did not converge" } else { "did not take the target" };
+                let last = last.map_or("none".to_owned(), |s| format!("{:?}, error {:?}, fallback {:?}", s.state, s.error_norm, s.fallback));
+                anyhow::bail!("the planner {what} within {timeout:?} (last status: {last})");
+            }
+        };
+        let Ok(status) = decode::<PlannerStatus>(&sample.payload().to_bytes()) else { continue };
+        let now = started.elapsed();
+        match (taken, status.state) {
+            (None, PlannerState::Exploring | PlannerState::Servoing) => taken = Some(now),
+            (Some(taken_after), PlannerState::Converged) => {
+                return Ok(TaskOutcome { taken_after, converged_after: now, error: status.error_norm });
+            }
+            _ => {}
+        }
+        last = Some(status);
+    }
 }
 
 #[cfg(test)]

@@ -33,5 +33,5 @@ pub use fusion::{
     Registered, Registrar, ShapeRegistrar, keep_closed_order, resample_by_length,
 };
 pub use mask::HsvRange;
-pub use replay::{RecordingWriter, ReplaySource};
+pub use replay::{RecordingSource, RecordingWriter, ReplaySource};
 pub use sim_source::{GroundTruth, SimSource, rendered_to_frame};

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use anyhow::Context;
 use clap::Parser;
 use shapeservo_edge_camera::node::{NodeConfig, NodeCounters, NodeExit, NodeSource, run_node};
-use shapeservo_edge_camera::{ReplaySource, SimSource};
+use shapeservo_edge_camera::{RecordingSource, RecordingWriter, ReplaySource, SimSource};
 use shapeservo_protocol::CameraId;
 use shapeservo_protocol::session::ZenohArgs;
 use shapeservo_sim::{Camera, ObjectKind, Scenario};
@@ -48,6 +48,16 @@ struct Args {
     /// Recording folder for `replay`.
     #[arg(long, value_name = "DIR")]
     replay: Option<PathBuf>,
+    /// Play the `replay` folder over and over instead of stopping at its end.
+    #[arg(long = "loop", requires = "replay")]
+    repeat: bool,
+    /// Also write every frame the source gives to this folder, in the replay format
+    /// (`--source replay --replay DIR` plays it back): a recording from the lab's camera.
+    #[arg(long, value_name = "DIR")]
+    record: Option<PathBuf>,
+    /// With --record: stop after this many frames.
+    #[arg(long, requires = "record")]
+    frames: Option<u64>,
     /// Frame rate of `sim` and `replay` (overrides the config).
     #[arg(long)]
     rate_hz: Option<f64>,
@@ -98,7 +108,9 @@ async fn main() -> anyhow::Result<()> {
         (SourceKind::RemoteSim, Some(scenario)) => NodeSource::RemoteSim(Box::new(Camera::new(&scenario)?)),
         (SourceKind::Replay, _) => {
             let dir = args.replay.as_ref().context("--source replay needs --replay DIR")?;
-            NodeSource::Frames(Box::new(ReplaySource::open(dir.clone())?))
+            let replay = ReplaySource::open(dir.clone())?;
+            anyhow::ensure!(!replay.is_empty(), "{} holds no recorded frames", dir.display());
+            NodeSource::Frames(Box::new(if args.repeat { replay.looping() } else { replay }))
         }
         #[cfg(feature = "realsense")]
         (SourceKind::Realsense, _) => {
@@ -112,6 +124,18 @@ async fn main() -> anyhow::Result<()> {
             NodeSource::Frames(Box::new(source))
         }
         (SourceKind::Sim | SourceKind::RemoteSim, None) => anyhow::bail!("a sim source needs its scenario"),
+    };
+
+    let source = match (source, &args.record) {
+        (source, None) => source,
+        (NodeSource::Frames(frames), Some(dir)) => {
+            let writer = RecordingWriter::create(dir.clone()).with_context(|| format!("cannot record to {}", dir.display()))?;
+            tracing::info!(dir = %dir.display(), frames = ?args.frames, "recording the source's frames");
+            NodeSource::Frames(Box::new(RecordingSource::new(frames, writer, args.frames)))
+        }
+        (NodeSource::RemoteSim(_), Some(_)) => {
+            anyhow::bail!("--record takes the frames of a camera, the in-process sim or a replay; remote-sim renders the robot edge's world and has none to record")
+        }
     };
 
     let session = args.zenoh.open().await?;

@@ -33,6 +33,9 @@ pub struct ReplaySource {
     dir: PathBuf,
     indices: Vec<u64>,
     next: usize,
+    /// Whether the recording starts over at its end, and the frames served so far.
+    repeat: bool,
+    served: u64,
 }
 
 impl ReplaySource {
@@ -54,7 +57,14 @@ impl ReplaySource {
             }
         }
         indices.sort_unstable();
-        Ok(Self { dir, indices, next: 0 })
+        Ok(Self { dir, indices, next: 0, repeat: false, served: 0 })
+    }
+
+    /// Plays the recording over and over instead of ending. The frames are then numbered
+    /// in the order they are served, so that every lap's sequence numbers follow the last's.
+    pub fn looping(mut self) -> Self {
+        self.repeat = true;
+        self
     }
 
     /// Number of frames in the recording, bad ones included.
@@ -134,12 +144,20 @@ fn decode(path: &Path) -> Result<DynamicImage, CameraError> {
 
 impl FrameSource for ReplaySource {
     fn next_frame(&mut self) -> Result<Option<RgbdFrame>, CameraError> {
+        if self.repeat && self.next == self.indices.len() {
+            self.next = 0;
+        }
         let Some(&index) = self.indices.get(self.next) else {
             return Ok(None);
         };
         // Advance first, so a bad frame is skipped by the next call.
         self.next += 1;
-        self.load(index).map(Some)
+        let mut frame = self.load(index)?;
+        if self.repeat {
+            frame.seq = self.served;
+        }
+        self.served += 1;
+        Ok(Some(frame))
     }
 }
 
@@ -196,3 +214,41 @@ impl RecordingWriter {
         Ok(index)
     }
 }
+
+/// A source whose frames are also written to a recording as they pass, for
+/// `edge-camera --record DIR`: a lab records a replay folder from its own camera while the
+/// node runs. After `limit` frames (when given) the stream ends, and so does the node.
+pub struct RecordingSource {
+    inner: Box<dyn FrameSource + Send>,
+    writer: RecordingWriter,
+    limit: Option<u64>,
+    written: u64,
+}
+
+impl RecordingSource {
+    pub fn new(inner: Box<dyn FrameSource + Send>, writer: RecordingWriter, limit: Option<u64>) -> Self {
+        Self { inner, writer, limit, written: 0 }
+    }
+}
+
+impl std::fmt::Debug for RecordingSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RecordingSource").field("writer", &self.writer).field("limit", &self.limit).field("written", &self.written).finish()
+    }
+}
+
+impl FrameSource for RecordingSource {
+    fn next_frame(&mut self) -> Result<Option<RgbdFrame>, CameraError> {
+        if self.limit.is_some_and(|limit| self.written >= limit) {
+            return Ok(None);
+        }
+        let frame = self.inner.next_frame()?;
+        if let Some(frame) = &frame {
+            self.writer.write(frame)?;
+            self.written += 1;
+        }
+        Ok(frame)
+    }
+}
+
+

@@ -3,7 +3,8 @@ mod common;
 
 use common::*;
 use shapeservo_edge_camera::{
-    CameraError, Extractor, ExtractionConfig, FrameMeta, FrameSource, Intrinsics, RecordingWriter, ReplaySource, RgbdFrame,
+    CameraError, Extractor, ExtractionConfig, FrameMeta, FrameSource, Intrinsics, RecordingSource, RecordingWriter, ReplaySource,
+    RgbdFrame,
 };
 
 fn meta(w: u32, h: u32) -> FrameMeta {
@@ -90,6 +91,42 @@ fn recording_round_trips_and_bad_frames_are_skipped() {
     assert!(matches!(source.next_frame(), Err(CameraError::MissingFile(_))));
     assert!(matches!(source.next_frame(), Err(CameraError::InvalidFrame(_))));
     assert!(source.next_frame().unwrap().is_none());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A source that yields copies of one frame with rising sequence numbers.
+struct Repeating(RgbdFrame, u64);
+
+impl FrameSource for Repeating {
+    fn next_frame(&mut self) -> Result<Option<RgbdFrame>, CameraError> {
+        self.1 += 1;
+        let mut frame = self.0.clone();
+        frame.seq = self.1;
+        Ok(Some(frame))
+    }
+}
+
+#[test]
+fn a_recorded_source_writes_what_it_passes_on_and_a_looping_replay_numbers_its_laps_on() {
+    let dir = tmpdir("record-loop");
+    let writer = RecordingWriter::create(&dir).unwrap();
+    let mut recorded = RecordingSource::new(Box::new(Repeating(cable_scene().frame(0), 10)), writer, Some(3));
+    let passed: Vec<RgbdFrame> = std::iter::from_fn(|| recorded.next_frame().unwrap()).collect();
+    // The limit ends the stream after three frames, each written as it passed.
+    assert_eq!(passed.iter().map(|f| f.seq).collect::<Vec<_>>(), [11, 12, 13]);
+    let mut replay = ReplaySource::open(&dir).unwrap();
+    assert_eq!(replay.len(), 3);
+    for frame in &passed {
+        assert_eq!(&replay.next_frame().unwrap().unwrap(), frame);
+    }
+    assert!(replay.next_frame().unwrap().is_none());
+    // Looping: three laps of the three frames, numbered 0..9, the pictures in order.
+    let mut looping = ReplaySource::open(&dir).unwrap().looping();
+    for served in 0..9u64 {
+        let frame = looping.next_frame().unwrap().unwrap();
+        assert_eq!(frame.seq, served);
+        assert_eq!(frame.rgb, passed[(served % 3) as usize].rgb);
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

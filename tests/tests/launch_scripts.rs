@@ -107,3 +107,27 @@ fn the_robot_role_builds_no_libtorch_and_the_predictor_role_does() {
     let bad = Command::new(repo().join("scripts/setup-role.sh")).arg("gpu").output().unwrap();
     assert_eq!(bad.status.code(), Some(2));
 }
+
+#[test]
+fn every_role_has_a_systemd_unit_that_starts_its_launch_script_with_its_own_login() {
+    for role in ["router", "robot", "planner", "camera", "predictor"] {
+        let path = repo().join(format!("deploy/systemd/shapeservo-{role}.service"));
+        let unit = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let value = |key: &str| {
+            unit.lines().find_map(|l| l.strip_prefix(key).and_then(|r| r.strip_prefix('='))).unwrap_or_else(|| panic!("{role}: no {key}"))
+        };
+        let exec = value("ExecStart");
+        let script = exec.split(' ').next().unwrap().strip_prefix("/opt/shapeservo/").unwrap();
+        assert_eq!(script, format!("deploy/launch/{role}.sh"), "{role}'s unit starts {exec}");
+        assert!(repo().join(script).exists());
+        // Every further argument that is a file of the checkout exists in it.
+        for arg in exec.split(' ').skip(1).filter_map(|a| a.strip_prefix("/opt/shapeservo/")) {
+            assert!(repo().join(arg).exists(), "{role}'s unit names {arg}, which the repository lacks");
+        }
+        // The router has no login of its own: its variables are optional.
+        let env = if role == "router" { "-/etc/shapeservo/router.env".to_owned() } else { format!("/etc/shapeservo/{role}.env") };
+        assert_eq!(value("EnvironmentFile"), env);
+        assert_eq!(value("KillSignal"), "SIGINT", "{role}: the nodes stop cleanly on Ctrl-C");
+        assert!(unit.contains("[Install]") && unit.contains("WantedBy=multi-user.target"), "{role}: not enabled at boot");
+    }
+}

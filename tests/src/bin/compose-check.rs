@@ -33,6 +33,8 @@ const TARGET_OFFSET_M: [f64; 3] = [-0.04, 0.03, -0.03];
 const TASK_TIMEOUT: Duration = Duration::from_secs(240);
 /// How long a node may take to reconnect after its network is cut.
 const RECONNECT_LIMIT: Duration = Duration::from_secs(30);
+/// The number of phases.
+const PHASES: u32 = 7;
 /// How soon after the router is back every stream must flow again.
 const STREAMS_BACK_LIMIT: Duration = Duration::from_secs(5);
 /// The cell's safety requirement: the arm holds still at most this long (and a tick)
@@ -70,6 +72,10 @@ struct Limits {
     command_validity_s: f64,
     /// The planner's convergence threshold on ‖s − s*‖.
     done_threshold: f64,
+    /// How long the planner dead-reckons without an observation before it stops the arm, s.
+    max_blind_s: f64,
+    /// How old an observation may be and still count, s.
+    max_observation_age_s: f64,
 }
 
 impl Limits {
@@ -83,6 +89,8 @@ impl Limits {
             max_speed_mps: robot.safety.max_speed_mps.iter().copied().fold(0.0, f64::max),
             command_validity_s: planner.planner.control.command_validity_s,
             done_threshold: planner.planner.control.done_threshold,
+            max_blind_s: planner.planner.control.max_blind_s,
+            max_observation_age_s: planner.planner.control.max_observation_age_s,
         })
     }
 
@@ -141,7 +149,7 @@ struct RunArgs {
     /// The planner's config, as mounted in its container.
     #[arg(long)]
     planner_config: PathBuf,
-    /// The phases to run (comma-separated numbers; all six when absent).
+    /// The phases to run (comma-separated numbers; all seven when absent).
     #[arg(long, value_delimiter = ',')]
     phases: Vec<u32>,
     /// The compose file and project name, for `docker-compose -f FILE -p NAME`.
@@ -652,8 +660,8 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
     };
     let mut report = serde_json::Map::new();
     let path = args.out.join("phases.json");
-    let phases: Vec<u32> = if args.phases.is_empty() { (1..=6).collect() } else { args.phases.clone() };
-    ensure!(phases.iter().all(|p| (1..=6).contains(p)), "phases are numbered 1 to 6: {phases:?}");
+    let phases: Vec<u32> = if args.phases.is_empty() { (1..=PHASES).collect() } else { args.phases.clone() };
+    ensure!(phases.iter().all(|p| (1..=PHASES).contains(p)), "phases are numbered 1 to {PHASES}: {phases:?}");
     for &number in &phases {
         let (name, phase) = match number {
             1 => ("1_converges", phase_converges(&mut op).await),
@@ -661,7 +669,8 @@ async fn run(args: RunArgs) -> anyhow::Result<()> {
             3 => ("3_robot_disconnected", phase_robot_cut_off(&mut op, &docker).await),
             4 => ("4_router_restarted", phase_router_restarted(&mut op, &docker).await),
             5 => ("5_model_hot_swap", phase_model_hot_swap(&mut op, swap_package.clone()).await),
-            _ => ("6_unauthorised", phase_unauthorised(&mut op, client("viewer")?, &args.router, first_package.clone()).await),
+            6 => ("6_unauthorised", phase_unauthorised(&mut op, client("viewer")?, &args.router, first_package.clone()).await),
+            _ => ("7_camera_restarted", phase_camera_restarted(&mut op, &docker).await),
         };
         let phase = phase.with_context(|| format!("phase {name}"))?;
         println!("[compose] {name}: {}", phase.figures);
@@ -949,6 +958,75 @@ async fn phase_router_restarted(op: &mut Operator, docker: &Docker) -> anyhow::R
     failed.extend(stop.failed);
     figures.insert("router_restart_s".into(), secs(up - down).into());
     op.finished(sent, "phase 4", &mut figures, &mut failed).await?;
+    Ok(Phase { figures: serde_json::Value::Object(figures), failed })
+}
+
+/// The camera PC reboots during a task (its container killed, then started again): the
+/// planner dead-reckons for at most its blind limit, then stops the arm, which holds still
+/// until the camera is back; then the task goes on and converges.
+async fn phase_camera_restarted(op: &mut Operator, docker: &Docker) -> anyhow::Result<Phase> {
+    let limits = op.limits;
+    let sent = op.set_target(true).await?;
+    op.servoing_for(sent, Duration::from_secs(1)).await?;
+    docker.compose(&["kill", "camera"])?;
+    let down = Instant::now();
+    let last_observation = lock(&op.seen).observations.last().map(|o| o.at).context("no observation before the kill")?;
+    let blind_stop = op
+        .first_after(down, Duration::from_secs(15), "the planner's blind stop", |s, since| {
+            s.statuses.iter().find(|(t, st)| *t > since && st.state == PlannerState::BlindStop).map(|(t, _)| *t)
+        })
+        .await?;
+    let speed = |st: &RobotState| Vector3::from(st.applied_velocity_mps).norm();
+    let at_rest = op
+        .first_after(blind_stop, Duration::from_secs(5), "the arm at rest after the blind stop", |s, since| {
+            s.states.iter().find(|(t, st)| *t > since && speed(st) <= 1e-9).map(|(t, _)| *t)
+        })
+        .await?;
+    // Held still for two seconds more with the camera gone.
+    op.first_after(at_rest, Duration::from_secs(10), "two seconds at rest", |s, since| {
+        s.states.iter().find(|(t, _)| t.saturating_duration_since(since) >= Duration::from_secs(2)).map(|(t, _)| *t)
+    })
+    .await?;
+    let (moved_while_stopped, positions) = {
+        let s = lock(&op.seen);
+        let held: Vec<[f64; 3]> = s.states.iter().filter(|(t, _)| *t >= at_rest).map(|(_, st)| st.position_m).collect();
+        let first = held.first().copied().unwrap_or_default();
+        let moved = held.iter().map(|p| (Vector3::from(*p) - Vector3::from(first)).norm()).fold(0.0, f64::max);
+        (moved, held.len())
+    };
+    docker.compose(&["start", "camera"])?;
+    let up = Instant::now();
+    let observed_again = op
+        .first_after(up, RECONNECT_LIMIT, "an observation after the camera's restart", |s, since| {
+            s.observations.iter().find(|o| o.at > since && o.usable).map(|o| o.at)
+        })
+        .await?;
+    let servoing_again = op
+        .first_after(observed_again, Duration::from_secs(10), "the planner servoing again", |s, since| {
+            s.statuses.iter().find(|(t, st)| *t > since && st.state == PlannerState::Servoing).map(|(t, _)| *t)
+        })
+        .await?;
+    let mut figures = serde_json::Map::new();
+    let mut failed = Vec::new();
+    // Blind from the last observation it had; the stop comes at the first tick past the
+    // limit, and its status a tick later.
+    let blind_s = secs(blind_stop.saturating_duration_since(last_observation));
+    let blind_limit_s = limits.max_blind_s + limits.max_observation_age_s + 2.0 * TICK_ALLOWANCE * limits.tick_s();
+    check(&mut failed, blind_s <= blind_limit_s, format!("the planner stopped the arm {blind_s} s after its last observation (limit {blind_limit_s} s)"));
+    check(&mut failed, moved_while_stopped <= 1e-6, format!("the arm moved {moved_while_stopped} m while the camera was down"));
+    check(&mut failed, positions > 10, format!("only {positions} robot states while the camera was down"));
+    op.finished(sent, "phase 7", &mut figures, &mut failed).await?;
+    for (key, value) in [
+        ("blind_stop_after_last_observation_s", serde_json::json!(blind_s)),
+        ("blind_limit_s", serde_json::json!(blind_limit_s)),
+        ("arm_at_rest_after_blind_stop_s", serde_json::json!(secs(at_rest - blind_stop))),
+        ("moved_while_stopped_m", serde_json::json!(moved_while_stopped)),
+        ("camera_down_s", serde_json::json!(secs(up - down))),
+        ("observation_after_restart_s", serde_json::json!(secs(observed_again - up))),
+        ("servoing_after_first_observation_s", serde_json::json!(secs(servoing_again - observed_again))),
+    ] {
+        figures.insert(key.into(), value);
+    }
     Ok(Phase { figures: serde_json::Value::Object(figures), failed })
 }
 
