@@ -3,7 +3,7 @@
 # fault is made worse, and must fail, with the message that names that fault. Passes only
 # if every one of them fails as expected.
 #
-#   deploy/compose/worse.sh [PHASE ...]      (default: 1 2 3 4 5 6)
+#   deploy/compose/worse.sh [PHASE ...]      (default: 1 2 3 4 5 6 7)
 #
 #   1  the robot edge's speed limit at 0.001 m/s: the task cannot converge in time;
 #   2  the second predictor serving another cell: once the first is killed, covered
@@ -12,7 +12,9 @@
 #      cell's stop requirement;
 #   4  the same watchdog, over the router's restart;
 #   5  a package for another object (the loop) pushed in the swap: the predictor refuses it;
-#   6  a router config that lets the viewer put commands: a forged command reaches the arm.
+#   6  a router config that lets the viewer put commands: a forged command reaches the arm;
+#   7  the planner's blind limit at 6 s: the arm runs on dead reckoning past the cell's
+#      requirement when the camera is gone.
 # Needs what deploy/compose/scenario.sh needs; each run takes one to five minutes.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
@@ -23,9 +25,10 @@ out="${SHAPESERVO_COMPOSE_OUT:-runs/compose}-worse"
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
 phases=("$@")
-[ "${#phases[@]}" -gt 0 ] || phases=(1 2 3 4 5 6)
+[ "${#phases[@]}" -gt 0 ] || phases=(1 2 3 4 5 6 7)
 
 robot="edge-robot/config/edge-robot.node.sim.json"
+planner="deploy/compose/config/planner.json"
 edit_json() { # FILE PYTHON_STATEMENT OUT
   python3 -c "import json,sys; c=json.load(open(sys.argv[1])); $2; json.dump(c, open(sys.argv[3], 'w'), indent=1)" "$1" "$2" "$3"
 }
@@ -47,6 +50,8 @@ for phase in "${phases[@]}"; do
          deploy/zenoh/router-acl.json5 > "$work/router.json5"
        grep -q '"planner", "viewer"' "$work/router.json5" || { echo "[worse] could not widen the router's policy" >&2; exit 1; }
        env=(SHAPESERVO_ROUTER_CONFIG="$work/router.json5"); expect="forged command applied" ;;
+    7) edit_json "$planner" "c.setdefault('planner', {}).setdefault('control', {})['max_blind_s']=6.0" "$work/planner.json"
+       env=(SHAPESERVO_PLANNER_CONFIG="$work/planner.json"); expect="the cell requires" ;;
     *) echo "[worse] phase $phase has no worse setting here" >&2; exit 2 ;;
   esac
   log="$work/phase-$phase.log"

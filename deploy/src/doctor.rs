@@ -316,3 +316,40 @@ fn judge(
     }
     Report { cell: cell.to_string(), window_s: elapsed.as_secs_f64(), checks }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    /// The verdict on one observation key that carried 20 Hz for `publishing` of a 3 s window.
+    fn observation_rate(publishing: Duration) -> Check {
+        let cell = CellId::new("c").unwrap();
+        let key = keys::observation(&cell, &shapeservo_protocol::CameraId::new("d455").unwrap()).unwrap().to_string();
+        let mut seen = Seen::default();
+        let mut window = RateWindow::new(1000);
+        let mut at = Duration::ZERO;
+        for seq in 0u64.. {
+            if at > publishing {
+                break;
+            }
+            window.record(at, Some(seq));
+            at += Duration::from_millis(50);
+        }
+        seen.rates.insert(key.clone(), window);
+        seen.kinds.insert(key.clone(), Some(MessageKind::Observation));
+        let report = judge(&cell, &Expectations::default(), &seen, &BTreeMap::new(), None, Duration::from_secs(3));
+        report.checks.into_iter().find(|c| c.check == format!("rate {key}")).unwrap()
+    }
+
+    #[test]
+    fn a_key_that_stops_part_way_through_the_window_is_failed_as_stalled() {
+        // Its rate over what did arrive is still 20 Hz: only its silence gives it away.
+        let stalled = observation_rate(Duration::from_millis(1500));
+        assert_eq!(stalled.verdict, Verdict::Fail, "{stalled:?}");
+        assert!(stalled.figure.contains("20.00 Hz") && stalled.figure.contains("stalled"), "{stalled:?}");
+        // Silent for less than the stall limit at the end of the window: a pass.
+        let steady = observation_rate(Duration::from_millis(2950));
+        assert_eq!(steady.verdict, Verdict::Pass, "{steady:?}");
+    }
+}

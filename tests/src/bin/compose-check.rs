@@ -42,6 +42,9 @@ const STREAMS_BACK_LIMIT: Duration = Duration::from_secs(5);
 /// period every shipped robot edge config sets; a config that lets the arm run longer
 /// fails the phases.
 const STOP_REQUIREMENT_S: f64 = 0.5;
+/// The cell's requirement when the camera is lost: the planner stops the arm at most this
+/// long after its last observation (and two ticks), whatever its config says.
+const BLIND_REQUIREMENT_S: f64 = 3.0;
 /// How many ticks past its deadline the arm may hold still: the governor stops it at the
 /// first tick at or after the deadline, and the tick timer jitters.
 const TICK_ALLOWANCE: f64 = 1.5;
@@ -966,7 +969,9 @@ async fn phase_router_restarted(op: &mut Operator, docker: &Docker) -> anyhow::R
 /// until the camera is back; then the task goes on and converges.
 async fn phase_camera_restarted(op: &mut Operator, docker: &Docker) -> anyhow::Result<Phase> {
     let limits = op.limits;
-    let sent = op.set_target(true).await?;
+    // Away from the shape the last phase left: the planner takes a new target only.
+    let to_goal = op.target_features != op.goal.features;
+    let sent = op.set_target(to_goal).await?;
     op.servoing_for(sent, Duration::from_secs(1)).await?;
     docker.compose(&["kill", "camera"])?;
     let down = Instant::now();
@@ -1013,6 +1018,10 @@ async fn phase_camera_restarted(op: &mut Operator, docker: &Docker) -> anyhow::R
     let blind_s = secs(blind_stop.saturating_duration_since(last_observation));
     let blind_limit_s = limits.max_blind_s + limits.max_observation_age_s + 2.0 * TICK_ALLOWANCE * limits.tick_s();
     check(&mut failed, blind_s <= blind_limit_s, format!("the planner stopped the arm {blind_s} s after its last observation (limit {blind_limit_s} s)"));
+    let required_s = BLIND_REQUIREMENT_S + 2.0 * TICK_ALLOWANCE * limits.tick_s();
+    check(&mut failed, blind_s <= required_s, format!(
+        "the planner stopped the arm {blind_s} s after its last observation; the cell requires {BLIND_REQUIREMENT_S} s and two ticks, {required_s} s"
+    ));
     check(&mut failed, moved_while_stopped <= 1e-6, format!("the arm moved {moved_while_stopped} m while the camera was down"));
     check(&mut failed, positions > 10, format!("only {positions} robot states while the camera was down"));
     op.finished(sent, "phase 7", &mut figures, &mut failed).await?;
