@@ -150,7 +150,9 @@ pub struct TaskOutcome {
 
 /// Sends `target` until the planner works on it (exploring or servoing), then waits for
 /// its converged status, `timeout` in all. A planner not yet subscribed misses a put, so
-/// the target is sent again every `resend` until it is taken.
+/// the target is sent again every `resend` until it is taken. The planner's status does
+/// not name its target: one still servoing on an earlier target counts as working on
+/// this one, which it takes over from the next tick.
 pub async fn send_and_wait(
     session: &zenoh::Session,
     cell: &CellId,
