@@ -10,7 +10,10 @@ use crate::TargetCommand;
 
 pub(crate) async fn target(command: TargetCommand) -> anyhow::Result<()> {
     use shapeservo_deploy::target::{TargetFile, capture, demonstrate, publish, send_and_wait};
-    let mut wait_s = None;
+    let wait_s = match &command {
+        TargetCommand::Set { wait, .. } => *wait,
+        _ => None,
+    };
     let (file, send, zenoh) = match command {
         TargetCommand::Demonstrate { scenario, offset_m, tolerance, output } => {
             let text = std::fs::read_to_string(&scenario).with_context(|| format!("cannot read {}", scenario.display()))?;
@@ -34,21 +37,18 @@ pub(crate) async fn target(command: TargetCommand) -> anyhow::Result<()> {
             }
             (file, !no_send, zenoh)
         }
-        TargetCommand::Set { from_current: true, camera, tolerance, wait, zenoh, .. } => {
-            wait_s = wait;
+        TargetCommand::Set { from_current: true, camera, tolerance, zenoh, .. } => {
             let session = open(&zenoh).await?;
             let captured = capture(&session, &zenoh.cell, &camera, tolerance, Duration::from_secs(10)).await;
             session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
             (captured?, true, zenoh)
         }
-        TargetCommand::Set { file: Some(file), wait, zenoh, .. } => {
-            wait_s = wait;
+        TargetCommand::Set { file: Some(file), zenoh, .. } => {
             let text = std::fs::read_to_string(&file).with_context(|| format!("cannot read {}", file.display()))?;
             let parsed: TargetFile = serde_json::from_str(&text).with_context(|| format!("{} is not a target file", file.display()))?;
             (parsed, true, zenoh)
         }
-        TargetCommand::Set { file: None, points, spec, table3, tolerance, wait, zenoh, .. } => {
-            wait_s = wait;
+        TargetCommand::Set { file: None, points, spec, table3, tolerance, zenoh, .. } => {
             use shapeservo_deploy::fit;
             let path = points.context("give a target file or --points")?;
             let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
