@@ -32,6 +32,7 @@ struct Variant {
     zeta_mre: f64,
     plateau_epochs: Option<usize>,
     recalibrate_bn: bool,
+    rollout_steps: usize,
 }
 
 fn variants() -> Vec<Variant> {
@@ -42,6 +43,7 @@ fn variants() -> Vec<Variant> {
         zeta_mre: 0.95,
         plateau_epochs: Some(5),
         recalibrate_bn: false,
+        rollout_steps: 1,
     };
     let mut v: Vec<Variant> = Arch::ALL.iter().map(|&a| base(a.name(), a)).collect();
     for arch in [Arch::Paper, Arch::Linear] {
@@ -51,6 +53,9 @@ fn variants() -> Vec<Variant> {
         v.push(Variant { plateau_epochs: None, ..base(&format!("{n}-fixed-lr"), arch) });
         v.push(Variant { recalibrate_bn: true, ..base(&format!("{n}-bn-recal"), arch) });
         v.push(Variant { zeta_mre: 1.0, ..base(&format!("{n}-no-adv"), arch) });
+        for steps in [3, 5, 10] {
+            v.push(Variant { rollout_steps: steps, ..base(&format!("{n}-rollout{steps}"), arch) });
+        }
     }
     v
 }
@@ -100,6 +105,7 @@ fn main() -> Result<()> {
                 zeta_mre: v.zeta_mre,
                 plateau_epochs: v.plateau_epochs,
                 recalibrate_batch_norm: v.recalibrate_bn,
+                rollout_steps: v.rollout_steps,
                 ..TrainOptions::default()
             };
             let package = train(train_set, &SpnConfig::with_arch(shape, scenario.sample_points, v.arch), &options)?;

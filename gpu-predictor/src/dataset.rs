@@ -77,20 +77,64 @@ impl Sample {
 /// Splits `samples` into (train, validation) with `validation_fraction` of them,
 /// chosen by a seeded shuffle so that both cover the whole babbling run.
 pub fn split(samples: &[Sample], validation_fraction: f64, seed: u64) -> Result<(Vec<Sample>, Vec<Sample>)> {
+    let n_val = validation_count(samples.len(), validation_fraction)?;
+    let order = shuffled(samples.len(), seed);
+    let val = order[..n_val].iter().map(|&i| samples[i].clone()).collect();
+    let train = order[n_val..].iter().map(|&i| samples[i].clone()).collect();
+    Ok((train, val))
+}
+
+/// Splits `samples` as [`split`] does, but by runs of `run_len` consecutive samples, so
+/// that a rollout over consecutive transitions lies within one side. Each side keeps the
+/// samples' order.
+pub fn split_in_runs(
+    samples: &[Sample],
+    validation_fraction: f64,
+    seed: u64,
+    run_len: usize,
+) -> Result<(Vec<Sample>, Vec<Sample>)> {
+    let n_val = validation_count(samples.len(), validation_fraction)?;
+    let run_len = run_len.max(1);
+    let runs = samples.len().div_ceil(run_len);
+    let mut validation = vec![false; runs];
+    let mut taken = 0;
+    for run in shuffled(runs, seed) {
+        if taken >= n_val {
+            break;
+        }
+        validation[run] = true;
+        taken += run_len.min(samples.len() - run * run_len);
+    }
+    let (val, train): (Vec<(usize, &Sample)>, Vec<(usize, &Sample)>) =
+        samples.iter().enumerate().partition(|(i, _)| validation[i / run_len]);
+    if train.is_empty() {
+        return Err(PredictorError::InvalidDataset(format!(
+            "{} samples in runs of {run_len} leave none to train on",
+            samples.len()
+        )));
+    }
+    Ok((train.into_iter().map(|(_, s)| s.clone()).collect(), val.into_iter().map(|(_, s)| s.clone()).collect()))
+}
+
+fn validation_count(len: usize, validation_fraction: f64) -> Result<usize> {
     if !(validation_fraction > 0.0 && validation_fraction < 1.0) {
         return Err(PredictorError::InvalidConfig(format!(
             "validation_fraction must be in (0, 1), got {validation_fraction}"
         )));
     }
-    let n_val = ((samples.len() as f64) * validation_fraction).round() as usize;
-    if n_val == 0 || n_val >= samples.len() {
+    let n_val = ((len as f64) * validation_fraction).round() as usize;
+    if n_val == 0 || n_val >= len {
         return Err(PredictorError::InvalidDataset(format!(
-            "{} samples cannot be split {validation_fraction} for validation",
-            samples.len()
+            "{len} samples cannot be split {validation_fraction} for validation"
         )));
     }
-    let mut order: Vec<usize> = (0..samples.len()).collect();
-    // Fisher–Yates with SplitMix64: deterministic for a seed, no rand dependency.
+    Ok(n_val)
+}
+
+/// 0..n in an order shuffled by Fisher–Yates with SplitMix64: deterministic for a seed,
+/// no rand dependency.
+fn shuffled(n: usize, seed: u64) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..n).collect();
     let mut state = seed;
     for i in (1..order.len()).rev() {
         state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -101,9 +145,24 @@ pub fn split(samples: &[Sample], validation_fraction: f64, seed: u64) -> Result<
         let j = (z % (i as u64 + 1)) as usize;
         order.swap(i, j);
     }
-    let val = order[..n_val].iter().map(|&i| samples[i].clone()).collect();
-    let train = order[n_val..].iter().map(|&i| samples[i].clone()).collect();
-    Ok((train, val))
+    order
+}
+
+/// The indices i from which `steps` transitions follow one another in `samples`: for
+/// every j < steps − 1, sample i + j + 1 starts from the shape sample i + j ends at (as
+/// consecutive transitions of one babbling run do). With one step, every index.
+pub fn rollout_starts(samples: &[Sample], steps: usize) -> Vec<usize> {
+    let steps = steps.max(1);
+    // chained[i]: sample i + 1 continues sample i.
+    let chained: Vec<bool> = samples.windows(2).map(|w| w[1].input.c_k == w[0].c_next).collect();
+    // run[i]: how many samples from i on follow one another (at least 1).
+    let mut run = vec![1usize; samples.len()];
+    for i in (0..samples.len().saturating_sub(1)).rev() {
+        if chained[i] {
+            run[i] = run[i + 1] + 1;
+        }
+    }
+    (0..samples.len()).filter(|&i| run[i] >= steps).collect()
 }
 
 fn mean_std(values: impl Iterator<Item = f64> + Clone) -> (f64, f64) {

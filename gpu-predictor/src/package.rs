@@ -52,6 +52,19 @@ pub struct TrainingSummary {
     pub learning_rate: f64,
     pub batch_size: usize,
     pub zeta_mre: f64,
+    /// Steps of the training loss ([`crate::TrainOptions::rollout_steps`]). Left out of
+    /// the file at 1, what every package before it was trained with, so that those keep
+    /// their bytes and id.
+    #[serde(default = "one_step", skip_serializing_if = "is_one_step")]
+    pub rollout_steps: usize,
+}
+
+fn one_step() -> usize {
+    1
+}
+
+fn is_one_step(steps: &usize) -> bool {
+    *steps == 1
 }
 
 /// A validation sample bundled for the canary check at install time, with what

@@ -7,10 +7,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Reduction, Tensor};
 
-use crate::config::SpnConfig;
-use crate::config::ResidualBase;
+use crate::config::{ResidualBase, SpnConfig, INPUT_CHANNELS};
 use crate::dataset::{
-    build_inputs, build_targets, fit_normalisation, mean_point_error, split, Base, PredictInput, Sample,
+    build_inputs, build_targets, fit_normalisation, fps_order, mean_point_error, rollout_starts, split,
+    split_in_runs, Base, PredictInput, Sample,
 };
 use crate::eval::LinearJacobian;
 use crate::error::{PredictorError, Result};
@@ -38,6 +38,12 @@ pub struct TrainOptions {
     /// After training, re-estimate the batch-norm running statistics of the kept epoch's
     /// weights over the training split (in the network's training mode, without a step).
     pub recalibrate_batch_norm: bool,
+    /// Steps of the loss. 1 is eq. (57): the error of one-step predictions. H > 1 feeds
+    /// each prediction back as the next step's shape, along H consecutive transitions
+    /// (the next step's own r and u), and averages eq. (57)'s error over the H steps, so
+    /// that training sees, and corrects, the drift of a rollout. The split is then by
+    /// runs of consecutive transitions, and the validation loss is the same rollout's.
+    pub rollout_steps: usize,
     pub progress: bool,
     pub device: Device,
 }
@@ -55,6 +61,7 @@ impl Default for TrainOptions {
             max_seconds: None,
             plateau_epochs: None,
             recalibrate_batch_norm: false,
+            rollout_steps: 1,
             progress: false,
             device: crate::default_device(),
         }
@@ -69,12 +76,21 @@ impl TrainOptions {
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
             return Err(PredictorError::InvalidConfig(format!("learning rate {}", self.learning_rate)));
         }
+        if !(1..=MAX_ROLLOUT_STEPS).contains(&self.rollout_steps) {
+            return Err(PredictorError::InvalidConfig(format!(
+                "rollout_steps {} must be in 1..={MAX_ROLLOUT_STEPS}",
+                self.rollout_steps
+            )));
+        }
         if !(0.0..=1.0).contains(&self.zeta_mre) || self.zeta_mre == 0.0 {
             return Err(PredictorError::InvalidConfig(format!("zeta_mre {} must be in (0, 1]", self.zeta_mre)));
         }
         Ok(())
     }
 }
+
+/// The longest rollout loss [`TrainOptions::rollout_steps`] takes.
+pub const MAX_ROLLOUT_STEPS: usize = 50;
 
 /// eq. (57): ‖ĉ_{k+1} − c̄_{k+1}‖ per sample, averaged over the batch. The small
 /// epsilon keeps the gradient of the norm finite at a perfect prediction.
@@ -89,6 +105,34 @@ fn as_shape(m: &Tensor, t_base: &Tensor, config: &SpnConfig, residual_gain: f64)
     if config.residual { t_base + m * residual_gain } else { m.shallow_clone() }
 }
 
+/// The loss of `steps` steps from the samples `idx` of `s`, eq. (57) at each step and
+/// averaged over them, with the first step's output M (for the discriminator). Step 1 is
+/// the network on the recorded c̄_k; each later step runs it on the shape the step before
+/// predicted, with its own transition's r and u, T^mid and T^low drawn from that shape in
+/// the farthest-point order of the recorded c̄ (the prediction is near it).
+fn rollout_loss(net: &SpnNet, s: &Split, idx: &Tensor, steps: usize, gain: f64, train: bool) -> (Tensor, Tensor) {
+    let m = net.forward_t(&s.high.index_select(0, idx), &s.mid.index_select(0, idx), &s.low.index_select(0, idx), train);
+    let mut loss = mre_loss(&m, &s.target.index_select(0, idx));
+    if steps == 1 {
+        return (loss, m);
+    }
+    let n_low = s.low.size()[2];
+    let mut shape = s.t_base.index_select(0, idx) + &m * gain;
+    for step in 1..steps as i64 {
+        let at = idx + step;
+        // Λ and Σ, channels 3..9, of the transition this step makes.
+        let context = s.high.index_select(0, &at).narrow(1, 3, 6);
+        let high = Tensor::cat(&[shape.transpose(1, 2), context], 1);
+        let order = s.order.index_select(0, &at).unsqueeze(1).expand([-1, INPUT_CHANNELS, -1], false);
+        let mid = high.gather(2, &order, false);
+        let low = mid.narrow(2, 0, n_low);
+        let m_step = net.forward_t(&high, &mid, &low, train);
+        shape = shape + s.base_step.index_select(0, &at) + m_step * gain;
+        loss = loss + mre_loss(&(&shape / gain), &(s.c_next.index_select(0, &at) / gain));
+    }
+    (loss / steps as f64, m)
+}
+
 struct Split {
     high: Tensor,
     mid: Tensor,
@@ -97,6 +141,16 @@ struct Split {
     t_base: Tensor,
     target: Tensor,
     len: i64,
+    /// What the base adds to c̄_k, normalised like T (B×N×3): zero for the paper's base,
+    /// J_c·u_k / c_scale for the linear one. A rollout adds it to its own shape.
+    base_step: Tensor,
+    /// c̄_{k+1}, normalised like T (B×N×3).
+    c_next: Tensor,
+    /// The farthest-point order of each c̄_k (B×N/δ): where T^mid and T^low take their
+    /// points from T^high. A rollout samples its own shape in that order.
+    order: Tensor,
+    /// The samples a rollout of the loss's steps starts from.
+    starts: Tensor,
 }
 
 fn prepare(
@@ -105,12 +159,14 @@ fn prepare(
     norm: &crate::config::Normalisation,
     base: Base<'_>,
     device: Device,
+    steps: usize,
+    residual_gain: f64,
 ) -> Result<Split> {
     let inputs: Vec<&PredictInput> = samples.iter().map(|s| &s.input).collect();
     let refs: Vec<&Sample> = samples.iter().collect();
     let x = build_inputs(&inputs, config, norm, device)?;
     let t_base = match config.base {
-        ResidualBase::Shape => x.t_high,
+        ResidualBase::Shape => x.t_high.shallow_clone(),
         ResidualBase::Linear => {
             let n = config.n_points;
             let mut flat = Vec::with_capacity(samples.len() * n * 3);
@@ -122,12 +178,22 @@ fn prepare(
             Tensor::f_from_slice(&flat)?.f_view([samples.len() as i64, n as i64, 3])?.f_to_device(device)?
         }
     };
+    let target = build_targets(&refs, config, norm, base, device)?;
+    let starts: Vec<i64> = rollout_starts(samples, steps).into_iter().map(|i| i as i64).collect();
+    let mut order = Vec::with_capacity(samples.len() * config.n_mid());
+    for s in samples {
+        order.extend(fps_order(&s.input.c_k, config)?.into_iter().take(config.n_mid()).map(|i| i as i64));
+    }
     Ok(Split {
+        base_step: &t_base - &x.t_high,
+        c_next: &t_base + &target * residual_gain,
+        order: Tensor::f_from_slice(&order)?.f_view([samples.len() as i64, config.n_mid() as i64])?.f_to_device(device)?,
+        starts: Tensor::f_from_slice(&starts)?.f_to_device(device)?,
         high: x.high,
         mid: x.mid,
         low: x.low,
         t_base,
-        target: build_targets(&refs, config, norm, base, device)?,
+        target,
         len: samples.len() as i64,
     })
 }
@@ -142,8 +208,16 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
             .map_err(|e| PredictorError::InvalidDataset(format!("sample {i}: {e}")))?;
     }
     crate::dataset::check_object_kind(samples, &config.object_kind)?;
+    let steps = options.rollout_steps;
+    if steps > 1 && !config.residual {
+        return Err(PredictorError::InvalidConfig("a rollout loss needs residual prediction".into()));
+    }
     let started = Instant::now();
-    let (train_set, val_set) = split(samples, options.validation_fraction, options.seed)?;
+    let (train_set, val_set) = if steps == 1 {
+        split(samples, options.validation_fraction, options.seed)?
+    } else {
+        split_in_runs(samples, options.validation_fraction, options.seed, 10 * steps)?
+    };
     if train_set.len() < 2 {
         return Err(PredictorError::InvalidDataset("fewer than 2 training samples".into()));
     }
@@ -167,8 +241,17 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
     let norm = fit_normalisation(&train_set, config, base)?;
     let device = options.device;
     tch::manual_seed(options.seed as i64);
-    let tr = prepare(&train_set, config, &norm, base, device)?;
-    let va = prepare(&val_set, config, &norm, base, device)?;
+    let residual_gain = norm.delta_scale / norm.c_scale;
+    let tr = prepare(&train_set, config, &norm, base, device, steps, residual_gain)?;
+    let va = prepare(&val_set, config, &norm, base, device, steps, residual_gain)?;
+    let (n_train, n_val) = (tr.starts.size()[0], va.starts.size()[0]);
+    if n_train < 2 || n_val < 1 {
+        return Err(PredictorError::InvalidDataset(format!(
+            "a rollout loss of {steps} steps needs runs of {steps} consecutive transitions (each starting from the \
+             shape the one before ended at) on both sides of the split; the training split has {n_train}, the \
+             validation split {n_val}"
+        )));
+    }
 
     let vs_g = nn::VarStore::new(device);
     let net = SpnNet::for_config(&vs_g.root(), config);
@@ -177,10 +260,9 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
     let vs_d = nn::VarStore::new(device);
     let disc = Discriminator::new(&vs_d.root());
     let mut opt_d = nn::Adam::default().build(&vs_d, options.learning_rate)?;
-    let residual_gain = norm.delta_scale / norm.c_scale;
 
     let batch = options.batch_size as i64;
-    let batches_per_epoch = ((tr.len + batch - 1) / batch) as u64;
+    let batches_per_epoch = ((n_train + batch - 1) / batch) as u64;
     let bar = if options.progress {
         ProgressBar::new(options.max_epochs as u64 * batches_per_epoch)
     } else {
@@ -198,23 +280,21 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
     let mut since_lr_change = 0usize;
     for epoch in 0..options.max_epochs {
         let epoch_started = Instant::now();
-        let perm = Tensor::randperm(tr.len, (Kind::Int64, device));
+        let perm = tr.starts.index_select(0, &Tensor::randperm(n_train, (Kind::Int64, device)));
         let mut epoch_loss = 0.0;
         let mut epoch_batches = 0usize;
         let mut start = 0;
-        while start < tr.len {
-            let len = batch.min(tr.len - start);
+        while start < n_train {
+            let len = batch.min(n_train - start);
             // Batch norm needs two samples; a lone trailing sample waits for the next epoch.
             if len < 2 {
                 break;
             }
             let idx = perm.narrow(0, start, len);
             start += len;
-            let (high, mid, low) = (tr.high.index_select(0, &idx), tr.mid.index_select(0, &idx), tr.low.index_select(0, &idx));
             let t_base = tr.t_base.index_select(0, &idx);
             let target = tr.target.index_select(0, &idx);
-            let m = net.forward_t(&high, &mid, &low, true);
-            let l_mre = mre_loss(&m, &target);
+            let (l_mre, m) = rollout_loss(&net, &tr, &idx, steps, residual_gain, true);
             let loss = if zeta_adv > 0.0 {
                 // Discriminator step on real vs (detached) predicted shapes, eq. (58).
                 let real = as_shape(&target, &t_base, config, residual_gain);
@@ -252,13 +332,13 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
         let val = tch::no_grad(|| -> Result<f64> {
             let mut sum = 0.0;
             let mut s = 0;
-            while s < va.len {
-                let len = batch.min(va.len - s);
-                let m = net.forward_t(&va.high.narrow(0, s, len), &va.mid.narrow(0, s, len), &va.low.narrow(0, s, len), false);
-                sum += mre_loss(&m, &va.target.narrow(0, s, len)).f_double_value(&[])? * len as f64;
+            while s < n_val {
+                let len = batch.min(n_val - s);
+                let (loss, _) = rollout_loss(&net, &va, &va.starts.narrow(0, s, len), steps, residual_gain, false);
+                sum += loss.f_double_value(&[])? * len as f64;
                 s += len;
             }
-            Ok(sum / va.len.max(1) as f64)
+            Ok(sum / n_val as f64)
         })?;
         if !val.is_finite() {
             return Err(PredictorError::Diverged { epoch, what: format!("validation loss {val}") });
@@ -320,6 +400,7 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
                 learning_rate: options.learning_rate,
                 batch_size: options.batch_size,
                 zeta_mre: options.zeta_mre,
+                rollout_steps: steps,
             },
             canary: Canary { sample: first.clone(), expected_prediction: first.c_next.clone(), expected_error_m: 0.0 },
             producer: format!("shapeservo-gpu-predictor {}", env!("CARGO_PKG_VERSION")),
@@ -437,6 +518,7 @@ pub fn untrained(config: &SpnConfig, canary: Sample, seed: u64, device: Device) 
                 learning_rate: 0.0,
                 batch_size: 0,
                 zeta_mre: 1.0,
+                rollout_steps: 1,
             },
             canary: Canary { expected_prediction: canary.c_next.clone(), sample: canary, expected_error_m: 0.0 },
             producer: format!("shapeservo-gpu-predictor {}", env!("CARGO_PKG_VERSION")),

@@ -7,7 +7,9 @@
 use std::sync::OnceLock;
 
 use shapeservo_gpu_predictor::config::{CMLP_FEATURE_DIM, DISCRIMINATOR_LATENT_DIM};
-use shapeservo_gpu_predictor::dataset::{build_inputs, fit_normalisation, mean_point_error, split, Base};
+use shapeservo_gpu_predictor::dataset::{
+    build_inputs, fit_normalisation, mean_point_error, rollout_starts, split, split_in_runs, Base,
+};
 use shapeservo_gpu_predictor::model::{Discriminator, SpnNet};
 use shapeservo_gpu_predictor::package::{decode_weights_into, encode_weights};
 use shapeservo_gpu_predictor::train::untrained;
@@ -612,4 +614,85 @@ fn a_training_set_of_another_object_kind_is_refused_naming_the_sample() {
         .expect_err("open curves as a contour")
         .to_string();
     assert!(error.contains("sample 0:") && error.contains("open"), "{error}");
+}
+
+/// Runs of consecutive transitions are found by their shapes, and the split by runs keeps
+/// each side in order.
+#[test]
+fn rollouts_start_where_enough_transitions_follow_one_another() {
+    let mut data = trajectory(30, 8, N);
+    assert_eq!(rollout_starts(&data, 1).len(), 30);
+    assert_eq!(rollout_starts(&data, 5), (0..26).collect::<Vec<_>>());
+    // A sample that does not start where the one before ended breaks the run.
+    data[10].input.c_k[3][0] += 1e-3;
+    let starts = rollout_starts(&data, 5);
+    assert!(!starts.contains(&6) && starts.contains(&5) && starts.contains(&10), "{starts:?}");
+    let data = trajectory(100, 8, N);
+    let (train_set, val) = split_in_runs(&data, 0.2, 3, 10).expect("split");
+    assert_eq!((train_set.len(), val.len()), (80, 20));
+    let at = |s: &Sample| data.iter().position(|d| d == s).expect("a sample of the set");
+    let positions: Vec<usize> = val.iter().map(at).collect();
+    assert!(positions.windows(2).all(|w| w[0] < w[1]), "in order: {positions:?}");
+    for p in &positions {
+        let run = p / 10 * 10;
+        assert!((run..run + 10).all(|q| positions.contains(&q)), "run {run} split: {positions:?}");
+    }
+    assert!(split_in_runs(&data[..1], 0.2, 0, 10).is_err());
+}
+
+/// The rollout loss feeds each step's prediction back as the next step's shape: the
+/// validation loss of the kept epoch equals a rollout of the packaged model through
+/// `Predictor::predict` along every validation window, eq. (57) at each step. The network
+/// is the paper's at its initial weights (a step too small to move them), whose output
+/// depends on its input as much as a trained one's, so that a loss that fed the recorded
+/// shapes back, or summed one-step errors, would differ from it.
+#[test]
+fn the_rollout_loss_is_that_of_the_models_own_rollouts() {
+    const STEPS: usize = 4;
+    let data = trajectory(200, 9, N);
+    let options = TrainOptions { rollout_steps: STEPS, learning_rate: 1e-12, ..quick_options(2, 1) };
+    let pkg = train(&data, &SpnConfig::new("cable", N), &options).expect("train");
+    let t = &pkg.metadata.training;
+    assert_eq!(t.rollout_steps, STEPS);
+    let p = Predictor::from_package(&pkg, Device::Cpu).expect("load");
+    let scale = pkg.metadata.normalisation.delta_scale;
+    let (_, val) = split_in_runs(&data, 0.2, 2, 10 * STEPS).expect("split");
+    let starts = rollout_starts(&val, STEPS);
+    assert!(starts.len() > 10, "{} windows", starts.len());
+    let (mut rollout, mut one_step) = (0.0, 0.0);
+    for &i in &starts {
+        let mut shape = val[i].input.c_k.clone();
+        for s in &val[i..i + STEPS] {
+            let input = PredictInput { c_k: shape, ..s.input.clone() };
+            shape = p.predict(&input).expect("predict");
+            rollout += frobenius(&shape, &s.c_next) / scale;
+            one_step += frobenius(&p.predict(&s.input).expect("predict"), &s.c_next) / scale;
+        }
+    }
+    let windows = (starts.len() * STEPS) as f64;
+    let (rollout, one_step) = (rollout / windows, one_step / windows);
+    let kept = t.validation_loss[t.best_epoch];
+    // f32 against f64: 3e-8 apart here; fed the recorded shapes, 2e-4.
+    assert!((kept - rollout).abs() < 2e-5 * rollout, "validation loss {kept}, the model's rollouts {rollout}");
+    assert!((kept - one_step).abs() > 2e-2 * one_step, "one-step predictions give {one_step}, as much as the rollout");
+}
+
+/// A rollout loss needs transitions in order; without them it is refused, saying why.
+#[test]
+fn a_rollout_loss_without_consecutive_transitions_is_refused() {
+    let mut data = trajectory(120, 10, N);
+    data.reverse();
+    let options = TrainOptions { rollout_steps: 3, ..quick_options(1, 1) };
+    let error = train(&data, &SpnConfig::with_arch("cable", N, Arch::Linear), &options).map(|_| ()).expect_err("no runs").to_string();
+    assert!(error.contains("consecutive transitions"), "{error}");
+    let error = train(&data, &SpnConfig::new("cable", N), &TrainOptions { rollout_steps: 0, ..quick_options(1, 1) })
+        .map(|_| ())
+        .expect_err("zero steps")
+        .to_string();
+    assert!(error.contains("rollout_steps 0"), "{error}");
+}
+
+/// ‖a − b‖ over every coordinate of every point (eq. (57) for one sample), m.
+fn frobenius(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
+    a.iter().zip(b).map(|(p, q)| (0..3).map(|i| (p[i] - q[i]).powi(2)).sum::<f64>()).sum::<f64>().sqrt()
 }

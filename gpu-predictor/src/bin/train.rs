@@ -47,6 +47,11 @@ struct Cli {
     /// Re-estimate the batch-norm statistics of the kept weights over the training split.
     #[arg(long)]
     recalibrate_bn: bool,
+    /// Train on rollouts of this many steps: each prediction is fed back as the next
+    /// step's shape along consecutive transitions, and the loss averages every step's
+    /// error (1: the one-step loss of eq. (57)). The README's ablation measures it.
+    #[arg(long, default_value_t = 1)]
+    rollout_steps: usize,
     /// Keep trained packages in this folder under a hash of everything that decides the
     /// model (scenario, object, architecture, transitions, seed, training settings, this
     /// program's version), and reuse one that is there instead of training again.
@@ -109,6 +114,13 @@ struct Recipe<'a> {
     zeta_mre: f64,
     plateau_epochs: usize,
     recalibrate_bn: bool,
+    /// Left out at 1, so that the caches of one-step models keep their names.
+    #[serde(skip_serializing_if = "is_one")]
+    rollout_steps: usize,
+}
+
+fn is_one(steps: &usize) -> bool {
+    *steps == 1
 }
 
 fn recipe_hash(recipe: &Recipe<'_>) -> anyhow::Result<String> {
@@ -191,6 +203,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 zeta_mre: cli.zeta_mre,
                 plateau_epochs: cli.plateau_epochs,
                 recalibrate_bn: cli.recalibrate_bn,
+                rollout_steps: cli.rollout_steps,
             };
             Some(dir.join(format!("{}-{}-{}.spn", cli.object, cli.arch.name(), recipe_hash(&recipe)?)))
         }
@@ -234,6 +247,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         zeta_mre: cli.zeta_mre,
         plateau_epochs: (cli.plateau_epochs > 0).then_some(cli.plateau_epochs),
         recalibrate_batch_norm: cli.recalibrate_bn,
+        rollout_steps: cli.rollout_steps,
         ..TrainOptions::default()
     };
     let package = train(&samples, &config, &options)?;
