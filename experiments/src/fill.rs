@@ -15,6 +15,8 @@ use crate::scenario::{ExperimentScenario, Fill};
 
 /// Babbling transitions the predictors learn from.
 pub const TRAINING_SAMPLES: usize = 1200;
+/// Steps of the SPN's training loss (gpu-predictor's `TrainOptions::rollout_steps`).
+pub const ROLLOUT_STEPS: usize = 1;
 /// The seed of that babbling.
 const BABBLING_SEED: u64 = 7;
 
@@ -69,6 +71,8 @@ pub struct TrainingPlan {
     pub cache_dir: PathBuf,
     /// Wall-time budget of one training, s (the best epoch is kept).
     pub seconds: f64,
+    /// Steps of the training loss.
+    pub rollout_steps: usize,
     pub progress: bool,
 }
 
@@ -132,7 +136,14 @@ fn cache_name(s: &ExperimentScenario, sim: &SimScenario, plan: &TrainingPlan) ->
         BABBLING_SEED,
         (o.seed, o.batch_size, o.learning_rate, o.max_epochs, o.patience, o.plateau_epochs, o.max_seconds, o.zeta_mre),
     );
-    let hash = shapeservo_shape::fnv1a(&serde_json::to_vec(&(&sim, &camera, recipe))?);
+    // A rollout loss joins the key; one step is left out, so that the caches of one-step
+    // models keep their names.
+    let key = if o.rollout_steps > 1 {
+        serde_json::to_vec(&(&sim, &camera, recipe, o.rollout_steps))?
+    } else {
+        serde_json::to_vec(&(&sim, &camera, recipe))?
+    };
+    let hash = shapeservo_shape::fnv1a(&key);
     Ok(format!("{}-k{}-l{}-{}-{hash:016x}.spn", s.object.name(), s.stiffness_scale, s.size_scale, DEFAULT_ARCH.name()))
 }
 
@@ -176,6 +187,7 @@ fn training_options(plan: &TrainingPlan) -> TrainOptions {
         patience: 15,
         plateau_epochs: Some(5),
         max_seconds: Some(plan.seconds),
+        rollout_steps: plan.rollout_steps,
         progress: plan.progress,
         seed: 1,
         ..TrainOptions::default()

@@ -343,6 +343,36 @@ pub fn fig18(
     Ok(())
 }
 
+/// The fill error against the servo tick: one panel per object, one named line per fill
+/// (ticks without hidden points are left out).
+pub fn fill_error(
+    lines: &[(crate::scenario::Object, String, Vec<(f64, f64)>)],
+    path: &Path,
+) -> anyhow::Result<()> {
+    ensure_font()?;
+    let mut objects: Vec<crate::scenario::Object> = Vec::new();
+    for (o, ..) in lines {
+        if !objects.contains(o) {
+            objects.push(*o);
+        }
+    }
+    anyhow::ensure!(!objects.is_empty(), "no fill errors to plot");
+    let root = BitMapBackend::new(path, (1500, 380)).into_drawing_area();
+    root.fill(&WHITE).map_err(e)?;
+    let panels = root.split_evenly((1, objects.len()));
+    for (area, object) in panels.iter().zip(&objects) {
+        let series: Vec<Series> = lines
+            .iter()
+            .filter(|(o, ..)| o == object)
+            .enumerate()
+            .map(|(i, (_, name, points))| (name.clone(), palette(i), points.clone()))
+            .collect();
+        line_panel(area, &format!("{}: fill error", object.experiment()), "servo tick", "mm", &series, &[], false, true)?;
+    }
+    root.present().map_err(e)?;
+    Ok(())
+}
+
 /// Bars of the success rate per method for each group of the robustness sweep.
 pub fn success_rates(groups: &[(String, Vec<(Method, f64)>)], path: &Path) -> anyhow::Result<()> {
     ensure_font()?;

@@ -24,6 +24,8 @@ pub struct Options {
     pub models_dir: PathBuf,
     /// Training budget of one SPN, s.
     pub train_seconds: f64,
+    /// Steps of the SPN's training loss (gpu-predictor's `TrainOptions::rollout_steps`).
+    pub train_rollout_steps: usize,
     pub progress: bool,
     /// The seeds every experiment of `--all` runs with (each moves the occluder and the
     /// depth noise differently).
@@ -38,6 +40,7 @@ impl Default for Options {
             out_dir: PathBuf::from("runs/experiments"),
             models_dir: PathBuf::from("runs/models"),
             train_seconds: 90.0,
+            train_rollout_steps: crate::fill::ROLLOUT_STEPS,
             progress: false,
             seeds: (1..=5).collect(),
             jobs: 2,
@@ -47,7 +50,12 @@ impl Default for Options {
 
 impl Options {
     fn plan(&self) -> TrainingPlan {
-        TrainingPlan { cache_dir: self.models_dir.clone(), seconds: self.train_seconds, progress: self.progress }
+        TrainingPlan {
+            cache_dir: self.models_dir.clone(),
+            seconds: self.train_seconds,
+            rollout_steps: self.train_rollout_steps,
+            progress: self.progress,
+        }
     }
 }
 
@@ -484,6 +492,177 @@ pub fn spn_rollouts(object: Object, options: &Options) -> anyhow::Result<EvalRep
     spn_evaluation(object, &filler)
 }
 
+/// The CM3 runs `--all` adds for the occlusion-compensation table: each deformable
+/// object's CM3 (whose own runs fill with the SPN) again filled by the linear J_c model,
+/// by holding the last shape, and with a clear view, on every seed.
+fn fill_comparison(deformable: &[Object], methods: &[Method], seeds: &[u64]) -> Vec<ExperimentScenario> {
+    if !methods.contains(&Method::Cm3) {
+        return Vec::new();
+    }
+    let mut out = Vec::new();
+    for &object in deformable {
+        for row in [FillRow::Linear, FillRow::Hold, FillRow::Clear] {
+            for &seed in seeds {
+                let mut s = ExperimentScenario::paper(object, Method::Cm3);
+                match row {
+                    FillRow::Linear => s.fill = Fill::Linear,
+                    FillRow::Hold => s.fill = Fill::Hold,
+                    FillRow::Clear => s.occluder = None,
+                    FillRow::Spn => {}
+                }
+                s.seed = seed;
+                s.name = format!("{}-{}-s{seed}", s.name, row.tag());
+                out.push(s);
+            }
+        }
+    }
+    out
+}
+
+/// A row of the occlusion-compensation table: what filled the hidden points, or no
+/// occluder at all.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum FillRow {
+    Spn,
+    Linear,
+    Hold,
+    Clear,
+}
+
+impl FillRow {
+    const ALL: [FillRow; 4] = [FillRow::Spn, FillRow::Linear, FillRow::Hold, FillRow::Clear];
+
+    fn of(r: &RunResult) -> Self {
+        match (r.scenario.occluder.is_some(), r.scenario.fill) {
+            (false, _) => FillRow::Clear,
+            (true, Fill::Spn) => FillRow::Spn,
+            (true, Fill::Linear) => FillRow::Linear,
+            (true, Fill::Hold) => FillRow::Hold,
+        }
+    }
+
+    fn tag(self) -> &'static str {
+        match self {
+            FillRow::Spn => "spn",
+            FillRow::Linear => "linear",
+            FillRow::Hold => "hold",
+            FillRow::Clear => "clear",
+        }
+    }
+
+    fn label(self) -> &'static str {
+        match self {
+            FillRow::Spn => "SPN",
+            FillRow::Linear => "linear J_c",
+            FillRow::Hold => "hold",
+            FillRow::Clear => "clear view (SPN, no occluder)",
+        }
+    }
+}
+
+/// The mean of the values present, if any.
+fn mean_of(values: impl Iterator<Item = Option<f64>>) -> Option<f64> {
+    let v: Vec<f64> = values.flatten().collect();
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+/// The report's occlusion-compensation section: per object and fill, over the seeds, how
+/// far the fill was from the clear view, how the planner's error differed from the
+/// clear-view error while covered, the error's jump at the occluder's exit and the ticks
+/// to converge against the same seed's clear-view run; the issue's bars checked on the
+/// means; and the fill error against the tick for the first seed (`fill-error.png`).
+fn fill_section(runs: &[RunResult], out: &Path) -> anyhow::Result<String> {
+    let mut md = String::from(
+        "\n## Occlusion compensation, CM3 (§VII-E)\n\nEach deformable object's CM3 with its hidden points filled by the SPN \
+         (the runs above), by the linear J_c model and by holding the last shape, and with no occluder, on the same \
+         seeds. Fill error: the mean distance of the hidden points, as fused, from the same points of the clear view, \
+         over the occluded ticks. Occluded gap: the mean |planner's error − clear-view error| over the occluded ticks, \
+         and exit jump: the largest jump of the planner's error at an exit of the occluder, both as fractions of \
+         ‖s*−s_0‖. T_max ÷ clear: per seed, against the same seed's clear-view run, where both converged. Means ± sd \
+         over the seeds.\n\n| object | fill | converged | T_max | T_max ÷ clear | fill error mm | occluded gap % | exit jump % \
+         | fallback ticks |\n|---|---|---|---|---|---|---|---|---|\n",
+    );
+    let mut bars = Vec::new();
+    let mut panels = Vec::new();
+    for object in Object::ALL {
+        let of = |row: FillRow| -> Vec<&RunResult> {
+            runs.iter().filter(|r| r.scenario.object == object && FillRow::of(r) == row).collect()
+        };
+        if of(FillRow::Clear).is_empty() {
+            continue;
+        }
+        let clear_ticks = |seed: u64| {
+            of(FillRow::Clear).iter().find(|r| r.scenario.seed == seed && r.metrics.converged).map(|r| r.metrics.t_max as f64)
+        };
+        let mut fill_means = Vec::new();
+        for row in FillRow::ALL {
+            let rs = of(row);
+            if rs.is_empty() {
+                continue;
+            }
+            let values = |f: &dyn Fn(&RunResult) -> Option<f64>| rs.iter().filter_map(|r| f(r)).collect::<Vec<f64>>();
+            let ratio = values(&|r| {
+                let clear = clear_ticks(r.scenario.seed)?;
+                r.metrics.converged.then(|| r.metrics.t_max as f64 / clear)
+            });
+            let occluded = row != FillRow::Clear;
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} of {} | {} | {} | {} | {} | {} | {} |",
+                object.experiment(),
+                row.label(),
+                rs.iter().filter(|r| r.metrics.converged).count(),
+                rs.len(),
+                fmt_mean_sd(&values(&|r| r.metrics.converged.then_some(r.metrics.t_max as f64)), 0),
+                if occluded { fmt_mean_sd(&ratio, 2) } else { "1".into() },
+                if occluded { fmt_mean_sd(&values(&|r| r.metrics.fill_error_mean_m.map(|v| v * 1e3)), 2) } else { "–".into() },
+                if occluded { fmt_mean_sd(&values(&|r| r.metrics.occluded_error_gap.map(|v| v * 1e2)), 1) } else { "–".into() },
+                if occluded { fmt_mean_sd(&values(&|r| r.metrics.exit_jump.map(|v| v * 1e2)), 1) } else { "–".into() },
+                fmt_mean_sd(&values(&|r| Some(r.metrics.fallback_ticks as f64)), 0),
+            );
+            fill_means.push((row, mean_of(rs.iter().map(|r| r.metrics.fill_error_mean_m))));
+            if let Some(first) = rs.iter().min_by_key(|r| r.scenario.seed).filter(|_| occluded) {
+                let line: Vec<(f64, f64)> =
+                    first.trace.iter().enumerate().filter_map(|(k, t)| t.fill_error_m.map(|e| (k as f64, e * 1e3))).collect();
+                panels.push((object, format!("{} (seed {})", row.label(), first.scenario.seed), line));
+            }
+            if row == FillRow::Spn {
+                let mean_ratio = (!ratio.is_empty()).then(|| ratio.iter().sum::<f64>() / ratio.len() as f64);
+                bars.push(match mean_ratio {
+                    Some(m) => format!(
+                        "{}: the SPN's occluded run took {m:.2}× the clear view's ticks (bar 1.2×){}",
+                        object.experiment(),
+                        if m <= 1.2 { "" } else { ", **above the bar**" }
+                    ),
+                    None => format!("{}: no seed where both the SPN's and the clear view's runs converged", object.experiment()),
+                });
+            }
+        }
+        let mean = |row: FillRow| fill_means.iter().find(|(r, _)| *r == row).and_then(|(_, m)| *m);
+        if let (Some(spn), Some(linear), Some(hold)) = (mean(FillRow::Spn), mean(FillRow::Linear), mean(FillRow::Hold)) {
+            let met = spn <= 0.5 * hold && spn <= linear && (object != Object::Cable || spn <= 2e-3);
+            bars.push(format!(
+                "{}: SPN fill error {:.2} mm, {:.2}× hold's and {:.2}× the linear model's (bars: 0.5× hold, 1× linear{}){}",
+                object.experiment(),
+                spn * 1e3,
+                spn / hold,
+                spn / linear,
+                if object == Object::Cable { ", 2 mm" } else { "" },
+                if met { "" } else { ", **not met**" }
+            ));
+        }
+    }
+    md.push_str("\nAgainst the bars, on the means over the seeds:\n\n");
+    for b in &bars {
+        let _ = writeln!(md, "- {b}");
+    }
+    if !panels.is_empty() {
+        crate::plot::fill_error(&panels, &out.join("fill-error.png"))?;
+        md.push_str("\n![Fill error against the servo tick](fill-error.png)\n");
+    }
+    Ok(md)
+}
+
 /// Where `--all` leaves everything.
 #[derive(Debug, Clone, Serialize)]
 pub struct AllSummary {
@@ -545,12 +724,14 @@ fn parallel_map<T: Sync, S, R: Send>(
 /// loads from the model cache the caller filled; the linear model is fitted once per
 /// thread and object, on the same babbling).
 fn run_parallel(scenarios: &[ExperimentScenario], options: &Options, bar: &ProgressBar) -> anyhow::Result<Vec<RunResult>> {
-    parallel_map(scenarios, options.jobs, Vec::<(Object, Filler)>::new, |own, scenario| {
-        if !own.iter().any(|(o, _)| *o == scenario.object) {
-            let base = ExperimentScenario::paper(scenario.object, Method::Cm3);
-            own.push((scenario.object, prepare(&base, &base.sim_scenario()?, &options.plan())?));
+    parallel_map(scenarios, options.jobs, Vec::<(Object, Fill, Filler)>::new, |own, scenario| {
+        let key = (scenario.object, scenario.fill);
+        if !own.iter().any(|(o, f, _)| (*o, *f) == key) {
+            let mut base = ExperimentScenario::paper(scenario.object, Method::Cm3);
+            base.fill = scenario.fill;
+            own.push((key.0, key.1, prepare(&base, &base.sim_scenario()?, &options.plan())?));
         }
-        let filler = &own.iter().find(|(o, _)| *o == scenario.object).context("a filler was just prepared")?.1;
+        let filler = &own.iter().find(|(o, f, _)| (*o, *f) == key).context("a filler was just prepared")?.2;
         let result = run_with(scenario, filler, options).with_context(|| format!("running {}", scenario.name));
         bar.set_message(format!("{} {} seed {}", scenario.object.experiment(), scenario.method.label(), scenario.seed));
         bar.inc(1);
@@ -563,7 +744,8 @@ pub fn run_all(options: &Options, objects: &[Object], methods: &[Method]) -> any
     create_dir(&options.out_dir)?;
     let deformable: Vec<Object> = objects.iter().copied().filter(|o| *o != Object::Plate).collect();
     anyhow::ensure!(!options.seeds.is_empty(), "--all needs at least one seed");
-    let jobs = (objects.len() * methods.len() * options.seeds.len() + deformable.len() * 2 + 1) as u64;
+    let fill_scenarios = fill_comparison(&deformable, methods, &options.seeds);
+    let jobs = (objects.len() * methods.len() * options.seeds.len() + fill_scenarios.len() + deformable.len() * 2 + 1) as u64;
     let bar = bar(jobs, options.progress);
     let quiet = Options { progress: false, ..options.clone() };
 
@@ -579,7 +761,8 @@ pub fn run_all(options: &Options, objects: &[Object], methods: &[Method]) -> any
         .iter()
         .flat_map(|o| methods.iter().flat_map(move |m| options.seeds.iter().map(move |s| seeded(*o, *m, *s))))
         .collect();
-    let runs = run_parallel(&scenarios, &quiet, &bar)?;
+    let mut runs = run_parallel(&[scenarios.as_slice(), fill_scenarios.as_slice()].concat(), &quiet, &bar)?;
+    let fill_runs = runs.split_off(scenarios.len());
     bar.set_message("Fig. 23");
     let cells: Vec<(Object, u64)> = deformable.iter().flat_map(|o| options.seeds.iter().map(move |s| (*o, *s))).collect();
     let studies = parallel_map(&cells, options.jobs, || (), |(), (object, seed)| study(*object, 200, *seed).map(|s| (*seed, s)))?;
@@ -601,13 +784,14 @@ pub fn run_all(options: &Options, objects: &[Object], methods: &[Method]) -> any
     // Fig. 23's curves are the first seed's.
     let first: Vec<JacobianStudy> =
         studies.iter().filter(|(seed, _)| Some(seed) == options.seeds.first()).map(|(_, s)| s.clone()).collect();
-    let report = write_report(options, &runs, &first, &spn, &fitting, &claims)?;
+    let report = write_report(options, &runs, &fill_runs, &first, &spn, &fitting, &claims)?;
     Ok(AllSummary { report, claims })
 }
 
 fn write_report(
     options: &Options,
     runs: &[RunResult],
+    fill_runs: &[RunResult],
     studies: &[JacobianStudy],
     spn: &[(Object, EvalReport)],
     fitting: &[StudyRow],
@@ -711,6 +895,16 @@ fn write_report(
             crate::jacobian::WARMUP,
             crate::jacobian::markdown(studies)
         );
+    }
+
+    let compared: Vec<RunResult> = runs
+        .iter()
+        .filter(|r| r.scenario.method == Method::Cm3 && r.scenario.object != Object::Plate)
+        .chain(fill_runs)
+        .cloned()
+        .collect();
+    if !fill_runs.is_empty() {
+        md.push_str(&fill_section(&compared, out)?);
     }
 
     if !spn.is_empty() {

@@ -38,6 +38,10 @@ struct Common {
     /// Training budget of one SPN when none is cached, seconds.
     #[arg(long, global = true, default_value_t = 90.0)]
     train_seconds: f64,
+    /// Steps of the SPN's training loss when none is cached: each prediction is fed back
+    /// along consecutive transitions, and the loss averages the steps' errors (1: one step).
+    #[arg(long, global = true, default_value_t = shapeservo_experiments::fill::ROLLOUT_STEPS)]
+    train_rollout_steps: usize,
     /// No progress bar.
     #[arg(long, global = true)]
     quiet: bool,
@@ -155,6 +159,7 @@ fn main_inner(cli: Cli) -> anyhow::Result<()> {
         out_dir: cli.common.out.clone(),
         models_dir: cli.common.models.clone(),
         train_seconds: cli.common.train_seconds,
+        train_rollout_steps: cli.common.train_rollout_steps,
         progress: !cli.common.quiet,
         seeds: (1..=cli.common.seeds).collect(),
         jobs: cli.common.jobs,
