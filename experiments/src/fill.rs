@@ -15,8 +15,11 @@ use crate::scenario::{ExperimentScenario, Fill};
 
 /// Babbling transitions the predictors learn from.
 pub const TRAINING_SAMPLES: usize = 1200;
-/// Steps of the SPN's training loss (gpu-predictor's `TrainOptions::rollout_steps`).
-pub const ROLLOUT_STEPS: usize = 1;
+/// Steps of the SPN's training loss (gpu-predictor's `TrainOptions::rollout_steps`). Ten
+/// measured best through the camera edge at the 90 s budget: on the cable's held-out
+/// babbling, rollouts of 1, 5, 10 and 20 steps came to 0.570, 0.556, 0.640 and 0.677 mm
+/// against 0.575, 0.655, 0.918 and 1.432 with one step (experiments/README.md).
+pub const ROLLOUT_STEPS: usize = 10;
 /// The seed of that babbling.
 const BABBLING_SEED: u64 = 7;
 

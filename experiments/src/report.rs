@@ -1100,3 +1100,37 @@ pub fn sweep(grid: &SweepGrid, options: &Options) -> anyhow::Result<Vec<SweepCel
     std::fs::write(options.out_dir.join("sweep.md"), md).context("writing sweep.md")?;
     Ok(cells)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The fill comparison adds, per deformable object and seed, its CM3 filled by the
+    /// linear model, by holding and with no occluder, each named apart and each told
+    /// apart again by the report's rows; nothing without CM3.
+    #[test]
+    fn the_fill_comparison_runs_each_objects_cm3_with_every_other_fill_and_a_clear_view() {
+        let runs = fill_comparison(&[Object::Cable, Object::Sheet], &Method::ALL, &[1, 2]);
+        assert_eq!(runs.len(), 2 * 3 * 2);
+        let mut names: Vec<&str> = runs.iter().map(|s| s.name.as_str()).collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), runs.len(), "{names:?}");
+        for object in [Object::Cable, Object::Sheet] {
+            for (row, seed) in [FillRow::Linear, FillRow::Hold, FillRow::Clear].into_iter().flat_map(|r| [(r, 1), (r, 2)]) {
+                let s = runs
+                    .iter()
+                    .find(|s| s.object == object && s.seed == seed && s.name.contains(&format!("-{}-", row.tag())))
+                    .unwrap_or_else(|| panic!("no {row:?} run of the {} with seed {seed}", object.name()));
+                assert_eq!(s.method, Method::Cm3);
+                let (fill, occluded) = match row {
+                    FillRow::Linear => (Fill::Linear, true),
+                    FillRow::Hold => (Fill::Hold, true),
+                    _ => (Fill::Spn, false),
+                };
+                assert_eq!((s.fill, s.occluder.is_some()), (fill, occluded), "{}", s.name);
+            }
+        }
+        assert!(fill_comparison(&[Object::Cable], &[Method::Cm1, Method::Cm4], &[1]).is_empty());
+    }
+}
