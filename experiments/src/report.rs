@@ -858,6 +858,13 @@ fn write_report(
             r.aborted.as_deref().unwrap_or("")
         );
     }
+    // The fill comparison takes every seed's CM3 of a deformable object beside its own runs.
+    let compared: Vec<RunResult> = runs
+        .iter()
+        .filter(|r| r.scenario.method == Method::Cm3 && r.scenario.object != Object::Plate)
+        .chain(fill_runs)
+        .cloned()
+        .collect();
     // The figures show the first seed's runs.
     let first = seeds.first().copied().unwrap_or(1);
     let runs: Vec<RunResult> = runs.iter().filter(|r| r.scenario.seed == first).cloned().collect();
@@ -897,12 +904,6 @@ fn write_report(
         );
     }
 
-    let compared: Vec<RunResult> = runs
-        .iter()
-        .filter(|r| r.scenario.method == Method::Cm3 && r.scenario.object != Object::Plate)
-        .chain(fill_runs)
-        .cloned()
-        .collect();
     if !fill_runs.is_empty() {
         md.push_str(&fill_section(&compared, out)?);
     }
