@@ -560,6 +560,12 @@ impl FillRow {
     }
 }
 
+/// The occluded ticks of a run that have a fill error: those on which the camera edge
+/// published a fused shape.
+fn filled_ticks(r: &RunResult) -> usize {
+    r.trace.iter().filter(|t| t.occluded && t.fill_error_m.is_some()).count()
+}
+
 /// The mean of the values present, if any.
 fn mean_of(values: impl Iterator<Item = Option<f64>>) -> Option<f64> {
     let v: Vec<f64> = values.flatten().collect();
@@ -578,9 +584,11 @@ fn fill_section(runs: &[RunResult], out: &Path) -> anyhow::Result<String> {
          seeds. Fill error: the mean distance of the hidden points, as fused, from the same points of the clear view, \
          over the occluded ticks. Occluded gap: the mean |planner's error − clear-view error| over the occluded ticks, \
          and exit jump: the largest jump of the planner's error at an exit of the occluder, both as fractions of \
-         ‖s*−s_0‖. T_max ÷ clear: per seed, against the same seed's clear-view run, where both converged. Means ± sd \
-         over the seeds.\n\n| object | fill | converged | T_max | T_max ÷ clear | fill error mm | occluded gap % | exit jump % \
-         | fallback ticks |\n|---|---|---|---|---|---|---|---|---|\n",
+         ‖s*−s_0‖. T_max ÷ clear: per seed, against the same seed's clear-view run, where both converged. Filled \
+         ticks: the occluded ticks with a fused shape, which the fill error is the mean over (a held shape is \
+         published for the camera edge's `max_consecutive_holds` frames in a row, then none until the object is seen \
+         whole). Means ± sd over the seeds.\n\n| object | fill | converged | T_max | T_max ÷ clear | filled ticks | \
+         fill error mm | occluded gap % | exit jump % | fallback ticks |\n|---|---|---|---|---|---|---|---|---|---|\n",
     );
     let mut bars = Vec::new();
     let mut panels = Vec::new();
@@ -608,13 +616,14 @@ fn fill_section(runs: &[RunResult], out: &Path) -> anyhow::Result<String> {
             let occluded = row != FillRow::Clear;
             let _ = writeln!(
                 md,
-                "| {} | {} | {} of {} | {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} of {} | {} | {} | {} | {} | {} | {} | {} |",
                 object.experiment(),
                 row.label(),
                 rs.iter().filter(|r| r.metrics.converged).count(),
                 rs.len(),
                 fmt_mean_sd(&values(&|r| r.metrics.converged.then_some(r.metrics.t_max as f64)), 0),
                 if occluded { fmt_mean_sd(&ratio, 2) } else { "1".into() },
+                if occluded { fmt_mean_sd(&values(&|r| Some(filled_ticks(r) as f64)), 0) } else { "–".into() },
                 if occluded { fmt_mean_sd(&values(&|r| r.metrics.fill_error_mean_m.map(|v| v * 1e3)), 2) } else { "–".into() },
                 if occluded { fmt_mean_sd(&values(&|r| r.metrics.occluded_error_gap.map(|v| v * 1e2)), 1) } else { "–".into() },
                 if occluded { fmt_mean_sd(&values(&|r| r.metrics.exit_jump.map(|v| v * 1e2)), 1) } else { "–".into() },
@@ -641,14 +650,24 @@ fn fill_section(runs: &[RunResult], out: &Path) -> anyhow::Result<String> {
         let mean = |row: FillRow| fill_means.iter().find(|(r, _)| *r == row).and_then(|(_, m)| *m);
         if let (Some(spn), Some(linear), Some(hold)) = (mean(FillRow::Spn), mean(FillRow::Linear), mean(FillRow::Hold)) {
             let met = spn <= 0.5 * hold && spn <= linear && (object != Object::Cable || spn <= 2e-3);
+            let ticks = |row: FillRow| mean_of(of(row).iter().map(|r| Some(filled_ticks(r) as f64))).unwrap_or(0.0);
             bars.push(format!(
-                "{}: SPN fill error {:.2} mm, {:.2}× hold's and {:.2}× the linear model's (bars: 0.5× hold, 1× linear{}){}",
+                "{}: SPN fill error {:.2} mm, {:.2}× hold's and {:.2}× the linear model's (bars: 0.5× hold, 1× linear{}){}{}",
                 object.experiment(),
                 spn * 1e3,
                 spn / hold,
                 spn / linear,
                 if object == Object::Cable { ", 2 mm" } else { "" },
-                if met { "" } else { ", **not met**" }
+                if met { "" } else { ", **not met**" },
+                if ticks(FillRow::Hold) < ticks(FillRow::Spn) {
+                    format!(
+                        "; hold's error is over its first {:.0} occluded ticks only, the SPN's over {:.0}",
+                        ticks(FillRow::Hold),
+                        ticks(FillRow::Spn)
+                    )
+                } else {
+                    String::new()
+                }
             ));
         }
     }
