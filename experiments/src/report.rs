@@ -560,6 +560,11 @@ impl FillRow {
     }
 }
 
+/// The first servo tick at which the run's true (clear-view) error is under its threshold.
+fn reached(r: &RunResult) -> Option<usize> {
+    r.trace.iter().position(|t| t.true_error < r.metrics.threshold)
+}
+
 /// The occluded ticks of a run that have a fill error: those on which the camera edge
 /// published a fused shape.
 fn filled_ticks(r: &RunResult) -> usize {
@@ -584,11 +589,14 @@ fn fill_section(runs: &[RunResult], out: &Path) -> anyhow::Result<String> {
          seeds. Fill error: the mean distance of the hidden points, as fused, from the same points of the clear view, \
          over the occluded ticks. Occluded gap: the mean |planner's error − clear-view error| over the occluded ticks, \
          and exit jump: the largest jump of the planner's error at an exit of the occluder, both as fractions of \
-         ‖s*−s_0‖. T_max ÷ clear: per seed, against the same seed's clear-view run, where both converged. Filled \
+         ‖s*−s_0‖. T_max ÷ clear: per seed, against the same seed's clear-view run, where both converged; the planner \
+         declares Done only on fully visible frames, so an occluded run's T_max cannot end before the occluder \
+         leaves. Reached ÷ clear: the same for the first tick at which the true (clear-view) error falls under the \
+         threshold, where both runs reach it. Filled \
          ticks: the occluded ticks with a fused shape, which the fill error is the mean over (a held shape is \
          published for the camera edge's `max_consecutive_holds` frames in a row, then none until the object is seen \
-         whole). Means ± sd over the seeds.\n\n| object | fill | converged | T_max | T_max ÷ clear | filled ticks | \
-         fill error mm | occluded gap % | exit jump % | fallback ticks |\n|---|---|---|---|---|---|---|---|---|---|\n",
+         whole). Means ± sd over the seeds.\n\n| object | fill | converged | T_max | T_max ÷ clear | reached ÷ clear | \
+         filled ticks | fill error mm | occluded gap % | exit jump % | fallback ticks |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     let mut bars = Vec::new();
     let mut panels = Vec::new();
@@ -602,6 +610,7 @@ fn fill_section(runs: &[RunResult], out: &Path) -> anyhow::Result<String> {
         let clear_ticks = |seed: u64| {
             of(FillRow::Clear).iter().find(|r| r.scenario.seed == seed && r.metrics.converged).map(|r| r.metrics.t_max as f64)
         };
+        let clear_reached = |seed: u64| of(FillRow::Clear).iter().find(|r| r.scenario.seed == seed).and_then(|r| reached(r));
         let mut fill_means = Vec::new();
         for row in FillRow::ALL {
             let rs = of(row);
@@ -613,16 +622,18 @@ fn fill_section(runs: &[RunResult], out: &Path) -> anyhow::Result<String> {
                 let clear = clear_ticks(r.scenario.seed)?;
                 r.metrics.converged.then(|| r.metrics.t_max as f64 / clear)
             });
+            let reached_ratio = values(&|r| Some(reached(r)? as f64 / clear_reached(r.scenario.seed)? as f64));
             let occluded = row != FillRow::Clear;
             let _ = writeln!(
                 md,
-                "| {} | {} | {} of {} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} of {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 object.experiment(),
                 row.label(),
                 rs.iter().filter(|r| r.metrics.converged).count(),
                 rs.len(),
                 fmt_mean_sd(&values(&|r| r.metrics.converged.then_some(r.metrics.t_max as f64)), 0),
                 if occluded { fmt_mean_sd(&ratio, 2) } else { "1".into() },
+                if occluded { fmt_mean_sd(&reached_ratio, 2) } else { "1".into() },
                 if occluded { fmt_mean_sd(&values(&|r| Some(filled_ticks(r) as f64)), 0) } else { "–".into() },
                 if occluded { fmt_mean_sd(&values(&|r| r.metrics.fill_error_mean_m.map(|v| v * 1e3)), 2) } else { "–".into() },
                 if occluded { fmt_mean_sd(&values(&|r| r.metrics.occluded_error_gap.map(|v| v * 1e2)), 1) } else { "–".into() },
@@ -636,14 +647,17 @@ fn fill_section(runs: &[RunResult], out: &Path) -> anyhow::Result<String> {
                 panels.push((object, format!("{} (seed {})", row.label(), first.scenario.seed), line));
             }
             if row == FillRow::Spn {
-                let mean_ratio = (!ratio.is_empty()).then(|| ratio.iter().sum::<f64>() / ratio.len() as f64);
-                bars.push(match mean_ratio {
-                    Some(m) => format!(
-                        "{}: the SPN's occluded run took {m:.2}× the clear view's ticks (bar 1.2×){}",
+                let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+                let verdict = |m: f64| if m <= 1.2 { "" } else { ", **above the bar**" };
+                bars.push(match (mean(&ratio), mean(&reached_ratio)) {
+                    (Some(m), Some(q)) => format!(
+                        "{}: the SPN's occluded run took {m:.2}× the clear view's ticks to converge (bar 1.2×){}, and \
+                         {q:.2}× its ticks to bring the true error under the threshold{}",
                         object.experiment(),
-                        if m <= 1.2 { "" } else { ", **above the bar**" }
+                        verdict(m),
+                        verdict(q)
                     ),
-                    None => format!("{}: no seed where both the SPN's and the clear view's runs converged", object.experiment()),
+                    _ => format!("{}: no seed where both the SPN's and the clear view's runs converged", object.experiment()),
                 });
             }
         }
