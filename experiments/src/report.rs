@@ -580,7 +580,7 @@ fn mean_of(values: impl Iterator<Item = Option<f64>>) -> Option<f64> {
 /// The report's occlusion-compensation section: per object and fill, over the seeds, how
 /// far the fill was from the clear view, how the planner's error differed from the
 /// clear-view error while covered, the error's jump at the occluder's exit and the ticks
-/// to converge against the same seed's clear-view run; the bars checked on the
+/// to converge against the same seed's clear-view run; the goals for occlusion compensation checked on the
 /// means; and the fill error against the tick for the first seed (`fill-error.png`).
 fn fill_section(runs: &[RunResult], out: &Path) -> anyhow::Result<String> {
     let mut md = String::from(
