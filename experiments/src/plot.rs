@@ -343,12 +343,12 @@ pub fn fig18(
     Ok(())
 }
 
+/// One line of [`fill_error`]: its object, its name and its (servo tick, mm) points.
+pub type FillLine = (crate::scenario::Object, String, Vec<(f64, f64)>);
+
 /// The fill error against the servo tick: one panel per object, one named line per fill
 /// (ticks without hidden points are left out).
-pub fn fill_error(
-    lines: &[(crate::scenario::Object, String, Vec<(f64, f64)>)],
-    path: &Path,
-) -> anyhow::Result<()> {
+pub fn fill_error(lines: &[FillLine], path: &Path) -> anyhow::Result<()> {
     ensure_font()?;
     let mut objects: Vec<crate::scenario::Object> = Vec::new();
     for (o, ..) in lines {

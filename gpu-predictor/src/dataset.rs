@@ -105,15 +105,17 @@ pub fn split_in_runs(
         validation[run] = true;
         taken += run_len.min(samples.len() - run * run_len);
     }
-    let (val, train): (Vec<(usize, &Sample)>, Vec<(usize, &Sample)>) =
-        samples.iter().enumerate().partition(|(i, _)| validation[i / run_len]);
+    let (mut train, mut val) = (Vec::new(), Vec::new());
+    for (i, s) in samples.iter().enumerate() {
+        if validation[i / run_len] { val.push(s.clone()) } else { train.push(s.clone()) }
+    }
     if train.is_empty() {
         return Err(PredictorError::InvalidDataset(format!(
             "{} samples in runs of {run_len} leave none to train on",
             samples.len()
         )));
     }
-    Ok((train.into_iter().map(|(_, s)| s.clone()).collect(), val.into_iter().map(|(_, s)| s.clone()).collect()))
+    Ok((train, val))
 }
 
 fn validation_count(len: usize, validation_fraction: f64) -> Result<usize> {

@@ -128,7 +128,7 @@ fn rollout_loss(net: &SpnNet, s: &Split, idx: &Tensor, steps: usize, gain: f64, 
         let low = mid.narrow(2, 0, n_low);
         let m_step = net.forward_t(&high, &mid, &low, train);
         shape = shape + s.base_step.index_select(0, &at) + m_step * gain;
-        loss = loss + mre_loss(&(&shape / gain), &(s.c_next.index_select(0, &at) / gain));
+        loss = &loss + mre_loss(&(&shape / gain), &(s.c_next.index_select(0, &at) / gain));
     }
     (loss / steps as f64, m)
 }
