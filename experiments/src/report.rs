@@ -647,7 +647,7 @@ fn fill_section(runs: &[RunResult], out: &Path) -> anyhow::Result<String> {
                 panels.push((object, format!("{} (seed {})", row.label(), first.scenario.seed), line));
             }
             if row == FillRow::Spn {
-                let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+                let mean = |v: &[f64]| mean_of(v.iter().copied().map(Some));
                 let verdict = |m: f64| if m <= 1.2 { "" } else { ", **above the bar**" };
                 bars.push(match (mean(&ratio), mean(&reached_ratio)) {
                     (Some(m), Some(q)) => format!(

@@ -279,6 +279,9 @@ pub struct NetInputs {
     pub low: Tensor,
     /// The normalised T^high as B×N×3, for residual prediction and the discriminator.
     pub t_high: Tensor,
+    /// Where T^mid takes each of its columns from in T^high, per batch entry (B·N/δ
+    /// indices, row-major): the farthest-point order the inputs were built with.
+    pub mid_order: Vec<i64>,
 }
 
 /// Builds T, Λ = 1⊗r_kᵀ and Σ = 1⊗u_kᵀ at three resolutions (§IV-A), normalised.
@@ -298,6 +301,7 @@ pub fn build_inputs(
     let mut mid = vec![0f32; b * 9 * n_mid];
     let mut low = vec![0f32; b * 9 * n_low];
     let mut t_high = vec![0f32; b * n * 3];
+    let mut mid_order = Vec::with_capacity(b * n_mid);
     for (s, inp) in inputs.iter().enumerate() {
         inp.validate(n)?;
         let order = fps_order(&inp.c_k, config)?;
@@ -320,6 +324,7 @@ pub fn build_inputs(
         }
         for (j, &i) in order.iter().take(n_mid).enumerate() {
             fill(&mut mid, n_mid, j, &inp.c_k[i]);
+            mid_order.push(i as i64);
         }
         for (j, &i) in order.iter().take(n_low).enumerate() {
             fill(&mut low, n_low, j, &inp.c_k[i]);
@@ -334,6 +339,7 @@ pub fn build_inputs(
         mid: t(&mid, &[b, 9, n_mid])?,
         low: t(&low, &[b, 9, n_low])?,
         t_high: t(&t_high, &[b, n, 3])?,
+        mid_order,
     })
 }
 

@@ -9,7 +9,7 @@ use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::config::{ResidualBase, SpnConfig, INPUT_CHANNELS};
 use crate::dataset::{
-    build_inputs, build_targets, fit_normalisation, fps_order, mean_point_error, rollout_starts, split,
+    build_inputs, build_targets, fit_normalisation, mean_point_error, rollout_starts, split,
     split_in_runs, Base, PredictInput, Sample,
 };
 use crate::eval::LinearJacobian;
@@ -180,14 +180,10 @@ fn prepare(
     };
     let target = build_targets(&refs, config, norm, base, device)?;
     let starts: Vec<i64> = rollout_starts(samples, steps).into_iter().map(|i| i as i64).collect();
-    let mut order = Vec::with_capacity(samples.len() * config.n_mid());
-    for s in samples {
-        order.extend(fps_order(&s.input.c_k, config)?.into_iter().take(config.n_mid()).map(|i| i as i64));
-    }
     Ok(Split {
         base_step: &t_base - &x.t_high,
         c_next: &t_base + &target * residual_gain,
-        order: Tensor::f_from_slice(&order)?.f_view([samples.len() as i64, config.n_mid() as i64])?.f_to_device(device)?,
+        order: Tensor::f_from_slice(&x.mid_order)?.f_view([samples.len() as i64, config.n_mid() as i64])?.f_to_device(device)?,
         starts: Tensor::f_from_slice(&starts)?.f_to_device(device)?,
         high: x.high,
         mid: x.mid,
@@ -292,10 +288,10 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
             }
             let idx = perm.narrow(0, start, len);
             start += len;
-            let t_base = tr.t_base.index_select(0, &idx);
-            let target = tr.target.index_select(0, &idx);
             let (l_mre, m) = rollout_loss(&net, &tr, &idx, steps, residual_gain, true);
             let loss = if zeta_adv > 0.0 {
+                let t_base = tr.t_base.index_select(0, &idx);
+                let target = tr.target.index_select(0, &idx);
                 // Discriminator step on real vs (detached) predicted shapes, eq. (58).
                 let real = as_shape(&target, &t_base, config, residual_gain);
                 let fake = as_shape(&m, &t_base, config, residual_gain);
