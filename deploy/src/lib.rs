@@ -12,3 +12,4 @@ pub mod ros2;
 pub mod stack;
 pub mod target;
 pub mod topic;
+pub mod workspace;

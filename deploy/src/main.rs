@@ -12,6 +12,7 @@ use commands::beside::run_beside;
 use commands::demo::{demo, demo_predictor, distributed_demo};
 use commands::fit::fit;
 use commands::model::model;
+use commands::camera::camera;
 use commands::robot::robot;
 use commands::target::target;
 use commands::topic::topic;
@@ -79,6 +80,11 @@ enum Command {
     Robot {
         #[command(subcommand)]
         command: RobotCommand,
+    },
+    /// Camera set-up tools.
+    Camera {
+        #[command(subcommand)]
+        command: CameraCommand,
     },
     /// Train the shape prediction network on babbling data (runs `shapeservo-train`,
     /// installed beside this command; `shapeservo train --help` shows its options).
@@ -418,6 +424,40 @@ enum RobotCommand {
         #[command(flatten)]
         ports: UrPortArgs,
     },
+    /// Teach the workspace box by hand: put the arm in freedrive, record every TCP
+    /// position the controller streams (an RTDE session that writes no register) until
+    /// Enter is pressed or SECONDS pass, and print the box: their extent, shrunk by
+    /// MARGIN on every side. With --write it becomes CONFIG's `safety.workspace`. Stop
+    /// the robot edge first, and start `robot bringup` again afterwards.
+    TeachWorkspace {
+        /// The robot edge's node configuration (a `ur_rtde` driver): the controller's
+        /// address, and the file --write updates.
+        #[arg(long, value_name = "CONFIG.json")]
+        config: std::path::PathBuf,
+        /// The controller, instead of the configuration's host.
+        #[arg(long)]
+        host: Option<String>,
+        /// The controller's RTDE port, instead of the configuration's.
+        #[arg(long)]
+        rtde_port: Option<u16>,
+        /// The longest the arm stays in freedrive and is recorded.
+        #[arg(long, default_value_t = 120.0)]
+        seconds: f64,
+        /// How far inside the positions reached the box's faces lie (m).
+        #[arg(long, default_value_t = 0.0)]
+        margin_m: f64,
+        /// The smallest span the box may have on any axis, margins aside (m).
+        #[arg(long, default_value_t = 0.02)]
+        min_span_m: f64,
+        /// Send no freedrive program: the arm is already in freedrive, or moved another way.
+        #[arg(long)]
+        no_freedrive: bool,
+        /// Write the box into CONFIG (only its workspace object changes).
+        #[arg(long)]
+        write: bool,
+        #[command(flatten)]
+        ports: UrPortArgs,
+    },
     /// Hold a UR arm in freedrive for SECONDS, so that it can be moved by hand; the
     /// program ends by itself (start `robot bringup` again afterwards).
     Freedrive {
@@ -427,6 +467,28 @@ enum RobotCommand {
         seconds: f64,
         #[command(flatten)]
         ports: UrPortArgs,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum CameraCommand {
+    /// Propose a colour threshold for the camera config from a box drawn around the object
+    /// (or marker, or occluder) in one recorded frame, and write its mask for checking by
+    /// eye. Prints the range (an `HsvRange`, for `extraction.object`, `marker` or
+    /// `occluder.hsv`) with how much of the box it takes and how much outside it.
+    Tune {
+        /// A replay folder (`edge-camera --record DIR`).
+        #[arg(long, value_name = "DIR")]
+        replay: std::path::PathBuf,
+        /// Which frame of it (its position in the folder, from 0).
+        #[arg(long, default_value_t = 0)]
+        frame: usize,
+        /// The box, in pixels: left, top, width, height.
+        #[arg(long, value_name = "X,Y,W,H")]
+        region: String,
+        /// Where the mask (`mask.png`) and the overlay (`overlay.png`) go.
+        #[arg(long, value_name = "DIR")]
+        masks: Option<std::path::PathBuf>,
     },
 }
 
@@ -591,6 +653,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Fit { spec, table3, print_spec } => fit(spec, table3, print_spec),
         Command::Viz { args } => run_beside("shapeservo-viz", "shapeservo-viz", &args),
         Command::Robot { command } => robot(command).await,
+        Command::Camera { command } => camera(command),
         Command::Target { command } => target(command).await,
         Command::Train { args } => run_beside("shapeservo-train", "shapeservo-gpu-predictor", &args),
         Command::Experiment { args } => run_beside("shapeservo-experiment", "shapeservo-experiments", &args),

@@ -54,8 +54,13 @@ impl Intrinsics {
 #[derive(Debug, Clone, PartialEq)]
 pub struct RgbdFrame {
     pub seq: u64,
-    /// Capture time in nanoseconds, in the source's clock.
+    /// Capture time in nanoseconds: the source's own until the node stamps each frame
+    /// with the host's clock on arrival (every observation carries that one).
     pub timestamp_ns: u64,
+    /// Capture time on the device's clock, where the source has one (a RealSense's
+    /// frame timestamp, the sim's world time), kept beside the host's: it shows frames
+    /// the device dropped and the host's delivery jitter, which the host clock hides.
+    pub device_timestamp_ns: Option<u64>,
     pub width: u32,
     pub height: u32,
     pub rgb: Vec<u8>,
@@ -71,6 +76,9 @@ pub struct RgbdFrame {
 pub struct FrameMeta {
     pub seq: u64,
     pub timestamp_ns: u64,
+    /// Absent in recordings of sources without a device clock, and in older recordings.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub device_timestamp_ns: Option<u64>,
     pub width: u32,
     pub height: u32,
     pub intrinsics: Intrinsics,
@@ -83,6 +91,7 @@ impl RgbdFrame {
         let frame = Self {
             seq: meta.seq,
             timestamp_ns: meta.timestamp_ns,
+            device_timestamp_ns: meta.device_timestamp_ns,
             width: meta.width,
             height: meta.height,
             rgb,
@@ -98,6 +107,7 @@ impl RgbdFrame {
         FrameMeta {
             seq: self.seq,
             timestamp_ns: self.timestamp_ns,
+            device_timestamp_ns: self.device_timestamp_ns,
             width: self.width,
             height: self.height,
             intrinsics: self.intrinsics,

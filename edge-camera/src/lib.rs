@@ -21,6 +21,7 @@ pub mod realsense;
 mod replay;
 mod sim_source;
 mod skeleton;
+pub mod tune;
 
 pub use config::{ExtractionConfig, OccluderConfig, ShapeSpec};
 pub use error::CameraError;

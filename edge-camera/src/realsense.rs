@@ -109,12 +109,14 @@ impl RealSenseSource {
                 }
             }
         }
-        // The device clock is in milliseconds.
-        let timestamp_ns = (color.timestamp().max(0.0) * 1e6) as u64;
+        // The device clock is in milliseconds; the host's is read as the frame is taken.
+        let device_ns = (color.timestamp().max(0.0) * 1e6) as u64;
+        let timestamp_ns = shapeservo_protocol::now_ns();
         RgbdFrame::new(
             FrameMeta {
                 seq: self.seq,
                 timestamp_ns,
+                device_timestamp_ns: Some(device_ns),
                 width: u32::try_from(w).map_err(|_| CameraError::InvalidFrame("width overflows".into()))?,
                 height: u32::try_from(h).map_err(|_| CameraError::InvalidFrame("height overflows".into()))?,
                 intrinsics,

@@ -75,7 +75,11 @@ impl SimSource {
     }
 
     fn to_frame(&self, r: &RenderedFrame) -> Result<RgbdFrame, CameraError> {
-        rendered_to_frame(r, self.seq, (self.world.time_s().max(0.0) * 1e9) as u64)
+        let world_ns = (self.world.time_s().max(0.0) * 1e9) as u64;
+        let mut frame = rendered_to_frame(r, self.seq, world_ns)?;
+        // The sim's world time is this camera's device clock.
+        frame.device_timestamp_ns = Some(world_ns);
+        Ok(frame)
     }
 }
 
@@ -86,6 +90,7 @@ pub fn rendered_to_frame(r: &RenderedFrame, seq: u64, timestamp_ns: u64) -> Resu
         FrameMeta {
             seq,
             timestamp_ns,
+            device_timestamp_ns: None,
             width: r.width,
             height: r.height,
             intrinsics: Intrinsics { fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy },

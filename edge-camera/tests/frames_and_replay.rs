@@ -8,7 +8,7 @@ use shapeservo_edge_camera::{
 };
 
 fn meta(w: u32, h: u32) -> FrameMeta {
-    FrameMeta { seq: 3, timestamp_ns: 42, width: w, height: h, intrinsics: intrinsics(), depth_scale_m: 0.001 }
+    FrameMeta { seq: 3, timestamp_ns: 42, device_timestamp_ns: None, width: w, height: h, intrinsics: intrinsics(), depth_scale_m: 0.001 }
 }
 
 fn tmpdir(name: &str) -> std::path::PathBuf {
@@ -72,12 +72,15 @@ fn deproject_and_project_round_trip() {
 fn recording_round_trips_and_bad_frames_are_skipped() {
     let dir = tmpdir("roundtrip");
     let mut writer = RecordingWriter::create(&dir).unwrap();
-    let a = cable_scene().frame(0);
+    // Frame a was stamped by its device's clock too; that stamp is recorded beside the host's.
+    let mut a = cable_scene().frame(0);
+    a.device_timestamp_ns = Some(123_456_789);
     let mut b = Scene::new().frame(1);
     b.depth_mm[7] = 65535;
     assert_eq!(writer.write(&a).unwrap(), 0);
     assert_eq!(writer.write(&b).unwrap(), 1);
     assert_eq!(writer.write(&a).unwrap(), 2);
+    assert!(std::fs::read_to_string(dir.join("frame_000000.json")).unwrap().contains("\"device_timestamp_ns\": 123456789"));
     // Corrupt the recording: frame 1 loses its depth, frame 2's metadata lies about the size.
     std::fs::remove_file(dir.join("frame_000001.depth.png")).unwrap();
     let meta2 = dir.join("frame_000002.json");
@@ -114,6 +117,8 @@ fn a_recorded_source_writes_what_it_passes_on_and_a_looping_replay_numbers_its_l
     let passed: Vec<RgbdFrame> = std::iter::from_fn(|| recorded.next_frame().unwrap()).collect();
     // The limit ends the stream after three frames, each written as it passed.
     assert_eq!(passed.iter().map(|f| f.seq).collect::<Vec<_>>(), [11, 12, 13]);
+    // Frames without a device clock are written as before it existed, and load.
+    assert!(!std::fs::read_to_string(dir.join("frame_000000.json")).unwrap().contains("device_timestamp_ns"));
     let mut replay = ReplaySource::open(&dir).unwrap();
     assert_eq!(replay.len(), 3);
     for frame in &passed {

@@ -37,7 +37,7 @@ impl WorkspaceBox {
         (0..3).all(|i| r[i] >= self.min_m[i] - tol_m && r[i] <= self.max_m[i] + tol_m)
     }
 
-    fn validate(&self) -> Result<(), RobotError> {
+    pub(crate) fn validate(&self) -> Result<(), RobotError> {
         for i in 0..3 {
             let (lo, hi) = (self.min_m[i], self.max_m[i]);
             if !lo.is_finite() || !hi.is_finite() {

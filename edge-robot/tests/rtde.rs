@@ -96,6 +96,8 @@ fn handshake_faults_give_clear_errors() {
         (HandshakeFault::InputsInUse, "IN_USE"),
         (HandshakeFault::RejectStart, "refused to start"),
         (HandshakeFault::SilentOnSetup, "timed out while setting up outputs"),
+        (HandshakeFault::WrongReplyType, "unexpected package type 'I' while setting up outputs"),
+        (HandshakeFault::DataBeforeStartReply, "unexpected package type 'U' while starting the stream"),
     ];
     for (fault, needle) in cases {
         with_timeout(LIMIT, move || {
@@ -315,6 +317,7 @@ fn malformed_packages_give_clear_errors_and_the_driver_recovers() {
         (StreamFault::Garbage, ""),
         (StreamFault::Stall, "timed out"),
         (StreamFault::UnpromptedReply, "unexpected package type 'S'"),
+        (StreamFault::OutOfOrder, "data package out of order"),
     ];
     for (fault, needle) in cases {
         with_timeout(LIMIT, move || {
@@ -330,7 +333,9 @@ fn malformed_packages_give_clear_errors_and_the_driver_recovers() {
             assert!(err.to_string().contains(needle), "{fault:?}: `{err}` lacks `{needle}`");
             match fault {
                 StreamFault::Stall => assert!(matches!(err, RobotError::Timeout(_)), "{err}"),
-                StreamFault::UnpromptedReply => assert!(matches!(err, RobotError::Protocol(_)), "{err}"),
+                StreamFault::UnpromptedReply | StreamFault::OutOfOrder => {
+                    assert!(matches!(err, RobotError::Protocol(_)), "{err}")
+                }
                 _ => assert!(
                     matches!(err, RobotError::Malformed(_) | RobotError::ConnectionClosed(_)),
                     "{fault:?}: {err}"
@@ -413,4 +418,32 @@ fn a_frozen_controller_clock_or_a_jumping_pose_stops_the_arm() {
         assert!(jumping.wait_for(Duration::from_secs(2), |s| s.last_input.map(|i| i.1) == Some(0)), "the arm was not stopped");
         assert!(driver.is_connected(), "a pose jump keeps the link");
     });
+}
+
+/// The test controller reads the client's bytes with its own codec, so a package that
+/// breaks the guide's layout is caught there and reported, not taken on trust.
+#[test]
+fn the_test_controller_reports_packages_that_break_the_layout() {
+    use std::io::Write;
+    let cases: [(&[u8], &str); 3] = [
+        // A protocol version request with a third payload byte.
+        (&[0x00, 0x06, 0x56, 0x00, 0x02, 0x00], "protocol version request of 3 bytes"),
+        // A size field of 2, below the header it is part of.
+        (&[0x00, 0x02, 0x56], "below its own 3-byte header"),
+        // Input data before any input setup.
+        (&[0x00, 0x04, 0x55, 0x01], "input data before input setup"),
+    ];
+    for (bytes, needle) in cases {
+        with_timeout(LIMIT, move || {
+            let server = server(ControllerModel::ESeries, vec![]);
+            let mut socket = std::net::TcpStream::connect(server.addr()).unwrap();
+            socket.write_all(bytes).unwrap();
+            assert!(
+                server.wait_for(Duration::from_secs(5), |s| !s.client_errors.is_empty()),
+                "{needle}: nothing reported"
+            );
+            let errors = server.snapshot().client_errors;
+            assert!(errors[0].contains(needle), "`{}` lacks `{needle}`", errors[0]);
+        });
+    }
 }

@@ -122,7 +122,7 @@ impl Scene {
     pub fn frame(&self, seq: u64) -> RgbdFrame {
         let depth_mm = self.depth_m.iter().map(|z| (z * 1000.0).round() as u16).collect();
         RgbdFrame::new(
-            FrameMeta { seq, timestamp_ns: seq * 100_000_000, width: W, height: H, intrinsics: intrinsics(), depth_scale_m: 0.001 },
+            FrameMeta { seq, timestamp_ns: seq * 100_000_000, device_timestamp_ns: None, width: W, height: H, intrinsics: intrinsics(), depth_scale_m: 0.001 },
             self.rgb.clone(),
             depth_mm,
         )

@@ -122,6 +122,10 @@ pub struct RtdeClient {
     inputs: Recipe,
     latest: Option<UrState>,
     data_packages: u64,
+    /// An observer sets up no inputs and writes no register.
+    observer: bool,
+    /// Every state decoded since the last [`RtdeClient::take_states`], kept by observers.
+    states: Vec<UrState>,
 }
 
 impl RtdeClient {
@@ -129,6 +133,18 @@ impl RtdeClient {
     /// protocol v2, controller version, output setup at the requested (or
     /// maximum) frequency, input setup, start.
     pub fn connect(config: &RtdeConfig) -> Result<Self, RobotError> {
+        Self::open(config, false)
+    }
+
+    /// Connects as an observer: the outputs only, with no input recipe, so the session
+    /// writes no register and leaves the input registers to another client (the robot
+    /// edge, or none while the arm is in freedrive). Every decoded state is kept for
+    /// [`RtdeClient::take_states`].
+    pub fn connect_observer(config: &RtdeConfig) -> Result<Self, RobotError> {
+        Self::open(config, true)
+    }
+
+    fn open(config: &RtdeConfig, observer: bool) -> Result<Self, RobotError> {
         config.validate()?;
         let addrs: Vec<SocketAddr> = (config.host.as_str(), config.port)
             .to_socket_addrs()
@@ -138,7 +154,7 @@ impl RtdeClient {
         let mut last_error = None;
         for addr in addrs {
             match TcpStream::connect_timeout(&addr, connect_timeout) {
-                Ok(stream) => return Self::handshake(stream, config),
+                Ok(stream) => return Self::handshake(stream, config, observer),
                 Err(e) => last_error = Some(e),
             }
         }
@@ -148,7 +164,7 @@ impl RtdeClient {
         })
     }
 
-    fn handshake(stream: TcpStream, config: &RtdeConfig) -> Result<Self, RobotError> {
+    fn handshake(stream: TcpStream, config: &RtdeConfig, observer: bool) -> Result<Self, RobotError> {
         let io_timeout = Duration::from_secs_f64(config.io_timeout_s);
         stream.set_nodelay(true).map_err(|e| RobotError::io("setting TCP_NODELAY", e))?;
         stream
@@ -164,6 +180,8 @@ impl RtdeClient {
             inputs: Recipe { id: 0, names: Vec::new(), types: Vec::new() },
             latest: None,
             data_packages: 0,
+            observer,
+            states: Vec::new(),
         };
 
         let reply = client.request(
@@ -198,14 +216,16 @@ impl RtdeClient {
         )?;
         client.outputs = recipe_from_reply(&reply, &OUTPUT_NAMES, &OUTPUT_TYPES, "output")?;
 
-        let input_names = input_names(config.input_register_base);
-        let input_refs: Vec<&str> = input_names.iter().map(String::as_str).collect();
-        let reply = client.request(
-            wire::CONTROL_PACKAGE_SETUP_INPUTS,
-            &wire::encode_setup_inputs(&input_refs),
-            "setting up inputs",
-        )?;
-        client.inputs = recipe_from_reply(&reply, &input_refs, &INPUT_TYPES, "input")?;
+        if !observer {
+            let input_names = input_names(config.input_register_base);
+            let input_refs: Vec<&str> = input_names.iter().map(String::as_str).collect();
+            let reply = client.request(
+                wire::CONTROL_PACKAGE_SETUP_INPUTS,
+                &wire::encode_setup_inputs(&input_refs),
+                "setting up inputs",
+            )?;
+            client.inputs = recipe_from_reply(&reply, &input_refs, &INPUT_TYPES, "input")?;
+        }
 
         let reply = client.request(wire::CONTROL_PACKAGE_START, &[], "starting the stream")?;
         if !wire::decode_accepted(&reply, "start reply")? {
@@ -214,8 +234,10 @@ impl RtdeClient {
         // Registers keep their last value across sessions, so the first input
         // of every session is "stop" (mode 0, zero twist): a reconnect never
         // resumes the velocity of the session that died.
-        client.send_inputs(&Vector3::zeros(), 0)?;
-        tracing::info!(controller = %client.controller, frequency_hz, "RTDE stream started");
+        if !observer {
+            client.send_inputs(&Vector3::zeros(), 0)?;
+        }
+        tracing::info!(controller = %client.controller, frequency_hz, observer, "RTDE stream started");
         Ok(client)
     }
 
@@ -237,6 +259,12 @@ impl RtdeClient {
     /// Latest state received, if any.
     pub fn latest(&self) -> Option<UrState> {
         self.latest
+    }
+
+    /// An observer's states received since the last call, oldest first (empty for a
+    /// session that writes inputs, which keeps only the latest).
+    pub fn take_states(&mut self) -> Vec<UrState> {
+        std::mem::take(&mut self.states)
     }
 
     /// Waits (up to the I/O timeout) for at least one new data package, then
@@ -295,7 +323,21 @@ impl RtdeClient {
         match package.kind {
             wire::DATA_PACKAGE => {
                 let values = self.outputs.decode_data(&package.payload)?;
-                self.latest = Some(UrState::from_values(&values)?);
+                let state = UrState::from_values(&values)?;
+                // The controller stamps its packages with its own monotonic clock: one
+                // stamped before its predecessor is not a state of this stream.
+                if let Some(previous) = self.latest
+                    && state.timestamp_s < previous.timestamp_s
+                {
+                    return Err(RobotError::Protocol(format!(
+                        "data package out of order: stamped {:.3} s, after one stamped {:.3} s",
+                        state.timestamp_s, previous.timestamp_s
+                    )));
+                }
+                self.latest = Some(state);
+                if self.observer {
+                    self.states.push(state);
+                }
                 self.data_packages += 1;
                 Ok(())
             }
@@ -309,6 +351,9 @@ impl RtdeClient {
 
     /// Writes the speedl twist registers and the mode/heartbeat word.
     pub fn send_inputs(&mut self, linear_mps: &Vector3<f64>, mode: i32) -> Result<(), RobotError> {
+        if self.observer {
+            return Err(RobotError::Protocol("an observer session writes no input register".into()));
+        }
         if !linear_mps.iter().all(|v| v.is_finite()) {
             return Err(RobotError::NonFinite("RTDE input velocity"));
         }
@@ -426,6 +471,9 @@ impl Drop for RtdeClient {
     fn drop(&mut self) {
         // Best effort: leave the registers at "stop" so the controller-side
         // program halts even before its own heartbeat check fires.
+        if self.observer {
+            return;
+        }
         if let Err(e) = self.send_inputs(&Vector3::zeros(), 0) {
             tracing::debug!(error = %e, "could not zero RTDE inputs on close");
         }

@@ -1,8 +1,9 @@
 //! RTDE byte layout, as documented by Universal Robots: every package is
 //! `u16 size (big-endian, header included) | u8 type | payload`, and every
 //! number in a payload is big-endian. This module only encodes and decodes;
-//! it does no I/O, so the client and the test server share it and it can be
-//! checked byte for byte.
+//! it does no I/O, so it can be checked byte for byte (`tests/rtde_bytes.rs` holds
+//! fixtures transcribed from UR's RTDE guide). The test server does not use it: it has
+//! its own codec (`testing::controller_wire`).
 
 use crate::error::RobotError;
 

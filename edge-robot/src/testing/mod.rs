@@ -1,7 +1,8 @@
 //! A protocol-level RTDE server for tests (feature `testing`).
 //!
-//! It speaks RTDE v2 as documented (the byte layout of [`crate::rtde::wire`],
-//! whose encoders are themselves checked against hand-written bytes), plays
+//! It speaks RTDE v2 through its own codec ([`controller_wire`]), written from
+//! UR's RTDE guide apart from the client's [`crate::rtde::wire`], so that the two
+//! meet only on the socket and an encoding mistake on either side shows. It plays
 //! a CB3 (125 Hz) or e-Series (500 Hz) controller, emulates the
 //! `urscript/shapeservo_speedl.script` program on a kinematic TCP, and can
 //! misbehave on purpose: refuse the handshake, send malformed or truncated
@@ -17,10 +18,17 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use crate::config::{ReconnectPolicy, RtdeConfig};
-use crate::rtde::client::{ROBOT_MODE_RUNNING, RUNTIME_STATE_PLAYING, SAFETY_MODE_NORMAL};
-use crate::rtde::wire::{
-    self, ControllerVersion, FieldType, FieldValue, PackageBuffer, Recipe, TextLevel, TextMessage,
-};
+
+pub mod controller_wire;
+
+use controller_wire::{Deframer, Written, package_type as kind};
+
+/// `robot_mode` ROBOT_MODE_RUNNING, from the guide's list of robot modes.
+const ROBOT_MODE_RUNNING: i32 = 7;
+/// `safety_mode` SAFETY_MODE_NORMAL.
+const SAFETY_MODE_NORMAL: i32 = 1;
+/// `runtime_state` PLAYING.
+const RUNTIME_STATE_PLAYING: u32 = 2;
 
 /// Which controller generation the server plays.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -32,13 +40,20 @@ pub enum ControllerModel {
 }
 
 impl ControllerModel {
-    /// The version the server reports.
-    pub fn version(self) -> ControllerVersion {
+    /// The version the server reports: major, minor, bugfix, build.
+    pub fn version(self) -> [u32; 4] {
         match self {
-            ControllerModel::Cb3 => ControllerVersion { major: 3, minor: 15, bugfix: 8, build: 106339 },
-            ControllerModel::ESeries => {
-                ControllerVersion { major: 5, minor: 11, bugfix: 6, build: 108949 }
-            }
+            ControllerModel::Cb3 => [3, 15, 8, 106339],
+            ControllerModel::ESeries => [5, 11, 6, 108949],
+        }
+    }
+
+    /// The highest output frequency the controller streams at (Hz): 125 on a CB3,
+    /// 500 on an e-Series.
+    pub fn max_frequency_hz(self) -> f64 {
+        match self {
+            ControllerModel::Cb3 => 125.0,
+            ControllerModel::ESeries => 500.0,
         }
     }
 }
@@ -58,6 +73,10 @@ pub enum HandshakeFault {
     RejectStart,
     /// Never answer the output setup.
     SilentOnSetup,
+    /// Answer the output setup with a package of the input setup's type.
+    WrongReplyType,
+    /// Send a data package before the reply to the start request.
+    DataBeforeStartReply,
 }
 
 /// A misbehaviour once streaming, triggered after `after` data packages.
@@ -89,6 +108,8 @@ pub enum StreamFault {
     FrozenClock,
     /// Keep streaming valid packages, the TCP reported 0.1 m off in x from then on.
     PoseJump,
+    /// Send a valid data package stamped 10 ms before the previous one.
+    OutOfOrder,
 }
 
 /// What one connection (session) of the server does.
@@ -252,6 +273,11 @@ impl RtdeTestServer {
         s.runtime_state = runtime_state;
     }
 
+    /// Puts the TCP at `tcp_m`, as a hand moving the arm in freedrive would.
+    pub fn move_by_hand(&self, tcp_m: [f64; 3]) {
+        lock(&self.shared).snapshot.tcp_m = tcp_m;
+    }
+
     /// While set, new connections are accepted and closed at once, as a
     /// controller that is rebooting would.
     pub fn refuse_connections(&self, refuse: bool) {
@@ -314,56 +340,64 @@ fn serve(listener: TcpListener, config: TestServerConfig, shared: Arc<Mutex<Shar
     }
 }
 
-fn output_type(name: &str) -> Option<FieldType> {
+/// The type the guide's output table gives `name`, for the outputs the server knows.
+fn output_type(name: &str) -> Option<&'static str> {
     Some(match name {
-        "timestamp" => FieldType::Double,
-        "actual_TCP_pose" | "actual_TCP_speed" | "actual_q" | "actual_qd" | "target_TCP_pose" => {
-            FieldType::Vector6d
-        }
-        "robot_mode" | "safety_mode" => FieldType::Int32,
-        "runtime_state" | "robot_status_bits" | "safety_status_bits" => FieldType::Uint32,
-        "actual_digital_input_bits" | "actual_digital_output_bits" => FieldType::Uint64,
-        "speed_scaling" | "target_speed_fraction" => FieldType::Double,
+        "timestamp" | "speed_scaling" | "target_speed_fraction" => "DOUBLE",
+        "actual_TCP_pose" | "actual_TCP_speed" | "actual_q" | "actual_qd" | "target_TCP_pose" => "VECTOR6D",
+        "robot_mode" | "safety_mode" => "INT32",
+        "runtime_state" | "robot_status_bits" | "safety_status_bits" => "UINT32",
+        "actual_digital_input_bits" | "actual_digital_output_bits" => "UINT64",
         _ => return None,
     })
 }
 
-fn input_type(name: &str) -> Option<FieldType> {
+/// The type of an input register (`input_{double,int,bit}_register_N`, N < 48).
+fn input_type(name: &str) -> Option<&'static str> {
     let register = |prefix: &str| {
         name.strip_prefix(prefix)
             .and_then(|n| n.parse::<u32>().ok())
             .is_some_and(|n| n < 48)
     };
     if register("input_double_register_") {
-        Some(FieldType::Double)
+        Some("DOUBLE")
     } else if register("input_int_register_") {
-        Some(FieldType::Int32)
+        Some("INT32")
     } else if register("input_bit_register_") {
-        Some(FieldType::Bool)
+        Some("BOOL")
     } else {
         None
     }
 }
 
+/// A recipe the server has set up: its id and its variables with their types.
+#[derive(Debug, Clone)]
+struct Served {
+    id: u8,
+    fields: Vec<(String, &'static str)>,
+}
+
 struct Session<'a> {
     stream: TcpStream,
-    buffer: PackageBuffer,
+    buffer: Deframer,
     config: &'a TestServerConfig,
     plan: SessionPlan,
     shared: &'a Mutex<Shared>,
     stop: &'a AtomicBool,
     protocol_ok: bool,
-    outputs: Option<(Recipe, f64)>,
-    inputs: Option<Recipe>,
+    outputs: Option<(Served, f64)>,
+    inputs: Option<Served>,
     started: bool,
     sent_this_session: u64,
     inputs_this_session: u64,
-    registers: HashMap<String, FieldValue>,
+    registers: HashMap<String, Written>,
     last_heartbeat: i32,
     last_heartbeat_change: Instant,
     origin: Instant,
     /// The timestamp a `FrozenClock` fault keeps sending.
     frozen_at: Option<f64>,
+    /// The timestamp of the last data package sent.
+    last_stamp_s: f64,
     last_step: Instant,
     next_send: Instant,
 }
@@ -381,7 +415,7 @@ impl<'a> Session<'a> {
         let now = Instant::now();
         Self {
             stream,
-            buffer: PackageBuffer::new(),
+            buffer: Deframer::default(),
             config,
             plan,
             shared,
@@ -397,6 +431,7 @@ impl<'a> Session<'a> {
             last_heartbeat_change: now,
             origin: now,
             frozen_at: None,
+            last_stamp_s: 0.0,
             last_step: now,
             next_send: now,
         }
@@ -411,16 +446,16 @@ impl<'a> Session<'a> {
         while !self.stop.load(Ordering::SeqCst) {
             match self.stream.read(&mut chunk) {
                 Ok(0) => return Ok(()),
-                Ok(n) => self.buffer.push(&chunk[..n]),
+                Ok(n) => self.buffer.feed(&chunk[..n]),
                 Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
                 Err(e) if e.kind() == ErrorKind::Interrupted => {}
                 Err(e) => return Err(e.to_string()),
             }
             loop {
-                match self.buffer.next_package() {
-                    Ok(Some(p)) => self.handle(p.kind, &p.payload)?,
+                match self.buffer.pop() {
+                    Ok(Some((package_type, payload))) => self.handle(package_type, &payload)?,
                     Ok(None) => break,
-                    Err(e) => return self.client_error(e.to_string()),
+                    Err(e) => return self.client_error(e),
                 }
             }
             self.step_program();
@@ -436,8 +471,9 @@ impl<'a> Session<'a> {
         Err(what)
     }
 
-    fn send(&mut self, kind: u8, payload: &[u8]) -> SessionResult {
-        let bytes = wire::encode_package(kind, payload).map_err(|e| e.to_string())?;
+    fn send(&mut self, package_type: u8, payload: &[u8]) -> SessionResult {
+        let bytes = controller_wire::frame(package_type, payload)
+            .ok_or_else(|| format!("a {}-byte payload does not fit a package", payload.len()))?;
         self.send_raw(&bytes)
     }
 
@@ -445,127 +481,132 @@ impl<'a> Session<'a> {
         self.stream.write_all(bytes).map_err(|e| e.to_string())
     }
 
-    fn handle(&mut self, kind: u8, payload: &[u8]) -> SessionResult {
+    fn handle(&mut self, package_type: u8, payload: &[u8]) -> SessionResult {
         let fault = self.plan.handshake;
-        match kind {
-            wire::REQUEST_PROTOCOL_VERSION => {
-                let version = match payload {
-                    [a, b] => u16::from_be_bytes([*a, *b]),
-                    _ => return self.client_error("protocol version request is not 2 bytes".into()),
+        match package_type {
+            kind::REQUEST_PROTOCOL_VERSION => {
+                let version = match controller_wire::parse_protocol_request(payload) {
+                    Ok(v) => v,
+                    Err(e) => return self.client_error(e),
                 };
-                let ok = version == wire::PROTOCOL_VERSION
+                let ok = version == controller_wire::PROTOCOL_VERSION
                     && fault != Some(HandshakeFault::RejectProtocolVersion);
                 self.protocol_ok = ok;
-                self.send(kind, &[u8::from(ok)])
+                self.send(package_type, &controller_wire::accepted(ok))
             }
-            wire::GET_URCONTROL_VERSION => {
-                let mut reply = self.config.model.version().encode();
+            kind::GET_URCONTROL_VERSION => {
+                if !payload.is_empty() {
+                    return self.client_error("controller version request has a payload".into());
+                }
+                let mut reply = controller_wire::version_reply(self.config.model.version());
                 if fault == Some(HandshakeFault::TruncatedVersionReply) {
                     reply.pop();
                 }
-                self.send(kind, &reply)
+                self.send(package_type, &reply)
             }
-            wire::CONTROL_PACKAGE_SETUP_OUTPUTS => {
-                if fault == Some(HandshakeFault::SilentOnSetup) {
-                    return Ok(());
-                }
-                if !self.protocol_ok {
-                    return self.client_error("output setup before protocol v2 was agreed".into());
-                }
-                let (frequency, names) = match wire::decode_setup_outputs(payload) {
-                    Ok(v) => v,
-                    Err(e) => return self.client_error(e.to_string()),
-                };
-                lock(self.shared).snapshot.requested_frequency_hz = Some(frequency);
-                let max = self.config.model.version().max_frequency_hz();
-                if !(frequency > 0.0 && frequency <= max) {
-                    let text = TextMessage {
-                        message: format!("Requested frequency {frequency} Hz is out of range"),
-                        source: "RTDE".into(),
-                        level: TextLevel::Error,
-                    };
-                    self.send(wire::TEXT_MESSAGE, &text.encode())?;
-                    let not_found: Vec<&str> = names.iter().map(|_| "NOT_FOUND").collect();
-                    return self.send(kind, &wire::encode_setup_reply(0, &not_found));
-                }
-                let mut types = Vec::new();
-                let mut names_out = Vec::new();
-                let mut type_names = Vec::new();
-                for name in &names {
-                    let t = output_type(name).filter(|_| {
-                        !(fault == Some(HandshakeFault::MissingOutput) && name == "actual_TCP_pose")
-                    });
-                    type_names.push(t.map_or("NOT_FOUND", FieldType::name));
-                    if let Some(t) = t {
-                        types.push(t);
-                        names_out.push(name.clone());
-                    }
-                }
-                let complete = types.len() == names.len();
-                let id = if complete { 1 } else { 0 };
-                if complete {
-                    self.outputs = Some((Recipe { id, names: names_out, types }, frequency));
-                }
-                self.send(kind, &wire::encode_setup_reply(id, &type_names))
-            }
-            wire::CONTROL_PACKAGE_SETUP_INPUTS => {
-                let names = match wire::decode_setup_inputs(payload) {
-                    Ok(v) => v,
-                    Err(e) => return self.client_error(e.to_string()),
-                };
-                let mut types = Vec::new();
-                let mut type_names = Vec::new();
-                for name in &names {
-                    match input_type(name) {
-                        Some(_) if fault == Some(HandshakeFault::InputsInUse) => {
-                            type_names.push("IN_USE")
-                        }
-                        Some(t) => {
-                            types.push(t);
-                            type_names.push(t.name());
-                        }
-                        None => type_names.push("NOT_FOUND"),
-                    }
-                }
-                let complete = types.len() == names.len();
-                let id = if complete { 1 } else { 0 };
-                if complete {
-                    self.inputs = Some(Recipe { id, names, types });
-                }
-                self.send(kind, &wire::encode_setup_reply(id, &type_names))
-            }
-            wire::CONTROL_PACKAGE_START => {
+            kind::SETUP_OUTPUTS => self.set_up_outputs(payload),
+            kind::SETUP_INPUTS => self.set_up_inputs(payload),
+            kind::START => {
                 if !payload.is_empty() {
                     return self.client_error("start request has a payload".into());
                 }
                 let ok = self.outputs.is_some() && fault != Some(HandshakeFault::RejectStart);
+                if ok && fault == Some(HandshakeFault::DataBeforeStartReply)
+                    && let Some((served, _)) = self.outputs.clone()
+                {
+                    let (tcp, modes) = self.pose_and_modes();
+                    self.send(kind::DATA_PACKAGE, &state_payload(&served, 0.0, tcp, modes))?;
+                }
                 if ok && !self.started {
                     self.started = true;
                     lock(self.shared).snapshot.started_sessions += 1;
                     self.next_send = Instant::now();
                 }
-                self.send(kind, &[u8::from(ok)])
+                self.send(package_type, &controller_wire::accepted(ok))
             }
-            wire::CONTROL_PACKAGE_PAUSE => {
+            kind::PAUSE => {
+                if !payload.is_empty() {
+                    return self.client_error("pause request has a payload".into());
+                }
                 self.started = false;
-                self.send(kind, &[1])
+                self.send(package_type, &controller_wire::accepted(true))
             }
-            wire::DATA_PACKAGE => self.receive_inputs(payload),
+            kind::DATA_PACKAGE => self.receive_inputs(payload),
             other => self.client_error(format!("client sent package type {other}")),
         }
     }
 
+    fn set_up_outputs(&mut self, payload: &[u8]) -> SessionResult {
+        let fault = self.plan.handshake;
+        if fault == Some(HandshakeFault::SilentOnSetup) {
+            return Ok(());
+        }
+        if !self.protocol_ok {
+            return self.client_error("output setup before protocol v2 was agreed".into());
+        }
+        let (frequency, names) = match controller_wire::parse_output_setup(payload) {
+            Ok(v) => v,
+            Err(e) => return self.client_error(e),
+        };
+        lock(self.shared).snapshot.requested_frequency_hz = Some(frequency);
+        let max = self.config.model.max_frequency_hz();
+        if !(frequency > 0.0 && frequency <= max) {
+            let text = format!("Requested frequency {frequency} Hz is out of range");
+            // Warning level 1: ERROR_MESSAGE.
+            self.send(kind::TEXT_MESSAGE, &controller_wire::text_message(&text, "RTDE", 1))?;
+            let not_found = vec!["NOT_FOUND"; names.len()];
+            return self.send(kind::SETUP_OUTPUTS, &controller_wire::setup_reply(0, &not_found));
+        }
+        let labels: Vec<&'static str> = names
+            .iter()
+            .map(|name| {
+                output_type(name)
+                    .filter(|_| !(fault == Some(HandshakeFault::MissingOutput) && name == "actual_TCP_pose"))
+                    .unwrap_or("NOT_FOUND")
+            })
+            .collect();
+        let complete = !labels.contains(&"NOT_FOUND");
+        let id = u8::from(complete);
+        if complete {
+            let fields = names.into_iter().zip(labels.iter().copied()).collect();
+            self.outputs = Some((Served { id, fields }, frequency));
+        }
+        let reply_type =
+            if fault == Some(HandshakeFault::WrongReplyType) { kind::SETUP_INPUTS } else { kind::SETUP_OUTPUTS };
+        self.send(reply_type, &controller_wire::setup_reply(id, &labels))
+    }
+
+    fn set_up_inputs(&mut self, payload: &[u8]) -> SessionResult {
+        let names = match controller_wire::parse_input_setup(payload) {
+            Ok(v) => v,
+            Err(e) => return self.client_error(e),
+        };
+        let in_use = self.plan.handshake == Some(HandshakeFault::InputsInUse);
+        let labels: Vec<&'static str> = names
+            .iter()
+            .map(|name| match input_type(name) {
+                Some(_) if in_use => "IN_USE",
+                Some(label) => label,
+                None => "NOT_FOUND",
+            })
+            .collect();
+        let complete = labels.iter().all(|l| controller_wire::width_of(l).is_some());
+        let id = u8::from(complete);
+        if complete {
+            self.inputs = Some(Served { id, fields: names.into_iter().zip(labels.iter().copied()).collect() });
+        }
+        self.send(kind::SETUP_INPUTS, &controller_wire::setup_reply(id, &labels))
+    }
+
     fn receive_inputs(&mut self, payload: &[u8]) -> SessionResult {
-        let Some(recipe) = self.inputs.clone() else {
+        let Some(served) = self.inputs.clone() else {
             return self.client_error("input data before input setup".into());
         };
-        let values = match recipe.decode_data(payload) {
+        let values = match controller_wire::parse_inputs(payload, served.id, &served.fields) {
             Ok(v) => v,
-            Err(e) => return self.client_error(e.to_string()),
+            Err(e) => return self.client_error(e),
         };
-        for (name, value) in recipe.names.iter().zip(values) {
-            self.registers.insert(name.clone(), value);
-        }
+        self.registers.extend(values);
         let linear = [0, 1, 2].map(|i| self.double_register(i));
         let mode = self.int_register(0);
         if mode != self.last_heartbeat {
@@ -584,16 +625,21 @@ impl<'a> Session<'a> {
 
     fn double_register(&self, i: usize) -> f64 {
         match self.registers.get(&format!("input_double_register_{}", self.config.input_register_base + i)) {
-            Some(FieldValue::Double(v)) => *v,
+            Some(Written::Double(v)) => *v,
             _ => 0.0,
         }
     }
 
     fn int_register(&self, i: usize) -> i32 {
         match self.registers.get(&format!("input_int_register_{}", self.config.input_register_base + i)) {
-            Some(FieldValue::Int32(v)) => *v,
+            Some(Written::Int(v)) => *v,
             _ => 0,
         }
+    }
+
+    fn pose_and_modes(&self) -> ([f64; 3], (i32, i32, u32)) {
+        let s = lock(self.shared);
+        (s.snapshot.tcp_m, (s.robot_mode, s.safety_mode, s.runtime_state))
     }
 
     /// The URScript program: speedl with the register twist while the mode
@@ -619,55 +665,55 @@ impl<'a> Session<'a> {
     }
 
     fn send_state(&mut self) -> SessionResult {
-        let Some((recipe, frequency)) = self.outputs.clone() else {
+        let Some((served, frequency)) = self.outputs.clone() else {
             return Ok(());
         };
         self.next_send += Duration::from_secs_f64(1.0 / frequency);
         if let Some((fault, after)) = self.plan.stream
             && self.sent_this_session >= after
         {
-            return self.inject(fault, &recipe);
+            return self.inject(fault, &served);
         }
-        let (tcp, modes) = {
-            let s = lock(self.shared);
-            (s.snapshot.tcp_m, (s.robot_mode, s.safety_mode, s.runtime_state))
-        };
-        let payload = encode_state(&recipe, self.origin.elapsed().as_secs_f64(), tcp, modes)
-            .map_err(|e| e.to_string())?;
-        self.send(wire::DATA_PACKAGE, &payload)?;
+        let (tcp, modes) = self.pose_and_modes();
+        let stamp = self.origin.elapsed().as_secs_f64();
+        self.send_data(&state_payload(&served, stamp, tcp, modes), stamp)
+    }
+
+    /// Sends one output data package stamped `stamp_s` and counts it.
+    fn send_data(&mut self, payload: &[u8], stamp_s: f64) -> SessionResult {
+        self.send(kind::DATA_PACKAGE, payload)?;
+        self.last_stamp_s = stamp_s;
         self.sent_this_session += 1;
         lock(self.shared).snapshot.data_packages_sent += 1;
         Ok(())
     }
 
-    fn inject(&mut self, fault: StreamFault, recipe: &Recipe) -> SessionResult {
-        let mut s = lock(self.shared);
-        s.snapshot.faults_injected += 1;
-        let (tcp, modes) = (s.snapshot.tcp_m, (s.robot_mode, s.safety_mode, s.runtime_state));
-        drop(s);
-        let good = encode_state(recipe, self.origin.elapsed().as_secs_f64(), tcp, modes)
-            .map_err(|e| e.to_string())?;
+    fn inject(&mut self, fault: StreamFault, served: &Served) -> SessionResult {
+        lock(self.shared).snapshot.faults_injected += 1;
+        let (tcp, modes) = self.pose_and_modes();
+        let now = self.origin.elapsed().as_secs_f64();
+        let good = state_payload(served, now, tcp, modes);
         match fault {
             StreamFault::Disconnect => Err("disconnect injected".into()),
             StreamFault::Truncate => {
-                let mut bytes = wire::encode_package(wire::DATA_PACKAGE, &good).map_err(|e| e.to_string())?;
+                let mut bytes = controller_wire::frame(kind::DATA_PACKAGE, &good).ok_or("package too long")?;
                 let announced = (bytes.len() + 40) as u16;
                 bytes[..2].copy_from_slice(&announced.to_be_bytes());
                 self.send_raw(&bytes)?;
                 Err("truncated package injected".into())
             }
             StreamFault::BadSize => {
-                self.send_raw(&[0, 2, wire::DATA_PACKAGE, 0, 0, 0])?;
+                self.send_raw(&[0, 2, kind::DATA_PACKAGE, 0, 0, 0])?;
                 self.hold_open()
             }
             StreamFault::WrongRecipe => {
                 let mut bad = good;
-                bad[0] = recipe.id.wrapping_add(7);
-                self.send(wire::DATA_PACKAGE, &bad)?;
+                bad[0] = served.id.wrapping_add(7);
+                self.send(kind::DATA_PACKAGE, &bad)?;
                 self.hold_open()
             }
             StreamFault::ShortData => {
-                self.send(wire::DATA_PACKAGE, &good[..good.len() - 5])?;
+                self.send(kind::DATA_PACKAGE, &good[..good.len() - 5])?;
                 self.hold_open()
             }
             StreamFault::UnknownType => {
@@ -675,14 +721,7 @@ impl<'a> Session<'a> {
                 self.hold_open()
             }
             StreamFault::NanPose => {
-                let payload = encode_state(
-                    recipe,
-                    self.origin.elapsed().as_secs_f64(),
-                    [f64::NAN, tcp[1], tcp[2]],
-                    modes,
-                )
-                .map_err(|e| e.to_string())?;
-                self.send(wire::DATA_PACKAGE, &payload)?;
+                self.send(kind::DATA_PACKAGE, &state_payload(served, now, [f64::NAN, tcp[1], tcp[2]], modes))?;
                 self.sent_this_session += 1;
                 self.hold_open()
             }
@@ -693,29 +732,29 @@ impl<'a> Session<'a> {
                 self.hold_open()
             }
             StreamFault::Stall => self.hold_open(),
-            StreamFault::FrozenClock | StreamFault::PoseJump => {
-                let frozen = *self.frozen_at.get_or_insert(self.origin.elapsed().as_secs_f64());
-                let (time, x) = match fault {
-                    StreamFault::FrozenClock => (frozen, tcp[0]),
-                    _ => (self.origin.elapsed().as_secs_f64(), tcp[0] + 0.1),
-                };
-                let payload = encode_state(recipe, time, [x, tcp[1], tcp[2]], modes).map_err(|e| e.to_string())?;
-                self.send(wire::DATA_PACKAGE, &payload)?;
+            StreamFault::FrozenClock => {
+                let frozen = *self.frozen_at.get_or_insert(now);
+                self.send_data(&state_payload(served, frozen, tcp, modes), frozen)
+            }
+            StreamFault::PoseJump => {
+                self.send_data(&state_payload(served, now, [tcp[0] + 0.1, tcp[1], tcp[2]], modes), now)
+            }
+            StreamFault::OutOfOrder => {
+                let earlier = self.last_stamp_s - 0.01;
+                self.send(kind::DATA_PACKAGE, &state_payload(served, earlier, tcp, modes))?;
                 self.sent_this_session += 1;
-                lock(self.shared).snapshot.data_packages_sent += 1;
-                Ok(())
+                self.hold_open()
             }
             StreamFault::UnpromptedReply => {
-                self.send(wire::CONTROL_PACKAGE_START, &[1])?;
+                self.send(kind::START, &controller_wire::accepted(true))?;
                 self.hold_open()
             }
             StreamFault::Flood => {
                 // Bursts of 256 valid packages, each burst stamped with the time it is
                 // made (a controller whose clock runs, sending far too much).
                 while !self.stop.load(Ordering::SeqCst) {
-                    let payload = encode_state(recipe, self.origin.elapsed().as_secs_f64(), tcp, modes)
-                        .map_err(|e| e.to_string())?;
-                    let bytes = wire::encode_package(wire::DATA_PACKAGE, &payload).map_err(|e| e.to_string())?;
+                    let payload = state_payload(served, self.origin.elapsed().as_secs_f64(), tcp, modes);
+                    let bytes = controller_wire::frame(kind::DATA_PACKAGE, &payload).ok_or("package too long")?;
                     let burst: Vec<u8> = std::iter::repeat_n(bytes.iter().copied(), 256).flatten().collect();
                     self.send_raw(&burst)?;
                 }
@@ -741,39 +780,23 @@ impl<'a> Session<'a> {
     }
 }
 
-fn encode_state(
-    recipe: &Recipe,
-    timestamp_s: f64,
-    tcp: [f64; 3],
-    (robot_mode, safety_mode, runtime_state): (i32, i32, u32),
-) -> Result<Vec<u8>, crate::RobotError> {
-    let values: Vec<FieldValue> = recipe
-        .names
-        .iter()
-        .zip(&recipe.types)
-        .map(|(name, t)| match name.as_str() {
-            "timestamp" => FieldValue::Double(timestamp_s),
-            "actual_TCP_pose" => FieldValue::Vector6d([tcp[0], tcp[1], tcp[2], 0.0, std::f64::consts::PI, 0.0]),
-            "robot_mode" => FieldValue::Int32(robot_mode),
-            "safety_mode" => FieldValue::Int32(safety_mode),
-            "runtime_state" => FieldValue::Uint32(runtime_state),
-            _ => zero_value(*t),
-        })
-        .collect();
-    recipe.encode_data(&values)
-}
-
-fn zero_value(t: FieldType) -> FieldValue {
-    match t {
-        FieldType::Bool => FieldValue::Bool(false),
-        FieldType::Uint8 => FieldValue::Uint8(0),
-        FieldType::Uint32 => FieldValue::Uint32(0),
-        FieldType::Uint64 => FieldValue::Uint64(0),
-        FieldType::Int32 => FieldValue::Int32(0),
-        FieldType::Double => FieldValue::Double(0.0),
-        FieldType::Vector3d => FieldValue::Vector3d([0.0; 3]),
-        FieldType::Vector6d => FieldValue::Vector6d([0.0; 6]),
-        FieldType::Vector6Int32 => FieldValue::Vector6Int32([0; 6]),
-        FieldType::Vector6Uint32 => FieldValue::Vector6Uint32([0; 6]),
+/// An output data package for the recipe: `uint8 recipe id`, then each output in
+/// recipe order, big-endian; outputs the program does not model read as zeros.
+fn state_payload(served: &Served, timestamp_s: f64, tcp: [f64; 3], (robot_mode, safety_mode, runtime_state): (i32, i32, u32)) -> Vec<u8> {
+    let mut out = vec![served.id];
+    for (name, label) in &served.fields {
+        match name.as_str() {
+            "timestamp" => controller_wire::put_double(&mut out, timestamp_s),
+            "actual_TCP_pose" => {
+                for v in [tcp[0], tcp[1], tcp[2], 0.0, std::f64::consts::PI, 0.0] {
+                    controller_wire::put_double(&mut out, v);
+                }
+            }
+            "robot_mode" => controller_wire::put_word(&mut out, robot_mode as u32),
+            "safety_mode" => controller_wire::put_word(&mut out, safety_mode as u32),
+            "runtime_state" => controller_wire::put_word(&mut out, runtime_state),
+            _ => out.resize(out.len() + controller_wire::width_of(label).unwrap_or(0), 0),
+        }
     }
+    out
 }

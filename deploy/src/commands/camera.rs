@@ -1,0 +1,77 @@
+//! `shapeservo camera tune`: a colour threshold proposed from a box drawn on a recorded
+//! frame, with its mask written out to be checked by eye.
+
+use anyhow::Context;
+use shapeservo_edge_camera::mask::Roi;
+use shapeservo_edge_camera::{FrameSource, ReplaySource, tune};
+
+use crate::CameraCommand;
+
+/// Parses "X,Y,W,H" into the inclusive box it covers.
+fn region(text: &str) -> anyhow::Result<Roi> {
+    let parts: Vec<usize> = text
+        .split(',')
+        .map(|p| p.trim().parse::<usize>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("--region {text}: expected four whole numbers X,Y,W,H"))?;
+    let [x, y, w, h] = parts[..] else {
+        anyhow::bail!("--region {text}: expected four numbers X,Y,W,H, got {}", parts.len());
+    };
+    anyhow::ensure!(w > 0 && h > 0, "--region {text}: the width and height must be positive");
+    Ok(Roi { x0: x, y0: y, x1: x + w - 1, y1: y + h - 1 })
+}
+
+pub(crate) fn camera(command: CameraCommand) -> anyhow::Result<()> {
+    let CameraCommand::Tune { replay, frame, region: text, masks } = command;
+    let roi = region(&text)?;
+    let mut source = ReplaySource::open(&replay).with_context(|| format!("opening {}", replay.display()))?;
+    anyhow::ensure!(frame < source.len(), "{} holds {} frames, so there is no frame {frame}", replay.display(), source.len());
+    for _ in 0..frame {
+        // A bad frame before the chosen one does not matter: it is skipped, not used.
+        let _ = source.next_frame();
+    }
+    let picked = source
+        .next_frame()
+        .with_context(|| format!("frame {frame} of {}", replay.display()))?
+        .with_context(|| format!("{} ended before frame {frame}", replay.display()))?;
+    let proposal = tune::propose(&picked, roi)?;
+    let mut report = serde_json::json!({
+        "hsv": proposal.hsv,
+        "region_coverage": (proposal.region_coverage() * 1e3).round() / 1e3,
+        "matched_in_region": proposal.matched_in_region,
+        "region_pixels_with_depth": proposal.region_pixels,
+        "matched_outside_region": proposal.matched_outside,
+        "outside_pixels": proposal.outside_pixels,
+    });
+    if let Some(dir) = masks {
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let (mask, overlay) = tune::mask_images(&picked, &proposal.hsv, Some(roi));
+        let (mask_path, overlay_path) = (dir.join("mask.png"), dir.join("overlay.png"));
+        mask.save(&mask_path).with_context(|| format!("writing {}", mask_path.display()))?;
+        overlay.save(&overlay_path).with_context(|| format!("writing {}", overlay_path.display()))?;
+        report["mask"] = serde_json::json!(mask_path.display().to_string());
+        report["overlay"] = serde_json::json!(overlay_path.display().to_string());
+    }
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    if proposal.matched_outside > proposal.matched_in_region / 10 {
+        eprintln!(
+            "the range also takes {} pixels outside the box ({} inside): look at the overlay, and draw the box \
+             tighter or over another frame",
+            proposal.matched_outside, proposal.matched_in_region
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_region_is_four_numbers_with_a_positive_size() {
+        assert_eq!(region("10, 20,5,4").unwrap(), Roi { x0: 10, y0: 20, x1: 14, y1: 23 });
+        assert!(region("1,2,3").unwrap_err().to_string().contains("got 3"));
+        assert!(region("1,2,0,4").is_err());
+        assert!(region("a,2,3,4").is_err());
+    }
+}
