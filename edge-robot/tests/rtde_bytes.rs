@@ -18,7 +18,7 @@ use shapeservo_edge_robot::testing::controller_wire::{self as controller, Defram
 /// Parses "00 05 56 …" (spaces and line breaks ignored).
 fn hex(text: &str) -> Vec<u8> {
     let digits: Vec<char> = text.chars().filter(|c| !c.is_whitespace()).collect();
-    assert!(digits.len() % 2 == 0, "odd number of hex digits in {text}");
+    assert!(digits.len().is_multiple_of(2), "odd number of hex digits in {text}");
     digits
         .chunks(2)
         .map(|pair| u8::from_str_radix(&pair.iter().collect::<String>(), 16).unwrap())
