@@ -6,7 +6,8 @@
 #   realsense[:SERIAL]    a RealSense (D455) by serial number (built with --features realsense:
 #                         scripts/setup-role.sh camera); needs CAMERA_CONFIG
 #   replay:DIR            a folder recorded with the camera edge's recorder
-# CAMERA_CONFIG is the camera edge's node config (colours, shape, filters); CAMERA_ID its id.
+# CAMERA_CONFIG is the camera edge's node config (colours, shape, filters); CAMERA_ID its id;
+# REALSENSE_CONFIG the RealSense's stream mode, depth preset, depth filters and warm-up.
 set -euo pipefail
 . "$(dirname "${BASH_SOURCE[0]}")/common.sh"
 need edge-camera camera
@@ -31,5 +32,12 @@ if [ -n "${CAMERA_CONFIG:-}" ]; then
 elif [[ "$source_spec" == realsense* ]]; then
   echo "a RealSense needs CAMERA_CONFIG: the object's colours and the shape to extract are the cell's own" >&2
   exit 2
+fi
+if [ -n "${REALSENSE_CONFIG:-}" ]; then
+  if [[ "$source_spec" != realsense* ]]; then
+    echo "REALSENSE_CONFIG is for CAMERA_SOURCE=realsense[:SERIAL], not $source_spec" >&2
+    exit 2
+  fi
+  config_flags+=(--realsense-config "$REALSENSE_CONFIG")
 fi
 exec "$bin/edge-camera" "${source_flags[@]}" "${config_flags[@]}" --camera "${CAMERA_ID:-camera}" "${zenoh_flags[@]}" "$@"

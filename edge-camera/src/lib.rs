@@ -18,6 +18,7 @@ pub mod node;
 pub mod pipeline;
 #[cfg(feature = "realsense")]
 pub mod realsense;
+mod realsense_config;
 mod replay;
 mod sim_source;
 mod skeleton;
@@ -34,5 +35,6 @@ pub use fusion::{
     Registered, Registrar, ShapeRegistrar, keep_closed_order, resample_by_length,
 };
 pub use mask::HsvRange;
+pub use realsense_config::{DepthFilters, DepthPreset, RealSenseConfig};
 pub use replay::{RecordingSource, RecordingWriter, ReplaySource};
 pub use sim_source::{GroundTruth, SimSource, rendered_to_frame};

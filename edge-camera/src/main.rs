@@ -65,6 +65,11 @@ struct Args {
     #[cfg(feature = "realsense")]
     #[arg(long)]
     serial: Option<String>,
+    /// The RealSense's stream mode, depth preset, filters and warm-up, as JSON
+    /// (`RealSenseConfig`, `edge-camera/README.md`); --serial overrides its serial.
+    #[cfg(feature = "realsense")]
+    #[arg(long, value_name = "FILE.json")]
+    realsense_config: Option<PathBuf>,
 }
 
 fn scenario(path: Option<&PathBuf>) -> anyhow::Result<Scenario> {
@@ -115,8 +120,17 @@ async fn main() -> anyhow::Result<()> {
         #[cfg(feature = "realsense")]
         (SourceKind::Realsense, _) => {
             anyhow::ensure!(args.node_config.is_some(), "--source realsense needs --node-config: the object's colours and the shape to extract are the cell's own");
-            let serial = args.serial.clone().context("--source realsense needs --serial")?;
-            let config = shapeservo_edge_camera::realsense::RealSenseConfig { serial, ..Default::default() };
+            let mut config = match &args.realsense_config {
+                Some(path) => {
+                    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+                    shapeservo_edge_camera::RealSenseConfig::from_json_str(&text).with_context(|| path.display().to_string())?
+                }
+                None => shapeservo_edge_camera::RealSenseConfig::default(),
+            };
+            if let Some(serial) = &args.serial {
+                config.serial = serial.clone();
+            }
+            anyhow::ensure!(!config.serial.is_empty(), "--source realsense needs --serial (or a serial in --realsense-config)");
             // librealsense's handles cannot move between threads: the device lives on its own.
             let source = shapeservo_edge_camera::ThreadedSource::spawn("realsense", move || {
                 shapeservo_edge_camera::realsense::RealSenseSource::open(&config)

@@ -1,6 +1,10 @@
 //! Intel RealSense (D455) source: colour and depth at the same size, depth
 //! aligned to colour by librealsense, intrinsics read from the device.
 //!
+//! The configuration (`RealSenseConfig`: stream mode, depth preset, filters, warm-up)
+//! sets the depth preset on the depth sensor, drops the warm-up framesets, and runs the
+//! chosen filters on the aligned depth.
+//!
 //! Built only with the `realsense` feature. This code type-checks against
 //! realsense-rust 1.3 but has not been run against a real device.
 
@@ -10,30 +14,50 @@ use std::time::Duration;
 use realsense_rust::config::Config;
 use realsense_rust::context::Context;
 use realsense_rust::frame::{ColorFrame, DepthFrame, FrameEx, PixelKind};
-use realsense_rust::kind::{Rs2Format, Rs2StreamKind};
+use realsense_rust::kind::{Rs2Format, Rs2Option, Rs2StreamKind};
 use realsense_rust::pipeline::{ActivePipeline, InactivePipeline};
 use realsense_rust::processing_blocks::align::Align;
-use serde::{Deserialize, Serialize};
+use realsense_rust::processing_blocks::hole_filling::HoleFillingFilter;
+use realsense_rust::processing_blocks::spatial_filter::SpatialFilter;
+use realsense_rust::processing_blocks::temporal_filter::TemporalFilter;
 
 use crate::frame::{FrameMeta, FrameSource, Intrinsics, RgbdFrame};
 use crate::CameraError;
+pub use crate::realsense_config::{DepthFilters, DepthPreset, RealSenseConfig};
 
-/// Which camera and which stream mode.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RealSenseConfig {
-    /// Serial number of the device (printed on it, or by `rs-enumerate-devices`).
-    pub serial: String,
-    pub width: usize,
-    pub height: usize,
-    pub fps: usize,
-    /// How long to wait for a frame before reporting an error.
-    pub timeout_ms: u64,
+/// The post-processing blocks the configuration turns on, applied in this order.
+struct Filters {
+    spatial: Option<SpatialFilter>,
+    temporal: Option<TemporalFilter>,
+    hole_filling: Option<HoleFillingFilter>,
 }
 
-impl Default for RealSenseConfig {
-    fn default() -> Self {
-        Self { serial: String::new(), width: 640, height: 480, fps: 30, timeout_ms: 1000 }
+impl Filters {
+    fn new(on: &DepthFilters) -> Result<Self, CameraError> {
+        let make = |what: &str, e: realsense_rust::processing_blocks::errors::ProcessingBlockConstructionError| {
+            rs_err(&format!("creating the {what} filter"), e)
+        };
+        Ok(Self {
+            spatial: on.spatial.then(|| SpatialFilter::new(1)).transpose().map_err(|e| make("spatial", e))?,
+            temporal: on.temporal.then(|| TemporalFilter::new(1)).transpose().map_err(|e| make("temporal", e))?,
+            hole_filling: on.hole_filling.then(|| HoleFillingFilter::new(1)).transpose().map_err(|e| make("hole-filling", e))?,
+        })
+    }
+
+    fn apply(&mut self, mut depth: DepthFrame, timeout: Duration) -> Result<DepthFrame, CameraError> {
+        if let Some(f) = &mut self.spatial {
+            f.queue(depth).map_err(|e| rs_err("queueing for the spatial filter", e))?;
+            depth = f.wait(timeout).map_err(|e| rs_err("spatial filter", e))?;
+        }
+        if let Some(f) = &mut self.temporal {
+            f.queue(depth).map_err(|e| rs_err("queueing for the temporal filter", e))?;
+            depth = f.wait(timeout).map_err(|e| rs_err("temporal filter", e))?;
+        }
+        if let Some(f) = &mut self.hole_filling {
+            f.queue(depth).map_err(|e| rs_err("queueing for the hole-filling filter", e))?;
+            depth = f.wait(timeout).map_err(|e| rs_err("hole-filling filter", e))?;
+        }
+        Ok(depth)
     }
 }
 
@@ -45,6 +69,7 @@ fn rs_err(what: &str, e: impl std::fmt::Display) -> CameraError {
 pub struct RealSenseSource {
     pipeline: ActivePipeline,
     align: Align,
+    filters: Filters,
     timeout: Duration,
     seq: u64,
     // The context must outlive the pipeline.
@@ -77,9 +102,27 @@ impl RealSenseSource {
             .map_err(|e| rs_err("enabling colour", e))?
             .enable_stream(Rs2StreamKind::Depth, None, config.width, config.height, Rs2Format::Z16, config.fps)
             .map_err(|e| rs_err("enabling depth", e))?;
-        let pipeline = pipeline.start(Some(rs_config)).map_err(|e| rs_err("starting pipeline", e))?;
+        let mut pipeline = pipeline.start(Some(rs_config)).map_err(|e| rs_err("starting pipeline", e))?;
+        if let Some(preset) = config.preset {
+            let mut sensors = pipeline.profile().device().sensors();
+            let depth_sensor = sensors
+                .iter_mut()
+                .find(|s| s.supports_option(Rs2Option::VisualPreset))
+                .ok_or_else(|| rs_err("setting the depth preset", "no sensor of the device has visual presets"))?;
+            depth_sensor
+                .set_option(Rs2Option::VisualPreset, preset.option_value())
+                .map_err(|e| rs_err(&format!("setting the depth preset {preset:?}"), e))?;
+        }
         let align = Align::new(Rs2StreamKind::Color, 1).map_err(|e| rs_err("creating align block", e))?;
-        Ok(Self { pipeline, align, timeout: Duration::from_millis(config.timeout_ms), seq: 0, _context: context })
+        let timeout = Duration::from_millis(config.timeout_ms);
+        // Auto-exposure settles over the first frames: they are read and dropped.
+        for dropped in 0..config.warmup_frames {
+            pipeline
+                .wait(Some(timeout))
+                .map_err(|e| rs_err(&format!("waiting for warm-up frame {dropped}"), e))?;
+        }
+        let filters = Filters::new(&config.filters)?;
+        Ok(Self { pipeline, align, filters, timeout, seq: 0, _context: context })
     }
 
     fn convert(&self, color: &ColorFrame, depth: &DepthFrame) -> Result<RgbdFrame, CameraError> {
@@ -135,10 +178,11 @@ impl FrameSource for RealSenseSource {
         let aligned = self.align.wait(self.timeout).map_err(|e| rs_err("aligning depth to colour", e))?;
         let colors = aligned.frames_of_type::<ColorFrame>();
         let depths = aligned.frames_of_type::<DepthFrame>();
-        let (Some(color), Some(depth)) = (colors.first(), depths.first()) else {
+        let (Some(color), Some(depth)) = (colors.first(), depths.into_iter().next()) else {
             return Err(CameraError::InvalidFrame("aligned frameset lacks colour or depth".into()));
         };
-        let frame = self.convert(color, depth);
+        let depth = self.filters.apply(depth, self.timeout)?;
+        let frame = self.convert(color, &depth);
         self.seq += 1;
         frame.map(Some)
     }

@@ -40,10 +40,15 @@ fn the_camera_script_takes_its_source_by_flag_or_environment() {
     let (bin, args) = stand_ins("camera", &["edge-camera"]);
     // (environment, arguments, what the node must be started with)
     type Case<'a> = (&'a [(&'a str, &'a str)], &'a [&'a str], &'a [&'a str]);
-    let cases: [Case; 4] = [
+    let cases: [Case; 5] = [
         (&[], &[], &["--source", "remote-sim"]),
         (&[("CAMERA_SOURCE", "replay:/data/run1")], &[], &["--source", "replay", "--replay", "/data/run1"]),
         (&[("CAMERA_CONFIG", "/etc/cam.json")], &["--source", "realsense:123456"], &["--source", "realsense", "--serial", "123456", "--node-config", "/etc/cam.json"]),
+        (
+            &[("CAMERA_CONFIG", "/etc/cam.json"), ("REALSENSE_CONFIG", "/etc/d455.json"), ("CAMERA_SOURCE", "realsense")],
+            &[],
+            &["--source", "realsense", "--node-config", "/etc/cam.json", "--realsense-config", "/etc/d455.json"],
+        ),
         (&[("SHAPESERVO_ROUTER", "tcp/10.0.0.1:7447"), ("SHAPESERVO_CELL", "lab2")], &["--fps", "15"], &["-e", "tcp/10.0.0.1:7447", "--no-multicast-scouting", "--cell", "lab2", "--fps", "15"]),
     ];
     for (env, extra, expected) in cases {
@@ -55,6 +60,8 @@ fn the_camera_script_takes_its_source_by_flag_or_environment() {
     // A RealSense without the cell's config, or a source that is not one: refused.
     let out = launch("camera.sh", &bin, &[("CAMERA_SOURCE", "realsense")], &[]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("CAMERA_CONFIG"));
+    let out = launch("camera.sh", &bin, &[("CAMERA_SOURCE", "sim"), ("REALSENSE_CONFIG", "/etc/d455.json")], &[]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("REALSENSE_CONFIG is for"));
     let out = launch("camera.sh", &bin, &[("CAMERA_SOURCE", "webcam")], &[]);
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("expected remote-sim"));
     std::fs::remove_dir_all(&bin).ok();
