@@ -18,10 +18,15 @@ use crate::error::CameraError;
 use crate::frame::RgbdFrame;
 use crate::mask::HsvRange;
 
-/// The marker's centre in `frame` (camera frame, m): the centroid of the pixels of its
-/// colour that have depth, at their median depth, pushed back along the viewing ray by the
-/// marker's radius (the camera sees the sphere's front). At least `min_px` such pixels.
+/// The marker's centre in `frame` (camera frame, m), for a spherical marker of radius
+/// `marker_radius_m`: the centroid of the pixels of its colour that have depth, at their
+/// median depth, pushed back along the viewing ray by r/√2. Seen head-on, the pixels of a
+/// sphere's visible face are spread evenly over its disc, so their median depth lies r/√2
+/// in front of the centre. At least `min_px` such pixels.
 pub fn locate_marker(frame: &RgbdFrame, marker: &HsvRange, min_px: usize, marker_radius_m: f64) -> Result<Point3<f64>, CameraError> {
+    if !(marker_radius_m.is_finite() && marker_radius_m >= 0.0) {
+        return Err(CameraError::Calibration(format!("the marker radius must be ≥ 0, not {marker_radius_m} m")));
+    }
     let (w, h) = (frame.width as usize, frame.height as usize);
     let (mut su, mut sv, mut depths) = (0.0, 0.0, Vec::new());
     for v in 0..h {
@@ -47,7 +52,7 @@ pub fn locate_marker(frame: &RgbdFrame, marker: &HsvRange, min_px: usize, marker
     let z = depths[depths.len() / 2];
     let surface = frame.intrinsics.deproject(su / n, sv / n, z);
     let ray = surface.coords.normalize();
-    Ok(Point3::from(surface.coords + ray * marker_radius_m))
+    Ok(Point3::from(surface.coords + ray * (marker_radius_m * std::f64::consts::FRAC_1_SQRT_2)))
 }
 
 /// The camera's pose in the base frame, and how well it fits.
