@@ -2,6 +2,7 @@
 //! tested without a terminal.
 
 pub mod calibrate;
+pub mod dataset;
 pub mod demo;
 pub mod doctor;
 pub mod fit;

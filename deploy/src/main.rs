@@ -16,6 +16,7 @@ use commands::camera::camera;
 use commands::robot::robot;
 use commands::target::target;
 use commands::topic::topic;
+use commands::train::train;
 use commands::{open, open_within, seconds};
 
 #[derive(Debug, Parser)]
@@ -88,6 +89,9 @@ enum Command {
     },
     /// Train the shape prediction network on babbling data (runs `shapeservo-train`,
     /// installed beside this command; `shapeservo train --help` shows its options).
+    /// `--data` may also name a cell's recording (`shapeservo record`, .mcap): its
+    /// transitions are extracted first, from the camera and robot chosen by `--camera`
+    /// and `--robot` where it holds several.
     #[command(disable_help_flag = true)]
     Train {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
@@ -655,7 +659,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Robot { command } => robot(command).await,
         Command::Camera { command } => camera(command),
         Command::Target { command } => target(command).await,
-        Command::Train { args } => run_beside("shapeservo-train", "shapeservo-gpu-predictor", &args),
+        Command::Train { args } => train(&args),
         Command::Experiment { args } => run_beside("shapeservo-experiment", "shapeservo-experiments", &args),
         Command::Model { command, predictor, sender, timeout_s } => {
             model(command, &predictor, &sender, seconds(timeout_s, "--timeout-s")?).await

@@ -13,6 +13,7 @@ pub(crate) mod model;
 pub(crate) mod robot;
 pub(crate) mod target;
 pub(crate) mod topic;
+pub(crate) mod train;
 
 pub(crate) fn seconds(s: f64, what: &str) -> anyhow::Result<Duration> {
     Duration::try_from_secs_f64(s).with_context(|| format!("{what} must be a non-negative number of seconds, got {s}"))
