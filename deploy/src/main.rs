@@ -130,6 +130,34 @@ enum Command {
         #[command(flatten)]
         zenoh: ZenohArgs,
     },
+    /// Explore with the arm, through the robot edge's governor, and record the cell to
+    /// an MCAP file for `shapeservo train --data`: on every robot state the next velocity
+    /// of the sim's babbling walk (each axis within --speed-mps, kept inside a box of
+    /// --half-width-m around the start), valid for two ticks. It takes the planner's place:
+    /// stop the planner first. Ctrl-C ends it early: "stop" is sent and the file finished.
+    Babble {
+        /// Where the recording goes (.mcap).
+        #[arg(short, long)]
+        out: std::path::PathBuf,
+        /// How long to explore.
+        #[arg(long, default_value_t = 120.0)]
+        seconds: f64,
+        /// The most each axis moves per second.
+        #[arg(long, default_value_t = 0.01)]
+        speed_mps: f64,
+        /// Half the side of the box around the start the arm stays in.
+        #[arg(long, default_value_t = 0.04)]
+        half_width_m: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value = "robot")]
+        robot: RobotId,
+        /// The node id commands are sent as: the robot edge's `allowed_planner`.
+        #[arg(long, default_value = "planner")]
+        sender: NodeId,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
     /// The camera's pose in the robot base frame from the gripper marker at several
     /// gripper positions (`[{"base_m": [x, y, z], "camera_m": [x, y, z]}, ...]`, at least
     /// four, not in one plane). Prints each pose's residual and writes the pose file that
@@ -620,6 +648,21 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             let (progress, _) = tokio::sync::watch::channel(bridge::BridgeSummary::default());
             let summary = bridge::run(&session, ros.as_ref().unwrap_or(&session), &zenoh.cell, &options, &progress, stop).await?;
             println!("{}", serde_json::to_string(&summary)?);
+            Ok(())
+        }
+        Command::Babble { out, seconds: secs, speed_mps, half_width_m, seed, robot, sender, zenoh } => {
+            use shapeservo_deploy::babble;
+            let options =
+                babble::BabbleOptions { speed_mps, half_width_m, persistence: 0.8, duration: seconds(secs, "--seconds")?, seed };
+            options.validate()?;
+            let session = open(&zenoh).await?;
+            eprintln!("babbling for {secs} s, recording to {}", out.display());
+            let stop = async {
+                let _ = tokio::signal::ctrl_c().await;
+            };
+            let summary = babble::babble(&session, &zenoh.cell, &robot, &sender, options, &out, stop).await?;
+            println!("{}", serde_json::to_string_pretty(&summary)?);
+            session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
             Ok(())
         }
         Command::Record { out, all_cells, duration_s, no_json, pose, ros2, zenoh } => {

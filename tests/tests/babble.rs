@@ -1,0 +1,87 @@
+//! `shapeservo babble` on the sim over Zenoh: the robot edge with its sim driver, the
+//! camera edge rendering its world, and the babbler in the planner's place. The arm must
+//! explore within the limits through the governor, and the recording must give the
+//! transitions `shapeservo train --data` learns from.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Duration;
+
+use shapeservo_deploy::babble::{BabbleOptions, babble};
+use shapeservo_deploy::dataset::transitions;
+use shapeservo_deploy::record::read_recording;
+use shapeservo_edge_camera::node::{NodeConfig as CameraConfig, NodeCounters, NodeSource};
+use shapeservo_edge_robot::{NodeConfig as RobotConfig, NodeDriver};
+use shapeservo_protocol::CellId;
+use shapeservo_sim::{Camera, ObjectKind, Scenario};
+use shapeservo_tests::{free_port, open_listening_peer, open_peer, within};
+use tokio::sync::oneshot;
+
+const RATE_HZ: f64 = 20.0;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn babbling_explores_through_the_governor_and_its_recording_is_training_data() {
+    let cell = CellId::new(format!("babble{}", free_port())).unwrap();
+    let scenario = Scenario::default_for(ObjectKind::Cable);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../edge-robot/config/edge-robot.node.sim.json");
+    let mut robot_config = RobotConfig::from_file(&path).unwrap();
+    robot_config.rate_hz = RATE_HZ;
+    robot_config.safety.tick_period_s = 1.0 / RATE_HZ;
+    robot_config.safety.max_accel_mps2 = robot_config.safety.max_speed_mps[0] * RATE_HZ;
+
+    let (robot_session, robot_port) = open_listening_peer(cell.as_str(), &[]).await;
+    let (camera_session, camera_port) = open_listening_peer(cell.as_str(), &[robot_port]).await;
+    let test = open_peer(cell.as_str(), None, &[robot_port, camera_port]).await;
+    let (stop_robot, robot_stopped) = oneshot::channel::<()>();
+    let robot = {
+        let (cell, session, config) = (cell.clone(), robot_session.clone(), robot_config.clone());
+        let driver = NodeDriver::build(&config.driver, None).unwrap();
+        tokio::spawn(async move {
+            shapeservo_edge_robot::run_node(&session, &cell, &config, driver, async {
+                let _ = robot_stopped.await;
+            })
+            .await
+        })
+    };
+    let (stop_camera, camera_stopped) = oneshot::channel::<()>();
+    let camera = {
+        let (cell, session) = (cell.clone(), camera_session.clone());
+        let config = CameraConfig::for_sim(&scenario);
+        let source = NodeSource::RemoteSim(Box::new(Camera::new(&scenario).unwrap()));
+        tokio::spawn(async move {
+            shapeservo_edge_camera::node::run_node(&session, &cell, &config, source, Arc::new(NodeCounters::default()), async {
+                let _ = camera_stopped.await;
+            })
+            .await
+        })
+    };
+
+    let dir = std::env::temp_dir().join(format!("shapeservo-babble-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("run.mcap");
+    let options = BabbleOptions { speed_mps: 0.01, half_width_m: 0.01, persistence: 0.8, duration: Duration::from_secs(5), seed: 4 };
+    let sender = robot_config.allowed_planner.clone().unwrap();
+    let summary = within("babbling", babble(&test, &cell, &robot_config.robot, &sender, options, &out, std::future::pending()))
+        .await
+        .unwrap();
+    assert!(summary.robot_states >= 60, "{summary:?}");
+    assert!(summary.reach_m.iter().all(|r| *r > 0.002 && *r <= 0.0125), "every axis explored, inside the box: {summary:?}");
+
+    let extracted = transitions(&read_recording(&std::fs::read(&out).unwrap()).unwrap(), None, None).unwrap();
+    println!("{summary:?}\n{} transitions of {} observations", extracted.samples.len(), extracted.observations);
+    assert!(extracted.samples.len() >= 40, "{} transitions of {} observations", extracted.samples.len(), extracted.observations);
+    for s in &extracted.samples {
+        // The governor's limit (0.01 m/s per axis), with the slack of matching states to frames.
+        assert!(s.u_k.amax() <= 0.0125, "u_k {} past the limit", s.u_k);
+        assert_eq!(s.c_k.len(), scenario.sample_points);
+    }
+    let moving = extracted.samples.iter().filter(|s| s.u_k.norm() > 0.003).count();
+    assert!(moving * 2 > extracted.samples.len(), "the arm stood still in {} of {}", extracted.samples.len() - moving, extracted.samples.len());
+
+    stop_robot.send(()).unwrap();
+    stop_camera.send(()).unwrap();
+    within("robot node", robot).await.unwrap().unwrap();
+    within("camera node", camera).await.unwrap().unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+}
