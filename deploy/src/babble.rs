@@ -103,6 +103,12 @@ pub async fn babble(
     stop: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<BabbleSummary> {
     options.validate()?;
+    let planners = live_planners(session, cell).await?;
+    anyhow::ensure!(
+        planners.is_empty(),
+        "a planner is live in cell {cell} ({}): stop it first, babbling takes its place",
+        planners.join(", ")
+    );
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let recording = {
         let (session, cell, out) = (session.clone(), cell.clone(), out.to_path_buf());
@@ -118,6 +124,23 @@ pub async fn babble(
     let recording = recording.await.context("the recorder stopped")??;
     let (commands, robot_states, reach_m) = result?;
     Ok(BabbleSummary { commands, robot_states, reach_m, recording })
+}
+
+/// The planners whose liveliness token is up in `cell`.
+async fn live_planners(session: &zenoh::Session, cell: &CellId) -> anyhow::Result<Vec<String>> {
+    let replies = session
+        .liveliness()
+        .get(keys::alive_role(cell, keys::Role::Planner)?)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot ask for the live planners: {e}"))?;
+    let mut planners = Vec::new();
+    // The query ends when every router and peer has answered (its default timeout bounds it).
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            planners.push(sample.key_expr().as_str().rsplit('/').next().unwrap_or_default().to_owned());
+        }
+    }
+    Ok(planners)
 }
 
 async fn explore(

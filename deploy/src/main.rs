@@ -662,6 +662,12 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             };
             let summary = babble::babble(&session, &zenoh.cell, &robot, &sender, options, &out, stop).await?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
+            if summary.reach_m.iter().all(|r| *r < 1e-3) {
+                eprintln!(
+                    "the arm did not move: is the robot edge's e-stop latched, or its allowed_planner not {sender}? \
+                     (`shapeservo doctor` shows the robot's mode and counters)"
+                );
+            }
             session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
             Ok(())
         }

@@ -79,6 +79,20 @@ async fn babbling_explores_through_the_governor_and_its_recording_is_training_da
     let moving = extracted.samples.iter().filter(|s| s.u_k.norm() > 0.003).count();
     assert!(moving * 2 > extracted.samples.len(), "the arm stood still in {} of {}", extracted.samples.len() - moving, extracted.samples.len());
 
+    // With a planner live in the cell, babbling is refused before it sends anything. The
+    // babbler's session must have seen the token first: its liveliness subscriber says so.
+    let planner_key = shapeservo_protocol::keys::alive(&cell, shapeservo_protocol::keys::Role::Planner, &sender).unwrap();
+    let seen = within("watch the planners", test.liveliness().declare_subscriber(&planner_key)).await.unwrap();
+    let planner_token = within("declare a planner's token", camera_session.liveliness().declare_token(&planner_key)).await.unwrap();
+    within("the token reaches the babbler", seen.recv_async()).await.unwrap();
+    let refused = within("babbling refused", babble(&test, &cell, &robot_config.robot, &sender, options, &dir.join("no.mcap"), std::future::pending()))
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(refused.contains("a planner is live") && refused.contains("planner"), "{refused}");
+    assert!(!dir.join("no.mcap").exists(), "a refused run wrote a file");
+    drop(planner_token);
+
     stop_robot.send(()).unwrap();
     stop_camera.send(()).unwrap();
     within("robot node", robot).await.unwrap().unwrap();
