@@ -79,7 +79,13 @@ pub fn transitions(recorded: &[Recorded], camera: Option<&str>, robot: Option<&s
         robot_states: states.len(),
         pairs_without_motion: 0,
     };
-    let n = observations[0].1.points.len();
+    // The point count of the measured shapes (an unusable observation may carry none).
+    let Some(n) = observations.iter().find(|(_, o)| clear(o)).map(|(_, o)| o.points.len()) else {
+        bail!(
+            "none of the recording's {} observations was measured in full (usable, every point visible, not filled)",
+            observations.len()
+        );
+    };
     for pair in observations.windows(2) {
         let ((t0, o0), (t1, o1)) = (&pair[0], &pair[1]);
         if o1.header.seq != o0.header.seq + 1 || !clear(o0) || !clear(o1) {

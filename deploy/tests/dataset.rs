@@ -105,6 +105,21 @@ fn filled_frames_are_left_out_and_two_cameras_need_a_choice() {
     assert!(err.contains("2 cameras (d455, side): choose one with --camera"), "{err}");
     assert_eq!(transitions(&both, Some("side"), None).unwrap().samples.len(), 20);
     assert!(transitions(&both, Some("top"), None).unwrap_err().to_string().contains("no observation of camera top"));
+
+    // An unusable first observation (which carries no points) does not set the point count.
+    let mut messages = read_recording(&std::fs::read(&other).unwrap()).unwrap();
+    let first = messages.iter_mut().find(|m| m.key.contains("observation")).unwrap();
+    let mut obs: shapeservo_protocol::Observation = shapeservo_protocol::decode(&first.payload).unwrap();
+    (obs.usable, obs.points, obs.visible, obs.features) = (false, Vec::new(), Vec::new(), Vec::new());
+    first.payload = encode(&obs).unwrap();
+    assert_eq!(transitions(&messages, None, None).unwrap().samples.len(), 19);
+    // None measured in full: said so, not an empty data set.
+    for m in messages.iter_mut().filter(|m| m.key.contains("observation")) {
+        let mut obs: shapeservo_protocol::Observation = shapeservo_protocol::decode(&m.payload).unwrap();
+        (obs.usable, obs.points, obs.visible, obs.features) = (false, Vec::new(), Vec::new(), Vec::new());
+        m.payload = encode(&obs).unwrap();
+    }
+    assert!(transitions(&messages, None, None).unwrap_err().to_string().contains("none of the recording's 21 observations"));
 }
 
 /// `shapeservo train --data run.mcap`: the recording's transitions are what it trains on.
