@@ -9,9 +9,13 @@
 //! camera, restarted from the replay folder), a planner whose clock runs 0.5 s ahead
 //! (libfaketime), and a router without access control.
 //!
+//! The GPU server's part: a model trained with `shapeservo train` (a small one, for time)
+//! and served by `predictor.sh`, which the doctor must see live; then the predictor is
+//! stopped, as a GPU-server reboot would, and the cell must stay healthy without it
+//! (the planner's fallback stands in; the compose scenario covers predictions in use).
+//!
 //! The nodes are the workspace's binaries beside this test's (`scripts/test.sh` builds
-//! them all before the tests run). The predictor is left out: the planner's fallback
-//! stands in for it, and the compose scenario covers predictors.
+//! them all before the tests run).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::collections::BTreeMap;
@@ -63,7 +67,7 @@ impl Lab {
         let security = dir.join("deploy/security");
         let made = Command::new(repo().join("deploy/security/make-credentials.sh")).arg(&security).output().unwrap();
         assert!(made.status.success(), "make-credentials.sh: {}", String::from_utf8_lossy(&made.stderr));
-        let logins = ["camera", "robot", "planner", "operator", "viewer"]
+        let logins = ["camera", "robot", "planner", "predictor", "operator", "viewer"]
             .iter()
             .map(|role| ((*role).to_owned(), env_file(&security.join(format!("{role}.env")))))
             .collect();
@@ -244,6 +248,17 @@ fn the_guides_layout_comes_up_converges_and_the_doctor_catches_each_fault() {
     let mut camera = lab.camera("remote-sim", &[]);
     lab.doctor_until("the cell healthy", Duration::from_secs(90), Report::healthy);
 
+    // The GPU server: the guide's training step, then its launch script.
+    let model = lab.path("cable.spn");
+    let trained = Command::new(lab.bin.join("shapeservo"))
+        .args(["train", "--object", "cable", "--samples", "300", "--seconds", "5", "--force", "--out", &model])
+        .output()
+        .unwrap();
+    assert!(trained.status.success(), "shapeservo train: {}", String::from_utf8_lossy(&trained.stderr));
+    let predictor = lab.launch("predictor.sh", "predictor", "predictor", &[("MODEL", model.as_str())], &[]);
+    let served = lab.doctor_until("the predictor live", Duration::from_secs(60), |r| r.healthy() && r.verdict("node predictor") == Some("Pass"));
+    println!("[layout] with the predictor:\n{}", served.table());
+
     // The first task, as the guide's last step.
     let target = lab.path("target.json");
     let taught = Command::new(lab.bin.join("shapeservo")).args(["target", "demonstrate", "--scenario", &scenario, "-o", &target]).output().unwrap();
@@ -253,6 +268,10 @@ fn the_guides_layout_comes_up_converges_and_the_doctor_catches_each_fault() {
     assert!(task.status.success(), "target set --wait: {said}{}\n{}", String::from_utf8_lossy(&task.stderr), lab.logs());
     println!("[layout] first task: {said}");
     assert!(said.contains("converged after"), "{said}");
+
+    // A GPU-server reboot: the predictor gone, the rest of the cell still healthy.
+    drop(predictor);
+    lab.doctor_until("the cell healthy without its predictor", Duration::from_secs(30), |r| r.healthy() && r.verdict("node predictor").is_none());
 
     // A stalled key: the camera process frozen, its session (and token) still there.
     let pid = camera.0.id().to_string();
