@@ -2,10 +2,11 @@
 //! recorded to MCAP for `shapeservo train --data`.
 //!
 //! It takes the planner's place (stop the planner first): on every robot state it sends
-//! the next velocity of a random walk, the sim's babbling policy (eq. (38)'s limit on
-//! every axis, each axis's velocity an AR(1) process with persistence 0.8, turned back
-//! before the edge of a box around the start), each command valid for two ticks, so a
-//! babbler that dies stops the arm. Every message of the cell is recorded meanwhile.
+//! the next velocity of the sim's babbling walk ([`shapeservo_sim::BabbleWalk`]: eq.
+//! (38)'s limit on every axis, each axis's velocity an AR(1) process with persistence
+//! 0.8), turned back before the edge of a box around the start, each command valid for
+//! two ticks, so a babbler that dies stops the arm. Every message of the cell is
+//! recorded meanwhile.
 
 use std::path::Path;
 use std::time::Duration;
@@ -13,7 +14,7 @@ use std::time::Duration;
 use anyhow::Context;
 use nalgebra::Vector3;
 use shapeservo_protocol::{CellId, Header, MessageKind, NodeId, RobotId, RobotState, VelocityCommand, decode, encode, keys, now_ns};
-use shapeservo_sim::SplitMix;
+use shapeservo_sim::BabbleWalk;
 
 use crate::record::{RecordOptions, RecordSummary, record};
 
@@ -42,38 +43,29 @@ impl BabbleOptions {
     }
 }
 
-/// The random walk: one velocity per robot state.
+/// The sim's babbling walk, kept inside a box around the first position it is given.
 #[derive(Debug, Clone)]
 pub struct Explorer {
-    options: BabbleOptions,
-    rng: SplitMix,
+    walk: BabbleWalk,
+    half_width_m: f64,
     centre: Option<Vector3<f64>>,
-    velocity: Vector3<f64>,
 }
 
 impl Explorer {
     pub fn new(options: BabbleOptions) -> Self {
-        Self { options, rng: SplitMix::new(options.seed), centre: None, velocity: Vector3::zeros() }
+        Self {
+            walk: BabbleWalk::new(options.speed_mps, options.persistence, options.seed),
+            half_width_m: options.half_width_m,
+            centre: None,
+        }
     }
 
     /// The velocity to command from `position` for the next `period_s`: each axis
     /// within ±speed, turned back when it would leave the box around the first position.
     pub fn next(&mut self, position: Vector3<f64>, period_s: f64) -> Vector3<f64> {
         let centre = *self.centre.get_or_insert(position);
-        let o = self.options;
-        let innovation = (1.0 - o.persistence * o.persistence).sqrt();
-        for axis in 0..3 {
-            let v = o.persistence * self.velocity[axis] + innovation * o.speed_mps * self.rng.symmetric();
-            let mut v = v.clamp(-o.speed_mps, o.speed_mps);
-            let next = position[axis] + v * period_s;
-            if next < centre[axis] - o.half_width_m {
-                v = v.abs();
-            } else if next > centre[axis] + o.half_width_m {
-                v = -v.abs();
-            }
-            self.velocity[axis] = v;
-        }
-        self.velocity
+        let half = Vector3::repeat(self.half_width_m);
+        self.walk.next(&position, &(centre - half), &(centre + half), period_s)
     }
 }
 

@@ -76,6 +76,12 @@ impl ReplaySource {
         self.indices.is_empty()
     }
 
+    /// The frame at `position` in the recording (from 0), read without the ones before
+    /// it; `None` past the end.
+    pub fn frame_at(&self, position: usize) -> Option<Result<RgbdFrame, CameraError>> {
+        self.indices.get(position).map(|&index| self.load(index))
+    }
+
     fn load(&self, index: u64) -> Result<RgbdFrame, CameraError> {
         let (color_path, depth_path, meta_path) = frame_paths(&self.dir, index);
         for path in [&color_path, &depth_path] {

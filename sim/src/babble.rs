@@ -9,6 +9,42 @@ use crate::rng::SplitMix;
 use crate::scenario::Scenario;
 use crate::world::World;
 
+/// The babbling walk (§VII-C's small random motions): each axis's velocity an AR(1)
+/// process, `persistence · u + √(1 − persistence²) · speed · ξ` with ξ uniform in [−1, 1],
+/// clamped to ±speed and turned back before it would leave `[lo, hi]` in one step. Used
+/// by [`babble`] in the sim and by `shapeservo babble` on an arm.
+#[derive(Debug, Clone)]
+pub struct BabbleWalk {
+    rng: SplitMix,
+    speed_mps: f64,
+    persistence: f64,
+    velocity: Vector3<f64>,
+}
+
+impl BabbleWalk {
+    pub fn new(speed_mps: f64, persistence: f64, seed: u64) -> Self {
+        Self { rng: SplitMix::new(seed), speed_mps, persistence, velocity: Vector3::zeros() }
+    }
+
+    /// The velocity for the next `period_s` from `position`, kept within `[lo, hi]`.
+    pub fn next(&mut self, position: &Vector3<f64>, lo: &Vector3<f64>, hi: &Vector3<f64>, period_s: f64) -> Vector3<f64> {
+        let innovation = (1.0 - self.persistence * self.persistence).sqrt();
+        for axis in 0..3 {
+            let v = self.persistence * self.velocity[axis] + innovation * self.speed_mps * self.rng.symmetric();
+            let mut v = v.clamp(-self.speed_mps, self.speed_mps);
+            let next = position[axis] + v * period_s;
+            // Turn back before the bound, so babbling never hits the wall.
+            if next < lo[axis] {
+                v = v.abs();
+            } else if next > hi[axis] {
+                v = -v.abs();
+            }
+            self.velocity[axis] = v;
+        }
+        self.velocity
+    }
+}
+
 /// One transition of the babbling run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BabbleSample {
@@ -38,9 +74,9 @@ pub fn babble(scenario: &Scenario, samples: usize, seed: u64) -> Result<Vec<Babb
     let g = &scenario.gripper;
     let n = scenario.sample_points;
     let k = scenario.camera.intrinsics;
-    let mut rng = SplitMix::new(seed);
-    let innovation = (1.0 - p.velocity_persistence * p.velocity_persistence).sqrt();
-    let mut u: Vector3<f64> = Vector3::zeros();
+    let mut walk = BabbleWalk::new(p.speed_limit_mps, p.velocity_persistence, seed);
+    let lo = Vector3::from(g.workspace_min_m).add_scalar(p.margin_m);
+    let hi = Vector3::from(g.workspace_max_m).add_scalar(-p.margin_m);
     let observe = |world: &World| -> Result<(Vec<Point3<f64>>, Vec<bool>), SimError> {
         let points_world = world.object_points(n)?;
         let hidden = world.occluded(&points_world);
@@ -57,19 +93,7 @@ pub fn babble(scenario: &Scenario, samples: usize, seed: u64) -> Result<Vec<Babb
     let mut out = Vec::with_capacity(samples);
     for _ in 0..samples {
         let r = world.gripper_position();
-        for axis in 0..3 {
-            let v = p.velocity_persistence * u[axis] + innovation * p.speed_limit_mps * rng.symmetric();
-            u[axis] = v.clamp(-p.speed_limit_mps, p.speed_limit_mps);
-            let next = r[axis] + u[axis] * p.period_s;
-            let lo = g.workspace_min_m[axis] + p.margin_m;
-            let hi = g.workspace_max_m[axis] - p.margin_m;
-            // Turn back before the margin, so babbling never hits the wall.
-            if next < lo {
-                u[axis] = u[axis].abs();
-            } else if next > hi {
-                u[axis] = -u[axis].abs();
-            }
-        }
+        let u = walk.next(&r.coords, &lo, &hi, p.period_s);
         let tick = world.tick();
         let report = world.step(u, p.period_s)?;
         if report.workspace_violation.is_some() {

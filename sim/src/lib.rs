@@ -12,7 +12,7 @@ mod rng;
 mod scenario;
 mod world;
 
-pub use babble::{BabbleSample, babble};
+pub use babble::{BabbleSample, BabbleWalk, babble};
 pub use camera::{
     Camera, Extrinsics, GRIPPER_RGB, MARKER_RGB, OBJECT_RGB, OCCLUDER_RGB, RenderedFrame, TABLE_RGB,
     VOID_RGB, WALL_RGB, label,

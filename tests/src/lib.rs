@@ -145,3 +145,57 @@ impl Drop for KillOnDrop {
         }
     }
 }
+
+/// A node running on a task of its own until [`RunningNode::stop`].
+#[derive(Debug)]
+pub struct RunningNode<T> {
+    stop: tokio::sync::oneshot::Sender<()>,
+    task: tokio::task::JoinHandle<T>,
+}
+
+impl<T> RunningNode<T> {
+    /// Asks the node to stop and returns what it returned.
+    pub async fn stop(self) -> T {
+        let _ = self.stop.send(());
+        within("a node stops", self.task).await.unwrap_or_else(|e| panic!("the node's task failed: {e}"))
+    }
+}
+
+type RobotNodeResult = Result<shapeservo_edge_robot::NodeExit<shapeservo_edge_robot::NodeDriver>, shapeservo_edge_robot::RobotError>;
+
+/// The robot edge node of `config` (its driver built from the config) on `session`.
+pub fn start_robot_edge(session: &zenoh::Session, cell: &CellId, config: &shapeservo_edge_robot::NodeConfig) -> RunningNode<RobotNodeResult> {
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let (session, cell, config) = (session.clone(), cell.clone(), config.clone());
+    let driver = shapeservo_edge_robot::NodeDriver::build(&config.driver, None).unwrap_or_else(|e| panic!("robot driver: {e}"));
+    let task = tokio::spawn(async move {
+        shapeservo_edge_robot::run_node(&session, &cell, &config, driver, async {
+            let _ = stopped.await;
+        })
+        .await
+    });
+    RunningNode { stop, task }
+}
+
+type CameraNodeResult = Result<shapeservo_edge_camera::node::NodeExit, shapeservo_edge_camera::CameraError>;
+
+/// The camera edge node of `config` on `session`, rendering the robot edge's sim world
+/// with `scenario`'s camera (`--source remote-sim`).
+pub fn start_remote_sim_camera(
+    session: &zenoh::Session,
+    cell: &CellId,
+    config: shapeservo_edge_camera::node::NodeConfig,
+    scenario: &shapeservo_sim::Scenario,
+) -> RunningNode<CameraNodeResult> {
+    use shapeservo_edge_camera::node::{NodeCounters, NodeSource, run_node};
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let (session, cell) = (session.clone(), cell.clone());
+    let camera = shapeservo_sim::Camera::new(scenario).unwrap_or_else(|e| panic!("sim camera: {e}"));
+    let task = tokio::spawn(async move {
+        run_node(&session, &cell, &config, NodeSource::RemoteSim(Box::new(camera)), std::sync::Arc::new(NodeCounters::default()), async {
+            let _ = stopped.await;
+        })
+        .await
+    });
+    RunningNode { stop, task }
+}

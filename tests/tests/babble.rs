@@ -5,18 +5,16 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::path::Path;
-use std::sync::Arc;
 use std::time::Duration;
 
 use shapeservo_deploy::babble::{BabbleOptions, babble};
 use shapeservo_deploy::dataset::transitions;
 use shapeservo_deploy::record::read_recording;
-use shapeservo_edge_camera::node::{NodeConfig as CameraConfig, NodeCounters, NodeSource};
-use shapeservo_edge_robot::{NodeConfig as RobotConfig, NodeDriver};
+use shapeservo_edge_camera::node::NodeConfig as CameraConfig;
+use shapeservo_edge_robot::NodeConfig as RobotConfig;
 use shapeservo_protocol::CellId;
-use shapeservo_sim::{Camera, ObjectKind, Scenario};
-use shapeservo_tests::{free_port, open_listening_peer, open_peer, within};
-use tokio::sync::oneshot;
+use shapeservo_sim::{ObjectKind, Scenario};
+use shapeservo_tests::{free_port, open_listening_peer, open_peer, start_remote_sim_camera, start_robot_edge, within};
 
 const RATE_HZ: f64 = 20.0;
 
@@ -33,29 +31,8 @@ async fn babbling_explores_through_the_governor_and_its_recording_is_training_da
     let (robot_session, robot_port) = open_listening_peer(cell.as_str(), &[]).await;
     let (camera_session, camera_port) = open_listening_peer(cell.as_str(), &[robot_port]).await;
     let test = open_peer(cell.as_str(), None, &[robot_port, camera_port]).await;
-    let (stop_robot, robot_stopped) = oneshot::channel::<()>();
-    let robot = {
-        let (cell, session, config) = (cell.clone(), robot_session.clone(), robot_config.clone());
-        let driver = NodeDriver::build(&config.driver, None).unwrap();
-        tokio::spawn(async move {
-            shapeservo_edge_robot::run_node(&session, &cell, &config, driver, async {
-                let _ = robot_stopped.await;
-            })
-            .await
-        })
-    };
-    let (stop_camera, camera_stopped) = oneshot::channel::<()>();
-    let camera = {
-        let (cell, session) = (cell.clone(), camera_session.clone());
-        let config = CameraConfig::for_sim(&scenario);
-        let source = NodeSource::RemoteSim(Box::new(Camera::new(&scenario).unwrap()));
-        tokio::spawn(async move {
-            shapeservo_edge_camera::node::run_node(&session, &cell, &config, source, Arc::new(NodeCounters::default()), async {
-                let _ = camera_stopped.await;
-            })
-            .await
-        })
-    };
+    let robot = start_robot_edge(&robot_session, &cell, &robot_config);
+    let camera = start_remote_sim_camera(&camera_session, &cell, CameraConfig::for_sim(&scenario), &scenario);
 
     let dir = std::env::temp_dir().join(format!("shapeservo-babble-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -93,9 +70,7 @@ async fn babbling_explores_through_the_governor_and_its_recording_is_training_da
     assert!(!dir.join("no.mcap").exists(), "a refused run wrote a file");
     drop(planner_token);
 
-    stop_robot.send(()).unwrap();
-    stop_camera.send(()).unwrap();
-    within("robot node", robot).await.unwrap().unwrap();
-    within("camera node", camera).await.unwrap().unwrap();
+    robot.stop().await.unwrap();
+    camera.stop().await.unwrap();
     std::fs::remove_dir_all(&dir).ok();
 }

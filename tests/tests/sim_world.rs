@@ -13,15 +13,14 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use nalgebra::{Point3, Vector3};
-use shapeservo_edge_camera::node::{NodeConfig as CameraConfig, NodeCounters, NodeSource};
-use shapeservo_edge_robot::{NodeConfig as RobotConfig, NodeDriver};
+use shapeservo_edge_camera::node::NodeConfig as CameraConfig;
+use shapeservo_edge_robot::NodeConfig as RobotConfig;
 use shapeservo_protocol::{
     CellId, Header, MessageKind, NodeId, Observation, RobotState, VelocityCommand, WorldState, decode, encode, keys,
     now_ns,
 };
 use shapeservo_sim::{Camera, ObjectKind, Scenario};
-use shapeservo_tests::{STEP_TIMEOUT, free_port, open_listening_peer, open_peer, within};
-use tokio::sync::oneshot;
+use shapeservo_tests::{STEP_TIMEOUT, free_port, open_listening_peer, open_peer, start_remote_sim_camera, start_robot_edge, within};
 
 const RATE_HZ: f64 = 20.0;
 
@@ -106,28 +105,8 @@ async fn the_sim_driver_and_the_sim_camera_agree_on_the_world() {
         .await
         .unwrap();
 
-    let (stop_robot, robot_stopped) = oneshot::channel::<()>();
-    let robot = {
-        let (cell, session, config) = (cell.clone(), robot_session.clone(), robot_config());
-        let driver = NodeDriver::build(&config.driver, None).unwrap();
-        tokio::spawn(async move {
-            shapeservo_edge_robot::run_node(&session, &cell, &config, driver, async {
-                let _ = robot_stopped.await;
-            })
-            .await
-        })
-    };
-    let (stop_camera, camera_stopped) = oneshot::channel::<()>();
-    let camera_node = {
-        let (cell, session) = (cell.clone(), camera_session.clone());
-        let source = NodeSource::RemoteSim(Box::new(Camera::new(&scenario).unwrap()));
-        tokio::spawn(async move {
-            shapeservo_edge_camera::node::run_node(&session, &cell, &config, source, Arc::new(NodeCounters::default()), async {
-                let _ = camera_stopped.await;
-            })
-            .await
-        })
-    };
+    let robot = start_robot_edge(&robot_session, &cell, &robot_config());
+    let camera_node = start_remote_sim_camera(&camera_session, &cell, config, &scenario);
 
     // The first observation of the world at rest.
     let first = loop {
@@ -215,10 +194,8 @@ async fn the_sim_driver_and_the_sim_camera_agree_on_the_world() {
     assert!((world_moved - moved).norm() < 1e-3, "robot state and world disagree: {moved:?} vs {world_moved:?}");
     assert!((seen_moved.norm() - moved.norm()).abs() < 5e-3, "the camera saw {seen_moved:?}, the arm moved {moved:?}");
 
-    let _ = stop_camera.send(());
-    let _ = stop_robot.send(());
-    within("camera node stops", camera_node).await.unwrap().unwrap();
-    within("robot node stops", robot).await.unwrap().unwrap();
+    camera_node.stop().await.unwrap();
+    robot.stop().await.unwrap();
     for s in [test, camera_session, robot_session] {
         let _ = within("close session", s.close()).await;
     }

@@ -3,7 +3,7 @@
 
 use anyhow::Context;
 use shapeservo_edge_camera::mask::Roi;
-use shapeservo_edge_camera::{FrameSource, ReplaySource, tune};
+use shapeservo_edge_camera::{ReplaySource, tune};
 
 use crate::CameraCommand;
 
@@ -24,16 +24,11 @@ fn region(text: &str) -> anyhow::Result<Roi> {
 pub(crate) fn camera(command: CameraCommand) -> anyhow::Result<()> {
     let CameraCommand::Tune { replay, frame, region: text, masks } = command;
     let roi = region(&text)?;
-    let mut source = ReplaySource::open(&replay).with_context(|| format!("opening {}", replay.display()))?;
-    anyhow::ensure!(frame < source.len(), "{} holds {} frames, so there is no frame {frame}", replay.display(), source.len());
-    for _ in 0..frame {
-        // A bad frame before the chosen one does not matter: it is skipped, not used.
-        let _ = source.next_frame();
-    }
+    let source = ReplaySource::open(&replay).with_context(|| format!("opening {}", replay.display()))?;
     let picked = source
-        .next_frame()
-        .with_context(|| format!("frame {frame} of {}", replay.display()))?
-        .with_context(|| format!("{} ended before frame {frame}", replay.display()))?;
+        .frame_at(frame)
+        .with_context(|| format!("{} holds {} frames, so there is no frame {frame}", replay.display(), source.len()))?
+        .with_context(|| format!("frame {frame} of {}", replay.display()))?;
     let proposal = tune::propose(&picked, roi)?;
     let mut report = serde_json::json!({
         "hsv": proposal.hsv,

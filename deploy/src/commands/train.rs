@@ -13,7 +13,8 @@ use super::beside::run_beside;
 /// recording: which camera and robot of it to use.
 const RECORDING_OPTIONS: [&str; 2] = ["--camera", "--robot"];
 
-/// The value of `--data` (as `--data X` or `--data=X`) and its index in `args`.
+/// The value of `--data` (as `--data X` or `--data=X`), the index of the flag, and
+/// whether the value is joined to it.
 fn data_argument(args: &[OsString]) -> Option<(usize, PathBuf, bool)> {
     for (i, a) in args.iter().enumerate() {
         let a = a.to_string_lossy();
@@ -45,7 +46,7 @@ fn take_recording_options(args: &[OsString]) -> anyhow::Result<(Vec<OsString>, O
 }
 
 pub(crate) fn train(args: &[OsString]) -> anyhow::Result<()> {
-    let Some((at, path, joined)) = data_argument(args) else {
+    let Some((_, path, _)) = data_argument(args) else {
         return run_beside("shapeservo-train", "shapeservo-gpu-predictor", args);
     };
     let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
@@ -67,8 +68,8 @@ pub(crate) fn train(args: &[OsString]) -> anyhow::Result<()> {
     );
     let json = std::env::temp_dir().join(format!("shapeservo-train-{}.json", std::process::id()));
     std::fs::write(&json, serde_json::to_vec(&extracted.samples)?).with_context(|| format!("writing {}", json.display()))?;
-    // The flags were taken out, so `--data` may have moved.
-    let at = rest.iter().position(|a| *a == args[at]).unwrap_or(at);
+    // `--data` is looked up again: taking the recording's options out may have moved it.
+    let (at, _, joined) = data_argument(&rest).context("--data went missing")?;
     if joined {
         rest[at] = OsString::from(format!("--data={}", json.display()));
     } else {

@@ -54,11 +54,6 @@ pub fn width_of(label: &str) -> Option<usize> {
     DATA_TYPES.iter().find(|(name, _)| *name == label).map(|(_, width)| *width)
 }
 
-/// The type name the controller answers for `label` (a `'static` copy of it).
-pub fn type_label(label: &str) -> Option<&'static str> {
-    DATA_TYPES.iter().find(|(name, _)| *name == label).map(|(name, _)| *name)
-}
-
 /// One package ready to write: the size (header of 3 bytes included), the type,
 /// the payload. `None` when the payload cannot fit the 16-bit size.
 pub fn frame(package_type: u8, payload: &[u8]) -> Option<Vec<u8>> {
