@@ -13,9 +13,10 @@ use std::time::Duration;
 
 use anyhow::Context;
 use nalgebra::Vector3;
-use shapeservo_protocol::{CellId, Header, MessageKind, NodeId, RobotId, RobotState, VelocityCommand, decode, encode, keys, now_ns};
+use shapeservo_protocol::{CellId, NodeId, RobotId};
 use shapeservo_sim::BabbleWalk;
 
+use crate::arm::{Arm, ensure_no_planner};
 use crate::record::{RecordOptions, RecordSummary, record};
 
 /// How the arm explores.
@@ -95,12 +96,7 @@ pub async fn babble(
     stop: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<BabbleSummary> {
     options.validate()?;
-    let planners = live_planners(session, cell).await?;
-    anyhow::ensure!(
-        planners.is_empty(),
-        "a planner is live in cell {cell} ({}): stop it first, babbling takes its place",
-        planners.join(", ")
-    );
+    ensure_no_planner(session, cell, "babbling explores").await?;
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let recording = {
         let (session, cell, out) = (session.clone(), cell.clone(), out.to_path_buf());
@@ -118,23 +114,6 @@ pub async fn babble(
     Ok(BabbleSummary { commands, robot_states, reach_m, recording })
 }
 
-/// The planners whose liveliness token is up in `cell`.
-async fn live_planners(session: &zenoh::Session, cell: &CellId) -> anyhow::Result<Vec<String>> {
-    let replies = session
-        .liveliness()
-        .get(keys::alive_role(cell, keys::Role::Planner)?)
-        .await
-        .map_err(|e| anyhow::anyhow!("cannot ask for the live planners: {e}"))?;
-    let mut planners = Vec::new();
-    // The query ends when every router and peer has answered (its default timeout bounds it).
-    while let Ok(reply) = replies.recv_async().await {
-        if let Ok(sample) = reply.result() {
-            planners.push(sample.key_expr().as_str().rsplit('/').next().unwrap_or_default().to_owned());
-        }
-    }
-    Ok(planners)
-}
-
 async fn explore(
     session: &zenoh::Session,
     cell: &CellId,
@@ -144,56 +123,27 @@ async fn explore(
     stop: impl std::future::Future<Output = ()>,
 ) -> anyhow::Result<(u64, u64, [f64; 3])> {
     tokio::pin!(stop);
-    let state_key = keys::robot_state(cell, robot)?;
-    let states = session.declare_subscriber(&state_key).await.map_err(|e| anyhow::anyhow!("subscribing to {state_key}: {e}"))?;
-    let publisher = shapeservo_protocol::session::publisher_for(session, keys::command(cell)?, MessageKind::VelocityCommand).await?;
+    let mut arm = Arm::new(session, cell, robot, sender, 1).await?;
     let mut explorer = Explorer::new(options);
-    let (mut seq, mut received) = (0u64, 0u64);
     let mut start: Option<Vector3<f64>> = None;
     let mut reach = [0.0f64; 3];
-    let mut last_stamp: Option<u64> = None;
     let deadline = tokio::time::Instant::now() + options.duration;
-    let command = |seq: u64, u: Vector3<f64>, answers: u64, period_s: f64| -> anyhow::Result<Vec<u8>> {
-        let msg = VelocityCommand {
-            header: Header::new(MessageKind::VelocityCommand, seq, sender.clone()),
-            velocity_mps: u.iter().copied().collect(),
-            // Two ticks: a babbler that stops sending stops the arm.
-            valid_until_ns: now_ns() + (2.0 * period_s * 1e9) as u64,
-            observation_seq: answers,
-        };
-        Ok(encode(&msg)?)
-    };
-    let mut period_s = 0.1;
     while tokio::time::Instant::now() < deadline {
         let wait = if start.is_none() { Duration::from_secs(10) } else { Duration::from_secs(2) };
-        let sample = tokio::select! {
-            got = tokio::time::timeout(wait, states.recv_async()) => got
-                .with_context(|| format!("no robot state on {state_key} for {} s: is the robot edge running?", wait.as_secs()))?
-                .map_err(|e| anyhow::anyhow!("the subscription to {state_key} ended: {e}"))?,
+        let state = tokio::select! {
+            state = arm.next(wait) => state?,
             _ = &mut stop => break,
         };
-        let Ok(state) = decode::<RobotState>(&sample.payload().to_bytes()) else {
-            tracing::warn!(key = %state_key, "an undecodable robot state: skipped");
-            continue;
-        };
-        received += 1;
-        if let Some(previous) = last_stamp.replace(state.header.stamp_ns) {
-            let dt = state.header.stamp_ns.saturating_sub(previous) as f64 * 1e-9;
-            if dt > 0.0 && dt < 1.0 {
-                period_s = dt;
-            }
-        }
-        let position = Vector3::from(state.position_m);
-        let origin = *start.get_or_insert(position);
-        for (r, d) in reach.iter_mut().zip((position - origin).iter()) {
+        let Some(state) = state else { continue };
+        let origin = *start.get_or_insert(state.position_m);
+        for (r, d) in reach.iter_mut().zip((state.position_m - origin).iter()) {
             *r = r.max(d.abs());
         }
-        let u = explorer.next(position, period_s);
-        publisher.put(command(seq, u, state.header.seq, period_s)?).await.map_err(|e| anyhow::anyhow!("sending a command: {e}"))?;
-        seq += 1;
+        let u = explorer.next(state.position_m, arm.period_s());
+        arm.command(u, state.seq).await?;
     }
-    publisher.put(command(seq, Vector3::zeros(), 0, period_s)?).await.map_err(|e| anyhow::anyhow!("sending the stop: {e}"))?;
-    Ok((seq + 1, received, reach))
+    arm.command(Vector3::zeros(), 0).await.context("sending the stop")?;
+    Ok((arm.commands(), arm.received(), reach))
 }
 
 #[cfg(test)]

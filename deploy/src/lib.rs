@@ -1,6 +1,7 @@
 //! The `shapeservo` command's building blocks, kept apart from `main.rs` so they can be
 //! tested without a terminal.
 
+pub mod arm;
 pub mod babble;
 pub mod calibrate;
 pub mod dataset;

@@ -12,6 +12,7 @@ use commands::beside::run_beside;
 use commands::demo::{demo, demo_predictor, distributed_demo};
 use commands::fit::fit;
 use commands::model::model;
+use commands::calibrate::calibrate;
 use commands::camera::camera;
 use commands::robot::robot;
 use commands::target::target;
@@ -158,16 +159,10 @@ enum Command {
         #[command(flatten)]
         zenoh: ZenohArgs,
     },
-    /// The camera's pose in the robot base frame from the gripper marker at several
-    /// gripper positions (`[{"base_m": [x, y, z], "camera_m": [x, y, z]}, ...]`, at least
-    /// four, not in one plane). Prints each pose's residual and writes the pose file that
-    /// `record` and `foxglove` take as --camera-pose.
+    /// Calibration of the cell.
     Calibrate {
-        #[arg(long, value_name = "PAIRS.json")]
-        pairs: std::path::PathBuf,
-        /// Where the pose goes.
-        #[arg(short, long, value_name = "POSE.json")]
-        out: std::path::PathBuf,
+        #[command(subcommand)]
+        command: CalibrateCommand,
     },
     /// Check a running cell from any machine: live nodes, protocol versions, clock
     /// offsets, the rate on every key, the router's access control, the robot's mode and
@@ -503,6 +498,50 @@ enum RobotCommand {
 }
 
 #[derive(Debug, Subcommand)]
+enum CalibrateCommand {
+    /// The camera's pose in the robot base frame, from the gripper marker at several
+    /// gripper positions. With the planner stopped, it moves the arm through the robot
+    /// edge's governor to the poses of a grid around where it stands, asks the camera edge
+    /// for the marker at each once the arm is at rest, and moves the arm back. With
+    /// --pairs, it solves pairs measured before instead (`[{"base_m": [x, y, z],
+    /// "camera_m": [x, y, z]}, ...]`, at least four, not in one plane). Prints each pose's
+    /// residual and writes the pose file that `record` and `foxglove` take as
+    /// --camera-pose.
+    HandEye {
+        /// Where the pose goes.
+        #[arg(short, long, value_name = "POSE.json")]
+        out: std::path::PathBuf,
+        /// Solve these pairs; the arm is not moved.
+        #[arg(long, value_name = "PAIRS.json")]
+        pairs: Option<std::path::PathBuf>,
+        /// Where the measured pairs go (for `--pairs` later).
+        #[arg(long, value_name = "PAIRS.json", conflicts_with = "pairs")]
+        save_pairs: Option<std::path::PathBuf>,
+        /// Half the side of the box of poses around where the arm starts (m).
+        #[arg(long, default_value_t = 0.05)]
+        half_width_m: f64,
+        /// Poses per axis: GRID³ poses (2: the box's corners).
+        #[arg(long, default_value_t = 3)]
+        grid: usize,
+        /// Frames the marker is located in at each pose (their median is kept).
+        #[arg(long, default_value_t = 5)]
+        frames: u32,
+        /// The most each axis moves per second.
+        #[arg(long, default_value_t = 0.01)]
+        speed_mps: f64,
+        #[arg(long, default_value = "robot")]
+        robot: RobotId,
+        #[arg(long, default_value = "camera")]
+        camera: CameraId,
+        /// The node id commands are sent as: the robot edge's `allowed_planner`.
+        #[arg(long, default_value = "planner")]
+        sender: NodeId,
+        #[command(flatten)]
+        zenoh: ZenohArgs,
+    },
+}
+
+#[derive(Debug, Subcommand)]
 enum CameraCommand {
     /// Propose a colour threshold for the camera config from a box drawn around the object
     /// (or marker, or occluder) in one recorded frame, and write its mask for checking by
@@ -580,16 +619,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Topic { command } => topic(command).await,
-        Command::Calibrate { pairs, out } => {
-            let (fit, pose) = shapeservo_deploy::calibrate::from_file(&pairs)?;
-            for (i, r) in fit.residuals_m.iter().enumerate() {
-                println!("pose {i}: residual {:.2} mm", 1e3 * r);
-            }
-            println!("rms residual {:.2} mm over {} poses", 1e3 * fit.rms_m, fit.residuals_m.len());
-            std::fs::write(&out, serde_json::to_string_pretty(&pose)? + "\n").with_context(|| format!("cannot write {}", out.display()))?;
-            println!("camera pose written to {}", out.display());
-            Ok(())
-        }
+        Command::Calibrate { command } => calibrate(command).await,
         Command::Doctor { seconds: window, min_rate_hz, stall_s, max_offset_ms, no_probe, json, zenoh } => {
             use shapeservo_deploy::doctor;
             let expect = doctor::Expectations {

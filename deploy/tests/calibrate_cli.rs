@@ -23,7 +23,7 @@ fn the_pose_file_round_trips_into_a_recordings_camera_pose_and_flat_poses_are_re
     let (pairs_file, pose_file) = (dir.join("pairs.json"), dir.join("pose.json"));
     std::fs::write(&pairs_file, serde_json::to_string(&pairs).unwrap()).unwrap();
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_shapeservo"))
-        .args(["calibrate", "--pairs", pairs_file.to_str().unwrap(), "--out", pose_file.to_str().unwrap()])
+        .args(["calibrate", "hand-eye", "--pairs", pairs_file.to_str().unwrap(), "--out", pose_file.to_str().unwrap()])
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -35,7 +35,7 @@ fn the_pose_file_round_trips_into_a_recordings_camera_pose_and_flat_poses_are_re
     // Four poses in one plane leave the rotation open.
     std::fs::write(&pairs_file, serde_json::to_string(&pairs[..4]).unwrap()).unwrap();
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_shapeservo"))
-        .args(["calibrate", "--pairs", pairs_file.to_str().unwrap(), "--out", pose_file.to_str().unwrap()])
+        .args(["calibrate", "hand-eye", "--pairs", pairs_file.to_str().unwrap(), "--out", pose_file.to_str().unwrap()])
         .output()
         .unwrap();
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("do not span 3D"));

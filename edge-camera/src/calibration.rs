@@ -19,40 +19,103 @@ use crate::frame::RgbdFrame;
 use crate::mask::HsvRange;
 
 /// The marker's centre in `frame` (camera frame, m), for a spherical marker of radius
-/// `marker_radius_m`: the centroid of the pixels of its colour that have depth, at their
-/// median depth, pushed back along the viewing ray by r/√2. Seen head-on, the pixels of a
-/// sphere's visible face are spread evenly over its disc, so their median depth lies r/√2
-/// in front of the centre. At least `min_px` such pixels.
+/// `marker_radius_m`, from the pixels of its colour that have depth (at least `min_px`).
+///
+/// Each pixel is deprojected, and a sphere of the marker's radius is fitted to those
+/// points (Gauss–Newton on the distance to the surface), so a face partly hidden (by the
+/// gripper above it, or the object) still gives the centre. The points farther from the
+/// first fit than three robust standard deviations (and 1 mm), such as the flying pixels at
+/// the rim of a real depth image, are dropped and the sphere fitted again. It starts from
+/// the pixels' centroid at their median depth, pushed back along the viewing ray by r/√2:
+/// seen head-on, a sphere's visible face spreads evenly over its disc, so its median
+/// depth lies r/√2 in front of the centre.
 pub fn locate_marker(frame: &RgbdFrame, marker: &HsvRange, min_px: usize, marker_radius_m: f64) -> Result<Point3<f64>, CameraError> {
     if !(marker_radius_m.is_finite() && marker_radius_m >= 0.0) {
         return Err(CameraError::Calibration(format!("the marker radius must be ≥ 0, not {marker_radius_m} m")));
     }
     let (w, h) = (frame.width as usize, frame.height as usize);
-    let (mut su, mut sv, mut depths) = (0.0, 0.0, Vec::new());
+    let mut pixels = Vec::new();
     for v in 0..h {
         for u in 0..w {
             let i = v * w + u;
             let (r, g, b) = (frame.rgb[3 * i], frame.rgb[3 * i + 1], frame.rgb[3 * i + 2]);
             let d = frame.depth_mm[i];
             if d > 0 && marker.contains_rgb(r, g, b) {
-                su += u as f64;
-                sv += v as f64;
-                depths.push(f64::from(d) * frame.depth_scale_m);
+                pixels.push((u as f64, v as f64, f64::from(d) * frame.depth_scale_m));
             }
         }
     }
-    if depths.len() < min_px.max(1) {
+    if pixels.len() < min_px.max(1) {
         return Err(CameraError::Calibration(format!(
             "the marker shows on {} pixels with depth, fewer than {min_px}",
-            depths.len()
+            pixels.len()
         )));
     }
-    let n = depths.len() as f64;
+    let n = pixels.len() as f64;
+    let (su, sv) = pixels.iter().fold((0.0, 0.0), |(su, sv), p| (su + p.0, sv + p.1));
+    let mut depths: Vec<f64> = pixels.iter().map(|p| p.2).collect();
     depths.sort_by(f64::total_cmp);
-    let z = depths[depths.len() / 2];
-    let surface = frame.intrinsics.deproject(su / n, sv / n, z);
-    let ray = surface.coords.normalize();
-    Ok(Point3::from(surface.coords + ray * (marker_radius_m * std::f64::consts::FRAC_1_SQRT_2)))
+    let surface = frame.intrinsics.deproject(su / n, sv / n, depths[depths.len() / 2]);
+    let start = Point3::from(surface.coords + surface.coords.normalize() * (marker_radius_m * std::f64::consts::FRAC_1_SQRT_2));
+    if marker_radius_m == 0.0 {
+        return Ok(start);
+    }
+    let mut points: Vec<Vector3<f64>> = pixels.iter().map(|&(u, v, z)| frame.intrinsics.deproject(u, v, z).coords).collect();
+    let first = fit_sphere(&points, marker_radius_m, start.coords);
+    let mut distances: Vec<f64> = points.iter().map(|p| ((p - first).norm() - marker_radius_m).abs()).collect();
+    distances.sort_by(f64::total_cmp);
+    let limit = (3.0 * 1.4826 * distances[distances.len() / 2]).max(1e-3);
+    points.retain(|p| ((p - first).norm() - marker_radius_m).abs() <= limit);
+    let centre = if points.len() < min_px.max(4) { first } else { fit_sphere(&points, marker_radius_m, first) };
+    if !centre.iter().all(|v| v.is_finite()) {
+        return Err(CameraError::Calibration("the marker's pixels fit no sphere".into()));
+    }
+    Ok(Point3::from(centre))
+}
+
+/// The centre of the sphere of radius `r` nearest (least squares in the distance to its
+/// surface) to `points`, by Gauss–Newton from `start`. Steps are capped at r, so a poor
+/// start cannot throw it off.
+fn fit_sphere(points: &[Vector3<f64>], r: f64, start: Vector3<f64>) -> Vector3<f64> {
+    let mut c = start;
+    for _ in 0..20 {
+        let (mut jtj, mut jtf) = (Matrix3::zeros(), Vector3::zeros());
+        for p in points {
+            let d = p - c;
+            let dist = d.norm();
+            if dist < 1e-12 {
+                continue;
+            }
+            // f = |p − c| − r, ∂f/∂c = −(p − c)/|p − c|.
+            let j = -d / dist;
+            jtj += j * j.transpose();
+            jtf += j * (dist - r);
+        }
+        let Some(step) = jtj.lu().solve(&(-jtf)) else { break };
+        let step = if step.norm() > r { step * (r / step.norm()) } else { step };
+        c += step;
+        if step.norm() < 1e-9 {
+            break;
+        }
+    }
+    c
+}
+
+/// The per-axis median of `views` (one marker centre per frame) and the farthest any view
+/// lies from it; `None` for no views.
+pub fn median_and_spread(views: &[Point3<f64>]) -> Option<(Point3<f64>, f64)> {
+    if views.is_empty() {
+        return None;
+    }
+    let median = |axis: usize| {
+        let mut values: Vec<f64> = views.iter().map(|p| p[axis]).collect();
+        values.sort_by(f64::total_cmp);
+        let mid = values.len() / 2;
+        if values.len() % 2 == 0 { 0.5 * (values[mid - 1] + values[mid]) } else { values[mid] }
+    };
+    let centre = Point3::new(median(0), median(1), median(2));
+    let spread = views.iter().map(|p| (p - centre).norm()).fold(0.0, f64::max);
+    Some((centre, spread))
 }
 
 /// The camera's pose in the base frame, and how well it fits.

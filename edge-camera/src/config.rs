@@ -79,6 +79,9 @@ pub struct ExtractionConfig {
     /// Fewer object pixels than this and the frame is not trusted.
     pub min_object_px: usize,
     pub min_marker_px: usize,
+    /// Radius of the marker, a sphere at the gripper point (m): where hand-eye
+    /// calibration puts its centre behind the face the camera sees.
+    pub marker_radius_m: f64,
     /// Largest image gap bridged between two skeleton fragments.
     pub max_gap_px: f64,
     /// Skeleton fragments shorter than this are dropped.
@@ -123,6 +126,7 @@ impl ExtractionConfig {
             object: HsvRange::SIM_OBJECT,
             marker: Some(HsvRange::SIM_MARKER),
             min_object_px: 150,
+            marker_radius_m: scenario.gripper.marker_radius_m,
             surface_offset_m,
             ..Self::default()
         }
@@ -143,6 +147,7 @@ impl Default for ExtractionConfig {
             min_component_px: 30,
             min_object_px: 200,
             min_marker_px: 20,
+            marker_radius_m: 0.015,
             max_gap_px: 120.0,
             min_fragment_px: 8,
             depth_window_radius_px: 2,
@@ -195,6 +200,9 @@ impl ExtractionConfig {
         }
         if !(self.min_depth_m.is_finite() && self.max_depth_m.is_finite() && self.min_depth_m >= 0.0 && self.min_depth_m < self.max_depth_m) {
             return bad("min_depth_m/max_depth_m", format!("need 0 <= min < max, got {}..{}", self.min_depth_m, self.max_depth_m));
+        }
+        if !(self.marker_radius_m.is_finite() && (0.0..=0.1).contains(&self.marker_radius_m)) {
+            return bad("marker_radius_m", format!("{} m must be in [0, 0.1]", self.marker_radius_m));
         }
         if !self.surface_offset_m.is_finite() || self.surface_offset_m.abs() > 0.5 {
             return bad("surface_offset_m", format!("{} m must be finite and within ±0.5 m", self.surface_offset_m));

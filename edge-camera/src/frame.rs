@@ -5,7 +5,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::CameraError;
 
-/// Pinhole intrinsics of the colour camera (depth is aligned to it).
+/// Intrinsics of the colour camera (depth is aligned to it): a pinhole with the lens
+/// distortion the camera reports.
 ///
 /// Pixel `(u, v)` with integer coordinates is the centre of column `u`, row `v`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -15,10 +16,105 @@ pub struct Intrinsics {
     pub fy: f64,
     pub cx: f64,
     pub cy: f64,
+    /// Absent in recordings of undistorted sources, and in older recordings.
+    #[serde(default, skip_serializing_if = "Distortion::is_none")]
+    pub distortion: Distortion,
+}
+
+/// Lens distortion, in the models a RealSense reports, on normalised image coordinates
+/// (x, y) = ((u − cx)/fx, (v − cy)/fy). `coeffs` are [k1, k2, p1, p2, k3]: with
+/// r² = x² + y², radial f = 1 + k1·r² + k2·r⁴ + k3·r⁶, the Brown–Conrady map is
+/// x' = x·f + 2·p1·x·y + p2·(r² + 2x²), y' = y·f + 2·p2·x·y + p1·(r² + 2y²).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(tag = "model", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Distortion {
+    /// A rectified image.
+    #[default]
+    None,
+    /// Projection distorts with the map: deprojection inverts it (by iteration).
+    BrownConrady { coeffs: [f64; 5] },
+    /// As Brown–Conrady, but the tangential terms act on the radially distorted point
+    /// (RealSense's "modified" model).
+    ModifiedBrownConrady { coeffs: [f64; 5] },
+    /// Deprojection applies the map (it undistorts the image): projection inverts it.
+    /// A D455's colour stream reports this one.
+    InverseBrownConrady { coeffs: [f64; 5] },
+}
+
+/// Fixed-point steps of an inverted distortion map; lens distortion is mild, so a few
+/// steps bring it well below a thousandth of a pixel.
+const UNDISTORT_STEPS: usize = 20;
+
+impl Distortion {
+    pub fn is_none(&self) -> bool {
+        matches!(self, Distortion::None)
+    }
+
+    fn coeffs(&self) -> Option<&[f64; 5]> {
+        match self {
+            Distortion::None => None,
+            Distortion::BrownConrady { coeffs } | Distortion::ModifiedBrownConrady { coeffs } | Distortion::InverseBrownConrady { coeffs } => Some(coeffs),
+        }
+    }
+
+    /// The model's map (x, y) → (x', y').
+    fn map(&self, x: f64, y: f64) -> (f64, f64) {
+        let Some(&[k1, k2, p1, p2, k3]) = self.coeffs() else { return (x, y) };
+        let r2 = x * x + y * y;
+        let f = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3));
+        let (xr, yr) = (x * f, y * f);
+        // The modified model takes its tangential terms at the radially distorted point.
+        let (tx, ty) = if matches!(self, Distortion::ModifiedBrownConrady { .. }) { (xr, yr) } else { (x, y) };
+        let r2t = tx * tx + ty * ty;
+        (xr + 2.0 * p1 * tx * ty + p2 * (r2t + 2.0 * tx * tx), yr + 2.0 * p2 * tx * ty + p1 * (r2t + 2.0 * ty * ty))
+    }
+
+    /// The (x, y) that the map takes to (xd, yd), by fixed-point iteration.
+    fn unmap(&self, xd: f64, yd: f64) -> (f64, f64) {
+        let (mut x, mut y) = (xd, yd);
+        for _ in 0..UNDISTORT_STEPS {
+            let (mx, my) = self.map(x, y);
+            x += xd - mx;
+            y += yd - my;
+        }
+        (x, y)
+    }
+
+    /// Normalised coordinates on the image (distorted) → of the ray (undistorted).
+    fn undistort(&self, x: f64, y: f64) -> (f64, f64) {
+        match self {
+            Distortion::None => (x, y),
+            Distortion::InverseBrownConrady { .. } => self.map(x, y),
+            Distortion::BrownConrady { .. } | Distortion::ModifiedBrownConrady { .. } => self.unmap(x, y),
+        }
+    }
+
+    /// Normalised coordinates of the ray → on the image.
+    fn distort(&self, x: f64, y: f64) -> (f64, f64) {
+        match self {
+            Distortion::None => (x, y),
+            Distortion::InverseBrownConrady { .. } => self.unmap(x, y),
+            Distortion::BrownConrady { .. } | Distortion::ModifiedBrownConrady { .. } => self.map(x, y),
+        }
+    }
+
+    fn validate(&self) -> Result<(), CameraError> {
+        if let Some(coeffs) = self.coeffs()
+            && let Some(bad) = coeffs.iter().find(|c| !c.is_finite() || c.abs() > 10.0)
+        {
+            return Err(CameraError::InvalidIntrinsics(format!("distortion coefficient {bad} is not finite or past ±10")));
+        }
+        Ok(())
+    }
 }
 
 impl Intrinsics {
-    /// Rejects non-finite values and non-positive focal lengths.
+    /// An undistorted pinhole.
+    pub fn pinhole(fx: f64, fy: f64, cx: f64, cy: f64) -> Self {
+        Self { fx, fy, cx, cy, distortion: Distortion::None }
+    }
+
+    /// Rejects non-finite values, non-positive focal lengths and unusable distortion.
     pub fn validate(&self) -> Result<(), CameraError> {
         for (name, value) in [("fx", self.fx), ("fy", self.fy), ("cx", self.cx), ("cy", self.cy)] {
             if !value.is_finite() {
@@ -31,13 +127,15 @@ impl Intrinsics {
                 self.fx, self.fy
             )));
         }
-        Ok(())
+        self.distortion.validate()
     }
 
-    /// Back-projects pixel `(u, v)` at depth `z_m` into the camera frame.
+    /// Back-projects pixel `(u, v)` at depth `z_m` into the camera frame, through the
+    /// lens distortion.
     #[inline]
     pub fn deproject(&self, u: f64, v: f64, z_m: f64) -> Point3<f64> {
-        Point3::new((u - self.cx) / self.fx * z_m, (v - self.cy) / self.fy * z_m, z_m)
+        let (x, y) = self.distortion.undistort((u - self.cx) / self.fx, (v - self.cy) / self.fy);
+        Point3::new(x * z_m, y * z_m, z_m)
     }
 
     /// Projects a camera-frame point to pixel coordinates; `None` behind the camera.
@@ -46,7 +144,8 @@ impl Intrinsics {
         if p.z <= 0.0 || !p.z.is_finite() {
             return None;
         }
-        Some((self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy))
+        let (x, y) = self.distortion.distort(p.x / p.z, p.y / p.z);
+        Some((self.fx * x + self.cx, self.fy * y + self.cy))
     }
 }
 
@@ -253,5 +352,71 @@ mod threaded_tests {
             Err(CameraError::InvalidConfig { field: "serial", reason: "no such device".into() })
         });
         assert!(matches!(failed, Err(CameraError::InvalidConfig { field: "serial", .. })));
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod distortion_tests {
+    use super::*;
+
+    /// Coefficients of the size a D455's colour stream reports ([k1, k2, p1, p2, k3]).
+    const LENS: [f64; 5] = [-0.055, 0.065, -0.0007, 0.0001, -0.02];
+
+    fn models() -> [Distortion; 4] {
+        [
+            Distortion::None,
+            Distortion::BrownConrady { coeffs: LENS },
+            Distortion::ModifiedBrownConrady { coeffs: LENS },
+            Distortion::InverseBrownConrady { coeffs: LENS },
+        ]
+    }
+
+    fn camera(distortion: Distortion) -> Intrinsics {
+        Intrinsics { distortion, ..Intrinsics::pinhole(380.0, 379.5, 321.0, 242.5) }
+    }
+
+    #[test]
+    fn deprojection_and_projection_invert_each_other_over_the_whole_image() {
+        for model in models() {
+            let k = camera(model);
+            for (u, v) in [(0.0, 0.0), (639.0, 479.0), (321.0, 242.5), (100.0, 400.0), (600.0, 20.0)] {
+                let p = k.deproject(u, v, 0.7);
+                assert!((p.z - 0.7).abs() < 1e-15);
+                let (pu, pv) = k.project(&p).unwrap();
+                assert!((pu - u).abs() < 1e-6 && (pv - v).abs() < 1e-6, "{model:?}: ({u}, {v}) came back as ({pu}, {pv})");
+            }
+        }
+    }
+
+    #[test]
+    fn each_model_bends_the_rays_its_own_way() {
+        // At the image corner, r² ≈ 0.99: the lens moves the ray by pixels, not fractions.
+        let rays: Vec<Point3<f64>> = models().iter().map(|m| camera(*m).deproject(0.0, 0.0, 1.0)).collect();
+        for (i, a) in rays.iter().enumerate() {
+            for b in &rays[i + 1..] {
+                assert!((a - b).norm() * 380.0 > 0.5, "{a} and {b} within half a pixel");
+            }
+        }
+        // The inverse model's deprojection is the map itself, written out.
+        let (x, y) = ((0.0 - 321.0) / 380.0, (0.0 - 242.5) / 379.5);
+        let [k1, k2, p1, p2, k3] = LENS;
+        let r2: f64 = x * x + y * y;
+        let f = 1.0 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2;
+        let expected = (x * f + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x), y * f + 2.0 * p2 * x * y + p1 * (r2 + 2.0 * y * y));
+        assert!((rays[3].x - expected.0).abs() < 1e-12 && (rays[3].y - expected.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn unusable_coefficients_are_refused_and_old_files_still_load() {
+        assert!(camera(Distortion::BrownConrady { coeffs: [f64::NAN, 0.0, 0.0, 0.0, 0.0] }).validate().is_err());
+        assert!(camera(Distortion::InverseBrownConrady { coeffs: [0.0, 0.0, 0.0, 0.0, 50.0] }).validate().is_err());
+        let old: Intrinsics = serde_json::from_str(r#"{"fx": 380.0, "fy": 379.5, "cx": 321.0, "cy": 242.5}"#).unwrap();
+        assert_eq!(old, camera(Distortion::None));
+        let lens = camera(Distortion::InverseBrownConrady { coeffs: LENS });
+        let text = serde_json::to_string(&lens).unwrap();
+        assert!(text.contains(r#""model":"inverse_brown_conrady""#), "{text}");
+        assert_eq!(serde_json::from_str::<Intrinsics>(&text).unwrap(), lens);
+        assert!(serde_json::to_string(&camera(Distortion::None)).unwrap().find("distortion").is_none());
     }
 }

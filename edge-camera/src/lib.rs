@@ -29,7 +29,7 @@ pub use error::CameraError;
 pub use extract::{
     ExtractedShape, Extraction, Extractor, ObservedRun, OcclusionReport, RegistrationInput, ShapeKind, StartAnchor, Unusable,
 };
-pub use frame::{FrameMeta, FrameSource, Intrinsics, RgbdFrame, ThreadedSource};
+pub use frame::{Distortion, FrameMeta, FrameSource, Intrinsics, RgbdFrame, ThreadedSource};
 pub use fusion::{
     FilledFrom, FusedShape, Fusion, FusionConfig, FusionOutcome, FusionUnusable, NearestPointRegistrar, Prediction,
     Registered, Registrar, ShapeRegistrar, keep_closed_order, resample_by_length,

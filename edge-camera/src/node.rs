@@ -14,6 +14,11 @@
 //! sim or replay frame's own time is replaced), and predictions are stamped when they
 //! arrive, so the prediction deadline compares two readings of one clock.
 //!
+//! When the extraction config names a marker colour, the node also answers marker
+//! queries on `keys::marker(cell, camera)` for hand-eye calibration: the gripper marker's
+//! centre, located in the next `frames=N` frames it captures after the query arrives
+//! ([`crate::calibration::locate_marker`]), as a `MarkerReply`.
+//!
 //! Nothing received is trusted: a `WorldState` or `Prediction` that does not decode, a
 //! frame a source fails on, a frame the extractor or fitter rejects, is logged, counted in
 //! [`NodeCounters`] and skipped. The node ends only on shutdown, at the end of a finite
@@ -186,15 +191,36 @@ pub async fn run_node(
     let publisher = protocol::session::publisher_for(session, observation_key.clone(), protocol::MessageKind::Observation)
         .await
         .map_err(|e| CameraError::Transport(e.to_string()))?;
+    tracing::info!(%cell, camera = %config.camera, node = %config.node_id, key = %observation_key,
+        remote_sim = camera.is_some(), rate_hz = config.rate_hz, "camera edge node running");
+
+    let marker_key = keys::marker(cell, &config.camera).map_err(key_err)?;
+    let marker = config.extraction.marker.map(|hsv| MarkerSpec {
+        hsv,
+        min_px: config.extraction.min_marker_px,
+        radius_m: config.extraction.marker_radius_m,
+    });
+    let marker_queryable = match marker {
+        Some(_) => Some(session.declare_queryable(&marker_key).await.map_err(transport)?),
+        None => None,
+    };
+    // The token last: a tool that sees this node live can query its marker.
     let token = session
         .liveliness()
         .declare_token(keys::alive(cell, Role::Camera, &config.node_id).map_err(key_err)?)
         .await
         .map_err(transport)?;
-    tracing::info!(%cell, camera = %config.camera, node = %config.node_id, key = %observation_key,
-        remote_sim = camera.is_some(), rate_hz = config.rate_hz, "camera edge node running");
 
-    let mut state = LoopState { pipeline: Some(pipeline), frames, camera, counters: counters.clone() };
+    let mut state = LoopState {
+        pipeline: Some(pipeline),
+        frames,
+        camera,
+        counters: counters.clone(),
+        marker,
+        marker_queries: Vec::new(),
+        node_id: config.node_id.clone(),
+        replies: 0,
+    };
     let mut interval = tokio::time::interval(config.period()?);
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     tokio::pin!(shutdown);
@@ -207,6 +233,7 @@ pub async fn run_node(
             biased;
             () = &mut shutdown => break Ok(NodeExit::Shutdown),
             Some((prediction, received_at_ns)) = prediction_rx.recv() => state.offer(&prediction, received_at_ns),
+            query = next_query(marker_queryable.as_ref()) => state.ask_marker(query).await,
             _ = interval.tick(), if pulled => {
                 state.drain(&mut prediction_rx);
                 match state.pull_and_process(&mut prediction_rx).await {
@@ -234,6 +261,11 @@ pub async fn run_node(
     };
 
     drop(token);
+    if let Some(queryable) = marker_queryable
+        && let Err(e) = queryable.undeclare().await
+    {
+        tracing::warn!(error = %e, "marker queryable undeclare failed");
+    }
     if let Some(sub) = world_sub
         && let Err(e) = sub.undeclare().await
     {
@@ -266,6 +298,53 @@ struct LoopState {
     frames: Option<Box<dyn FrameSource + Send>>,
     camera: Option<Box<Camera>>,
     counters: Arc<NodeCounters>,
+    marker: Option<MarkerSpec>,
+    /// Marker queries still collecting frames, oldest first.
+    marker_queries: Vec<MarkerQuery>,
+    node_id: protocol::NodeId,
+    /// Marker replies sent, the replies' seq.
+    replies: u64,
+}
+
+/// How the gripper marker looks ([`crate::calibration::locate_marker`]'s arguments).
+#[derive(Debug, Clone, Copy)]
+struct MarkerSpec {
+    hsv: crate::HsvRange,
+    min_px: usize,
+    radius_m: f64,
+}
+
+/// The most frames one marker query may ask for.
+const MAX_MARKER_FRAMES: u32 = 100;
+
+/// A marker query and what the frames since its arrival showed.
+struct MarkerQuery {
+    query: zenoh::query::Query,
+    wanted: u32,
+    looked: u32,
+    found: Vec<nalgebra::Point3<f64>>,
+    last_error: String,
+}
+
+/// The next marker query, or never when the node answers none (or its queryable closed).
+async fn next_query(queryable: Option<&zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>>) -> zenoh::query::Query {
+    if let Some(queryable) = queryable
+        && let Ok(query) = queryable.recv_async().await
+    {
+        return query;
+    }
+    std::future::pending().await
+}
+
+/// The frames a marker query asks for (`frames=N`, default 1).
+fn frames_asked(query: &zenoh::query::Query) -> Result<u32, String> {
+    match query.parameters().get("frames") {
+        None => Ok(1),
+        Some(text) => match text.parse::<u32>() {
+            Ok(n) if (1..=MAX_MARKER_FRAMES).contains(&n) => Ok(n),
+            _ => Err(format!("frames={text}: ask for 1 to {MAX_MARKER_FRAMES} frames")),
+        },
+    }
 }
 
 fn lost() -> CameraError {
@@ -291,6 +370,62 @@ type PredictionRx = mpsc::Receiver<(protocol::Prediction, u64)>;
 type Extracted = Result<(u64, u64, crate::Extraction), CameraError>;
 
 impl LoopState {
+    /// Takes a marker query: it is answered once it has seen its frames, or at once when
+    /// it asks for a number of frames the node does not give.
+    async fn ask_marker(&mut self, query: zenoh::query::Query) {
+        match frames_asked(&query) {
+            Ok(wanted) => self.marker_queries.push(MarkerQuery { query, wanted, looked: 0, found: Vec::new(), last_error: String::new() }),
+            Err(reason) => {
+                tracing::warn!(%reason, "marker query refused");
+                if let Err(e) = query.reply_err(reason).await {
+                    tracing::warn!(error = %e, "marker query: the refusal was not sent");
+                }
+            }
+        }
+    }
+
+    /// The marker to look for in the next frame, if a query is waiting for one.
+    fn marker_wanted(&self) -> Option<MarkerSpec> {
+        self.marker.filter(|_| !self.marker_queries.is_empty())
+    }
+
+    /// Adds one frame's marker to every waiting query, and answers those that have seen
+    /// their frames.
+    async fn marker_seen(&mut self, located: Option<Result<nalgebra::Point3<f64>, CameraError>>) {
+        let Some(located) = located else { return };
+        for q in &mut self.marker_queries {
+            q.looked += 1;
+            match &located {
+                Ok(p) => q.found.push(*p),
+                Err(e) => q.last_error = e.to_string(),
+            }
+        }
+        let (done, waiting): (Vec<_>, Vec<_>) = std::mem::take(&mut self.marker_queries).into_iter().partition(|q| q.looked >= q.wanted);
+        self.marker_queries = waiting;
+        for q in done {
+            let (position_m, spread_m) = match crate::calibration::median_and_spread(&q.found) {
+                Some((p, spread)) => (Some([p.x, p.y, p.z]), spread),
+                None => (None, 0.0),
+            };
+            let reply = protocol::MarkerReply {
+                header: protocol::Header::new(protocol::MessageKind::MarkerReply, self.replies, self.node_id.clone()),
+                position_m,
+                frames: q.looked,
+                found: q.found.len() as u32,
+                spread_m,
+                message: if q.found.len() as u32 == q.looked { String::new() } else { q.last_error },
+            };
+            self.replies += 1;
+            let sent = match protocol::encode(&reply) {
+                Ok(bytes) => q.query.reply(q.query.key_expr().clone(), bytes).await.map_err(|e| e.to_string()),
+                Err(e) => Err(e.to_string()),
+            };
+            if let Err(error) = sent {
+                tracing::warn!(%error, "marker reply not sent");
+            }
+        }
+    }
+
     fn offer(&mut self, prediction: &protocol::Prediction, received_at_ns: u64) {
         if let Some(pipeline) = self.pipeline.as_mut() {
             offer_to(pipeline, &self.counters, prediction, received_at_ns);
@@ -345,20 +480,24 @@ impl LoopState {
             (Some(p), Some(f)) => (p, f),
             _ => return Err(lost()),
         };
+        let marker = self.marker_wanted();
         let joined = tokio::task::spawn_blocking(move || {
+            let mut located = None;
             let result = match frames.next_frame() {
                 Ok(Some(mut frame)) => {
                     frame.timestamp_ns = protocol::now_ns();
+                    located = marker.map(|m| crate::calibration::locate_marker(&frame, &m.hsv, m.min_px, m.radius_m));
                     Ok(Some(pipeline.extract(&frame).map(|e| (frame.seq, frame.timestamp_ns, e))))
                 }
                 Ok(None) => Ok(None),
                 Err(e) => Err(e),
             };
-            (pipeline, frames, result)
+            (pipeline, frames, result, located)
         })
         .await;
-        let (pipeline, frames, result) = joined.map_err(|_| lost())?;
+        let (pipeline, frames, result, located) = joined.map_err(|_| lost())?;
         self.frames = Some(frames);
+        self.marker_seen(located).await;
         match result {
             Ok(None) => {
                 self.pipeline = Some(pipeline);
@@ -383,15 +522,20 @@ impl LoopState {
             _ => return Err(lost()),
         };
         tracing::debug!(seq = world.header.seq, captured_at_ns, "world state to render");
+        let marker = self.marker_wanted();
         let joined = tokio::task::spawn_blocking(move || {
             let seq = world.header.seq;
-            let result = render_world_state(&camera, &world, captured_at_ns)
-                .map(|frame| pipeline.extract(&frame).map(|e| (seq, frame.timestamp_ns, e)));
-            (pipeline, camera, result)
+            let mut located = None;
+            let result = render_world_state(&camera, &world, captured_at_ns).map(|frame| {
+                located = marker.map(|m| crate::calibration::locate_marker(&frame, &m.hsv, m.min_px, m.radius_m));
+                pipeline.extract(&frame).map(|e| (seq, frame.timestamp_ns, e))
+            });
+            (pipeline, camera, result, located)
         })
         .await;
-        let (pipeline, camera, result) = joined.map_err(|_| lost())?;
+        let (pipeline, camera, result, located) = joined.map_err(|_| lost())?;
         self.camera = Some(camera);
+        self.marker_seen(located).await;
         match result {
             Ok(extracted) => {
                 let processed = self.finish(pipeline, extracted, rx).await?;

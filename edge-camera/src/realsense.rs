@@ -14,14 +14,14 @@ use std::time::Duration;
 use realsense_rust::config::Config;
 use realsense_rust::context::Context;
 use realsense_rust::frame::{ColorFrame, DepthFrame, FrameEx, PixelKind};
-use realsense_rust::kind::{Rs2Format, Rs2Option, Rs2StreamKind};
+use realsense_rust::kind::{Rs2DistortionModel, Rs2Format, Rs2Option, Rs2StreamKind};
 use realsense_rust::pipeline::{ActivePipeline, InactivePipeline};
 use realsense_rust::processing_blocks::align::Align;
 use realsense_rust::processing_blocks::hole_filling::HoleFillingFilter;
 use realsense_rust::processing_blocks::spatial_filter::SpatialFilter;
 use realsense_rust::processing_blocks::temporal_filter::TemporalFilter;
 
-use crate::frame::{FrameMeta, FrameSource, Intrinsics, RgbdFrame};
+use crate::frame::{Distortion, FrameMeta, FrameSource, Intrinsics, RgbdFrame};
 use crate::CameraError;
 pub use crate::realsense_config::{DepthFilters, DepthPreset, RealSenseConfig};
 
@@ -135,7 +135,16 @@ impl RealSenseSource {
             )));
         }
         let k = color.stream_profile().intrinsics().map_err(|e| rs_err("reading intrinsics", e))?;
-        let intrinsics = Intrinsics { fx: f64::from(k.fx()), fy: f64::from(k.fy()), cx: f64::from(k.ppx()), cy: f64::from(k.ppy()) };
+        let lens = k.distortion();
+        let coeffs = lens.coeffs.map(f64::from);
+        let distortion = match lens.model {
+            Rs2DistortionModel::None => Distortion::None,
+            Rs2DistortionModel::BrownConrady => Distortion::BrownConrady { coeffs },
+            Rs2DistortionModel::BrownConradyModified => Distortion::ModifiedBrownConrady { coeffs },
+            Rs2DistortionModel::BrownConradyInverse => Distortion::InverseBrownConrady { coeffs },
+            other => return Err(CameraError::InvalidIntrinsics(format!("the colour stream's distortion model {other:?} is not supported"))),
+        };
+        let intrinsics = Intrinsics { fx: f64::from(k.fx()), fy: f64::from(k.fy()), cx: f64::from(k.ppx()), cy: f64::from(k.ppy()), distortion };
         let depth_scale_m = f64::from(depth.depth_units().map_err(|e| rs_err("reading depth units", e))?);
         let mut rgb = Vec::with_capacity(w * h * 3);
         let mut depth_mm = Vec::with_capacity(w * h);

@@ -93,7 +93,7 @@ pub fn rendered_to_frame(r: &RenderedFrame, seq: u64, timestamp_ns: u64) -> Resu
             device_timestamp_ns: None,
             width: r.width,
             height: r.height,
-            intrinsics: Intrinsics { fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy },
+            intrinsics: Intrinsics::pinhole(k.fx, k.fy, k.cx, k.cy),
             depth_scale_m: 0.001,
         },
         r.rgb.clone(),

@@ -190,7 +190,7 @@ mod tests {
             device_timestamp_ns: None,
             width: w as u32,
             height: h as u32,
-            intrinsics: Intrinsics { fx: 50.0, fy: 50.0, cx: 20.0, cy: 15.0 },
+            intrinsics: Intrinsics::pinhole(50.0, 50.0, 20.0, 15.0),
             depth_scale_m: 0.001,
         };
         RgbdFrame::new(meta, rgb, vec![600; w * h]).unwrap()

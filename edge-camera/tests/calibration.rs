@@ -10,7 +10,7 @@ use shapeservo_edge_camera::{HsvRange, rendered_to_frame};
 use shapeservo_sim::{Camera, ObjectKind, OccluderSchedule, Scenario, World};
 
 #[test]
-fn the_camera_pose_is_found_from_the_gripper_marker_to_3_mm_and_half_a_degree() {
+fn the_camera_pose_is_found_from_the_gripper_marker_to_2_mm_and_half_a_degree() {
     // The cable's scene, and the sheet's with a camera moved 10 cm aside and 5 cm up.
     for (kind, camera_shift) in [(ObjectKind::Cable, Vector3::zeros()), (ObjectKind::Sheet, Vector3::new(0.1, 0.0, 0.05))] {
         let mut scenario = Scenario::default_for(kind);
@@ -49,8 +49,7 @@ fn calibrate_on(name: &str, scenario: &Scenario) {
     let angle_error = fit.base_from_camera.rotation.angle_to(&truth.rotation).to_degrees();
     println!("{name}, {} poses: rms residual {:.2} mm, camera position off by {:.2} mm, rotation by {:.3}°", pairs.len(), 1e3 * fit.rms_m, 1e3 * position_error, angle_error);
     assert!(fit.rms_m < 0.001, "{name}: {fit:?}");
-    // Lab bring-up asks for 2 mm and 0.5°; the sim's marker keeps this at 3 mm (README).
-    assert!(position_error < 0.003 && angle_error < 0.5, "{name}: {position_error} m, {angle_error}°");
+    assert!(position_error < 0.002 && angle_error < 0.5, "{name}: {position_error} m, {angle_error}°");
     // A frame without the marker: refused, not a guess.
     let blank = shapeservo_edge_camera::RgbdFrame { rgb: vec![0; frame_len(&camera)], ..rendered_frame(&camera, &world) };
     let err = locate_marker(&blank, &HsvRange::SIM_MARKER, 20, 0.01).unwrap_err();

@@ -8,7 +8,7 @@
 
 use libfuzzer_sys::fuzz_target;
 use shapeservo_protocol::{
-    ActiveModel, EmergencyStop, Message, MessageKind, ModelPackage, ModelReply, ModelRequest, Observation,
+    ActiveModel, EmergencyStop, MarkerReply, Message, MessageKind, ModelPackage, ModelReply, ModelRequest, Observation,
     PlannerStatus, Prediction, RobotState, SimOccluder, Target, VelocityCommand, WorldState, decode, decode_to_json, encode,
 };
 
@@ -36,5 +36,6 @@ fuzz_target!(|data: &[u8]| {
         MessageKind::ModelReply => round_trip::<ModelReply>(data),
         MessageKind::ActiveModel => round_trip::<ActiveModel>(data),
         MessageKind::SimOccluder => round_trip::<SimOccluder>(data),
+        MessageKind::MarkerReply => round_trip::<MarkerReply>(data),
     }
 });

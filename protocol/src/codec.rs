@@ -118,6 +118,7 @@ pub fn decode_to_json(bytes: &[u8]) -> Result<(MessageKind, serde_json::Value), 
         MessageKind::ModelReply => to_json::<ModelReply>(bytes),
         MessageKind::ActiveModel => to_json::<ActiveModel>(bytes),
         MessageKind::SimOccluder => to_json::<SimOccluder>(bytes),
+        MessageKind::MarkerReply => to_json::<MarkerReply>(bytes),
     }?;
     summarise_blobs(&mut value);
     Ok((kind, value))

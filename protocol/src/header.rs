@@ -26,10 +26,11 @@ pub enum MessageKind {
     ModelReply = 11,
     ActiveModel = 12,
     SimOccluder = 13,
+    MarkerReply = 14,
 }
 
 impl MessageKind {
-    pub const ALL: [MessageKind; 13] = [
+    pub const ALL: [MessageKind; 14] = [
         MessageKind::Observation,
         MessageKind::RobotState,
         MessageKind::VelocityCommand,
@@ -43,6 +44,7 @@ impl MessageKind {
         MessageKind::ModelReply,
         MessageKind::ActiveModel,
         MessageKind::SimOccluder,
+        MessageKind::MarkerReply,
     ];
 
     pub fn from_u8(value: u8) -> Option<Self> {
@@ -64,6 +66,7 @@ impl MessageKind {
             MessageKind::ModelReply => "ModelReply",
             MessageKind::ActiveModel => "ActiveModel",
             MessageKind::SimOccluder => "SimOccluder",
+            MessageKind::MarkerReply => "MarkerReply",
         }
     }
 }

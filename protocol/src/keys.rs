@@ -12,6 +12,7 @@ use crate::ids::{CameraId, CellId, NodeId, PredictorId, RobotId};
 
 kedefine!(
     pub observation_fmt: "shapeservo/${cell:*}/camera/${camera:*}/observation",
+    pub marker_fmt: "shapeservo/${cell:*}/camera/${camera:*}/marker",
     pub robot_state_fmt: "shapeservo/${cell:*}/robot/${robot:*}/state",
     pub estop_fmt: "shapeservo/${cell:*}/robot/${robot:*}/estop",
     pub command_fmt: "shapeservo/${cell:*}/planner/command",
@@ -66,6 +67,11 @@ pub struct KeyError(String);
 
 pub fn observation(cell: &CellId, camera: &CameraId) -> Result<OwnedKeyExpr, KeyError> {
     built(keformat!(observation_fmt::formatter(), cell = cell.as_str(), camera = camera.as_str()))
+}
+
+/// The camera edge's marker queryable (hand-eye calibration; `MarkerReply`).
+pub fn marker(cell: &CellId, camera: &CameraId) -> Result<OwnedKeyExpr, KeyError> {
+    built(keformat!(marker_fmt::formatter(), cell = cell.as_str(), camera = camera.as_str()))
 }
 
 /// Observations of every camera of `cell`.
@@ -236,6 +242,7 @@ mod tests {
         let cam = CameraId::new("d455").unwrap();
         let robot = RobotId::new("ur5").unwrap();
         assert_eq!(observation(&cell(), &cam).unwrap().as_str(), "shapeservo/cell1/camera/d455/observation");
+        assert_eq!(marker(&cell(), &cam).unwrap().as_str(), "shapeservo/cell1/camera/d455/marker");
         assert_eq!(robot_state(&cell(), &robot).unwrap().as_str(), "shapeservo/cell1/robot/ur5/state");
         assert_eq!(command(&cell()).unwrap().as_str(), "shapeservo/cell1/planner/command");
         assert_eq!(target(&cell()).unwrap().as_str(), "shapeservo/cell1/planner/target");

@@ -146,6 +146,17 @@ pub fn sim_occluder() -> SimOccluder {
     }
 }
 
+pub fn marker_reply() -> MarkerReply {
+    MarkerReply {
+        header: header(MessageKind::MarkerReply, 4, "camera-edge"),
+        position_m: Some([0.02, -0.01, 0.71]),
+        frames: 5,
+        found: 5,
+        spread_m: 0.0004,
+        message: String::new(),
+    }
+}
+
 pub fn model_info() -> ModelInfo {
     ModelInfo {
         id: model_id(),
@@ -208,6 +219,7 @@ pub fn all_encoded() -> Vec<Vec<u8>> {
         encode(&model_reply()),
         encode(&active_model()),
         encode(&sim_occluder()),
+        encode(&marker_reply()),
     ]
     .into_iter()
     .map(|r| r.expect("samples are valid"))

@@ -29,6 +29,7 @@ pub fn json_schema(kind: MessageKind) -> Value {
         MessageKind::ModelReply => titled_schema::<ModelReply>(&title),
         MessageKind::ActiveModel => titled_schema::<ActiveModel>(&title),
         MessageKind::SimOccluder => titled_schema::<SimOccluder>(&title),
+        MessageKind::MarkerReply => titled_schema::<MarkerReply>(&title),
     };
     summarise_blob_schemas(&mut schema);
     schema

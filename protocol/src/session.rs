@@ -294,7 +294,7 @@ pub struct Qos {
 ///   batched, dropped under congestion (the next tick's is newer).
 /// - World states: the robot edge's sim world for the camera; batching is fine.
 /// - Planner status: monitoring only, best effort.
-/// - Everything else (targets, e-stops, model traffic, occluders): reliable, blocking
+/// - Everything else (targets, e-stops, model traffic, occluders, marker replies): reliable, blocking
 ///   rather than lost.
 pub fn qos(kind: crate::MessageKind) -> Qos {
     use crate::MessageKind as K;
@@ -305,7 +305,7 @@ pub fn qos(kind: crate::MessageKind) -> Qos {
         K::WorldState => (Reliability::Reliable, CongestionControl::Drop, Priority::DataHigh, false),
         K::PlannerStatus => (Reliability::BestEffort, CongestionControl::Drop, Priority::Data, false),
         K::EmergencyStop => (Reliability::Reliable, CongestionControl::Block, Priority::RealTime, true),
-        K::Target | K::ModelPackage | K::ModelRequest | K::ModelReply | K::ActiveModel | K::SimOccluder => {
+        K::Target | K::ModelPackage | K::ModelRequest | K::ModelReply | K::ActiveModel | K::SimOccluder | K::MarkerReply => {
             (Reliability::Reliable, CongestionControl::Block, Priority::Data, false)
         }
     };

@@ -263,7 +263,7 @@ impl Camera {
         let wrist_top = iso * (r + Vector3::z() * GRIPPER_BODY_LENGTH_M);
         self.draw_capsule(&mut buf, &wrist_bottom, &wrist_top, GRIPPER_BODY_RADIUS_M, GRIPPER_RGB, label::GRIPPER);
         let marker = iso * r;
-        self.draw_capsule(&mut buf, &marker, &marker, self.marker_radius_m, MARKER_RGB, label::GRIPPER);
+        self.draw_sphere(&mut buf, &marker, self.marker_radius_m, MARKER_RGB, label::GRIPPER);
         if snapshot.occluder.present {
             let c = snapshot.occluder.corners().map(|p| iso * p);
             self.draw_triangle(&mut buf, [c[0], c[1], c[2]], OCCLUDER_RGB, label::OCCLUDER);
@@ -389,7 +389,7 @@ impl Camera {
         out
     }
 
-    /// Screen-space capsule (sphere when `a == b`): per pixel, the distance to
+    /// Screen-space capsule: per pixel, the distance to
     /// the projected axis gives a round cross-section bulging towards the camera.
     fn draw_capsule(&self, buf: &mut Buffers, a: &Point3<f64>, b: &Point3<f64>, radius_m: f64, rgb: [u8; 3], lab: u8) {
         if a.z <= NEAR_M || b.z <= NEAR_M {
@@ -429,6 +429,43 @@ impl Camera {
                     buf.depth[i] = z as f32;
                     buf.labels[i] = lab;
                     put_rgb(&mut buf.rgb, i, rgb, 0.55 + 0.45 * bulge);
+                }
+            }
+        }
+    }
+
+    /// Sphere, ray-traced: each pixel's ray is intersected with it, so the depth is where
+    /// that ray meets the surface, as a depth camera measures it.
+    fn draw_sphere(&self, buf: &mut Buffers, centre: &Point3<f64>, radius_m: f64, rgb: [u8; 3], lab: u8) {
+        if centre.z - radius_m <= NEAR_M {
+            return;
+        }
+        let k = &self.intrinsics;
+        let Some(pc) = k.project(centre) else { return };
+        // The silhouette's half-angle is asin(r/|c|); bound it generously on screen.
+        let reach = 1.5 * k.fx.max(k.fy) * radius_m / (centre.z - radius_m) + 2.0;
+        let Some((u0, u1, v0, v1)) = clip_box(pc.x - reach, pc.x + reach, pc.y - reach, pc.y + reach, buf.width, buf.height) else {
+            return;
+        };
+        let c = centre.coords;
+        let c2_r2 = c.norm_squared() - radius_m * radius_m;
+        for v in v0..=v1 {
+            for u in u0..=u1 {
+                // Ray x = t·d with d.z = 1, so t is the depth.
+                let d = Vector3::new((u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0);
+                let (dd, dc) = (d.norm_squared(), d.dot(&c));
+                let disc = dc * dc - dd * c2_r2;
+                if disc <= 0.0 {
+                    continue;
+                }
+                let z = (dc - disc.sqrt()) / dd;
+                let i = v * buf.width + u;
+                if (z as f32) < buf.depth[i] {
+                    let normal = (d * z - c) / radius_m;
+                    let facing = (-normal.dot(&d) / dd.sqrt()).clamp(0.0, 1.0);
+                    buf.depth[i] = z as f32;
+                    buf.labels[i] = lab;
+                    put_rgb(&mut buf.rgb, i, rgb, 0.55 + 0.45 * facing);
                 }
             }
         }

@@ -55,6 +55,17 @@ pub async fn open_listening_peer(cell: &str, connect: &[u16]) -> (zenoh::Session
     open_listening("open a listening peer", |port| peer_args(cell, Some(port), connect).zenoh_config().unwrap_or_else(|e| panic!("{e}"))).await
 }
 
+/// The folder with the workspace's binaries (a test binary's `deps/` folder's parent),
+/// checked to hold each of `names`.
+pub fn workspace_binaries(names: &[&str]) -> std::path::PathBuf {
+    let exe = std::env::current_exe().unwrap_or_else(|e| panic!("{e}"));
+    let bin = exe.parent().and_then(std::path::Path::parent).unwrap_or_else(|| panic!("{} has no grandparent", exe.display())).to_path_buf();
+    for name in names {
+        assert!(bin.join(name).exists(), "no {name} in {}: build the workspace's binaries first (scripts/test.sh does)", bin.display());
+    }
+    bin
+}
+
 pub fn endpoint(port: u16) -> String {
     format!("tcp/127.0.0.1:{port}")
 }

@@ -39,14 +39,8 @@ struct Lab {
     logins: BTreeMap<String, Vec<(String, String)>>,
 }
 
-/// The folder with the workspace's binaries: this test's `deps/` folder's parent.
 fn binaries() -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let bin = exe.parent().and_then(Path::parent).unwrap().to_path_buf();
-    for name in ["shapeservo", "edge-robot", "edge-camera", "planner"] {
-        assert!(bin.join(name).exists(), "no {name} in {}: build the workspace's binaries first (scripts/test.sh does)", bin.display());
-    }
-    bin
+    shapeservo_tests::workspace_binaries(&["shapeservo", "edge-robot", "edge-camera", "planner"])
 }
 
 /// `export NAME=VALUE` lines of a role's env file.

@@ -10,6 +10,8 @@
 //! | `scene/prediction` | `Prediction` | the predictor's ĉ for the frame it is for |
 //! | `scene/target` | `Target` | s*'s points, when the target carries them |
 //! | `scene/truth`, `scene/gripper`, `scene/occluder` | `WorldState` (sim) | the true object, the gripper and the cardboard occluder |
+//! | `scene/base` | the camera's pose | the robot base frame's axes (x red, y green, z blue, 10 cm) |
+//! | `scene/tcp` | `RobotState` | the end effector's reported position r_k, put into the camera frame |
 //! | `plots/error`, `plots/q3`, `plots/solve_ms` | `PlannerStatus` | ‖s* − s_k‖, Q3 and the solver time |
 //! | `plots/r/{x,y,z}`, `plots/u/{x,y,z}` | `RobotState`, `VelocityCommand` | the end effector's position and the commanded velocity |
 //! | `plots/visible` | `Observation` | the fraction of points seen |
@@ -21,7 +23,11 @@
 //!
 //! The sim world arrives in the world frame; the camera pose that maps it into the camera
 //! frame comes from the sim scenario ([`ViewOptions::scenario`], or the default scenario of
-//! the world's object).
+//! the world's object). The robot's base frame is placed by [`ViewOptions::camera_from_base`]
+//! (the pose `shapeservo calibrate hand-eye` writes), or else by the sim scenario's camera
+//! (the sim's world frame is its base frame); with neither, it and the TCP are not drawn.
+//! Observations in the base frame ([`protocol::Frame::Base`]) are put into the camera frame
+//! with it.
 //!
 //! A message that does not decode is counted ([`ViewCounts::undecodable`]) and nothing of it
 //! is logged; the view goes on with the next one.
@@ -57,6 +63,8 @@ pub mod paths {
     pub const TRUTH: &str = "scene/truth";
     pub const GRIPPER: &str = "scene/gripper";
     pub const OCCLUDER: &str = "scene/occluder";
+    pub const BASE: &str = "scene/base";
+    pub const TCP: &str = "scene/tcp";
     pub const ERROR: &str = "plots/error";
     pub const Q3: &str = "plots/q3";
     pub const SOLVE_MS: &str = "plots/solve_ms";
@@ -81,6 +89,10 @@ const TRUTH: Color = Color(Rgba32::from_rgb(150, 150, 150));
 const FIT: Color = Color(Rgba32::from_rgb(25, 25, 25));
 const GRIPPER: Color = Color(Rgba32::from_rgb(0, 200, 0));
 const CARDBOARD: Color = Color(Rgba32::from_rgb(170, 130, 80));
+const TCP: Color = Color(Rgba32::from_rgb(250, 250, 250));
+const AXES: [Color; 3] = [Color(Rgba32::from_rgb(220, 40, 40)), Color(Rgba32::from_rgb(40, 180, 40)), Color(Rgba32::from_rgb(40, 80, 230))];
+/// Length of the base frame's drawn axes, m.
+const AXIS_M: f64 = 0.1;
 /// Point radius, m (about a cable's).
 const POINT_RADIUS_M: f32 = 0.0025;
 const LINE_RADIUS_M: f32 = 0.001;
@@ -134,6 +146,9 @@ pub struct ViewOptions {
     /// The shape kind, when there is no spec: its Table 3 spec is used. Without either, the
     /// sim world's object decides; with no sim world, no fit is drawn.
     pub shape: Option<ShapeKind>,
+    /// Maps robot base-frame points into the camera frame: the calibrated camera pose,
+    /// inverted. Without it, the sim scenario's camera, once one is known.
+    pub camera_from_base: Option<Isometry3<f64>>,
 }
 
 /// What the view has done so far.
@@ -172,6 +187,10 @@ pub struct LiveView {
     robot_mode: Option<RobotMode>,
     /// The safety events of the last robot state: a run of identical ticks is logged once.
     robot_events: Vec<protocol::SafetyEvent>,
+    /// Whether the base frame's axes are drawn.
+    base_drawn: bool,
+    /// Whether "base-frame points, but no camera pose" has been said.
+    no_pose_said: bool,
 }
 
 impl LiveView {
@@ -188,7 +207,7 @@ impl LiveView {
             .map(|s| Extrinsics::from_camera_params(&s.camera).map(|e| e.camera_from_world))
             .transpose()
             .map_err(|e| VizError::Options(format!("scenario camera: {e}")))?;
-        let view = Self {
+        let mut view = Self {
             rec,
             options,
             camera_from_world,
@@ -198,6 +217,8 @@ impl LiveView {
             planner: None,
             robot_mode: None,
             robot_events: Vec::new(),
+            base_drawn: false,
+            no_pose_said: false,
         };
         view.rec.log_static(paths::SCENE, &ViewCoordinates::RDF())?;
         let series = [
@@ -213,6 +234,7 @@ impl LiveView {
             view.rec.log_static(*r, &SeriesLines::new().with_names([format!("r_{axis}, m")]))?;
             view.rec.log_static(u, &SeriesLines::new().with_names([format!("u_{axis}, m/s")]))?;
         }
+        view.draw_base()?;
         Ok(view)
     }
 
@@ -246,7 +268,7 @@ impl LiveView {
             MessageKind::WorldState => self.decoded(payload, Self::world),
             MessageKind::EmergencyStop => self.decoded(payload, Self::estop),
             MessageKind::ActiveModel => self.decoded(payload, Self::active_model),
-            MessageKind::SimOccluder | MessageKind::ModelPackage | MessageKind::ModelRequest | MessageKind::ModelReply => {
+            MessageKind::SimOccluder | MessageKind::MarkerReply | MessageKind::ModelPackage | MessageKind::ModelRequest | MessageKind::ModelReply => {
                 self.counts.ignored += 1;
                 return Ok(kind);
             }
@@ -282,6 +304,45 @@ impl LiveView {
         Ok(self.rec.log(paths::LOG, &TextLog::new(text).with_level(level))?)
     }
 
+    /// The map from base-frame points into the camera frame, when one is known.
+    fn camera_from_base(&self) -> Option<Isometry3<f64>> {
+        self.options.camera_from_base.or(self.camera_from_world)
+    }
+
+    /// Draws the base frame's axes once its pose in the camera frame is known.
+    fn draw_base(&mut self) -> Result<(), VizError> {
+        let Some(iso) = self.camera_from_base().filter(|_| !self.base_drawn) else { return Ok(()) };
+        let origin = iso * Point3::origin();
+        let axes = [nalgebra::Vector3::x(), nalgebra::Vector3::y(), nalgebra::Vector3::z()].map(|a| {
+            let v = iso * (a * AXIS_M);
+            [v.x as f32, v.y as f32, v.z as f32]
+        });
+        let origin = f32s(&[origin.x, origin.y, origin.z]);
+        self.rec.log_static(
+            paths::BASE,
+            &rerun::Arrows3D::from_vectors(axes).with_origins([origin; 3]).with_colors(AXES).with_labels(["base x", "base y", "base z"]),
+        )?;
+        self.base_drawn = true;
+        Ok(())
+    }
+
+    /// `obs`'s points in the camera frame: as they are, or mapped from the base frame.
+    fn in_camera_frame(&mut self, obs: &Observation) -> Result<Vec<[f64; 3]>, VizError> {
+        if obs.frame == protocol::Frame::Camera {
+            return Ok(obs.points.clone());
+        }
+        let Some(iso) = self.camera_from_base() else {
+            if !std::mem::replace(&mut self.no_pose_said, true) {
+                self.say("WARN", "observations in the base frame, but no camera pose (--camera-pose): drawn as they are".into())?;
+            }
+            return Ok(obs.points.clone());
+        };
+        Ok(obs.points.iter().map(|p| {
+            let q = iso * Point3::from(*p);
+            [q.x, q.y, q.z]
+        }).collect())
+    }
+
     /// Draws an observation: its points coloured by where they came from, and the fit.
     pub fn observation(&mut self, obs: &Observation) -> Result<(), VizError> {
         self.at(obs.header.stamp_ns, Some(obs.header.seq));
@@ -299,12 +360,16 @@ impl LiveView {
             FilledFrom::None => INTERPOLATED,
         };
         let colors: Vec<Color> = obs.visible.iter().map(|&seen| if seen { SEEN } else { filled }).collect();
-        self.rec.log(paths::OBSERVED, &points(&obs.points, &colors))?;
-        self.draw_fit(obs)
+        let seen_points = self.in_camera_frame(obs)?;
+        self.rec.log(paths::OBSERVED, &points(&seen_points, &colors))?;
+        self.draw_fit(obs, &seen_points)
     }
 
-    fn draw_fit(&mut self, obs: &Observation) -> Result<(), VizError> {
-        let pts: Vec<Point3<f64>> = obs.points.iter().map(|p| Point3::from(*p)).collect();
+    /// The fit, rebuilt from the observation's features (a fit is frame-independent only up
+    /// to the frame: it is drawn from `pts`, the points in the camera frame, when the
+    /// observation is in another one).
+    fn draw_fit(&mut self, obs: &Observation, in_camera: &[[f64; 3]]) -> Result<(), VizError> {
+        let pts: Vec<Point3<f64>> = in_camera.iter().map(|p| Point3::from(*p)).collect();
         if matches!(self.fit, Fit::Unknown)
             && let Some(kind) = self.options.spec.as_ref().map(FeatureSpec::kind).or(self.options.shape)
         {
@@ -312,7 +377,9 @@ impl LiveView {
         }
         let Fit::Ready { fitter, kind } = &mut self.fit else { return Ok(()) };
         let kind = *kind;
-        let same_spec = fitter.spec().spec_hash() == obs.feature_spec.hash && obs.features.len() == fitter.feature_dim();
+        let same_spec = fitter.spec().spec_hash() == obs.feature_spec.hash
+            && obs.features.len() == fitter.feature_dim()
+            && obs.frame == protocol::Frame::Camera;
         let features = if same_spec { Ok(obs.features.clone()) } else { fitter.features(&pts) };
         let rebuilt = features.and_then(|f| match kind {
             ShapeKind::Surface => fitter.reconstruct_surface(&f, &pts),
@@ -391,6 +458,10 @@ impl LiveView {
         for (path, v) in paths::R.iter().zip(s.position_m) {
             self.rec.log(*path, &Scalars::single(v))?;
         }
+        if let Some(iso) = self.camera_from_base() {
+            let p = iso * Point3::from(s.position_m);
+            self.rec.log(paths::TCP, &Points3D::new([f32s(&[p.x, p.y, p.z])]).with_colors([TCP]).with_radii([Radius::new_scene_units(0.004)]))?;
+        }
         if self.robot_mode != Some(s.mode) {
             self.robot_mode = Some(s.mode);
             self.say("INFO", format!("robot {}: {:?}", s.robot, s.mode))?;
@@ -459,6 +530,7 @@ impl LiveView {
                 *self.camera_from_world.insert(extrinsics.camera_from_world)
             }
         };
+        self.draw_base()?;
         if matches!(self.fit, Fit::Unknown) && self.options.spec.is_none() && self.options.shape.is_none() {
             let kind = match object {
                 ObjectKind::Cable => ShapeKind::Centerline,

@@ -31,6 +31,11 @@ struct Cli {
     /// into the camera frame. The default scenario of the world's object when absent.
     #[arg(long, value_name = "SCENARIO.json")]
     scenario: Option<PathBuf>,
+    /// The camera's pose in the robot base frame (`shapeservo calibrate hand-eye -o
+    /// POSE.json`): the base frame's axes and the TCP are drawn with it, and base-frame
+    /// observations put into the camera frame. Without it, the sim scenario's camera.
+    #[arg(long, value_name = "POSE.json")]
+    camera_pose: Option<PathBuf>,
     /// The camera's feature spec (JSON), for the fit. Without it, --shape's Table 3 spec,
     /// or the sim object's.
     #[arg(long, value_name = "SPEC.json", conflicts_with = "shape")]
@@ -70,7 +75,8 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
     };
     let zenoh = &cli.zenoh;
     let rec = shapeservo_viz::open(zenoh.cell.as_str(), &output).with_context(|| format!("cannot open the view ({output:?})"))?;
-    let mut view = LiveView::new(rec, ViewOptions { scenario, spec, shape })?;
+    let camera_from_base = shapeservo_deploy::record::camera_pose(cli.camera_pose.as_deref(), None)?.map(|p| p.camera_from_base());
+    let mut view = LiveView::new(rec, ViewOptions { scenario, spec, shape, camera_from_base })?;
     let offered = match &cli.from {
         Some(path) => {
             let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;

@@ -315,3 +315,59 @@ fn a_run_of_identical_safety_events_is_logged_once() {
     let clamped = log.iter().filter(|l| l.contains("Clamped")).count();
     assert_eq!(clamped, 2, "once per run of identical ticks: {log:?}");
 }
+
+#[test]
+fn the_base_frame_the_tcp_and_base_frame_points_are_drawn_through_the_camera_pose() {
+    use shapeservo_viz::rerun::archetypes::Arrows3D;
+    use shapeservo_viz::rerun::components::Vector3D;
+    // A camera 0.8 m in front of the base, looking back at it.
+    let eye = Point3::new(0.8, -0.1, 0.5);
+    let camera_from_base = shapeservo_sim::Extrinsics::look_at(eye, Point3::new(0.0, 0.0, 0.2)).unwrap().camera_from_world;
+    let (rec, storage) = shapeservo_viz::rerun::RecordingStreamBuilder::new("shapeservo").memory().unwrap();
+    let mut view = LiveView::new(rec, ViewOptions { camera_from_base: Some(camera_from_base), ..ViewOptions::default() }).unwrap();
+    let mut state = samples::robot_state();
+    state.header = header(MessageKind::RobotState, 3);
+    state.position_m = [0.41, 0.02, 0.33];
+    view.on_wire(&protocol::encode(&state).unwrap()).unwrap();
+    let mut obs = samples::observation(N, 1);
+    obs.header = header(MessageKind::Observation, 3);
+    obs.frame = protocol::Frame::Base;
+    obs.points = (0..N).map(|i| [0.4 + 0.005 * i as f64, 0.0, 0.3]).collect();
+    view.on_wire(&protocol::encode(&obs).unwrap()).unwrap();
+
+    let in_camera = |p: [f64; 3]| camera_from_base * Point3::from(p);
+    let near = |a: &[f32; 3], b: Point3<f64>| (Point3::new(f64::from(a[0]), f64::from(a[1]), f64::from(a[2])) - b).norm() < 1e-6;
+    let (mut origins, mut vectors, mut tcp, mut observed) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for msg in storage.take() {
+        let LogMsg::ArrowMsg(_, arrow) = msg else { continue };
+        let chunk = Chunk::from_arrow_msg(&arrow).unwrap();
+        let entity = chunk.entity_path().to_string();
+        for row in 0..chunk.num_rows() {
+            if entity.ends_with(paths::BASE) {
+                if let Some(o) = chunk.component_batch::<Position3D>(Arrows3D::descriptor_origins().component, row) {
+                    origins.extend(o.unwrap().into_iter().map(|p| p.0.0));
+                }
+                if let Some(v) = chunk.component_batch::<Vector3D>(Arrows3D::descriptor_vectors().component, row) {
+                    vectors.extend(v.unwrap().into_iter().map(|v| v.0.0));
+                }
+            }
+            let positions = |chunk: &Chunk| chunk.component_batch::<Position3D>(Points3D::descriptor_positions().component, row);
+            if entity.ends_with(paths::TCP) && let Some(p) = positions(&chunk) {
+                tcp.extend(p.unwrap().into_iter().map(|p| p.0.0));
+            }
+            if entity.ends_with(paths::OBSERVED) && let Some(p) = positions(&chunk) {
+                observed.extend(p.unwrap().into_iter().map(|p| p.0.0));
+            }
+        }
+    }
+    assert_eq!(origins.len(), 3, "three axes, from the base's origin");
+    assert!(origins.iter().all(|o| near(o, in_camera([0.0; 3]))), "{origins:?}");
+    for (v, axis) in vectors.iter().zip([[0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [0.0, 0.0, 0.1]]) {
+        let tip = Point3::new(f64::from(v[0]), f64::from(v[1]), f64::from(v[2])) + in_camera([0.0; 3]).coords;
+        assert!((tip - in_camera(axis)).norm() < 1e-6, "{v:?}");
+    }
+    assert_eq!(tcp.len(), 1);
+    assert!(near(&tcp[0], in_camera(state.position_m)), "{tcp:?}");
+    assert_eq!(observed.len(), N);
+    assert!(observed.iter().zip(&obs.points).all(|(a, p)| near(a, in_camera(*p))), "base-frame points put into the camera frame");
+}

@@ -6,6 +6,7 @@ use anyhow::Context;
 use shapeservo_protocol::session::ZenohArgs;
 
 pub(crate) mod beside;
+pub(crate) mod calibrate;
 pub(crate) mod camera;
 pub(crate) mod demo;
 pub(crate) mod fit;

@@ -433,6 +433,13 @@ impl CameraInBase {
         CameraInBase { translation_m: [t.x, t.y, t.z], rotation_xyzw: [q.x, q.y, q.z, q.w] }
     }
 
+    /// The map from base-frame points into the camera frame.
+    pub fn camera_from_base(&self) -> nalgebra::Isometry3<f64> {
+        let [x, y, z, w] = self.rotation_xyzw;
+        let rotation = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+        nalgebra::Isometry3::from_parts(nalgebra::Translation3::from(nalgebra::Vector3::from(self.translation_m)), rotation).inverse()
+    }
+
     /// Refuses a non-finite pose or a rotation that is not a unit quaternion.
     pub fn validate(&self) -> anyhow::Result<()> {
         anyhow::ensure!(
@@ -495,6 +502,8 @@ mod tests {
         let e = shapeservo_sim::Extrinsics::look_at(eye, nalgebra::Point3::new(0.0, 0.0, 0.1)).unwrap();
         let pose = CameraInBase::from_camera_from_base(&e.camera_from_world);
         pose.validate().unwrap();
+        let p = nalgebra::Point3::new(0.3, 0.1, -0.2);
+        assert!((pose.camera_from_base() * p - e.camera_from_world * p).norm() < 1e-12);
         for (a, b) in pose.translation_m.iter().zip(eye.coords.iter()) {
             assert!((a - b).abs() < 1e-12);
         }

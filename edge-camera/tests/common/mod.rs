@@ -12,7 +12,7 @@ pub const BROWN: [u8; 3] = [140, 90, 45];
 pub const BACKGROUND: [u8; 3] = [90, 95, 110];
 
 pub fn intrinsics() -> Intrinsics {
-    Intrinsics { fx: 385.0, fy: 385.0, cx: 320.0, cy: 240.0 }
+    Intrinsics::pinhole(385.0, 385.0, 320.0, 240.0)
 }
 
 /// A scene: colour, depth in metres per pixel, drawn in layers.

@@ -1,5 +1,6 @@
 //! Message types, one file per direction of travel: the file name says who talks to whom.
 
+pub mod camera_to_operator;
 pub mod camera_to_planner;
 pub mod model;
 pub mod operator_to_planner;
@@ -11,6 +12,7 @@ pub mod robot_to_planner;
 pub mod operator_to_sim;
 pub mod sim_to_camera;
 
+pub use camera_to_operator::MarkerReply;
 pub use camera_to_planner::{FeatureSpecRef, FilledFrom, Frame, Observation};
 pub use model::{ActiveModel, ModelAction, ModelInfo, ModelPackage, ModelReply, ModelRequest};
 pub use operator_to_planner::Target;
