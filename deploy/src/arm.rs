@@ -49,6 +49,7 @@ pub struct ArmState {
 }
 
 /// The robot's states and the tool's commands.
+#[derive(Debug)]
 pub struct Arm {
     key: zenoh::key_expr::OwnedKeyExpr,
     states: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
