@@ -200,6 +200,61 @@ mod tests {
         out
     }
 
+    /// A ray-traced sphere of radius `r` at `centre` on a grey background (depth in mm,
+    /// as Z16), with the pixels left of column `hidden_left_of` painted over by something
+    /// grey 10 cm in front, and every `flying`-th rim pixel's depth thrown 40 mm back.
+    fn sphere_frame(centre: Point3<f64>, r: f64, hidden_left_of: f64, flying: usize) -> RgbdFrame {
+        use crate::frame::{FrameMeta, Intrinsics};
+        let (w, h) = (160usize, 120usize);
+        let k = Intrinsics::pinhole(300.0, 300.0, 79.5, 59.5);
+        let (mut rgb, mut depth) = (vec![120u8; 3 * w * h], vec![900u16; w * h]);
+        let mut rim = 0;
+        for v in 0..h {
+            for u in 0..w {
+                let i = v * w + u;
+                let d = Vector3::new((u as f64 - k.cx) / k.fx, (v as f64 - k.cy) / k.fy, 1.0);
+                let (dd, dc) = (d.norm_squared(), d.dot(&centre.coords));
+                let disc = dc * dc - dd * (centre.coords.norm_squared() - r * r);
+                if (u as f64) < hidden_left_of {
+                    depth[i] = ((centre.z - 0.1) * 1e3).round() as u16;
+                    continue;
+                }
+                if disc <= 0.0 {
+                    continue;
+                }
+                let z = (dc - disc.sqrt()) / dd;
+                rgb[3 * i..3 * i + 3].copy_from_slice(&[40, 200, 60]);
+                depth[i] = (z * 1e3).round() as u16;
+                // The rim: the outer tenth of the disc's radius, where disc < (1 − 0.9²)·|d|²r².
+                if disc < 0.19 * dd * r * r && flying > 0 {
+                    rim += 1;
+                    if rim % flying == 0 {
+                        depth[i] += 40;
+                    }
+                }
+            }
+        }
+        let meta = FrameMeta { seq: 0, timestamp_ns: 0, device_timestamp_ns: None, width: w as u32, height: h as u32, intrinsics: k, depth_scale_m: 0.001 };
+        RgbdFrame::new(meta, rgb, depth).unwrap()
+    }
+
+    #[test]
+    fn the_marker_is_found_half_hidden_and_with_flying_pixels_at_its_rim() {
+        let centre = Point3::new(0.02, -0.01, 0.5);
+        let column = 300.0 * centre.x / centre.z + 79.5;
+        for (hidden_left_of, flying, what) in [(0.0, 0, "in full"), (column, 0, "half hidden"), (0.0, 3, "with flying pixels"), (column - 3.0, 4, "both")] {
+            let frame = sphere_frame(centre, 0.015, hidden_left_of, flying);
+            let found = locate_marker(&frame, &HsvRange::SIM_MARKER, 20, 0.015).unwrap();
+            let off = (found - centre).norm();
+            assert!(off < 5e-4, "{what}: {:.2} mm off", 1e3 * off);
+        }
+        // The centroid at the median depth alone (a radius of 0 skips the fit) is pulled
+        // off by the hidden half: what the sphere fit is for.
+        let half = sphere_frame(centre, 0.015, column, 0);
+        let surface = locate_marker(&half, &HsvRange::SIM_MARKER, 20, 0.0).unwrap();
+        assert!((surface.x - centre.x).abs() > 0.003, "{surface}");
+    }
+
     #[test]
     fn exact_pairs_give_back_the_pose_with_no_residual() {
         let camera_from_base = truth().inverse();
