@@ -96,8 +96,8 @@ async fn hand_eye_calibration_moves_the_arm_and_finds_the_sim_cameras_pose_to_2_
     robot_config.driver = shapeservo_edge_robot::DriverConfig::Sim { scenario_file: Some(scenario_file), object: None };
     robot_config.safety.tick_period_s = 1.0 / RATE_HZ;
     // A sim arm may move faster than the paper's 0.01 m/s, so the test takes seconds.
-    robot_config.safety.max_speed_mps = [0.05; 3];
-    robot_config.safety.max_accel_mps2 = 0.05 * RATE_HZ;
+    robot_config.safety.max_speed_mps = [0.1; 3];
+    robot_config.safety.max_accel_mps2 = 0.1 * RATE_HZ;
     robot_config.safety.workspace = shapeservo_edge_robot::WorkspaceBox { min_m: [0.3, -0.4, 0.1], max_m: [1.0, 0.4, 0.8] };
 
     let (robot_session, robot_port) = open_listening_peer(cell.as_str(), &[]).await;
@@ -123,14 +123,14 @@ async fn hand_eye_calibration_moves_the_arm_and_finds_the_sim_cameras_pose_to_2_
     let bin = shapeservo_tests::workspace_binaries(&["shapeservo"]);
     let calibrate = |extra: &[&str]| {
         let mut command = std::process::Command::new(bin.join("shapeservo"));
-        command.args(["calibrate", "hand-eye", "--grid", "2", "--half-width-m", "0.05", "--speed-mps", "0.05", "--frames", "3"]);
+        command.args(["calibrate", "hand-eye", "--grid", "2", "--half-width-m", "0.05", "--speed-mps", "0.1", "--frames", "3"]);
         command.args(["--cell", cell.as_str(), "--camera", camera_id.as_str(), "--mode", "peer", "--no-multicast-scouting"]);
         command.args(["-e", &shapeservo_tests::endpoint(robot_port), "-e", &shapeservo_tests::endpoint(camera_port)]);
         command.args(extra).env("RUST_LOG", "warn");
         async move { tokio::task::spawn_blocking(move || command.output()).await.unwrap() }
     };
     let (pose_file, pairs_file) = (dir.join("pose.json"), dir.join("pairs.json"));
-    // Nine moves of up to 10 cm at 5 cm/s, each then held until at rest and seen.
+    // Nine moves of up to 10 cm at 10 cm/s, each then held until at rest and seen.
     let run = tokio::time::timeout(Duration::from_secs(120), calibrate(&["-o", pose_file.to_str().unwrap(), "--save-pairs", pairs_file.to_str().unwrap()]))
         .await
         .expect("the calibration took over 120 s")
