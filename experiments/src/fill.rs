@@ -85,23 +85,56 @@ pub struct TrainingPlan {
 /// for the loop by where the contour starts). Smoothly varying random velocities within
 /// the saturation keep the gripper within ±`reach` of its start.
 pub fn camera_babbling(scenario: &ExperimentScenario, sim: &SimScenario, samples: usize, seed: u64) -> anyhow::Result<Vec<Sample>> {
+    Ok(babble_through_camera(scenario, sim, samples, seed, false)?.0)
+}
+
+/// [`camera_babbling`], and the camera's noise floor on it: every state it keeps is also
+/// rendered under an independent draw of the depth noise and extracted again, and the
+/// floor is the mean per-point distance between the two extractions ÷ √2. That is what a
+/// predictor of the true shape scores, per point, against one noisy extraction: no
+/// rollout error measured against the camera's points can be below it. Returns the
+/// transitions, the floor (m) and the states it is over.
+pub fn camera_babbling_and_floor(scenario: &ExperimentScenario, sim: &SimScenario, samples: usize, seed: u64) -> anyhow::Result<(Vec<Sample>, f64, usize)> {
+    let (out, twins) = babble_through_camera(scenario, sim, samples, seed, true)?;
+    anyhow::ensure!(!twins.is_empty(), "no state was seen in full twice");
+    Ok((out, twins.iter().sum::<f64>() / twins.len() as f64 / std::f64::consts::SQRT_2, twins.len()))
+}
+
+/// [`camera_babbling`]'s walk; with `twin`, also each kept observation's mean per-point
+/// distance to a second extraction of the same state under other depth noise.
+fn babble_through_camera(scenario: &ExperimentScenario, sim: &SimScenario, samples: usize, seed: u64, twin: bool) -> anyhow::Result<(Vec<Sample>, Vec<f64>)> {
     use shapeservo_edge_camera::FrameSource;
     let reach = 0.04;
     let mut source = shapeservo_edge_camera::SimSource::new(sim, crate::setup::PERIOD_S, None)?;
     source.set_occluder(Some(shapeservo_sim::OccluderState::absent()));
-    let mut camera = shapeservo_edge_camera::node::CameraPipeline::new(&crate::setup::camera_config(scenario.object, sim)?)?;
+    let config = crate::setup::camera_config(scenario.object, sim)?;
+    let mut camera = shapeservo_edge_camera::node::CameraPipeline::new(&config)?;
+    // The same camera with another noise seed, and its own pipeline.
+    let mut twin = if twin {
+        let other = SimScenario { seed: sim.seed ^ 0x9E37_79B9_7F4A_7C15, ..sim.clone() };
+        Some((shapeservo_sim::Camera::new(&other)?, shapeservo_edge_camera::node::CameraPipeline::new(&config)?, Vec::new()))
+    } else {
+        None
+    };
     let start = source.world().gripper_position();
     let mut rng = shapeservo_sim::SplitMix::new(seed);
     let mut u = nalgebra::Vector3::<f64>::zeros();
     let mut out = Vec::with_capacity(samples);
     let mut previous: Option<(Vec<[f64; 3]>, [f64; 3], [f64; 3])> = None;
     let mut seq = 0;
+    let seen_in_full = |o: &shapeservo_protocol::Observation| o.usable && o.filled_from == shapeservo_protocol::FilledFrom::None;
     while out.len() < samples {
         seq += 1;
         anyhow::ensure!(seq < 4 * samples as u64 + 100, "too few clear frames while babbling ({} of {samples})", out.len());
         let frame = source.next_frame()?.context("the sim source ended")?;
         let r = source.world().gripper_position();
-        let obs = camera.process(seq, &frame).ok().filter(|o| o.usable && o.filled_from == shapeservo_protocol::FilledFrom::None);
+        let obs = camera.process(seq, &frame).ok().filter(seen_in_full);
+        if let (Some((other, pipeline, distances)), Some(o)) = (twin.as_mut(), obs.as_ref()) {
+            let (again, _) = shapeservo_edge_camera::node::render_world(other, source.world(), &shapeservo_sim::OccluderState::absent(), seq)?;
+            if let Some(a) = pipeline.process(seq, &again).ok().filter(seen_in_full) {
+                distances.push(shapeservo_gpu_predictor::dataset::mean_point_error(&o.points, &a.points));
+            }
+        }
         if let (Some((c_k, r_k, u_k)), Some(o)) = (previous.take(), obs.as_ref()) {
             out.push(Sample { input: PredictInput { c_k, r_k, u_k }, c_next: o.points.clone() });
         }
@@ -114,7 +147,7 @@ pub fn camera_babbling(scenario: &ExperimentScenario, sim: &SimScenario, samples
         }
         source.set_velocity(u);
     }
-    Ok(out)
+    Ok((out, twin.map(|t| t.2).unwrap_or_default()))
 }
 
 fn babbling(scenario: &ExperimentScenario, sim: &SimScenario) -> anyhow::Result<Vec<Sample>> {

@@ -470,23 +470,52 @@ pub fn fitting_study(count: usize) -> anyhow::Result<Vec<StudyRow>> {
     Ok(run_study(&config, &cables, &contours, &sheets)?)
 }
 
+/// The SPN's rollouts on a held-out babbling run, and the camera's noise floor on it.
+#[derive(Debug, Clone)]
+pub struct SpnEvaluation {
+    /// The rollout errors against hold and the linear J_c.
+    pub rollouts: EvalReport,
+    /// [`crate::fill::camera_babbling_and_floor`]'s floor on the same run (m), and the
+    /// states it is over.
+    pub noise_floor_m: f64,
+    pub floor_states: usize,
+}
+
+impl SpnEvaluation {
+    /// The rollout table and a line on the floor.
+    pub fn markdown(&self) -> String {
+        format!(
+            "{}\nThe camera's noise floor on this run: {:.3} mm per point (each of {} states extracted twice under independent depth noise, their mean distance ÷ √2): a predictor of the true shape scores that against the camera's points. One that knows the dynamics exactly but keeps its input's noise, as a model fed the last extraction does, scores the two extractions' mean distance, {:.3} mm. 0.8× the linear model's one-step error is {:.3} mm.\n",
+            self.rollouts.markdown(),
+            self.noise_floor_m * 1e3,
+            self.floor_states,
+            self.noise_floor_m * 1e3 * std::f64::consts::SQRT_2,
+            self.rollouts.rows.first().map_or(f64::NAN, |r| 0.8 * r.linear_m * 1e3),
+        )
+    }
+}
+
+/// The held-out babbling run the SPN is scored on: its seed and length.
+const HELD_OUT: (u64, usize) = (99, 300);
+
 /// The SPN's rollout errors against hold and the linear J_c on a held-out babbling run.
-pub fn spn_evaluation(object: Object, filler: &Filler) -> anyhow::Result<EvalReport> {
+pub fn spn_evaluation(object: Object, filler: &Filler) -> anyhow::Result<SpnEvaluation> {
     let Filler::Spn(predictor) = filler else {
         anyhow::bail!("the {} scenario does not use the SPN", object.name())
     };
     let scenario = ExperimentScenario::paper(object, Method::Cm3);
     let sim = scenario.sim_scenario()?;
     let train = crate::fill::camera_babbling(&scenario, &sim, crate::fill::TRAINING_SAMPLES, 7)?;
-    let held_out = crate::fill::camera_babbling(&scenario, &sim, 300, 99)?;
+    let (held_out, noise_floor_m, floor_states) = crate::fill::camera_babbling_and_floor(&scenario, &sim, HELD_OUT.1, HELD_OUT.0)?;
     let linear = LinearJacobian::fit(&train)?;
     let predictor: &Predictor = predictor;
-    Ok(shapeservo_gpu_predictor::evaluate(predictor, &linear, &held_out, &[1, 5, 10, 20], 5)?)
+    let rollouts = shapeservo_gpu_predictor::evaluate(predictor, &linear, &held_out, &[1, 5, 10, 20], 5)?;
+    Ok(SpnEvaluation { rollouts, noise_floor_m, floor_states })
 }
 
 /// The experiments' SPN of `object` (trained or taken from the cache, as a run would) and
 /// its rollouts against hold and the linear J_c ([`spn_evaluation`]).
-pub fn spn_rollouts(object: Object, options: &Options) -> anyhow::Result<EvalReport> {
+pub fn spn_rollouts(object: Object, options: &Options) -> anyhow::Result<SpnEvaluation> {
     let scenario = ExperimentScenario::paper(object, Method::Cm3);
     let filler = prepare(&scenario, &scenario.sim_scenario()?, &options.plan())?;
     spn_evaluation(object, &filler)
@@ -826,7 +855,7 @@ fn write_report(
     runs: &[RunResult],
     fill_runs: &[RunResult],
     studies: &[JacobianStudy],
-    spn: &[(Object, EvalReport)],
+    spn: &[(Object, SpnEvaluation)],
     fitting: &[StudyRow],
     claims: &[Claim],
 ) -> anyhow::Result<PathBuf> {

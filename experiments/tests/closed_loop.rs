@@ -152,3 +152,20 @@ fn the_sheet_features_are_still_under_noise_and_follow_j_over_one_millimetre_ste
     let truth = stability(Object::Sheet, 1, &StudyConfig { static_frames: 2, steps: 40, truth: true, ..StudyConfig::default() }).unwrap();
     assert!(truth.step_correlation >= 0.99, "{truth:?}");
 }
+
+/// The camera's noise floor under the rollout table: the twin extraction leaves the walk
+/// as it was, and two noise draws of one state are apart by a fraction of a millimetre,
+/// not zero (a twin under the same noise would give 0).
+#[test]
+fn the_noise_floor_comes_from_a_second_noise_draw_of_the_same_states() {
+    use shapeservo_experiments::fill::{camera_babbling, camera_babbling_and_floor};
+    let s = ExperimentScenario::paper(Object::Cable, Method::Cm3);
+    let sim = s.sim_scenario().unwrap();
+    let plain = camera_babbling(&s, &sim, 20, 99).unwrap();
+    let (walked, floor_m, states) = camera_babbling_and_floor(&s, &sim, 20, 99).unwrap();
+    assert_eq!(plain.len(), walked.len());
+    assert!(plain.iter().zip(&walked).all(|(a, b)| a.c_next == b.c_next && a.input.u_k == b.input.u_k));
+    assert!(states >= 20, "{states}");
+    println!("cable: noise floor {:.3} mm over {states} states", floor_m * 1e3);
+    assert!(floor_m > 1e-4 && floor_m < 2e-3, "{floor_m} m");
+}
