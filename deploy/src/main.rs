@@ -543,6 +543,26 @@ enum CalibrateCommand {
 
 #[derive(Debug, Subcommand)]
 enum CameraCommand {
+    /// Record a replay folder from the camera (runs `edge-camera --record-only`, installed
+    /// beside this command, and built with the RealSense feature on the camera PC): the
+    /// colour PNGs, the raw depth PNGs and each frame's metadata (intrinsics with the lens
+    /// distortion, depth scale, host and device stamps). Stop the camera edge first: the
+    /// device takes one program at a time.
+    Record {
+        /// `realsense[:SERIAL]`, `sim` (the in-process sim, for trying it out) or
+        /// `replay:DIR` (a copy of a part of another recording).
+        #[arg(long, default_value = "realsense")]
+        source: String,
+        /// The replay folder to write (created).
+        #[arg(short, long, value_name = "DIR")]
+        out: std::path::PathBuf,
+        /// How many frames.
+        #[arg(long, default_value_t = 100)]
+        frames: u64,
+        /// The RealSense's stream mode, preset, filters and warm-up (`RealSenseConfig`).
+        #[arg(long, value_name = "FILE.json")]
+        realsense_config: Option<std::path::PathBuf>,
+    },
     /// Propose a colour threshold for the camera config from a box drawn around the object
     /// (or marker, or occluder) in one recorded frame, and write its mask for checking by
     /// eye. Prints the range (an `HsvRange`, for `extraction.object`, `marker` or

@@ -1,11 +1,12 @@
 //! `shapeservo camera tune` on frames of the sim's camera, recorded to a replay folder
-//! as a lab records its own: the proposed range must find the object the sim renders.
+//! as a lab records its own: the proposed range must find the object the sim renders; and
+//! `shapeservo camera record`, which writes such a folder.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::path::PathBuf;
 use std::process::Command;
 
-use shapeservo_edge_camera::{FrameSource, HsvRange, RecordingWriter, RgbdFrame, SimSource};
+use shapeservo_edge_camera::{FrameSource, HsvRange, RecordingWriter, ReplaySource, RgbdFrame, SimSource};
 use shapeservo_sim::{ObjectKind, Scenario};
 
 fn shapeservo(args: &[&str]) -> std::process::Output {
@@ -74,4 +75,37 @@ fn a_box_over_the_bare_table_or_past_the_frame_is_refused() {
     let out = shapeservo(&["camera", "tune", "--replay", dir.to_str().unwrap(), "--frame", "3", "--region", "0,0,12,12"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("holds 1 frames"), "{}", String::from_utf8_lossy(&out.stderr));
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn camera_record_writes_a_replay_folder_of_the_frames_asked_for() {
+    let dir = std::env::temp_dir().join(format!("shapeservo-record-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let (first, copy) = (dir.join("sim"), dir.join("copy"));
+    let out = shapeservo(&["camera", "record", "--source", "sim", "-o", first.to_str().unwrap(), "--frames", "4"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let mut recorded = ReplaySource::open(&first).unwrap();
+    assert_eq!(recorded.len(), 4);
+    let frames: Vec<RgbdFrame> = (0..4).map(|_| recorded.next_frame().unwrap().unwrap()).collect();
+    let stamps: Vec<u64> = frames.iter().map(|f| f.device_timestamp_ns.expect("the sim's world time is kept")).collect();
+    assert!(stamps.windows(2).all(|w| w[1] > w[0]), "{stamps:?}");
+    assert_eq!(frames[0].intrinsics.fx, Scenario::default_for(ObjectKind::Cable).camera.intrinsics.fx);
+
+    // A recording copied from another: the same frames.
+    let out = shapeservo(&["camera", "record", "--source", &format!("replay:{}", first.display()), "-o", copy.to_str().unwrap(), "--frames", "2"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let mut copied = ReplaySource::open(&copy).unwrap();
+    assert_eq!(copied.len(), 2);
+    for original in &frames[..2] {
+        let again = copied.next_frame().unwrap().unwrap();
+        assert_eq!((again.rgb == original.rgb, again.depth_mm == original.depth_mm, again.meta()), (true, true, original.meta()));
+    }
+
+    // An existing folder, and a source it does not know, are refused before anything runs.
+    let again = shapeservo(&["camera", "record", "--source", "sim", "-o", first.to_str().unwrap(), "--frames", "1"]);
+    assert!(!again.status.success() && String::from_utf8_lossy(&again.stderr).contains("exists"));
+    let bad = shapeservo(&["camera", "record", "--source", "webcam", "-o", dir.join("w").to_str().unwrap()]);
+    assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("realsense[:SERIAL], sim or replay:DIR"));
+    std::fs::remove_dir_all(&dir).ok();
 }

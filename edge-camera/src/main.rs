@@ -58,6 +58,10 @@ struct Args {
     /// With --record: stop after this many frames.
     #[arg(long, requires = "record")]
     frames: Option<u64>,
+    /// With --record and --frames: only record (no node, no Zenoh session), then exit
+    /// (`shapeservo camera record`).
+    #[arg(long, requires = "frames")]
+    record_only: bool,
     /// Frame rate of `sim` and `replay` (overrides the config).
     #[arg(long)]
     rate_hz: Option<f64>,
@@ -119,7 +123,10 @@ async fn main() -> anyhow::Result<()> {
         }
         #[cfg(feature = "realsense")]
         (SourceKind::Realsense, _) => {
-            anyhow::ensure!(args.node_config.is_some(), "--source realsense needs --node-config: the object's colours and the shape to extract are the cell's own");
+            anyhow::ensure!(
+                args.node_config.is_some() || args.record_only,
+                "--source realsense needs --node-config: the object's colours and the shape to extract are the cell's own"
+            );
             let mut config = match &args.realsense_config {
                 Some(path) => {
                     let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
@@ -151,6 +158,24 @@ async fn main() -> anyhow::Result<()> {
             anyhow::bail!("--record takes the frames of a camera, the in-process sim or a replay; remote-sim renders the robot edge's world and has none to record")
         }
     };
+
+    if args.record_only {
+        let NodeSource::Frames(mut frames) = source else { unreachable!("a remote-sim recording was refused above") };
+        let (mut recorded, mut failed) = (0u64, 0u64);
+        loop {
+            match frames.next_frame() {
+                Ok(Some(_)) => recorded += 1,
+                Ok(None) => break,
+                Err(error) => {
+                    failed += 1;
+                    tracing::warn!(%error, "a frame failed; not recorded");
+                    anyhow::ensure!(failed <= 10 + recorded, "the source fails on most frames ({failed} failed, {recorded} recorded): {error}");
+                }
+            }
+        }
+        println!("{recorded} frames recorded ({failed} failed)");
+        return Ok(());
+    }
 
     let session = args.zenoh.open().await?;
     let counters = Arc::new(NodeCounters::default());

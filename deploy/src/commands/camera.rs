@@ -21,10 +21,47 @@ fn region(text: &str) -> anyhow::Result<Roi> {
     Ok(Roi { x0: x, y0: y, x1: x + w - 1, y1: y + h - 1 })
 }
 
+/// `camera record`'s arguments for `edge-camera`.
+fn record_args(source: &str, out: &std::path::Path, frames: u64, realsense_config: Option<&std::path::Path>) -> anyhow::Result<Vec<std::ffi::OsString>> {
+    anyhow::ensure!(frames > 0, "--frames must be at least 1");
+    anyhow::ensure!(!out.exists(), "{} exists: record into a new folder", out.display());
+    let mut args: Vec<std::ffi::OsString> = Vec::new();
+    let (kind, rest) = source.split_once(':').map_or((source, None), |(k, r)| (k, Some(r)));
+    match (kind, rest) {
+        ("realsense", serial) => {
+            args.extend(["--source".into(), "realsense".into()]);
+            if let Some(serial) = serial.filter(|s| !s.is_empty()) {
+                args.extend(["--serial".into(), serial.into()]);
+            }
+            if let Some(path) = realsense_config {
+                args.extend(["--realsense-config".into(), path.as_os_str().to_owned()]);
+            }
+        }
+        ("sim", None) => args.extend(["--source".into(), "sim".into()]),
+        ("replay", Some(dir)) if !dir.is_empty() => args.extend(["--source".into(), "replay".into(), "--replay".into(), dir.into()]),
+        _ => anyhow::bail!("--source {source}: expected realsense[:SERIAL], sim or replay:DIR"),
+    }
+    anyhow::ensure!(realsense_config.is_none() || kind == "realsense", "--realsense-config is for a RealSense source");
+    args.extend(["--record".into(), out.as_os_str().to_owned(), "--frames".into(), frames.to_string().into(), "--record-only".into()]);
+    Ok(args)
+}
+
 pub(crate) fn camera(command: CameraCommand) -> anyhow::Result<()> {
-    let CameraCommand::Tune { replay, frame, region: text, masks } = command;
-    let roi = region(&text)?;
-    let source = ReplaySource::open(&replay).with_context(|| format!("opening {}", replay.display()))?;
+    match command {
+        CameraCommand::Record { source, out, frames, realsense_config } => {
+            let args = record_args(&source, &out, frames, realsense_config.as_deref())?;
+            crate::commands::beside::run_beside("edge-camera", "shapeservo-edge-camera", &args)?;
+            let recorded = ReplaySource::open(&out).with_context(|| format!("reading back {}", out.display()))?;
+            println!("{}: {} frames", out.display(), recorded.len());
+            Ok(())
+        }
+        CameraCommand::Tune { replay, frame, region, masks } => tune(&replay, frame, &region, masks.as_deref()),
+    }
+}
+
+fn tune(replay: &std::path::Path, frame: usize, text: &str, masks: Option<&std::path::Path>) -> anyhow::Result<()> {
+    let roi = region(text)?;
+    let source = ReplaySource::open(replay).with_context(|| format!("opening {}", replay.display()))?;
     let picked = source
         .frame_at(frame)
         .with_context(|| format!("{} holds {} frames, so there is no frame {frame}", replay.display(), source.len()))?
@@ -39,7 +76,7 @@ pub(crate) fn camera(command: CameraCommand) -> anyhow::Result<()> {
         "outside_pixels": proposal.outside_pixels,
     });
     if let Some(dir) = masks {
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let (mask, overlay) = tune::mask_images(&picked, &proposal.hsv, Some(roi));
         let (mask_path, overlay_path) = (dir.join("mask.png"), dir.join("overlay.png"));
         mask.save(&mask_path).with_context(|| format!("writing {}", mask_path.display()))?;
