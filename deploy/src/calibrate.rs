@@ -78,9 +78,9 @@ impl HandEyeOptions {
         let mut out = Vec::with_capacity(g * g * g);
         for k in 0..g {
             for j0 in 0..g {
-                let j = if k % 2 == 0 { j0 } else { g - 1 - j0 };
+                let j = if k.is_multiple_of(2) { j0 } else { g - 1 - j0 };
                 for i0 in 0..g {
-                    let i = if (k * g + j0) % 2 == 0 { i0 } else { g - 1 - i0 };
+                    let i = if (k * g + j0).is_multiple_of(2) { i0 } else { g - 1 - i0 };
                     out.push(nalgebra::Vector3::new(at(i), at(j), at(k)));
                 }
             }
@@ -203,4 +203,32 @@ async fn look(session: &zenoh::Session, arm: &mut crate::arm::Arm, marker_key: &
         tracing::warn!(found = reply.found, frames = reply.frames, reason = %reply.message, "the marker was missing from some frames");
     }
     Ok(Pair { base_m: [after.x, after.y, after.z], camera_m })
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_poses_cover_the_grid_once_moving_one_axis_at_a_time() {
+        for grid in [2, 3, 4] {
+            let options = HandEyeOptions { grid, half_width_m: 0.05, ..HandEyeOptions::default() };
+            let offsets = options.offsets();
+            assert_eq!(offsets.len(), grid * grid * grid);
+            for (i, a) in offsets.iter().enumerate() {
+                assert!(a.amax() <= 0.05 + 1e-12);
+                assert!(offsets[i + 1..].iter().all(|b| (a - b).norm() > 1e-9), "grid {grid}: {a} twice");
+            }
+            let step = 0.1 / (grid - 1) as f64;
+            for pair in offsets.windows(2) {
+                let d = (pair[1] - pair[0]).abs();
+                let moved: Vec<f64> = d.iter().copied().filter(|v| *v > 1e-12).collect();
+                assert!(moved.len() == 1 && (moved[0] - step).abs() < 1e-12, "grid {grid}: {} to {}", pair[0], pair[1]);
+            }
+        }
+        assert!(HandEyeOptions { grid: 1, ..HandEyeOptions::default() }.validate().is_err());
+        assert!(HandEyeOptions { speed_mps: 0.5, ..HandEyeOptions::default() }.validate().is_err());
+        assert!(HandEyeOptions { frames: 0, ..HandEyeOptions::default() }.validate().is_err());
+    }
 }

@@ -111,7 +111,7 @@ pub fn median_and_spread(views: &[Point3<f64>]) -> Option<(Point3<f64>, f64)> {
         let mut values: Vec<f64> = views.iter().map(|p| p[axis]).collect();
         values.sort_by(f64::total_cmp);
         let mid = values.len() / 2;
-        if values.len() % 2 == 0 { 0.5 * (values[mid - 1] + values[mid]) } else { values[mid] }
+        if values.len().is_multiple_of(2) { 0.5 * (values[mid - 1] + values[mid]) } else { values[mid] }
     };
     let centre = Point3::new(median(0), median(1), median(2));
     let spread = views.iter().map(|p| (p - centre).norm()).fold(0.0, f64::max);

@@ -120,7 +120,8 @@ fn babble_through_camera(scenario: &ExperimentScenario, sim: &SimScenario, sampl
     let mut rng = shapeservo_sim::SplitMix::new(seed);
     let mut u = nalgebra::Vector3::<f64>::zeros();
     let mut out = Vec::with_capacity(samples);
-    let mut previous: Option<(Vec<[f64; 3]>, [f64; 3], [f64; 3])> = None;
+    // The last observation seen in full: its points, the gripper position and the velocity sent.
+    let mut previous: Option<PredictInput> = None;
     let mut seq = 0;
     let seen_in_full = |o: &shapeservo_protocol::Observation| o.usable && o.filled_from == shapeservo_protocol::FilledFrom::None;
     while out.len() < samples {
@@ -135,15 +136,15 @@ fn babble_through_camera(scenario: &ExperimentScenario, sim: &SimScenario, sampl
                 distances.push(shapeservo_gpu_predictor::dataset::mean_point_error(&o.points, &a.points));
             }
         }
-        if let (Some((c_k, r_k, u_k)), Some(o)) = (previous.take(), obs.as_ref()) {
-            out.push(Sample { input: PredictInput { c_k, r_k, u_k }, c_next: o.points.clone() });
+        if let (Some(input), Some(o)) = (previous.take(), obs.as_ref()) {
+            out.push(Sample { input, c_next: o.points.clone() });
         }
         for axis in 0..3 {
             let pull = (start[axis] - r[axis]) / reach;
             u[axis] = (0.85 * u[axis] + 0.004 * rng.normal() + 0.003 * pull).clamp(-0.01, 0.01);
         }
         if let Some(o) = obs {
-            previous = Some((o.points, [r.x, r.y, r.z], [u.x, u.y, u.z]));
+            previous = Some(PredictInput { c_k: o.points, r_k: [r.x, r.y, r.z], u_k: [u.x, u.y, u.z] });
         }
         source.set_velocity(u);
     }
