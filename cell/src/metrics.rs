@@ -45,12 +45,33 @@ pub struct TracePoint {
     /// the same points of the clear view: how far the fill is from the truth.
     #[serde(default)]
     pub fill_error_m: Option<f64>,
+    /// On a frame with hidden points: the mean distance, m, of the points the camera saw
+    /// from the same points of the clear view. They are the same pixels, so this is how
+    /// far fusion moved them along the object (resampling around a filled stretch of
+    /// another length).
+    #[serde(default)]
+    pub seen_shift_m: Option<f64>,
 }
 
 /// The fill error of one observation: the mean distance of its hidden points (`visible`
 /// false) from the same points of the clear view, m. None when nothing is hidden or the
 /// shapes differ in size.
 pub fn fill_error(fused: &[[f64; 3]], visible: &[bool], clear: &[[f64; 3]]) -> Option<f64> {
+    distance_where(fused, visible, clear, false)
+}
+
+/// The seen shift of one observation: the mean distance of its seen points from the same
+/// points of the clear view, m. None when nothing is hidden (nothing was fused), or the
+/// shapes differ in size.
+pub fn seen_shift(fused: &[[f64; 3]], visible: &[bool], clear: &[[f64; 3]]) -> Option<f64> {
+    if visible.iter().all(|v| *v) {
+        return None;
+    }
+    distance_where(fused, visible, clear, true)
+}
+
+/// The mean distance of the points whose visibility is `seen` from the same points of `clear`.
+fn distance_where(fused: &[[f64; 3]], visible: &[bool], clear: &[[f64; 3]], seen: bool) -> Option<f64> {
     if fused.len() != clear.len() || fused.len() != visible.len() {
         return None;
     }
@@ -59,7 +80,7 @@ pub fn fill_error(fused: &[[f64; 3]], visible: &[bool], clear: &[[f64; 3]]) -> O
             .iter()
             .zip(clear)
             .zip(visible)
-            .filter(|(_, seen)| !**seen)
+            .filter(|(_, v)| **v == seen)
             .map(|((a, b), _)| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()),
     )
 }
@@ -109,6 +130,9 @@ pub struct Metrics {
     /// Mean fill error over the occluded ticks with hidden points, m.
     #[serde(default)]
     pub fill_error_mean_m: Option<f64>,
+    /// Mean seen shift over the occluded ticks with hidden points, m.
+    #[serde(default)]
+    pub seen_shift_mean_m: Option<f64>,
     /// Mean |planner's error − clear-view error| over the occluded ticks, as a fraction of
     /// ‖s* − s_0‖.
     #[serde(default)]
@@ -185,6 +209,7 @@ pub fn compute(trace: &[TracePoint], threshold: f64, converged: bool, final_erro
         occluded_ticks: trace.iter().filter(|t| t.occluded).count() as u64,
         fallback_ticks: trace.iter().filter(|t| t.fallback).count() as u64,
         fill_error_mean_m: mean(trace.iter().filter(|t| t.occluded).filter_map(|t| t.fill_error_m)),
+        seen_shift_mean_m: mean(trace.iter().filter(|t| t.occluded).filter_map(|t| t.seen_shift_m)),
         occluded_error_gap: mean(
             trace.iter().filter(|t| t.occluded).filter_map(|t| t.error.map(|e| (e - t.true_error).abs() / initial_error)),
         )
@@ -226,6 +251,7 @@ mod tests {
             visible_fraction: 1.0,
             fallback: false,
             fill_error_m: None,
+            seen_shift_m: None,
         }
     }
 
@@ -291,11 +317,13 @@ mod tests {
                 true_error,
                 occluded,
                 fill_error_m: fill,
+                seen_shift_m: fill.map(|f| f / 2.0),
                 ..point(k as u64, error, [0.0; 3])
             })
             .collect();
         let m = compute(&trace, 0.01, true, 0.3, &Box3 { min_m: [-1.0; 3], max_m: [1.0; 3] });
         assert!((m.fill_error_mean_m.unwrap() - 0.003).abs() < 1e-12);
+        assert!((m.seen_shift_mean_m.unwrap() - 0.0015).abs() < 1e-12);
         assert!((m.occluded_error_gap.unwrap() - 0.2).abs() < 1e-12, "{:?}", m.occluded_error_gap);
         assert!((m.exit_jump.unwrap() - 0.3).abs() < 1e-12, "{:?}", m.exit_jump);
     }
@@ -308,6 +336,9 @@ mod tests {
         assert!((e - 0.2).abs() < 1e-12, "{e}");
         assert_eq!(fill_error(&fused, &[true; 3], &clear), None);
         assert_eq!(fill_error(&fused[..2], &[false; 2], &clear), None);
+        // The seen point moved 0.5 along the object; with nothing hidden, no shift is taken.
+        assert!((seen_shift(&fused, &[true, false, false], &clear).unwrap() - 0.5).abs() < 1e-12);
+        assert_eq!(seen_shift(&fused, &[true; 3], &clear), None);
     }
 
     #[test]

@@ -255,6 +255,17 @@ pub struct FusionConfig {
     /// On by default: in the cable's CM3 it lowered the fill error of every fill (hold
     /// 5.76 → 2.56 mm, linear 4.23 → 1.93, SPN 4.39 → 3.49; experiments/README.md).
     pub resample_fused: bool,
+    /// With `resample_fused`: stretch or shrink the fused shape's hidden stretches so that
+    /// the whole has the length of the last shape seen in full, before it is resampled.
+    /// Cables and loops do not stretch, but a prediction's hidden stretch can come out
+    /// longer or shorter, and resampling would then move every point after it along the
+    /// object, the seen ones too. A stretch factor outside 0.5–2 is not applied.
+    /// Off by default: over seeds 1–5 of the default CM3 with the linear fill, it lowered
+    /// the loop's fill error (1.69 → 1.42 mm) but raised the cable's (2.08 → 2.54 mm;
+    /// experiments/README.md). Written only when on, so that configs, and the
+    /// experiments' model cache keys, stay as they were.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub keep_length: bool,
 }
 
 impl Default for FusionConfig {
@@ -267,6 +278,7 @@ impl Default for FusionConfig {
             min_supported_fraction: 0.3,
             interpolate_up_to_fraction: 0.0,
             resample_fused: true,
+            keep_length: false,
         }
     }
 }
@@ -331,12 +343,14 @@ pub struct Fusion<R: Registrar> {
     newest_predicted: Option<u64>,
     last: Option<FusedShape>,
     consecutive_holds: u32,
+    /// The length of the last curve seen in full (m).
+    seen_length_m: Option<f64>,
 }
 
 impl<R: Registrar> Fusion<R> {
     pub fn new(config: FusionConfig, registrar: R) -> Result<Self, CameraError> {
         config.validate()?;
-        Ok(Self { config, registrar, prediction: None, newest_predicted: None, last: None, consecutive_holds: 0 })
+        Ok(Self { config, registrar, prediction: None, newest_predicted: None, last: None, consecutive_holds: 0, seen_length_m: None })
     }
 
     pub fn config(&self) -> &FusionConfig {
@@ -429,6 +443,9 @@ impl<R: Registrar> Fusion<R> {
         }
         if !self.needs_prior(shape) {
             self.consecutive_holds = 0;
+            if matches!(shape.kind, ShapeKind::Centerline | ShapeKind::Contour) && shape.visible.iter().all(|v| *v) {
+                self.seen_length_m = Some(polyline_length(&shape.points, shape.kind == ShapeKind::Contour));
+            }
             let (mut points, mut visible) = (shape.points.clone(), shape.visible.clone());
             if shape.kind == ShapeKind::Contour
                 && let Some(last) = &self.last
@@ -473,7 +490,9 @@ impl<R: Registrar> Fusion<R> {
         }
         let (points, visible) = match shape.kind {
             ShapeKind::Centerline | ShapeKind::Contour if self.config.resample_fused => {
-                resample_by_length(&registered.points, &registered.visible, shape.kind == ShapeKind::Contour)
+                let closed = shape.kind == ShapeKind::Contour;
+                let length = self.seen_length_m.filter(|_| self.config.keep_length);
+                resample_to_length(&registered.points, &registered.visible, closed, length)
             }
             _ => (registered.points, registered.visible),
         };
@@ -502,13 +521,45 @@ impl<R: Registrar> Fusion<R> {
 /// it, back to the first), from the first point. A new point is flagged visible when both
 /// ends of the segment it falls on are.
 pub fn resample_by_length(points: &[Point3<f64>], visible: &[bool], closed: bool) -> (Vec<Point3<f64>>, Vec<bool>) {
+    resample_to_length(points, visible, closed, None)
+}
+
+/// The length of a polyline (closed: with the segment back to the first point).
+fn polyline_length(points: &[Point3<f64>], closed: bool) -> f64 {
+    let n = points.len();
+    let segments = if closed { n } else { n.saturating_sub(1) };
+    (0..segments).map(|k| (points[(k + 1) % n] - points[k]).norm()).sum()
+}
+
+/// [`resample_by_length`], with the hidden segments (those with an end not visible)
+/// measured as stretched or shrunk by one factor so that the whole is `length` long: the
+/// points are equally spaced in that measure, so the seen stretches keep their spacing and
+/// a hidden stretch that came out too long or too short does not shift what follows it.
+/// The measure is the polyline's own when `length` is `None`, nothing is hidden, or the
+/// factor would be outside 0.5–2.
+pub fn resample_to_length(points: &[Point3<f64>], visible: &[bool], closed: bool, length: Option<f64>) -> (Vec<Point3<f64>>, Vec<bool>) {
     let n = points.len();
     if n < 2 || visible.len() != n {
         return (points.to_vec(), visible.to_vec());
     }
     let segments = if closed { n } else { n - 1 };
     let end = |k: usize| (k + 1) % n;
-    let lengths: Vec<f64> = (0..segments).map(|k| (points[end(k)] - points[k]).norm()).collect();
+    let mut lengths: Vec<f64> = (0..segments).map(|k| (points[end(k)] - points[k]).norm()).collect();
+    let hidden = |k: usize| !(visible[k] && visible[end(k)]);
+    let hidden_length: f64 = (0..segments).filter(|&k| hidden(k)).map(|k| lengths[k]).sum();
+    let seen_length: f64 = (0..segments).filter(|&k| !hidden(k)).map(|k| lengths[k]).sum();
+    if let Some(target) = length
+        && hidden_length > 0.0
+    {
+        let factor = (target - seen_length) / hidden_length;
+        if factor.is_finite() && (0.5..=2.0).contains(&factor) {
+            for (k, l) in lengths.iter_mut().enumerate() {
+                if hidden(k) {
+                    *l *= factor;
+                }
+            }
+        }
+    }
     let total: f64 = lengths.iter().sum();
     if !(total.is_finite() && total > 0.0) {
         return (points.to_vec(), visible.to_vec());

@@ -258,3 +258,24 @@ fn a_fused_curve_is_resampled_equally_along_its_length() {
         assert!((got - w).norm() < 1e-12, "{points:?}");
     }
 }
+
+/// Resampled to a known length, a hidden stretch that came out too long is shrunk in the
+/// measure, so the seen points after it keep their places along the object; without the
+/// length they slide back by the excess.
+#[test]
+fn a_hidden_stretch_of_the_wrong_length_does_not_move_the_seen_points_after_it() {
+    let p = |x: f64, y: f64| Point3::new(x, y, 0.0);
+    // A 5-unit curve along x, seen at 0..=2 and 3..=5, whose hidden middle came out as a
+    // detour of length 2 (up 0.5, along 1, down 0.5) instead of 1.
+    let fused = [p(0.0, 0.0), p(1.0, 0.0), p(2.0, 0.0), p(2.0, 0.5), p(3.0, 0.5), p(3.0, 0.0), p(4.0, 0.0), p(5.0, 0.0)];
+    let seen = [true, true, true, false, false, true, true, true];
+    let (kept, _) = shapeservo_edge_camera::resample_to_length(&fused, &seen, false, Some(5.0));
+    let (slid, _) = shapeservo_edge_camera::resample_by_length(&fused, &seen, false);
+    // Seven steps: 5/7 apart in the measure. The sixth point, 30/7 along, is seen: at
+    // x = 30/7 with the length, at 6·6/7 − 1 (the detour's extra unit) without.
+    assert!((kept[6] - p(30.0 / 7.0, 0.0)).norm() < 1e-12, "{kept:?}");
+    assert!((slid[6] - p(36.0 / 7.0 - 1.0, 0.0)).norm() < 1e-12, "{slid:?}");
+    // A factor outside 0.5–2 is not applied: the polyline's own measure.
+    let (far, _) = shapeservo_edge_camera::resample_to_length(&fused, &seen, false, Some(20.0));
+    assert_eq!(far, slid);
+}

@@ -144,6 +144,9 @@ pub fn run(scenario: &ExperimentScenario, filler: &Filler, log: Option<&Path>) -
     if let Some(resample) = scenario.resample_fused {
         camera.fusion.resample_fused = resample;
     }
+    if let Some(keep) = scenario.keep_length {
+        camera.fusion.keep_length = keep;
+    }
     let demo = demonstrate(&sim, &camera, Vector3::from(scenario.target_offset()), PERIOD_S)?;
     let initial_error = demo.initial_error();
     anyhow::ensure!(initial_error > 0.0, "the demonstrated target equals the start");
@@ -229,6 +232,10 @@ pub fn run(scenario: &ExperimentScenario, filler: &Filler, log: Option<&Path>) -
                 fallback: tick.planner.status.fallback,
                 fill_error_m: match (tick.observation.as_ref().filter(|o| o.usable), &tick.clear_points) {
                     (Some(obs), Some(clear)) => shapeservo_cell::metrics::fill_error(&obs.points, &obs.visible, clear),
+                    _ => None,
+                },
+                seen_shift_m: match (tick.observation.as_ref().filter(|o| o.usable), &tick.clear_points) {
+                    (Some(obs), Some(clear)) => shapeservo_cell::metrics::seen_shift(&obs.points, &obs.visible, clear),
                     _ => None,
                 },
             }),

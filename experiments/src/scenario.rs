@@ -288,6 +288,10 @@ pub struct ExperimentScenario {
     /// (`FusionConfig::resample_fused`; absent: the camera edge's default).
     #[serde(default)]
     pub resample_fused: Option<bool>,
+    /// Resample fused curves to the length last seen in full
+    /// (`FusionConfig::keep_length`; absent: the camera edge's default).
+    #[serde(default)]
+    pub keep_length: Option<bool>,
 }
 
 fn yes() -> bool {
@@ -333,6 +337,7 @@ impl ExperimentScenario {
             correct_predictions: None,
             boundary_correction_length_m: None,
             resample_fused: None,
+            keep_length: None,
         }
     }
 

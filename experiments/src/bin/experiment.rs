@@ -84,6 +84,10 @@ enum Command {
         /// camera edge's default.
         #[arg(long, value_name = "BOOL")]
         resample: Option<bool>,
+        /// Resample fused curves to the length last seen in full (true) or along their
+        /// own length (false); absent: the camera edge's default.
+        #[arg(long, value_name = "BOOL")]
+        keep_length: Option<bool>,
     },
     /// The SPN's open-loop rollouts (1, 5, 10 and 20 steps) on a held-out babbling run,
     /// against hold and the linear J_c: the report's §VII-E table alone.
@@ -165,7 +169,7 @@ fn main_inner(cli: Cli) -> anyhow::Result<()> {
         jobs: cli.common.jobs,
     };
     match cli.command {
-        Some(Command::Paper { object: o, method, fill, seed, clear, no_boundary_correction, correct_predictions, correction_length, resample }) => {
+        Some(Command::Paper { object: o, method, fill, seed, clear, no_boundary_correction, correct_predictions, correction_length, resample, keep_length }) => {
             let mut scenario = ExperimentScenario::paper(object(&o)?, method.parse()?);
             if let Some(fill) = &fill {
                 scenario.fill = fill.parse()?;
@@ -179,6 +183,7 @@ fn main_inner(cli: Cli) -> anyhow::Result<()> {
             scenario.boundary_correction = !no_boundary_correction;
             scenario.boundary_correction_length_m = correction_length;
             scenario.resample_fused = resample;
+            scenario.keep_length = keep_length;
             scenario.correct_predictions = correct_predictions;
             // The variations run side by side in one output folder.
             let suffix: String = [
@@ -189,6 +194,7 @@ fn main_inner(cli: Cli) -> anyhow::Result<()> {
                 correct_predictions.map(|c| if c { "-shifted".to_owned() } else { "-unshifted".to_owned() }),
                 correction_length.map(|l| format!("-fade{}mm", (l * 1e3).round())),
                 resample.map(|r| if r { "-resampled".to_owned() } else { "-unresampled".to_owned() }),
+                keep_length.map(|k| if k { "-kept-length".to_owned() } else { "-own-length".to_owned() }),
             ]
             .into_iter()
             .flatten()
