@@ -153,10 +153,18 @@ async fn move_to(arm: &mut crate::arm::Arm, target: &nalgebra::Vector3<f64>, opt
     let wait = std::time::Duration::from_secs(5);
     let deadline = tokio::time::Instant::now() + options.pose_timeout;
     arm.forget();
+    let mut from: Option<nalgebra::Vector3<f64>> = None;
     loop {
         let Some(state) = arm.next(wait).await? else { continue };
         let error = target - state.position_m;
         let out_of_time = tokio::time::Instant::now() > deadline;
+        let from = *from.get_or_insert(state.position_m);
+        // An arm that did not move a fifth of the way in the pose's time is not following.
+        anyhow::ensure!(
+            !(out_of_time && (state.position_m - from).norm() < 0.2 * (target - from).norm()),
+            "the arm did not move towards the pose in {} s: is the robot edge's e-stop latched, or its allowed_planner not this sender?",
+            options.pose_timeout.as_secs_f64()
+        );
         let hold = error.amax() <= REACHED_M || out_of_time;
         let u = if hold { nalgebra::Vector3::zeros() } else { (error / APPROACH_S).map(|v| v.clamp(-options.speed_mps, options.speed_mps)) };
         arm.command(u, state.seq).await?;

@@ -529,6 +529,10 @@ enum CalibrateCommand {
         /// The most each axis moves per second.
         #[arg(long, default_value_t = 0.01)]
         speed_mps: f64,
+        /// How long one pose may take: an arm that has not moved a fifth of the way by
+        /// then stops the calibration; one that has is taken where it stopped.
+        #[arg(long, default_value_t = 30.0)]
+        pose_timeout_s: f64,
         #[arg(long, default_value = "robot")]
         robot: RobotId,
         #[arg(long, default_value = "camera")]

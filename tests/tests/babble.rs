@@ -151,6 +151,15 @@ async fn hand_eye_calibration_moves_the_arm_and_finds_the_sim_cameras_pose_to_2_
     assert!((spread - 0.1).abs() < 0.003, "the poses span {spread} m in x, not the box's 0.1 m");
     assert!(position_error < 0.002 && angle_error < 0.5, "{position_error} m, {angle_error}°");
 
+    // Commands from a sender the robot edge does not follow move nothing: stopped, with
+    // why, once the first pose's time is up.
+    let run = tokio::time::timeout(Duration::from_secs(60), calibrate(&["-o", dir.join("none.json").to_str().unwrap(), "--sender", "not-the-planner", "--pose-timeout-s", "2"]))
+        .await
+        .expect("the refusal took over 60 s")
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success() && stderr.contains("did not move towards the pose"), "{stderr}");
+
     // A camera edge that knows no marker colour answers no marker query: a clear error,
     // and no pose file.
     camera.stop().await.unwrap();

@@ -8,11 +8,12 @@ use crate::CalibrateCommand;
 use crate::commands::open;
 
 pub(crate) async fn calibrate(command: CalibrateCommand) -> anyhow::Result<()> {
-    let CalibrateCommand::HandEye { out, pairs, save_pairs, half_width_m, grid, frames, speed_mps, robot, camera, sender, zenoh } = command;
+    let CalibrateCommand::HandEye { out, pairs, save_pairs, half_width_m, grid, frames, speed_mps, pose_timeout_s, robot, camera, sender, zenoh } = command;
     let (fit, pose) = match pairs {
         Some(path) => from_file(&path)?,
         None => {
-            let options = HandEyeOptions { half_width_m, grid, frames, speed_mps, ..HandEyeOptions::default() };
+            let pose_timeout = crate::commands::seconds(pose_timeout_s, "--pose-timeout-s")?;
+            let options = HandEyeOptions { half_width_m, grid, frames, speed_mps, pose_timeout, ..HandEyeOptions::default() };
             options.validate()?;
             let session = open(&zenoh).await?;
             eprintln!(
