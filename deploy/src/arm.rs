@@ -10,12 +10,6 @@ use anyhow::Context;
 use nalgebra::Vector3;
 use shapeservo_protocol::{CellId, Header, MessageKind, NodeId, RobotId, RobotState, VelocityCommand, decode, encode, keys, now_ns};
 
-/// The planners whose liveliness token is up in `cell`: a tool that moves the arm refuses
-/// to start beside one.
-pub async fn live_planners(session: &zenoh::Session, cell: &CellId) -> anyhow::Result<Vec<String>> {
-    live_nodes(session, cell, keys::Role::Planner).await
-}
-
 /// The nodes of `role` whose liveliness token is up in `cell`.
 pub async fn live_nodes(session: &zenoh::Session, cell: &CellId, role: keys::Role) -> anyhow::Result<Vec<String>> {
     let replies = session
@@ -33,9 +27,10 @@ pub async fn live_nodes(session: &zenoh::Session, cell: &CellId, role: keys::Rol
     Ok(planners)
 }
 
-/// Refuses when a planner is live in `cell`, saying what the tool would do in its place.
+/// Refuses when a planner's liveliness token is up in `cell`, saying what the tool would
+/// do in its place.
 pub async fn ensure_no_planner(session: &zenoh::Session, cell: &CellId, doing: &str) -> anyhow::Result<()> {
-    let planners = live_planners(session, cell).await?;
+    let planners = live_nodes(session, cell, keys::Role::Planner).await?;
     anyhow::ensure!(planners.is_empty(), "a planner is live in cell {cell} ({}): stop it first, {doing} in its place", planners.join(", "));
     Ok(())
 }

@@ -62,10 +62,11 @@ pub fn locate_marker(frame: &RgbdFrame, marker: &HsvRange, min_px: usize, marker
     }
     let mut points: Vec<Vector3<f64>> = pixels.iter().map(|&(u, v, z)| frame.intrinsics.deproject(u, v, z).coords).collect();
     let first = fit_sphere(&points, marker_radius_m, start.coords);
-    let mut distances: Vec<f64> = points.iter().map(|p| ((p - first).norm() - marker_radius_m).abs()).collect();
+    let off_surface = |p: &Vector3<f64>| ((p - first).norm() - marker_radius_m).abs();
+    let mut distances: Vec<f64> = points.iter().map(off_surface).collect();
     distances.sort_by(f64::total_cmp);
     let limit = (3.0 * 1.4826 * distances[distances.len() / 2]).max(1e-3);
-    points.retain(|p| ((p - first).norm() - marker_radius_m).abs() <= limit);
+    points.retain(|p| off_surface(p) <= limit);
     let centre = if points.len() < min_px.max(4) { first } else { fit_sphere(&points, marker_radius_m, first) };
     if !centre.iter().all(|v| v.is_finite()) {
         return Err(CameraError::Calibration("the marker's pixels fit no sphere".into()));

@@ -160,7 +160,9 @@ async fn main() -> anyhow::Result<()> {
     };
 
     if args.record_only {
-        let NodeSource::Frames(mut frames) = source else { unreachable!("a remote-sim recording was refused above") };
+        let NodeSource::Frames(mut frames) = source else {
+            anyhow::bail!("--record-only records a camera, the in-process sim or a replay, not remote-sim")
+        };
         let (mut recorded, mut failed) = (0u64, 0u64);
         loop {
             match frames.next_frame() {

@@ -16,7 +16,8 @@
 //!
 //! When the extraction config names a marker colour, the node also answers marker
 //! queries on `keys::marker(cell, camera)` for hand-eye calibration: the gripper marker's
-//! centre, located in the next `frames=N` frames it captures after the query arrives
+//! centre, located in the next `frames=N` frames it takes in after the query arrives (for
+//! `remote-sim`, rendered from the newest world state, which can be a tick older)
 //! ([`crate::calibration::locate_marker`]), as a `MarkerReply`.
 //!
 //! Nothing received is trusted: a `WorldState` or `Prediction` that does not decode, a

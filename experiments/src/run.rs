@@ -214,6 +214,8 @@ pub fn run(scenario: &ExperimentScenario, filler: &Filler, log: Option<&Path>) -
             w.write_all(b"\n")?;
         }
         let (r, u, applied) = (tick.robot_position, tick.planner.command.velocity_mps, tick.applied_mps());
+        // The fused shape and the clear view it is scored against.
+        let against_clear = tick.observation.as_ref().filter(|o| o.usable).zip(tick.clear_points.as_ref());
         match (tick.phase(), tick.servo_tick) {
             (Phase::Failed, _) => anyhow::bail!("the exploration failed after {exploration_ticks} ticks"),
             (_, None) => exploration_ticks += 1,
@@ -230,14 +232,8 @@ pub fn run(scenario: &ExperimentScenario, filler: &Filler, log: Option<&Path>) -
                 occluded: tick.occluded,
                 visible_fraction: tick.observation.as_ref().map_or(0.0, |o| o.visible_fraction()),
                 fallback: tick.planner.status.fallback,
-                fill_error_m: match (tick.observation.as_ref().filter(|o| o.usable), &tick.clear_points) {
-                    (Some(obs), Some(clear)) => shapeservo_cell::metrics::fill_error(&obs.points, &obs.visible, clear),
-                    _ => None,
-                },
-                seen_shift_m: match (tick.observation.as_ref().filter(|o| o.usable), &tick.clear_points) {
-                    (Some(obs), Some(clear)) => shapeservo_cell::metrics::seen_shift(&obs.points, &obs.visible, clear),
-                    _ => None,
-                },
+                fill_error_m: against_clear.and_then(|(obs, clear)| shapeservo_cell::metrics::fill_error(&obs.points, &obs.visible, clear)),
+                seen_shift_m: against_clear.and_then(|(obs, clear)| shapeservo_cell::metrics::seen_shift(&obs.points, &obs.visible, clear)),
             }),
         }
         // The world may refuse where a controller drove it (a quasi-static solve that does

@@ -1,7 +1,8 @@
 //! Camera edge → operator tools: where the gripper marker is, for hand-eye calibration
 //! (`shapeservo calibrate hand-eye`). Asked for by a query on `keys::marker`, whose
-//! `frames=N` parameter says over how many frames; the camera edge answers from frames it
-//! captured after the query arrived, so a reply never shows the arm before it settled.
+//! `frames=N` parameter says over how many frames; the camera edge answers from the frames
+//! it takes in after the query arrived (a sim world rendered then can be a tick older), so
+//! a tool that waits for the arm to be at rest before asking sees it at rest.
 
 use serde::{Deserialize, Serialize};
 
