@@ -5,12 +5,13 @@
 //!    the schedule puts it, and the camera edge's pipeline turns the frame into an
 //!    observation (a prediction offered at tick k − 1 fills what is hidden);
 //! 2. the planner's control core ticks on that observation and the gripper position;
-//! 3. the fill predicts the shape at k + 1 from the fused shape, r_k and u_k, and offers it
-//!    to the camera edge, as the predictor service does;
-//! 4. the occluder moves for the next frame;
-//! 5. the planner's command goes to the robot edge as a `VelocityCommand` from the
+//! 3. the occluder moves for the next frame;
+//! 4. the planner's command goes to the robot edge as a `VelocityCommand` from the
 //!    planner, and the robot edge's tick passes it through the safety governor before the
 //!    sim driver steps the world;
+//! 5. the fill predicts the shape at k + 1 from the fused shape, r_k and u_k, and offers it
+//!    to the camera edge, as the predictor service does (it uses nothing of the step but,
+//!    for [`crate::Truth`], the next world's clear view);
 //! 6. the manual clock advances one period.
 //!
 //! A second camera pipeline sees every frame clear of the occluder, for the true error.
@@ -107,6 +108,8 @@ pub struct Cell<'f> {
     view: Camera,
     camera: CameraPipeline,
     clear_camera: CameraPipeline,
+    /// The next frame's clear view, for a fill that asks for it.
+    truth_camera: Option<CameraPipeline>,
     core: ControlCore<ManualClock>,
     fill: Box<dyn Fill + 'f>,
     target: DVector<f64>,
@@ -155,6 +158,7 @@ impl<'f> Cell<'f> {
             view: Camera::new(&config.sim)?,
             camera: CameraPipeline::new(&config.camera)?,
             clear_camera: CameraPipeline::new(&config.camera)?,
+            truth_camera: if fill.needs_next_clear_view() { Some(CameraPipeline::new(&config.camera)?) } else { None },
             core,
             fill,
             target: DVector::from_vec(target),
@@ -257,9 +261,6 @@ impl<'f> Cell<'f> {
             }
         };
         let u = planner.command.velocity_mps;
-        if let Some(obs) = usable {
-            self.offer_prediction(obs, &frame, r, u)?;
-        }
         self.occluder = match &self.schedule {
             Some(schedule) if self.servo_ticks > 0 || planner.status.phase == Phase::Servoing => {
                 schedule.at(self.servo_ticks, self.phase, self.world(), &self.view)?
@@ -276,6 +277,9 @@ impl<'f> Cell<'f> {
         };
         let robot = self.robot.tick(now_s, Some(&command));
         let world_fault = robot.driver_fault.clone();
+        if let Some(obs) = usable {
+            self.offer_prediction(obs, &frame, r, u)?;
+        }
         self.clock.advance(self.period);
         Ok(TickReport {
             seq,
@@ -312,7 +316,14 @@ impl<'f> Cell<'f> {
 
     /// The fill's prediction for the next frame, offered to the camera edge.
     fn offer_prediction(&mut self, obs: &protocol::Observation, frame: &RgbdFrame, r: Vector3<f64>, u: Vector3<f64>) -> anyhow::Result<()> {
-        let input = FillInput { c_k: obs.points.clone(), r_k: [r.x, r.y, r.z], u_k: [u.x, u.y, u.z] };
+        let next_clear = match &mut self.truth_camera {
+            Some(camera) if self.fill.needs_next_clear_view() => {
+                let (clear, _) = render_world(&self.view, self.robot.driver().world(), &OccluderState::absent(), obs.header.seq + 1)?;
+                camera.process(obs.header.seq + 1, &clear).ok().filter(|o| o.usable).map(|o| o.points)
+            }
+            _ => None,
+        };
+        let input = FillInput { c_k: obs.points.clone(), r_k: [r.x, r.y, r.z], u_k: [u.x, u.y, u.z], next_clear };
         let Some(points) = self.fill.predict(&input)? else { return Ok(()) };
         let prediction = protocol::Prediction {
             frame: shapeservo_protocol::Frame::Camera,

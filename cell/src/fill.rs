@@ -13,6 +13,10 @@ pub struct FillInput {
     pub c_k: Vec<[f64; 3]>,
     pub r_k: [f64; 3],
     pub u_k: [f64; 3],
+    /// The next frame's clear view as the camera edge extracts it, given only to a fill
+    /// that asks for it ([`Fill::needs_next_clear_view`]) and only when that view was
+    /// usable.
+    pub next_clear: Option<Vec<[f64; 3]>>,
 }
 
 /// A one-step shape predictor: ĉ_{k+1} from c̄_k, r_k and u_k.
@@ -25,8 +29,34 @@ pub trait Fill {
         true
     }
 
+    /// Whether [`FillInput::next_clear`] is to be rendered for it (the cell renders the
+    /// next world an extra time).
+    fn needs_next_clear_view(&self) -> bool {
+        false
+    }
+
     /// The shape expected at the next frame, or none when this fill does not predict.
     fn predict(&mut self, input: &FillInput) -> anyhow::Result<Option<Vec<[f64; 3]>>>;
+}
+
+/// The fusion's own floor: a "prediction" that is the next frame's clear view exactly, as
+/// the camera edge extracts it (same depth noise, same order). No predictor can do better,
+/// so the fill error it leaves is what the fusion costs.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Truth;
+
+impl Fill for Truth {
+    fn model_id(&self) -> &str {
+        "truth"
+    }
+
+    fn needs_next_clear_view(&self) -> bool {
+        true
+    }
+
+    fn predict(&mut self, input: &FillInput) -> anyhow::Result<Option<Vec<[f64; 3]>>> {
+        Ok(input.next_clear.clone())
+    }
 }
 
 /// No predictor: hidden points keep their last fused position.
@@ -51,6 +81,10 @@ impl Fill for Hold {
 impl<F: Fill + ?Sized> Fill for &mut F {
     fn model_id(&self) -> &str {
         (**self).model_id()
+    }
+
+    fn needs_next_clear_view(&self) -> bool {
+        (**self).needs_next_clear_view()
     }
 
     fn alive(&self) -> bool {

@@ -22,7 +22,7 @@ mod occluder;
 
 pub use cell::{Cell, CellConfig, PLANNER_ID, TickReport};
 pub use demonstrate::{Demonstration, demonstrate};
-pub use fill::{Fill, FillInput, Hold};
+pub use fill::{Fill, FillInput, Hold, Truth};
 pub use occluder::OccluderSchedule;
 pub use shapeservo_protocol::limits::CONTROL_PERIOD_S;
 

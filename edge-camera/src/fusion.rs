@@ -60,9 +60,8 @@ pub trait Registrar {
 /// their `neighbours` nearest supported points, so that the filled part joins
 /// what is seen at the visibility boundary (`correct_hidden`; off, they keep the
 /// prior's positions). A held shape does not move with the object, and this is what
-/// moves it; a prediction has moved already, and `correct_predictions` says whether it is
-/// shifted too (default on: in the cable's and the loop's CM3 the SPN converged sooner
-/// with it, while the linear model's fill was better without; experiments/README.md).
+/// moves it; a prediction has moved already, and `correct_predictions` says for which
+/// shapes it is shifted too ([`PredictionShift`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NearestPointRegistrar {
@@ -72,9 +71,9 @@ pub struct NearestPointRegistrar {
     /// Shift the hidden points by the seen points' offsets from the prior (default on).
     #[serde(default = "correct_hidden_default")]
     pub correct_hidden: bool,
-    /// Shift them too when the prior is a prediction (default on).
-    #[serde(default = "correct_hidden_default")]
-    pub correct_predictions: bool,
+    /// Which predicted fills are shifted too (default: surfaces only).
+    #[serde(default)]
+    pub correct_predictions: PredictionShift,
     /// With a positive length ℓ, the shift fades with the distance d from the seen points:
     /// a zero shift joins the inverse-distance average with weight 1/ℓ², so a hidden point
     /// d ≫ ℓ from every seen one keeps the prior, and one at the boundary moves with it.
@@ -87,6 +86,86 @@ fn correct_hidden_default() -> bool {
     true
 }
 
+/// Which shapes filled from a prediction get the seen points' offsets too.
+///
+/// Measured in the default CM3 runs with the seen ends anchored (experiments/README.md):
+/// on the cable and the loop the shift roughly doubles the fill error of the linear model
+/// (cable 1.09 → 1.60 mm, loop 0.86 → 1.72 mm, seeds 1–3): the offsets of the seen points
+/// next to an occluder carry their own noise into every hidden point. On the sheet, without
+/// it, fewer runs converged (the SPN 3 of 5 against 4 of 5, the linear model 4 of 5 against
+/// 5 of 5), so surfaces keep it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", from = "PredictionShiftRepr")]
+pub enum PredictionShift {
+    /// Predictions fill as they are.
+    None,
+    /// Surfaces are shifted; curves fill as predicted.
+    #[default]
+    Surfaces,
+    /// Every kind is shifted.
+    All,
+}
+
+impl PredictionShift {
+    /// Every value, as written in a config.
+    pub const ALL: [PredictionShift; 3] = [PredictionShift::None, PredictionShift::Surfaces, PredictionShift::All];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            PredictionShift::None => "none",
+            PredictionShift::Surfaces => "surfaces",
+            PredictionShift::All => "all",
+        }
+    }
+
+    /// Whether a prediction for a shape of `kind` is shifted.
+    pub fn applies_to(self, kind: ShapeKind) -> bool {
+        match self {
+            PredictionShift::None => false,
+            PredictionShift::Surfaces => matches!(kind, ShapeKind::Surface | ShapeKind::Rigid),
+            PredictionShift::All => true,
+        }
+    }
+}
+
+impl std::str::FromStr for PredictionShift {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        PredictionShift::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| format!("unknown prediction shift {s:?}: none, surfaces or all"))
+    }
+}
+
+/// What a config may hold: a name, or the boolean of configs written before the names
+/// (true: every kind, false: none).
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum PredictionShiftRepr {
+    Flag(bool),
+    Named(PredictionShiftName),
+}
+
+#[derive(Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum PredictionShiftName {
+    None,
+    Surfaces,
+    All,
+}
+
+impl From<PredictionShiftRepr> for PredictionShift {
+    fn from(repr: PredictionShiftRepr) -> Self {
+        match repr {
+            PredictionShiftRepr::Flag(true) | PredictionShiftRepr::Named(PredictionShiftName::All) => PredictionShift::All,
+            PredictionShiftRepr::Flag(false) | PredictionShiftRepr::Named(PredictionShiftName::None) => PredictionShift::None,
+            PredictionShiftRepr::Named(PredictionShiftName::Surfaces) => PredictionShift::Surfaces,
+        }
+    }
+}
+
 impl Default for NearestPointRegistrar {
     fn default() -> Self {
         Self {
@@ -94,7 +173,7 @@ impl Default for NearestPointRegistrar {
             end_tolerance_m: 0.003,
             neighbours: 4,
             correct_hidden: true,
-            correct_predictions: true,
+            correct_predictions: PredictionShift::default(),
             correction_length_m: 0.0,
         }
     }
@@ -135,7 +214,7 @@ impl Registrar for NearestPointRegistrar {
     }
 
     fn register_prediction(&self, observation: &RegistrationInput<'_>, prior: &[Point3<f64>]) -> Result<Registered, CameraError> {
-        self.register_shifting(observation, prior, self.correct_hidden && self.correct_predictions)
+        self.register_shifting(observation, prior, self.correct_hidden && self.correct_predictions.applies_to(observation.kind))
     }
 }
 
@@ -266,6 +345,15 @@ pub struct FusionConfig {
     /// experiments' model cache keys, stay as they were.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub keep_length: bool,
+    /// With `resample_fused`: where the extraction saw a curve's own end (a centerline's
+    /// first or last point, a contour's start at the marker), not cut off by an occluder
+    /// or the image border, the fused curve is made to begin (end) there before it is
+    /// resampled: what lies before a seen start is dropped, and a seen start beyond the
+    /// fused curve's first point is put in front of it. Snapping prior points to what was
+    /// seen never moves them along the curve, so without this a prediction whose first
+    /// points slid inwards, or outwards past the end, would move every resampled point,
+    /// seen ones too, along the object by as much, tick after tick.
+    pub anchor_seen_ends: bool,
 }
 
 impl Default for FusionConfig {
@@ -279,6 +367,7 @@ impl Default for FusionConfig {
             interpolate_up_to_fraction: 0.0,
             resample_fused: true,
             keep_length: false,
+            anchor_seen_ends: true,
         }
     }
 }
@@ -492,7 +581,13 @@ impl<R: Registrar> Fusion<R> {
             ShapeKind::Centerline | ShapeKind::Contour if self.config.resample_fused => {
                 let closed = shape.kind == ShapeKind::Contour;
                 let length = self.seen_length_m.filter(|_| self.config.keep_length);
-                resample_to_length(&registered.points, &registered.visible, closed, length)
+                let (start, end) = if self.config.anchor_seen_ends { seen_ends(shape) } else { (None, None) };
+                let (points, visible) = anchor_ends(&registered.points, &registered.visible, closed, start, end);
+                match resample_into(&points, &visible, closed, length, self.config.num_points) {
+                    resampled if resampled.0.len() == self.config.num_points => resampled,
+                    // A degenerate curve (no length) is left as registered.
+                    _ => (registered.points, registered.visible),
+                }
             }
             _ => (registered.points, registered.visible),
         };
@@ -517,6 +612,105 @@ impl<R: Registrar> Fusion<R> {
     }
 }
 
+/// How far a seen end may lie from the fused curve and still be taken as its end (m).
+const END_ANCHOR_RADIUS_M: f64 = 0.02;
+
+/// The curve's own ends where the extraction saw them: a centerline's first and last point
+/// when neither is near an occluder or the border, a contour's start (at the marker) when
+/// seen. A contour has no end.
+fn seen_ends(shape: &ExtractedShape) -> (Option<Point3<f64>>, Option<Point3<f64>>) {
+    let n = shape.points.len();
+    if n < 2 || shape.visible.len() != n {
+        return (None, None);
+    }
+    let start = (!shape.occlusion.hidden_start && shape.visible[0]).then_some(shape.points[0]);
+    let end = match shape.kind {
+        ShapeKind::Centerline => (!shape.occlusion.hidden_end && shape.visible[n - 1]).then_some(shape.points[n - 1]),
+        _ => None,
+    };
+    (start, end)
+}
+
+/// The closest point to `a` on the segments `k..k+1` of `points` for `k` in `segments`
+/// (closed: the last segment wraps to the first point): (segment, t along it, distance).
+fn project_onto(points: &[Point3<f64>], segments: impl Iterator<Item = usize>, a: &Point3<f64>) -> Option<(usize, f64, f64)> {
+    let n = points.len();
+    let mut best: Option<(usize, f64, f64)> = None;
+    for k in segments {
+        let (p, q) = (points[k], points[(k + 1) % n]);
+        let pq = q - p;
+        let len2 = pq.norm_squared();
+        let t = if len2 > 0.0 { ((a - p).dot(&pq) / len2).clamp(0.0, 1.0) } else { 0.0 };
+        let d = (p + pq * t - a).norm();
+        if best.is_none_or(|b| d < b.2) {
+            best = Some((k, t, d));
+        }
+    }
+    best
+}
+
+/// A fused curve made to begin at `start` and (open curves) end at `end`
+/// ([`FusionConfig::anchor_seen_ends`]). An open curve's start is looked for on its first
+/// seen stretch: the points before where it projects are dropped and the start put in
+/// their place; a start that projects onto the first point itself lies beyond the curve
+/// and is put in front. The end is the same from the other side. A contour is turned to
+/// begin where its start projects onto a seen stretch. An anchor past the far end of the
+/// first seen stretch, or farther than
+/// [`END_ANCHOR_RADIUS_M`] from the stretch is not used. The result may have another
+/// number of points; resampling restores N.
+pub fn anchor_ends(
+    points: &[Point3<f64>],
+    visible: &[bool],
+    closed: bool,
+    start: Option<Point3<f64>>,
+    end: Option<Point3<f64>>,
+) -> (Vec<Point3<f64>>, Vec<bool>) {
+    let n = points.len();
+    let (mut pts, mut vis) = (points.to_vec(), visible.to_vec());
+    if n < 2 || visible.len() != n {
+        return (pts, vis);
+    }
+    let near = |hit: Option<(usize, f64, f64)>| hit.filter(|h| h.2 <= END_ANCHOR_RADIUS_M);
+    if closed {
+        let seen = (0..n).filter(|&k| visible[k] && visible[(k + 1) % n]);
+        if let Some(a) = start
+            && let Some((k, _, _)) = near(project_onto(points, seen, &a))
+        {
+            pts = std::iter::once(a).chain(points[k + 1..].iter().copied()).chain(points[..=k].iter().copied()).collect();
+            vis = std::iter::once(true).chain(visible[k + 1..].iter().copied()).chain(visible[..=k].iter().copied()).collect();
+        }
+        return (pts, vis);
+    }
+    // Anchors the start of (pts, vis); the end is the start of the reversed curve.
+    let anchor_start = |pts: &mut Vec<Point3<f64>>, vis: &mut Vec<bool>, a: Point3<f64>| {
+        let stretch = (0..pts.len() - 1).take_while(|&k| vis[k] && vis[k + 1]).count();
+        match near(project_onto(pts, 0..stretch, &a)) {
+            // Past the far end of the stretch: not this curve's start.
+            Some((k, t, _)) if k + 1 == stretch && t >= 1.0 => {}
+            Some((0, t, _)) if t <= 0.0 => {
+                pts.insert(0, a);
+                vis.insert(0, true);
+            }
+            Some((k, _, _)) => {
+                pts.splice(..=k, [a]);
+                vis.splice(..=k, [true]);
+            }
+            None => {}
+        }
+    };
+    if let Some(a) = start {
+        anchor_start(&mut pts, &mut vis, a);
+    }
+    if let Some(b) = end {
+        pts.reverse();
+        vis.reverse();
+        anchor_start(&mut pts, &mut vis, b);
+        pts.reverse();
+        vis.reverse();
+    }
+    (pts, vis)
+}
+
 /// `points` resampled to as many points equally spaced along the polyline (closed: around
 /// it, back to the first), from the first point. A new point is flagged visible when both
 /// ends of the segment it falls on are.
@@ -538,8 +732,13 @@ fn polyline_length(points: &[Point3<f64>], closed: bool) -> f64 {
 /// The measure is the polyline's own when `length` is `None`, nothing is hidden, or the
 /// factor would be outside 0.5–2.
 pub fn resample_to_length(points: &[Point3<f64>], visible: &[bool], closed: bool, length: Option<f64>) -> (Vec<Point3<f64>>, Vec<bool>) {
+    resample_into(points, visible, closed, length, points.len())
+}
+
+/// [`resample_to_length`] to `count` points (at least 2) instead of as many as it is given.
+fn resample_into(points: &[Point3<f64>], visible: &[bool], closed: bool, length: Option<f64>, count: usize) -> (Vec<Point3<f64>>, Vec<bool>) {
     let n = points.len();
-    if n < 2 || visible.len() != n {
+    if n < 2 || visible.len() != n || count < 2 {
         return (points.to_vec(), visible.to_vec());
     }
     let segments = if closed { n } else { n - 1 };
@@ -564,11 +763,11 @@ pub fn resample_to_length(points: &[Point3<f64>], visible: &[bool], closed: bool
     if !(total.is_finite() && total > 0.0) {
         return (points.to_vec(), visible.to_vec());
     }
-    // Open: N points from the first to the last; closed: N points a perimeter/N apart.
-    let step = total / if closed { n as f64 } else { (n - 1) as f64 };
-    let (mut out, mut flags) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    // Open: `count` points from the first to the last; closed: a perimeter/count apart.
+    let step = total / if closed { count as f64 } else { (count - 1) as f64 };
+    let (mut out, mut flags) = (Vec::with_capacity(count), Vec::with_capacity(count));
     let (mut k, mut start) = (0, 0.0);
-    for i in 0..n {
+    for i in 0..count {
         let s = (i as f64 * step).min(total);
         while k + 1 < segments && start + lengths[k] < s {
             start += lengths[k];

@@ -31,8 +31,8 @@ pub use extract::{
 };
 pub use frame::{Distortion, FrameMeta, FrameSource, Intrinsics, RgbdFrame, ThreadedSource};
 pub use fusion::{
-    FilledFrom, FusedShape, Fusion, FusionConfig, FusionOutcome, FusionUnusable, NearestPointRegistrar, Prediction,
-    Registered, Registrar, ShapeRegistrar, keep_closed_order, resample_by_length, resample_to_length,
+    FilledFrom, FusedShape, Fusion, FusionConfig, FusionOutcome, FusionUnusable, NearestPointRegistrar, Prediction, PredictionShift,
+    Registered, Registrar, ShapeRegistrar, anchor_ends, keep_closed_order, resample_by_length, resample_to_length,
 };
 pub use mask::HsvRange;
 pub use realsense_config::{DepthFilters, DepthPreset, RealSenseConfig};

@@ -279,3 +279,77 @@ fn a_hidden_stretch_of_the_wrong_length_does_not_move_the_seen_points_after_it()
     let (far, _) = shapeservo_edge_camera::resample_to_length(&fused, &seen, false, Some(20.0));
     assert_eq!(far, slid);
 }
+
+/// A prediction slid along the curve (every point 6 mm towards the far end) snaps onto the
+/// seen runs where it lies along them, so the fused curve would begin 6 mm late and every
+/// resampled point, seen ones too, would move along the object. Anchored at the seen start
+/// (the default), the fused curve begins where the camera saw it begin.
+#[test]
+fn a_prediction_slid_along_the_curve_is_put_back_at_the_seen_ends() {
+    let truth = truth();
+    let slide = 0.006;
+    let slid: Vec<Point3<f64>> = (0..N)
+        .map(|i| {
+            let tangent = (truth[(i + 1).min(N - 1)] - truth[i.saturating_sub(1)]).normalize();
+            truth[i] + tangent * slide
+        })
+        .collect();
+    let seen_error = |prior: &[Point3<f64>], anchor: bool| {
+        let mut f =
+            Fusion::new(FusionConfig { num_points: N, anchor_seen_ends: anchor, ..FusionConfig::default() }, NearestPointRegistrar::default())
+                .unwrap();
+        f.offer_prediction(prediction(1, 0, prior.to_vec())).unwrap();
+        let out = fused(f.fuse(1, 0, &extract(&occluded_scene(), 1)).unwrap());
+        assert!(matches!(out.filled_from, FilledFrom::Prediction { .. }));
+        assert_eq!(out.points.len(), N);
+        let seen: Vec<usize> = (0..N).filter(|&i| out.visible[i]).collect();
+        assert!(seen.len() > N / 2, "{} seen", seen.len());
+        seen.iter().map(|&i| (out.points[i] - truth[i]).norm()).sum::<f64>() / seen.len() as f64
+    };
+    // The extraction's own error, with the truth itself as the prediction.
+    let floor = seen_error(&truth, true);
+    let (anchored, unanchored) = (seen_error(&slid, true), seen_error(&slid, false));
+    eprintln!(
+        "seen points from the truth: {:.2} mm with the true prior, {:.2} mm slid and anchored, {:.2} mm slid without",
+        floor * 1e3,
+        anchored * 1e3,
+        unanchored * 1e3
+    );
+    assert!(anchored < floor + 0.0005, "seen points {:.2} mm from the truth, anchored", anchored * 1e3);
+    assert!(unanchored > floor + 0.0015, "seen points {:.2} mm from the truth without the anchor", unanchored * 1e3);
+}
+
+/// `anchor_ends` on hand-made curves: a start inside the curve's first seen stretch drops
+/// what lies before it, one beyond its first point goes in front, one too far is not used;
+/// the end is the same from the other side; a contour turns to begin at its start.
+#[test]
+fn anchor_ends_puts_a_curve_between_its_seen_ends() {
+    use shapeservo_edge_camera::anchor_ends;
+    let p = |x: f64, y: f64| Point3::new(x, y, 0.0);
+    let line = [p(-0.01, 0.0), p(0.01, 0.0), p(0.02, 0.0), p(0.03, 0.0), p(0.04, 0.0)];
+    let seen = [true, true, false, true, true];
+    // The start at 0 lies on the first segment: the point before it is dropped.
+    let (pts, vis) = anchor_ends(&line, &seen, false, Some(p(0.0, 0.0)), None);
+    assert_eq!(pts, [p(0.0, 0.0), p(0.01, 0.0), p(0.02, 0.0), p(0.03, 0.0), p(0.04, 0.0)]);
+    assert_eq!(vis, seen);
+    // A start before the first point is put in front of it.
+    let (pts, vis) = anchor_ends(&line, &seen, false, Some(p(-0.015, 0.0)), None);
+    assert_eq!(pts[0], p(-0.015, 0.0));
+    assert_eq!(pts[1..], line);
+    assert_eq!(vis, [true, true, true, false, true, true]);
+    // An end at 0.035 drops the last point; one 3 cm off the curve is not used.
+    let (pts, _) = anchor_ends(&line, &seen, false, None, Some(p(0.035, 0.0)));
+    assert_eq!(pts.last(), Some(&p(0.035, 0.0)));
+    assert_eq!(pts.len(), 5);
+    let (pts, _) = anchor_ends(&line, &seen, false, Some(p(0.0, 0.03)), Some(p(0.04, 0.03)));
+    assert_eq!(pts, line);
+    // A start that lies only past the hidden point, even within reach of the first seen
+    // stretch's far end, is not on that stretch.
+    let (pts, _) = anchor_ends(&line, &seen, false, Some(p(0.025, 0.0)), None);
+    assert_eq!(pts, line);
+    // A closed square turns to begin at its start, on its third side.
+    let square = [p(0.0, 0.0), p(0.01, 0.0), p(0.01, 0.01), p(0.0, 0.01)];
+    let (pts, vis) = anchor_ends(&square, &[true; 4], true, Some(p(0.005, 0.01)), None);
+    assert_eq!(pts, [p(0.005, 0.01), p(0.0, 0.01), p(0.0, 0.0), p(0.01, 0.0), p(0.01, 0.01)]);
+    assert_eq!(vis, [true; 5]);
+}

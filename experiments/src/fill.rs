@@ -29,6 +29,7 @@ pub enum Filler {
     Spn(Box<Predictor>),
     Linear(LinearJacobian),
     Hold,
+    Truth,
 }
 
 impl Filler {
@@ -38,6 +39,7 @@ impl Filler {
             Filler::Spn(p) => p.id(),
             Filler::Linear(_) => "linear-jc",
             Filler::Hold => "hold",
+            Filler::Truth => "truth",
         }
     }
 
@@ -46,7 +48,7 @@ impl Filler {
         match self {
             Filler::Spn(p) => Ok(Some(p.predict(input)?)),
             Filler::Linear(l) => Ok(Some(l.predict(input))),
-            Filler::Hold => Ok(None),
+            Filler::Hold | Filler::Truth => Ok(None),
         }
     }
 }
@@ -62,8 +64,15 @@ impl shapeservo_cell::Fill for &Filler {
         !matches!(self, Filler::Hold)
     }
 
+    fn needs_next_clear_view(&self) -> bool {
+        matches!(self, Filler::Truth)
+    }
+
     fn predict(&mut self, input: &shapeservo_cell::FillInput) -> anyhow::Result<Option<Vec<[f64; 3]>>> {
-        Filler::predict(self, &PredictInput { c_k: input.c_k.clone(), r_k: input.r_k, u_k: input.u_k })
+        match self {
+            Filler::Truth => shapeservo_cell::Truth.predict(input),
+            _ => Filler::predict(self, &PredictInput { c_k: input.c_k.clone(), r_k: input.r_k, u_k: input.u_k }),
+        }
     }
 }
 
@@ -188,6 +197,7 @@ fn cache_name(s: &ExperimentScenario, sim: &SimScenario, plan: &TrainingPlan) ->
 pub fn prepare(scenario: &ExperimentScenario, sim: &SimScenario, plan: &TrainingPlan) -> anyhow::Result<Filler> {
     match scenario.fill {
         Fill::Hold => Ok(Filler::Hold),
+        Fill::Truth => Ok(Filler::Truth),
         Fill::Linear => Ok(Filler::Linear(LinearJacobian::fit(&babbling(scenario, sim)?)?)),
         Fill::Spn => {
             let path = match &scenario.model {

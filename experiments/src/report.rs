@@ -530,12 +530,13 @@ fn fill_comparison(deformable: &[Object], methods: &[Method], seeds: &[u64]) -> 
     }
     let mut out = Vec::new();
     for &object in deformable {
-        for row in [FillRow::Linear, FillRow::Hold, FillRow::Clear] {
+        for row in [FillRow::Linear, FillRow::Hold, FillRow::Truth, FillRow::Clear] {
             for &seed in seeds {
                 let mut s = ExperimentScenario::paper(object, Method::Cm3);
                 match row {
                     FillRow::Linear => s.fill = Fill::Linear,
                     FillRow::Hold => s.fill = Fill::Hold,
+                    FillRow::Truth => s.fill = Fill::Truth,
                     FillRow::Clear => s.occluder = None,
                     FillRow::Spn => {}
                 }
@@ -555,11 +556,13 @@ enum FillRow {
     Spn,
     Linear,
     Hold,
+    /// The next frame's clear view as the "prediction": the fusion's own floor.
+    Truth,
     Clear,
 }
 
 impl FillRow {
-    const ALL: [FillRow; 4] = [FillRow::Spn, FillRow::Linear, FillRow::Hold, FillRow::Clear];
+    const ALL: [FillRow; 5] = [FillRow::Spn, FillRow::Linear, FillRow::Hold, FillRow::Truth, FillRow::Clear];
 
     fn of(r: &RunResult) -> Self {
         match (r.scenario.occluder.is_some(), r.scenario.fill) {
@@ -567,6 +570,7 @@ impl FillRow {
             (true, Fill::Spn) => FillRow::Spn,
             (true, Fill::Linear) => FillRow::Linear,
             (true, Fill::Hold) => FillRow::Hold,
+            (true, Fill::Truth) => FillRow::Truth,
         }
     }
 
@@ -575,6 +579,7 @@ impl FillRow {
             FillRow::Spn => "spn",
             FillRow::Linear => "linear",
             FillRow::Hold => "hold",
+            FillRow::Truth => "truth",
             FillRow::Clear => "clear",
         }
     }
@@ -584,6 +589,7 @@ impl FillRow {
             FillRow::Spn => "SPN",
             FillRow::Linear => "linear J_c",
             FillRow::Hold => "hold",
+            FillRow::Truth => "the next clear view (fusion's floor)",
             FillRow::Clear => "clear view (SPN, no occluder)",
         }
     }
@@ -614,8 +620,9 @@ fn mean_of(values: impl Iterator<Item = Option<f64>>) -> Option<f64> {
 fn fill_section(runs: &[RunResult], out: &Path) -> anyhow::Result<String> {
     let mut md = String::from(
         "\n## Occlusion compensation, CM3 (§VII-E)\n\nEach deformable object's CM3 with its hidden points filled by the SPN \
-         (the runs above), by the linear J_c model and by holding the last shape, and with no occluder, on the same \
-         seeds. Fill error: the mean distance of the hidden points, as fused, from the same points of the clear view, \
+         (the runs above), by the linear J_c model, by holding the last shape and by the next frame's clear view itself \
+         (truth: what a predictor without error would offer, so its fill error is what the fusion itself costs), and \
+         with no occluder, on the same seeds. Fill error: the mean distance of the hidden points, as fused, from the same points of the clear view, \
          over the occluded ticks. Occluded gap: the mean |planner's error − clear-view error| over the occluded ticks, \
          and exit jump: the largest jump of the planner's error at an exit of the occluder, both as fractions of \
          ‖s*−s_0‖. T_max ÷ clear: per seed, against the same seed's clear-view run, where both converged; the planner \
@@ -1174,13 +1181,13 @@ mod tests {
     #[test]
     fn the_fill_comparison_runs_each_objects_cm3_with_every_other_fill_and_a_clear_view() {
         let runs = fill_comparison(&[Object::Cable, Object::Sheet], &Method::ALL, &[1, 2]);
-        assert_eq!(runs.len(), 2 * 3 * 2);
+        assert_eq!(runs.len(), 2 * 4 * 2);
         let mut names: Vec<&str> = runs.iter().map(|s| s.name.as_str()).collect();
         names.sort_unstable();
         names.dedup();
         assert_eq!(names.len(), runs.len(), "{names:?}");
         for object in [Object::Cable, Object::Sheet] {
-            for (row, seed) in [FillRow::Linear, FillRow::Hold, FillRow::Clear].into_iter().flat_map(|r| [(r, 1), (r, 2)]) {
+            for (row, seed) in [FillRow::Linear, FillRow::Hold, FillRow::Truth, FillRow::Clear].into_iter().flat_map(|r| [(r, 1), (r, 2)]) {
                 let s = runs
                     .iter()
                     .find(|s| s.object == object && s.seed == seed && s.name.contains(&format!("-{}-", row.tag())))
@@ -1189,6 +1196,7 @@ mod tests {
                 let (fill, occluded) = match row {
                     FillRow::Linear => (Fill::Linear, true),
                     FillRow::Hold => (Fill::Hold, true),
+                    FillRow::Truth => (Fill::Truth, true),
                     _ => (Fill::Spn, false),
                 };
                 assert_eq!((s.fill, s.occluder.is_some()), (fill, occluded), "{}", s.name);

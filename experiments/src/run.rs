@@ -147,6 +147,9 @@ pub fn run(scenario: &ExperimentScenario, filler: &Filler, log: Option<&Path>) -
     if let Some(keep) = scenario.keep_length {
         camera.fusion.keep_length = keep;
     }
+    if let Some(anchor) = scenario.anchor_seen_ends {
+        camera.fusion.anchor_seen_ends = anchor;
+    }
     let demo = demonstrate(&sim, &camera, Vector3::from(scenario.target_offset()), PERIOD_S)?;
     let initial_error = demo.initial_error();
     anyhow::ensure!(initial_error > 0.0, "the demonstrated target equals the start");

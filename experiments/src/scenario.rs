@@ -199,16 +199,20 @@ pub enum Fill {
     Linear,
     /// No predictor: the camera holds the last shape and the planner dead-reckons.
     Hold,
+    /// The next frame's clear view itself (`shapeservo_cell::Truth`): no predictor can do
+    /// better, so its fill error is the fusion's own.
+    Truth,
 }
 
 impl Fill {
-    pub const ALL: [Fill; 3] = [Fill::Spn, Fill::Linear, Fill::Hold];
+    pub const ALL: [Fill; 4] = [Fill::Spn, Fill::Linear, Fill::Hold, Fill::Truth];
 
     pub fn name(self) -> &'static str {
         match self {
             Fill::Spn => "spn",
             Fill::Linear => "linear",
             Fill::Hold => "hold",
+            Fill::Truth => "truth",
         }
     }
 }
@@ -219,7 +223,7 @@ impl std::str::FromStr for Fill {
         Fill::ALL
             .into_iter()
             .find(|f| f.name() == s)
-            .ok_or_else(|| anyhow::anyhow!("unknown fill {s:?}: spn, linear or hold"))
+            .ok_or_else(|| anyhow::anyhow!("unknown fill {s:?}: spn, linear, hold or truth"))
     }
 }
 
@@ -276,10 +280,11 @@ pub struct ExperimentScenario {
     /// false fills them with the prior as it is.
     #[serde(default = "yes")]
     pub boundary_correction: bool,
-    /// Shift them for a predicted prior too, not only a held one
-    /// (`NearestPointRegistrar::correct_predictions`; absent: the camera edge's default).
+    /// For which shapes a predicted prior is shifted too, not only a held one: `none`,
+    /// `surfaces` or `all` (`NearestPointRegistrar::correct_predictions`; absent: the
+    /// camera edge's default).
     #[serde(default)]
-    pub correct_predictions: Option<bool>,
+    pub correct_predictions: Option<shapeservo_edge_camera::PredictionShift>,
     /// With the correction on, fade it over this length from the seen points, m
     /// (`NearestPointRegistrar::correction_length_m`; absent: the camera edge's default).
     #[serde(default)]
@@ -292,6 +297,10 @@ pub struct ExperimentScenario {
     /// (`FusionConfig::keep_length`; absent: the camera edge's default).
     #[serde(default)]
     pub keep_length: Option<bool>,
+    /// Begin (end) fused curves where their own ends were seen
+    /// (`FusionConfig::anchor_seen_ends`; absent: the camera edge's default).
+    #[serde(default)]
+    pub anchor_seen_ends: Option<bool>,
 }
 
 fn yes() -> bool {
@@ -338,6 +347,7 @@ impl ExperimentScenario {
             boundary_correction_length_m: None,
             resample_fused: None,
             keep_length: None,
+            anchor_seen_ends: None,
         }
     }
 

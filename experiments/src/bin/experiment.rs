@@ -73,10 +73,10 @@ enum Command {
         /// seen points' offsets at the visibility boundary.
         #[arg(long)]
         no_boundary_correction: bool,
-        /// Shift predicted fills by the boundary offsets too (true), or only held ones
-        /// (false); absent: the camera edge's default.
-        #[arg(long, value_name = "BOOL")]
-        correct_predictions: Option<bool>,
+        /// For which shapes predicted fills are shifted by the boundary offsets too, not
+        /// only held ones: none, surfaces or all; absent: the camera edge's default.
+        #[arg(long, value_name = "WHICH")]
+        correct_predictions: Option<shapeservo_edge_camera::PredictionShift>,
         /// Fade the boundary correction over this length from the seen points, m.
         #[arg(long, value_name = "M")]
         correction_length: Option<f64>,
@@ -88,6 +88,10 @@ enum Command {
         /// own length (false); absent: the camera edge's default.
         #[arg(long, value_name = "BOOL")]
         keep_length: Option<bool>,
+        /// Begin (end) fused curves where their own ends were seen (true) or where the
+        /// registered prior does (false); absent: the camera edge's default.
+        #[arg(long, value_name = "BOOL")]
+        anchor_ends: Option<bool>,
     },
     /// The SPN's open-loop rollouts (1, 5, 10 and 20 steps) on a held-out babbling run,
     /// against hold and the linear J_c: the report's §VII-E table alone.
@@ -169,7 +173,7 @@ fn main_inner(cli: Cli) -> anyhow::Result<()> {
         jobs: cli.common.jobs,
     };
     match cli.command {
-        Some(Command::Paper { object: o, method, fill, seed, clear, no_boundary_correction, correct_predictions, correction_length, resample, keep_length }) => {
+        Some(Command::Paper { object: o, method, fill, seed, clear, no_boundary_correction, correct_predictions, correction_length, resample, keep_length, anchor_ends }) => {
             let mut scenario = ExperimentScenario::paper(object(&o)?, method.parse()?);
             if let Some(fill) = &fill {
                 scenario.fill = fill.parse()?;
@@ -185,16 +189,18 @@ fn main_inner(cli: Cli) -> anyhow::Result<()> {
             scenario.resample_fused = resample;
             scenario.keep_length = keep_length;
             scenario.correct_predictions = correct_predictions;
+            scenario.anchor_seen_ends = anchor_ends;
             // The variations run side by side in one output folder.
             let suffix: String = [
                 fill.is_some().then(|| format!("-{}", scenario.fill.name())),
                 seed.map(|s| format!("-s{s}")),
                 clear.then(|| "-clear".to_owned()),
                 no_boundary_correction.then(|| "-raw".to_owned()),
-                correct_predictions.map(|c| if c { "-shifted".to_owned() } else { "-unshifted".to_owned() }),
+                correct_predictions.map(|c| format!("-shift-{}", c.name())),
                 correction_length.map(|l| format!("-fade{}mm", (l * 1e3).round())),
                 resample.map(|r| if r { "-resampled".to_owned() } else { "-unresampled".to_owned() }),
                 keep_length.map(|k| if k { "-kept-length".to_owned() } else { "-own-length".to_owned() }),
+                anchor_ends.map(|a| if a { "-anchored".to_owned() } else { "-unanchored".to_owned() }),
             ]
             .into_iter()
             .flatten()
