@@ -20,6 +20,10 @@ pub const TRAINING_SAMPLES: usize = 1200;
 /// babbling, rollouts of 1, 5, 10 and 20 steps came to 0.570, 0.556, 0.640 and 0.677 mm
 /// against 0.575, 0.655, 0.918 and 1.432 with one step (experiments/README.md).
 pub const ROLLOUT_STEPS: usize = 10;
+/// Epochs of that training. Measured on this 2-core machine, an epoch of the 10-step loss
+/// on the 960 training transitions takes about 80 s when nothing else runs; the best of
+/// two is kept. A count rather than a time, so that a loaded machine trains the same model.
+pub const TRAINING_EPOCHS: usize = 2;
 /// The seed of that babbling.
 const BABBLING_SEED: u64 = 7;
 
@@ -81,8 +85,10 @@ impl shapeservo_cell::Fill for &Filler {
 pub struct TrainingPlan {
     /// Where trained packages are kept and looked up.
     pub cache_dir: PathBuf,
-    /// Wall-time budget of one training, s (the best epoch is kept).
-    pub seconds: f64,
+    /// Epochs of one training (the best epoch is kept).
+    pub epochs: usize,
+    /// A wall-time bound on it too, s; none: the epochs alone decide.
+    pub seconds: Option<f64>,
     /// Steps of the training loss.
     pub rollout_steps: usize,
     pub progress: bool,
@@ -230,10 +236,10 @@ fn training_options(plan: &TrainingPlan) -> TrainOptions {
     TrainOptions {
         batch_size: 32,
         learning_rate: 1e-3,
-        max_epochs: 10_000,
+        max_epochs: plan.epochs,
         patience: 15,
         plateau_epochs: Some(5),
-        max_seconds: Some(plan.seconds),
+        max_seconds: plan.seconds,
         rollout_steps: plan.rollout_steps,
         progress: plan.progress,
         seed: 1,
@@ -244,10 +250,11 @@ fn training_options(plan: &TrainingPlan) -> TrainOptions {
 fn train_into(path: &Path, scenario: &ExperimentScenario, sim: &SimScenario, plan: &TrainingPlan) -> anyhow::Result<()> {
     if plan.progress {
         eprintln!(
-            "training an SPN for the {} ({} babbling transitions, up to {:.0} s); it is kept in {}",
+            "training an SPN for the {} ({} babbling transitions, {} epochs{}); it is kept in {}",
             scenario.object.name(),
             TRAINING_SAMPLES,
-            plan.seconds,
+            plan.epochs,
+            plan.seconds.map(|s| format!(", up to {s:.0} s")).unwrap_or_default(),
             path.display()
         );
     }

@@ -22,8 +22,10 @@ pub struct Options {
     pub out_dir: PathBuf,
     /// Trained SPNs are kept here (and reused by later runs).
     pub models_dir: PathBuf,
-    /// Training budget of one SPN, s.
-    pub train_seconds: f64,
+    /// Epochs of one SPN's training.
+    pub train_epochs: usize,
+    /// And a wall-time bound on it, s (none: the epochs alone decide).
+    pub train_seconds: Option<f64>,
     /// Steps of the SPN's training loss (gpu-predictor's `TrainOptions::rollout_steps`).
     pub train_rollout_steps: usize,
     pub progress: bool,
@@ -39,7 +41,8 @@ impl Default for Options {
         Self {
             out_dir: PathBuf::from("runs/experiments"),
             models_dir: PathBuf::from("runs/models"),
-            train_seconds: 90.0,
+            train_epochs: crate::fill::TRAINING_EPOCHS,
+            train_seconds: None,
             train_rollout_steps: crate::fill::ROLLOUT_STEPS,
             progress: false,
             seeds: (1..=5).collect(),
@@ -52,6 +55,7 @@ impl Options {
     fn plan(&self) -> TrainingPlan {
         TrainingPlan {
             cache_dir: self.models_dir.clone(),
+            epochs: self.train_epochs,
             seconds: self.train_seconds,
             rollout_steps: self.train_rollout_steps,
             progress: self.progress,

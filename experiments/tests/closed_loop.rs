@@ -20,7 +20,7 @@ fn cm3_servoes_the_cable_to_its_target_under_the_occluder() {
     s.fill = Fill::Linear;
     s.max_ticks = 200;
     let sim = s.sim_scenario().unwrap();
-    let plan = TrainingPlan { cache_dir: temp_dir("models"), seconds: 1.0, rollout_steps: 1, progress: false };
+    let plan = TrainingPlan { cache_dir: temp_dir("models"), epochs: 1, seconds: Some(1.0), rollout_steps: 1, progress: false };
     let filler = prepare(&s, &sim, &plan).unwrap();
     assert!(matches!(filler, Filler::Linear(_)));
     let r = run(&s, &filler, None).unwrap();
@@ -98,7 +98,7 @@ fn a_scenario_run_writes_its_log_metrics_and_plot() {
     )
     .unwrap();
     let scenario = ExperimentScenario::from_file(&file).unwrap();
-    let options = Options { out_dir: out.clone(), models_dir: out.join("models"), train_seconds: 1.0, ..Options::default() };
+    let options = Options { out_dir: out.clone(), models_dir: out.join("models"), train_epochs: 1, train_seconds: Some(1.0), ..Options::default() };
     let r = run_scenario(&scenario, &options).unwrap();
     let dir = out.join("small");
     for name in ["planner.jsonl", "metrics.json", "result.json", "fig64.png"] {

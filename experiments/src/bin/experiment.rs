@@ -35,9 +35,14 @@ struct Common {
     /// Where trained SPNs are cached (and looked up).
     #[arg(long, global = true, default_value = "runs/models")]
     models: PathBuf,
-    /// Training budget of one SPN when none is cached, seconds.
-    #[arg(long, global = true, default_value_t = 90.0)]
-    train_seconds: f64,
+    /// Epochs of one SPN's training when none is cached (the best one is kept). A count,
+    /// not a time, so that the same command trains the same model on a loaded machine.
+    #[arg(long, global = true, default_value_t = shapeservo_experiments::fill::TRAINING_EPOCHS)]
+    train_epochs: usize,
+    /// Also stop a training after this many seconds (an epoch that has begun finishes);
+    /// the model then depends on the machine's speed and load.
+    #[arg(long, global = true)]
+    train_seconds: Option<f64>,
     /// Steps of the SPN's training loss when none is cached: each prediction is fed back
     /// along consecutive transitions, and the loss averages the steps' errors (1: one step).
     #[arg(long, global = true, default_value_t = shapeservo_experiments::fill::ROLLOUT_STEPS)]
@@ -162,10 +167,12 @@ fn print_run(r: &shapeservo_experiments::RunResult, dir: &std::path::Path) {
 }
 
 fn main_inner(cli: Cli) -> anyhow::Result<()> {
-    anyhow::ensure!(cli.common.train_seconds > 0.0, "--train-seconds must be positive");
+    anyhow::ensure!(cli.common.train_seconds.is_none_or(|s| s > 0.0), "--train-seconds must be positive");
+    anyhow::ensure!(cli.common.train_epochs > 0, "--train-epochs must be at least 1");
     let options = Options {
         out_dir: cli.common.out.clone(),
         models_dir: cli.common.models.clone(),
+        train_epochs: cli.common.train_epochs,
         train_seconds: cli.common.train_seconds,
         train_rollout_steps: cli.common.train_rollout_steps,
         progress: !cli.common.quiet,
