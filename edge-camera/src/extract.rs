@@ -29,6 +29,9 @@ pub enum StartAnchor {
     Fallback,
     /// Surfaces are ordered by rows and need no anchor.
     Grid,
+    /// A surface sampled at the fixed sites of its sheet frame
+    /// ([`Extractor::set_surface_frame`]): point i is the same site in every frame.
+    Sites,
 }
 
 /// What the occlusion check found.
@@ -99,6 +102,9 @@ pub struct RegistrationInput<'a> {
     pub visible: &'a [bool],
     /// Dense visible 3D polylines, in shape order.
     pub observed: &'a [ObservedRun],
+    /// Point i of the extraction is the same site of the object as point i of a prior
+    /// (a surface sampled at fixed sites), so a seen point can be taken as it was measured.
+    pub fixed_sites: bool,
 }
 
 impl ExtractedShape {
@@ -125,6 +131,7 @@ impl ExtractedShape {
             points: &self.points,
             visible: &self.visible,
             observed: &self.observed,
+            fixed_sites: self.start == StartAnchor::Sites,
         }
     }
 }
@@ -808,7 +815,7 @@ impl Extractor {
         }
         report.hidden_start = all.first().is_some_and(|v| !v.visible);
         report.hidden_end = all.last().is_some_and(|v| !v.visible);
-        Extraction::Usable(finish(ShapeKind::Surface, all, observed, *report, StartAnchor::Grid))
+        Extraction::Usable(finish(ShapeKind::Surface, all, observed, *report, StartAnchor::Sites))
     }
 }
 

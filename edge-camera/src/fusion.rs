@@ -55,7 +55,11 @@ pub trait Registrar {
 /// A simple registrar: each prior point snaps to its closest point on the
 /// observed runs if that is within `match_radius_m`, unless the closest point
 /// is a cut end of a run and farther than `end_tolerance_m` (the prior point
-/// then lies beyond what was seen, under the occluder). Points
+/// then lies beyond what was seen, under the occluder). A surface sampled at fixed
+/// sites ([`RegistrationInput::fixed_sites`]) takes its seen sites as measured instead:
+/// snapping a site to the nearest seen pixel moved it within the sheet by up to the pixel
+/// spacing (with the next frame's clear view as the prior, its seen points were 3.0 mm
+/// from the clear view's, sheet CM3, seed 1). Points
 /// without support move with the inverse-distance weighted displacement of
 /// their `neighbours` nearest supported points, so that the filled part joins
 /// what is seen at the visibility boundary (`correct_hidden`; off, they keep the
@@ -71,7 +75,7 @@ pub struct NearestPointRegistrar {
     /// Shift the hidden points by the seen points' offsets from the prior (default on).
     #[serde(default = "correct_hidden_default")]
     pub correct_hidden: bool,
-    /// Which predicted fills are shifted too (default: surfaces only).
+    /// Which predicted fills are shifted too (default: none).
     #[serde(default)]
     pub correct_predictions: PredictionShift,
     /// With a positive length ℓ, the shift fades with the distance d from the seen points:
@@ -88,19 +92,19 @@ fn correct_hidden_default() -> bool {
 
 /// Which shapes filled from a prediction get the seen points' offsets too.
 ///
-/// Measured in the default CM3 runs with the seen ends anchored (experiments/README.md):
-/// on the cable and the loop the shift roughly doubles the fill error of the linear model
-/// (cable 1.09 → 1.60 mm, loop 0.86 → 1.72 mm, seeds 1–3): the offsets of the seen points
-/// next to an occluder carry their own noise into every hidden point. On the sheet, without
-/// it, fewer runs converged (the SPN 3 of 5 against 4 of 5, the linear model 4 of 5 against
-/// 5 of 5), so surfaces keep it.
+/// Measured in the default CM3 runs with the linear fill, seeds 1–3 (experiments/README.md):
+/// with a curve's seen ends anchored, the shift raised the fill error from 1.09 to 1.60 mm
+/// on the cable and from 0.86 to 1.72 mm on the loop, and with a sheet's seen sites taken as
+/// measured, from 3.02 to 4.01 mm on the sheet, every run converging either way: the offsets
+/// of the seen points next to an occluder carry their own errors into every hidden point.
+/// So by default predictions fill as they are.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", from = "PredictionShiftRepr")]
 pub enum PredictionShift {
     /// Predictions fill as they are.
+    #[default]
     None,
     /// Surfaces are shifted; curves fill as predicted.
-    #[default]
     Surfaces,
     /// Every kind is shifted.
     All,
@@ -245,7 +249,18 @@ impl NearestPointRegistrar {
         let mut points = prior.to_vec();
         let mut visible = vec![false; prior.len()];
         let mut shifts: Vec<(usize, Vector3<f64>)> = Vec::new();
+        let sites = observation.fixed_sites && observation.points.len() == prior.len() && observation.visible.len() == prior.len();
         for (i, p) in prior.iter().enumerate() {
+            if sites {
+                // The same site, seen: its measured point, if within reach of the prior.
+                let q = observation.points[i];
+                if observation.visible[i] && (q - p).norm_squared() <= r2 {
+                    points[i] = q;
+                    visible[i] = true;
+                    shifts.push((i, q - p));
+                }
+                continue;
+            }
             if let Some((d2, q, at_end)) = closest_on(observation.observed, p)
                 && d2 <= r2
                 && (!at_end || d2 <= e2)

@@ -217,4 +217,26 @@ fn a_sheet_frame_samples_the_sheet_at_fixed_sites_and_hides_those_under_an_occlu
             assert!((covered.points[i] - clear.points[i]).norm() < 2e-3, "site {i} moved");
         }
     }
+    assert_eq!(covered.start, shapeservo_edge_camera::StartAnchor::Sites);
+
+    // Registered to a prior 3 mm off within the sheet's plane, the seen sites are taken as
+    // measured and the hidden ones keep the prior. Snapped to the nearest seen pixel
+    // instead, as a surface without fixed sites is, the seen sites would stay near the
+    // prior, 3 mm from where they were measured.
+    use shapeservo_edge_camera::{NearestPointRegistrar, Registrar};
+    let along = frame.to_camera(&nalgebra::Point3::new(0.003, 0.0, 0.0)) - frame.to_camera(&nalgebra::Point3::origin());
+    let prior: Vec<_> = clear.points.iter().map(|p| p + along).collect();
+    let registrar = NearestPointRegistrar::default();
+    let input = covered.registration_input();
+    assert!(input.fixed_sites);
+    let r = registrar.register_prediction(&input, &prior).unwrap();
+    assert_eq!(r.visible, covered.visible);
+    for i in 0..sites.len() {
+        let want = if covered.visible[i] { covered.points[i] } else { prior[i] };
+        assert!((r.points[i] - want).norm() < 1e-12, "site {i}");
+    }
+    let snapped = registrar.register_prediction(&shapeservo_edge_camera::RegistrationInput { fixed_sites: false, ..input }, &prior).unwrap();
+    let moved: Vec<f64> = (0..sites.len()).filter(|&i| snapped.visible[i] && covered.visible[i]).map(|i| (snapped.points[i] - covered.points[i]).norm()).collect();
+    let mean = moved.iter().sum::<f64>() / moved.len() as f64;
+    assert!(mean > 2e-3, "snapped sites {:.2} mm from where they were measured", mean * 1e3);
 }
