@@ -107,3 +107,34 @@ fn predictions_fill_the_occluded_frames_and_the_planner_sees_a_live_predictor() 
     }
     assert!(fill.0 > 10, "the fill was asked {} times", fill.0);
 }
+
+/// The truth fill offers the next frame's clear view: fused under the occluder, the hidden
+/// points lie where the clear view has them, to within the fusion's own error. "No
+/// change", which the cable's motion leaves behind, is farther off on the same ticks.
+#[test]
+fn the_truth_fill_fills_the_hidden_points_with_the_next_clear_view() {
+    let sim = cable();
+    let demo = demonstrate(&sim, &NodeConfig::for_sim(&sim), Vector3::new(0.0, 0.02, 0.0), CONTROL_PERIOD_S).unwrap();
+    let mean_fill_error = |fill: Box<dyn Fill>| {
+        let occluder = OccluderSchedule::fixed(2..12, 0.55, 0.075, 0.4);
+        let mut cell = Cell::new(config(&sim, 0.05 * demo.initial_error(), Some(occluder)), demo.target.features.clone(), fill).unwrap();
+        let mut errors = Vec::new();
+        while cell.servo_ticks() < 14 {
+            let tick = cell.tick().unwrap();
+            if tick.occluded
+                && let (Some(obs), Some(clear)) = (tick.observation.as_ref().filter(|o| o.usable), tick.clear_points.as_ref())
+            {
+                assert!(matches!(obs.filled_from, FilledFrom::Prediction { .. }), "{:?}", obs.filled_from);
+                errors.extend(shapeservo_cell::metrics::fill_error(&obs.points, &obs.visible, clear));
+            }
+            assert!(tick.seq < 500, "the planner never started servoing");
+        }
+        assert_eq!(errors.len(), 10, "{errors:?}");
+        errors.iter().sum::<f64>() / errors.len() as f64
+    };
+    let truth = mean_fill_error(Box::new(shapeservo_cell::Truth));
+    let still = mean_fill_error(Box::new(Still(0)));
+    assert!(truth < 0.0005, "truth fill {:.2} mm", truth * 1e3);
+    assert!(still > 2.0 * truth, "no change {:.2} mm against truth {:.2} mm", still * 1e3, truth * 1e3);
+    eprintln!("fill error: truth {:.2} mm, no change {:.2} mm", truth * 1e3, still * 1e3);
+}
