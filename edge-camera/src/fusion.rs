@@ -631,14 +631,17 @@ impl<R: Registrar> Fusion<R> {
 const END_ANCHOR_RADIUS_M: f64 = 0.02;
 
 /// The curve's own ends where the extraction saw them: a centerline's first and last point
-/// when neither is near an occluder or the border, a contour's start (at the marker) when
-/// seen. A contour has no end.
+/// when neither is near an occluder or the border, a contour's start when seen and placed
+/// by the marker. A contour has no end.
 fn seen_ends(shape: &ExtractedShape) -> (Option<Point3<f64>>, Option<Point3<f64>>) {
     let n = shape.points.len();
     if n < 2 || shape.visible.len() != n {
         return (None, None);
     }
-    let start = (!shape.occlusion.hidden_start && shape.visible[0]).then_some(shape.points[0]);
+    // A contour's start is the boundary pixel nearest the marker; without the marker it is
+    // another pixel altogether, and not the prior's start.
+    let placed = shape.kind != ShapeKind::Contour || matches!(shape.start, crate::extract::StartAnchor::Marker { .. });
+    let start = (placed && !shape.occlusion.hidden_start && shape.visible[0]).then_some(shape.points[0]);
     let end = match shape.kind {
         ShapeKind::Centerline => (!shape.occlusion.hidden_end && shape.visible[n - 1]).then_some(shape.points[n - 1]),
         _ => None,
