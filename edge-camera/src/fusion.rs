@@ -92,12 +92,14 @@ fn correct_hidden_default() -> bool {
 
 /// Which shapes filled from a prediction get the seen points' offsets too.
 ///
-/// Measured in the default CM3 runs with the linear fill, seeds 1–3 (experiments/README.md):
-/// with a curve's seen ends anchored, the shift raised the fill error from 1.09 to 1.60 mm
-/// on the cable and from 0.86 to 1.72 mm on the loop, and with a sheet's seen sites taken as
-/// measured, from 3.02 to 4.01 mm on the sheet, every run converging either way: the offsets
-/// of the seen points next to an occluder carry their own errors into every hidden point.
-/// So by default predictions fill as they are.
+/// Measured in the default CM3 runs, seeds 1–5 (experiments/README.md): with a curve's seen
+/// ends anchored, the shift raised the SPN's fill error from 1.28 to 1.66 mm on the cable
+/// and from 1.06 to 1.76 mm on the loop (the linear model's: 1.28 → 1.63 and 0.92 → 1.74):
+/// the offsets of the seen points next to an occluder carry their own errors into every
+/// hidden point. On the sheet, its sites taken as measured, it changed the SPN's little
+/// (4.68 against 4.75 mm, 5 of 5 converging either way) and lowered the linear model's
+/// (5.49 → 4.93 mm, and 4 → 5 of 5 converging). So by default predictions fill as they
+/// are; `surfaces` suits a sheet filled by a linear model.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", from = "PredictionShiftRepr")]
 pub enum PredictionShift {
