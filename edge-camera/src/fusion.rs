@@ -675,9 +675,8 @@ fn project_onto(points: &[Point3<f64>], segments: impl Iterator<Item = usize>, a
 /// their place; a start that projects onto the first point itself lies beyond the curve
 /// and is put in front. The end is the same from the other side. A contour is turned to
 /// begin where its start projects onto a seen stretch. An anchor past the far end of the
-/// first seen stretch, or farther than
-/// [`END_ANCHOR_RADIUS_M`] from the stretch is not used. The result may have another
-/// number of points; resampling restores N.
+/// first seen stretch, or farther than [`END_ANCHOR_RADIUS_M`] from it, is not used. The
+/// result may have another number of points; resampling restores N.
 pub fn anchor_ends(
     points: &[Point3<f64>],
     visible: &[bool],

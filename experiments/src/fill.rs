@@ -20,9 +20,11 @@ pub const TRAINING_SAMPLES: usize = 1200;
 /// babbling, rollouts of 1, 5, 10 and 20 steps came to 0.570, 0.556, 0.640 and 0.677 mm
 /// against 0.575, 0.655, 0.918 and 1.432 with one step (experiments/README.md).
 pub const ROLLOUT_STEPS: usize = 10;
-/// Epochs of that training. Measured on this 2-core machine, an epoch of the 10-step loss
-/// on the 960 training transitions takes about 80 s when nothing else runs; the best of
-/// two is kept. A count rather than a time, so that a loaded machine trains the same model.
+/// Epochs of that training; the better of the two is kept. On this 2-core machine an epoch
+/// of the 10-step loss on the 900 training transitions took 50 s for the loop and 27–31 s
+/// for the sheet (N = 32) in the report's run, and 145–183 s for the cable with tests
+/// running beside it. A count rather than a time, so that a loaded machine trains the same
+/// model.
 pub const TRAINING_EPOCHS: usize = 2;
 /// The seed of that babbling.
 const BABBLING_SEED: u64 = 7;
@@ -47,7 +49,8 @@ impl Filler {
         }
     }
 
-    /// The prediction for the next frame, or none when this filler does not predict.
+    /// The prediction for the next frame, or none when this filler does not predict (hold,
+    /// and the truth, which the cell gives its next clear view through `Fill`).
     pub fn predict(&self, input: &PredictInput) -> anyhow::Result<Option<Vec<[f64; 3]>>> {
         match self {
             Filler::Spn(p) => Ok(Some(p.predict(input)?)),
