@@ -214,6 +214,33 @@ fn invalid_fusion_config_is_rejected() {
     assert!(parsed.validate().is_ok());
 }
 
+/// `correct_predictions` reads a name, or the boolean configs held before the names; an
+/// unknown name is refused, and a registrar written out reads back the same.
+#[test]
+fn the_prediction_shift_reads_names_and_the_old_booleans() {
+    use shapeservo_edge_camera::PredictionShift;
+    let read = |value: &str| {
+        serde_json::from_str::<NearestPointRegistrar>(&format!(
+            r#"{{"match_radius_m": 0.02, "end_tolerance_m": 0.003, "neighbours": 4, "correct_predictions": {value}}}"#
+        ))
+        .map(|r| r.correct_predictions)
+    };
+    assert_eq!(read(r#""none""#).unwrap(), PredictionShift::None);
+    assert_eq!(read(r#""surfaces""#).unwrap(), PredictionShift::Surfaces);
+    assert_eq!(read(r#""all""#).unwrap(), PredictionShift::All);
+    assert_eq!(read("true").unwrap(), PredictionShift::All);
+    assert_eq!(read("false").unwrap(), PredictionShift::None);
+    assert!(read(r#""some""#).is_err());
+    let absent: NearestPointRegistrar =
+        serde_json::from_str(r#"{"match_radius_m": 0.02, "end_tolerance_m": 0.003, "neighbours": 4}"#).unwrap();
+    assert_eq!(absent.correct_predictions, PredictionShift::None);
+    let all = NearestPointRegistrar { correct_predictions: PredictionShift::Surfaces, ..NearestPointRegistrar::default() };
+    let back: NearestPointRegistrar = serde_json::from_str(&serde_json::to_string(&all).unwrap()).unwrap();
+    assert_eq!(back, all);
+    assert_eq!("surfaces".parse::<PredictionShift>(), Ok(PredictionShift::Surfaces));
+    assert!("true".parse::<PredictionShift>().is_err());
+}
+
 #[test]
 fn shape_crate_registrar_fills_from_a_shifted_prediction() {
     use shapeservo_edge_camera::ShapeRegistrar;
