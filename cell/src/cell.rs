@@ -108,7 +108,8 @@ pub struct Cell<'f> {
     view: Camera,
     camera: CameraPipeline,
     clear_camera: CameraPipeline,
-    /// The next frame's clear view, for a fill that asks for it.
+    /// The next frame's clear view, for a fill that asks for it: a pipeline and a render of
+    /// its own, so that the clear view the fill is scored against stays independent of it.
     truth_camera: Option<CameraPipeline>,
     core: ControlCore<ManualClock>,
     fill: Box<dyn Fill + 'f>,
@@ -317,11 +318,11 @@ impl<'f> Cell<'f> {
     /// The fill's prediction for the next frame, offered to the camera edge.
     fn offer_prediction(&mut self, obs: &protocol::Observation, frame: &RgbdFrame, r: Vector3<f64>, u: Vector3<f64>) -> anyhow::Result<()> {
         let next_clear = match &mut self.truth_camera {
-            Some(camera) if self.fill.needs_next_clear_view() => {
+            Some(camera) => {
                 let (clear, _) = render_world(&self.view, self.robot.driver().world(), &OccluderState::absent(), obs.header.seq + 1)?;
                 camera.process(obs.header.seq + 1, &clear).ok().filter(|o| o.usable).map(|o| o.points)
             }
-            _ => None,
+            None => None,
         };
         let input = FillInput { c_k: obs.points.clone(), r_k: [r.x, r.y, r.z], u_k: [u.x, u.y, u.z], next_clear };
         let Some(points) = self.fill.predict(&input)? else { return Ok(()) };

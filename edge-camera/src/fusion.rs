@@ -101,7 +101,7 @@ fn correct_hidden_default() -> bool {
 /// (5.49 → 4.93 mm, and 4 → 5 of 5 converging). So by default predictions fill as they
 /// are; `surfaces` suits a sheet filled by a linear model.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case", from = "PredictionShiftRepr")]
+#[serde(rename_all = "snake_case", try_from = "PredictionShiftRepr")]
 pub enum PredictionShift {
     /// Predictions fill as they are.
     #[default]
@@ -151,23 +151,17 @@ impl std::str::FromStr for PredictionShift {
 #[serde(untagged)]
 enum PredictionShiftRepr {
     Flag(bool),
-    Named(PredictionShiftName),
+    Named(String),
 }
 
-#[derive(Deserialize)]
-#[serde(rename_all = "snake_case")]
-enum PredictionShiftName {
-    None,
-    Surfaces,
-    All,
-}
+impl TryFrom<PredictionShiftRepr> for PredictionShift {
+    type Error = String;
 
-impl From<PredictionShiftRepr> for PredictionShift {
-    fn from(repr: PredictionShiftRepr) -> Self {
+    fn try_from(repr: PredictionShiftRepr) -> Result<Self, Self::Error> {
         match repr {
-            PredictionShiftRepr::Flag(true) | PredictionShiftRepr::Named(PredictionShiftName::All) => PredictionShift::All,
-            PredictionShiftRepr::Flag(false) | PredictionShiftRepr::Named(PredictionShiftName::None) => PredictionShift::None,
-            PredictionShiftRepr::Named(PredictionShiftName::Surfaces) => PredictionShift::Surfaces,
+            PredictionShiftRepr::Flag(true) => Ok(PredictionShift::All),
+            PredictionShiftRepr::Flag(false) => Ok(PredictionShift::None),
+            PredictionShiftRepr::Named(name) => name.parse(),
         }
     }
 }
