@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use shapeservo_gpu_predictor::{
-    LinearJacobian, ModelPackage, PredictInput, Predictor, Sample, SpnConfig, TrainOptions, DEFAULT_ARCH,
+    Arch, LinearJacobian, ModelPackage, PredictInput, Predictor, Sample, SpnConfig, TrainOptions,
 };
 use shapeservo_sim::Scenario as SimScenario;
 
@@ -94,6 +94,8 @@ pub struct TrainingPlan {
     pub seconds: Option<f64>,
     /// Steps of the training loss.
     pub rollout_steps: usize,
+    /// The network trained.
+    pub arch: Arch,
     pub progress: bool,
 }
 
@@ -186,7 +188,7 @@ fn cache_name(s: &ExperimentScenario, sim: &SimScenario, plan: &TrainingPlan) ->
     sim.seed = 0;
     let o = training_options(plan);
     let recipe = (
-        DEFAULT_ARCH.name(),
+        plan.arch.name(),
         TRAINING_SAMPLES,
         BABBLING_SEED,
         (o.seed, o.batch_size, o.learning_rate, o.max_epochs, o.patience, o.plateau_epochs, o.max_seconds, o.zeta_mre),
@@ -199,7 +201,7 @@ fn cache_name(s: &ExperimentScenario, sim: &SimScenario, plan: &TrainingPlan) ->
         serde_json::to_vec(&(&sim, &camera, recipe))?
     };
     let hash = shapeservo_shape::fnv1a(&key);
-    Ok(format!("{}-k{}-l{}-{}-{hash:016x}.spn", s.object.name(), s.stiffness_scale, s.size_scale, DEFAULT_ARCH.name()))
+    Ok(format!("{}-k{}-l{}-{}-{hash:016x}.spn", s.object.name(), s.stiffness_scale, s.size_scale, plan.arch.name()))
 }
 
 /// The filler `scenario` asks for, training (or loading a cached) SPN when needed.
@@ -264,7 +266,7 @@ fn train_into(path: &Path, scenario: &ExperimentScenario, sim: &SimScenario, pla
     let samples = babbling(scenario, sim)?;
     let package: ModelPackage = shapeservo_gpu_predictor::train(
         &samples,
-        &SpnConfig::with_arch(scenario.object.name(), sim.sample_points, DEFAULT_ARCH),
+        &SpnConfig::with_arch(scenario.object.name(), sim.sample_points, plan.arch),
         &training_options(plan),
     )?;
     if let Some(dir) = path.parent() {

@@ -7,12 +7,13 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
-use shapeservo_gpu_predictor::{EvalReport, LinearJacobian, Predictor};
+use shapeservo_gpu_predictor::{Arch, EvalReport, LinearJacobian, Predictor, DEFAULT_ARCH};
 use shapeservo_shape::study::{StudyConfig, StudyRow, markdown_table, run_study};
 use shapeservo_shape::{FitMethod, NormBox, ShapeKind};
 
 use crate::fill::{Filler, TrainingPlan, prepare};
 use crate::jacobian::{JacobianStudy, study};
+use crate::metrics::TracePoint;
 use crate::run::{RunResult, run};
 use crate::scenario::{ExperimentScenario, Fill, Method, Object};
 
@@ -28,6 +29,8 @@ pub struct Options {
     pub train_seconds: Option<f64>,
     /// Steps of the SPN's training loss (gpu-predictor's `TrainOptions::rollout_steps`).
     pub train_rollout_steps: usize,
+    /// The network an SPN is trained as.
+    pub train_arch: Arch,
     pub progress: bool,
     /// The seeds every experiment of `--all` runs with (each moves the occluder and the
     /// depth noise differently).
@@ -44,6 +47,7 @@ impl Default for Options {
             train_epochs: crate::fill::TRAINING_EPOCHS,
             train_seconds: None,
             train_rollout_steps: crate::fill::ROLLOUT_STEPS,
+            train_arch: DEFAULT_ARCH,
             progress: false,
             seeds: (1..=5).collect(),
             jobs: 2,
@@ -58,6 +62,7 @@ impl Options {
             epochs: self.train_epochs,
             seconds: self.train_seconds,
             rollout_steps: self.train_rollout_steps,
+            arch: self.train_arch,
             progress: self.progress,
         }
     }
@@ -610,6 +615,22 @@ fn filled_ticks(r: &RunResult) -> usize {
     r.trace.iter().filter(|t| t.occluded && t.fill_error_m.is_some()).count()
 }
 
+/// The mean fill errors of `a` and `b` over the occluded ticks on which both published a
+/// fused shape (the same tick index of two runs of one seed), m; none without such a tick.
+/// A held shape is published only for the first `max_consecutive_holds` occluded ticks,
+/// while the fill error of every fill grows the longer the occluder stays, so a mean over
+/// each run's own filled ticks favours hold.
+fn fill_errors_on_common_ticks(a: &[TracePoint], b: &[TracePoint]) -> Option<(f64, f64)> {
+    let both: Vec<(f64, f64)> = a
+        .iter()
+        .zip(b)
+        .filter(|(x, y)| x.occluded && y.occluded)
+        .filter_map(|(x, y)| Some((x.fill_error_m?, y.fill_error_m?)))
+        .collect();
+    let n = both.len() as f64;
+    (!both.is_empty()).then(|| (both.iter().map(|p| p.0).sum::<f64>() / n, both.iter().map(|p| p.1).sum::<f64>() / n))
+}
+
 /// The mean of the values present, if any.
 fn mean_of(values: impl Iterator<Item = Option<f64>>) -> Option<f64> {
     let v: Vec<f64> = values.flatten().collect();
@@ -705,6 +726,15 @@ fn fill_section(runs: &[RunResult], out: &Path) -> anyhow::Result<String> {
         if let (Some(spn), Some(linear), Some(hold)) = (mean(FillRow::Spn), mean(FillRow::Linear), mean(FillRow::Hold)) {
             let met = spn <= 0.5 * hold && spn <= linear && (object != Object::Cable || spn <= 2e-3);
             let ticks = |row: FillRow| mean_of(of(row).iter().map(|r| Some(filled_ticks(r) as f64))).unwrap_or(0.0);
+            // SPN ÷ hold per seed over the ticks both filled, then the mean over the seeds.
+            let common: Vec<f64> = of(FillRow::Spn)
+                .iter()
+                .filter_map(|s| {
+                    let h = of(FillRow::Hold).into_iter().find(|h| h.scenario.seed == s.scenario.seed)?;
+                    let (spn, hold) = fill_errors_on_common_ticks(&s.trace, &h.trace)?;
+                    (hold > 0.0).then(|| spn / hold)
+                })
+                .collect();
             bars.push(format!(
                 "{}: SPN fill error {:.2} mm, {:.2}× hold's and {:.2}× the linear model's (bars: 0.5× hold, 1× linear{}){}{}",
                 object.experiment(),
@@ -715,9 +745,17 @@ fn fill_section(runs: &[RunResult], out: &Path) -> anyhow::Result<String> {
                 if met { "" } else { ", **not met**" },
                 if ticks(FillRow::Hold) < ticks(FillRow::Spn) {
                     format!(
-                        "; hold's error is over its first {:.0} occluded ticks only, the SPN's over {:.0}",
+                        "; hold's error is over its first {:.0} occluded ticks only, the SPN's over {:.0}{}",
                         ticks(FillRow::Hold),
-                        ticks(FillRow::Spn)
+                        ticks(FillRow::Spn),
+                        match mean_of(common.iter().copied().map(Some)) {
+                            Some(m) => format!(
+                                ". Over the ticks both filled, per seed: SPN {m:.2}× hold ({}, {} seeds)",
+                                if m <= 0.5 { "bar met" } else { "**above the 0.5× bar**" },
+                                common.len()
+                            ),
+                            None => String::new(),
+                        }
                     )
                 } else {
                     String::new()
@@ -1207,5 +1245,42 @@ mod tests {
             }
         }
         assert!(fill_comparison(&[Object::Cable], &[Method::Cm1, Method::Cm4], &[1]).is_empty());
+    }
+
+    fn occluded_tick(tick: u64, fill_error_m: Option<f64>) -> TracePoint {
+        TracePoint {
+            tick,
+            error: Some(0.01),
+            true_error: 0.01,
+            r: [0.0; 3],
+            u: [0.0; 3],
+            applied: [0.0; 3],
+            q3: None,
+            t1: None,
+            t2: None,
+            occluded: fill_error_m.is_some(),
+            visible_fraction: 0.8,
+            fallback: false,
+            fill_error_m,
+            seen_shift_m: None,
+        }
+    }
+
+    /// Two fills compared on the ticks both filled: a fill that stops publishing (hold,
+    /// after its holds run out) is not credited with the small errors of its first ticks
+    /// against the other's whole occlusion.
+    #[test]
+    fn fills_are_compared_on_the_ticks_both_filled() {
+        let spn: Vec<TracePoint> = (0..6).map(|k| occluded_tick(k, Some(0.001 * (k + 1) as f64))).collect();
+        let mut hold: Vec<TracePoint> = (0..6).map(|k| occluded_tick(k, Some(0.004 * (k + 1) as f64))).collect();
+        for t in &mut hold[3..] {
+            t.fill_error_m = None;
+        }
+        let (a, b) = fill_errors_on_common_ticks(&spn, &hold).expect("three ticks in common");
+        assert!((a - 0.002).abs() < 1e-12 && (b - 0.008).abs() < 1e-12, "{a} {b}");
+        // Each over its own ticks, the SPN (3.5 mm) would look 0.44× hold (8 mm); on the
+        // same ticks it is 0.25×.
+        let clear: Vec<TracePoint> = (0..6).map(|k| occluded_tick(k, None)).collect();
+        assert_eq!(fill_errors_on_common_ticks(&spn, &clear), None);
     }
 }

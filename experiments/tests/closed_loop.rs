@@ -20,7 +20,7 @@ fn cm3_servoes_the_cable_to_its_target_under_the_occluder() {
     s.fill = Fill::Linear;
     s.max_ticks = 200;
     let sim = s.sim_scenario().unwrap();
-    let plan = TrainingPlan { cache_dir: temp_dir("models"), epochs: 1, seconds: Some(1.0), rollout_steps: 1, progress: false };
+    let plan = TrainingPlan { cache_dir: temp_dir("models"), epochs: 1, seconds: Some(1.0), rollout_steps: 1, arch: shapeservo_gpu_predictor::DEFAULT_ARCH, progress: false };
     let filler = prepare(&s, &sim, &plan).unwrap();
     assert!(matches!(filler, Filler::Linear(_)));
     let r = run(&s, &filler, None).unwrap();

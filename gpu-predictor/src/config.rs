@@ -56,6 +56,13 @@ pub enum ResidualBase {
     /// training split (stored in the package): the network learns only what the
     /// linear model misses, and starts out as that model.
     Linear,
+    /// ĉ_{k+1} = c̄_k + J_c·u_k + A·(z_k − z̄) + b + σ_Δ·M, with z_k = (c̄_k, r_k): the
+    /// affine least-squares model of the training split in the shape and the gripper
+    /// position as well as the command (ridge-regularised, stored in the package). A
+    /// quasi-static object's shapes lie near a low-dimensional set, and the state term
+    /// pulls a noisy c̄_k onto it: through the camera edge it is what brings the one-step
+    /// error under the linear J_c's (gpu-predictor README, "Ablation").
+    Affine,
 }
 
 /// The layer from V (1920×3) to M (N×3).
@@ -87,11 +94,13 @@ pub enum Arch {
     Mixed,
     /// The mixing head, as a correction of the linear J_c model.
     LinearMixed,
+    /// The paper's network as a correction of the affine model in c̄_k, r_k and u_k.
+    Affine,
 }
 
 impl Arch {
     /// Every named architecture, in the ablation table's order.
-    pub const ALL: [Arch; 4] = [Arch::Paper, Arch::Linear, Arch::Mixed, Arch::LinearMixed];
+    pub const ALL: [Arch; 5] = [Arch::Paper, Arch::Linear, Arch::Mixed, Arch::LinearMixed, Arch::Affine];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -99,6 +108,7 @@ impl Arch {
             Arch::Linear => "linear",
             Arch::Mixed => "mixed",
             Arch::LinearMixed => "linear-mixed",
+            Arch::Affine => "affine",
         }
     }
 
@@ -108,6 +118,7 @@ impl Arch {
             Arch::Linear => (ResidualBase::Linear, Head::PerColumn),
             Arch::Mixed => (ResidualBase::Shape, Head::Mixed),
             Arch::LinearMixed => (ResidualBase::Linear, Head::Mixed),
+            Arch::Affine => (ResidualBase::Affine, Head::PerColumn),
         }
     }
 }
@@ -165,8 +176,8 @@ impl SpnConfig {
                 self.n_points
             )));
         }
-        if self.base == ResidualBase::Linear && !self.residual {
-            return Err(PredictorError::InvalidConfig("a linear base needs residual prediction".into()));
+        if self.base != ResidualBase::Shape && !self.residual {
+            return Err(PredictorError::InvalidConfig("a linear or affine base needs residual prediction".into()));
         }
         if self.n_points > 4096 {
             return Err(PredictorError::InvalidConfig(format!("n_points {} is above 4096", self.n_points)));

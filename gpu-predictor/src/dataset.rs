@@ -7,7 +7,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::config::{Normalisation, ResidualBase, SpnConfig};
 use crate::error::{PredictorError, Result};
-use crate::eval::LinearJacobian;
+use crate::eval::{AffineModel, LinearJacobian};
 
 /// What the SPN needs to predict one step: c̄_k, r_k and u_k.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -179,38 +179,57 @@ fn safe_scale(std: f64) -> f64 {
     if std.is_finite() && std > 1e-12 { std } else { 1.0 }
 }
 
-/// What a residual output is added to: c̄_k, or c̄_k + J_c·u_k for a linear base.
+/// What a residual output is added to: c̄_k, c̄_k + J_c·u_k for a linear base, or the
+/// affine model's prediction for an affine one.
 #[derive(Clone, Copy, Debug)]
-pub struct Base<'a>(Option<&'a LinearJacobian>);
+pub enum Base<'a> {
+    Shape,
+    Linear(&'a LinearJacobian),
+    Affine(&'a AffineModel),
+}
+
+/// The fitted model a package's base needs, owned: none, J_c or the affine model.
+#[derive(Clone, Debug, Default)]
+pub enum StoredBase {
+    #[default]
+    None,
+    Linear(LinearJacobian),
+    Affine(AffineModel),
+}
 
 impl<'a> Base<'a> {
-    /// The base of `config`, with the J_c a linear base needs; errors without one, or
+    /// The base of `config` with the fitted model it needs; errors without that model, or
     /// with one for another N.
-    pub fn of(config: &SpnConfig, jacobian: Option<&'a LinearJacobian>) -> Result<Self> {
-        match (config.base, jacobian) {
-            (ResidualBase::Shape, _) => Ok(Base(None)),
-            (ResidualBase::Linear, Some(jc)) if jc.n_points() == config.n_points => Ok(Base(Some(jc))),
-            (ResidualBase::Linear, Some(jc)) => Err(PredictorError::Incompatible(format!(
-                "J_c maps onto {} points, the model has {}",
-                jc.n_points(),
-                config.n_points
-            ))),
-            (ResidualBase::Linear, None) => {
-                Err(PredictorError::InvalidConfig("a model on the linear base needs its J_c".into()))
+    pub fn of(config: &SpnConfig, stored: &'a StoredBase) -> Result<Self> {
+        let check = |n: usize, what: &str| {
+            if n == config.n_points {
+                Ok(())
+            } else {
+                Err(PredictorError::Incompatible(format!("{what} maps onto {n} points, the model has {}", config.n_points)))
+            }
+        };
+        match (config.base, stored) {
+            (ResidualBase::Shape, _) => Ok(Base::Shape),
+            (ResidualBase::Linear, StoredBase::Linear(jc)) => check(jc.n_points(), "J_c").map(|()| Base::Linear(jc)),
+            (ResidualBase::Affine, StoredBase::Affine(a)) => check(a.n_points(), "the affine model").map(|()| Base::Affine(a)),
+            (ResidualBase::Linear, _) => Err(PredictorError::InvalidConfig("a model on the linear base needs its J_c".into())),
+            (ResidualBase::Affine, _) => {
+                Err(PredictorError::InvalidConfig("a model on the affine base needs its affine model".into()))
             }
         }
     }
 
     /// c̄_k itself: the paper's residual, and what the "no change" predictor says.
     pub fn shape() -> Self {
-        Base(None)
+        Base::Shape
     }
 
     /// The shape the residual is added to, for one input.
     pub fn of_input(&self, input: &PredictInput) -> Vec<[f64; 3]> {
-        match self.0 {
-            Some(jc) => jc.predict(input),
-            None => input.c_k.clone(),
+        match self {
+            Base::Shape => input.c_k.clone(),
+            Base::Linear(jc) => jc.predict(input),
+            Base::Affine(a) => a.predict(input),
         }
     }
 }

@@ -18,9 +18,9 @@ pub mod service;
 pub mod train;
 
 pub use config::{Arch, Head, Normalisation, ResidualBase, SpnConfig, DEFAULT_ARCH};
-pub use dataset::{PredictInput, Sample};
+pub use dataset::{PredictInput, Sample, StoredBase};
 pub use error::{PredictorError, Result};
-pub use eval::{evaluate, ErrorRow, EvalReport, LinearJacobian};
+pub use eval::{evaluate, AffineModel, AffineParts, ErrorRow, EvalReport, LinearJacobian};
 pub use package::{ModelId, ModelPackage, PackageMetadata};
 pub use predictor::Predictor;
 pub use service::{

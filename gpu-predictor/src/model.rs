@@ -74,10 +74,10 @@ impl SpnNet {
     }
 
     /// Creates the variables of `config`'s network under `p`. A correction of the linear
-    /// model starts with a zero head, so that before training it is that model.
+    /// or the affine model starts with a zero head, so that before training it is that model.
     pub fn for_config(p: &nn::Path, config: &SpnConfig) -> Self {
         let n_points = config.n_points as i64;
-        let zero = config.base == ResidualBase::Linear;
+        let zero = config.base != ResidualBase::Shape;
         let head = match config.head {
             Head::PerColumn => {
                 let mut c = nn::ConvConfig::default();

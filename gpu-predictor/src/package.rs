@@ -93,32 +93,49 @@ pub struct PackageMetadata {
     /// file when absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub linear_jacobian: Option<Vec<[f64; 3]>>,
+    /// The affine model fitted on the training split, for a model on the affine base.
+    /// Left out of the file when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub affine_base: Option<crate::eval::AffineParts>,
 }
 
 impl PackageMetadata {
-    /// Checks the config, the normalisation, and that a model on the linear base holds
-    /// a J_c that fits its N and the x, y, z layout of the features; returns that J_c.
-    pub fn validate(&self) -> Result<Option<crate::eval::LinearJacobian>> {
+    /// Checks the config, the normalisation, and that a model on the linear (affine) base
+    /// holds a J_c (an affine model) that fits its N and the x, y, z layout of the
+    /// features; returns that model.
+    pub fn validate(&self) -> Result<crate::dataset::StoredBase> {
         self.config.validate()?;
         self.normalisation.validate()?;
-        self.jacobian()
+        self.stored_base()
     }
 
-    /// The stored J_c, checked against the config: present for the linear base, and
-    /// 3N finite rows wherever present.
-    fn jacobian(&self) -> Result<Option<crate::eval::LinearJacobian>> {
+    /// The stored base model, checked against the config: present for its base, and
+    /// finite and of N's sizes wherever present.
+    fn stored_base(&self) -> Result<crate::dataset::StoredBase> {
+        use crate::config::ResidualBase;
+        use crate::dataset::StoredBase;
+        let malformed =
+            |what: &str, e: PredictorError| PredictorError::MalformedPackage(format!("the package's {what} does not fit its model: {e}"));
+        let n = self.config.n_points;
         let jc = match &self.linear_jacobian {
-            Some(rows) => Some(crate::eval::LinearJacobian::from_rows(rows, self.config.n_points).map_err(|e| {
-                PredictorError::MalformedPackage(format!("the package's J_c does not fit its model: {e}"))
-            })?),
+            Some(rows) => Some(crate::eval::LinearJacobian::from_rows(rows, n).map_err(|e| malformed("J_c", e))?),
             None => None,
         };
-        if self.config.base == crate::config::ResidualBase::Linear && jc.is_none() {
-            return Err(PredictorError::MalformedPackage(
+        let affine = match &self.affine_base {
+            Some(parts) => Some(crate::eval::AffineModel::from_parts(parts, n).map_err(|e| malformed("affine model", e))?),
+            None => None,
+        };
+        match (self.config.base, jc, affine) {
+            (ResidualBase::Shape, _, _) => Ok(StoredBase::None),
+            (ResidualBase::Linear, Some(jc), _) => Ok(StoredBase::Linear(jc)),
+            (ResidualBase::Affine, _, Some(a)) => Ok(StoredBase::Affine(a)),
+            (ResidualBase::Linear, None, _) => Err(PredictorError::MalformedPackage(
                 "the model corrects the linear J_c model, but the package holds no J_c".into(),
-            ));
+            )),
+            (ResidualBase::Affine, _, None) => {
+                Err(PredictorError::MalformedPackage("the model corrects the affine model, but the package holds none".into()))
+            }
         }
-        Ok(jc)
     }
 }
 

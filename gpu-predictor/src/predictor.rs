@@ -2,8 +2,7 @@
 
 use tch::{nn, Device, Tensor};
 
-use crate::dataset::{build_inputs, decode_outputs, mean_point_error, Base, NetInputs, PredictInput};
-use crate::eval::LinearJacobian;
+use crate::dataset::{build_inputs, decode_outputs, mean_point_error, Base, NetInputs, PredictInput, StoredBase};
 use crate::error::{PredictorError, Result};
 use crate::model::SpnNet;
 use crate::package::{decode_weights_into, id_of, ModelId, ModelPackage, PackageMetadata};
@@ -16,8 +15,8 @@ pub struct Predictor {
     // Owns the variables the network's tensors point into.
     _vs: nn::VarStore,
     metadata: PackageMetadata,
-    /// J_c, for a model on the linear base.
-    jacobian: Option<LinearJacobian>,
+    /// J_c or the affine model, for a model on the linear or the affine base.
+    base: StoredBase,
     id: ModelId,
     device: Device,
 }
@@ -27,11 +26,11 @@ impl Predictor {
     pub fn from_package(package: &ModelPackage, device: Device) -> Result<Self> {
         let bytes = package.to_bytes()?;
         let config = &package.metadata.config;
-        let jacobian = package.metadata.validate()?;
+        let base = package.metadata.validate()?;
         let vs = nn::VarStore::new(device);
         let net = SpnNet::for_config(&vs.root(), config);
         decode_weights_into(&package.weights, &vs)?;
-        Ok(Self { net, _vs: vs, metadata: package.metadata.clone(), jacobian, id: id_of(&bytes), device })
+        Ok(Self { net, _vs: vs, metadata: package.metadata.clone(), base, id: id_of(&bytes), device })
     }
 
     /// Reads, verifies and loads a package file on the default device.
@@ -73,7 +72,7 @@ impl Predictor {
         let norm = &self.metadata.normalisation;
         let x = build_inputs(inputs, cfg, norm, self.device)?;
         let m = tch::no_grad(|| self.net.forward_t(&x.high, &x.mid, &x.low, false));
-        decode_outputs(&m, inputs, cfg, norm, Base::of(cfg, self.jacobian.as_ref())?)
+        decode_outputs(&m, inputs, cfg, norm, Base::of(cfg, &self.base)?)
     }
 
     /// ĉ_{k+1} for one input.

@@ -10,9 +10,9 @@ use tch::{Device, Kind, Reduction, Tensor};
 use crate::config::{ResidualBase, SpnConfig, INPUT_CHANNELS};
 use crate::dataset::{
     build_inputs, build_targets, fit_normalisation, mean_point_error, rollout_starts, split,
-    split_in_runs, Base, PredictInput, Sample,
+    split_in_runs, Base, PredictInput, Sample, StoredBase,
 };
-use crate::eval::LinearJacobian;
+use crate::eval::{AffineModel, LinearJacobian};
 use crate::error::{PredictorError, Result};
 use crate::model::{Discriminator, SpnNet};
 use crate::package::{encode_weights, Canary, ModelPackage, PackageMetadata, TrainingSummary, FORMAT_VERSION};
@@ -167,7 +167,7 @@ fn prepare(
     let x = build_inputs(&inputs, config, norm, device)?;
     let t_base = match config.base {
         ResidualBase::Shape => x.t_high.shallow_clone(),
-        ResidualBase::Linear => {
+        ResidualBase::Linear | ResidualBase::Affine => {
             let n = config.n_points;
             let mut flat = Vec::with_capacity(samples.len() * n * 3);
             for s in samples {
@@ -228,12 +228,20 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
                 "no J_c for the linear base (the paper's network, `--arch paper`, needs none): {error}"
             )));
         }
-        (Err(error), ResidualBase::Shape) => {
+        (Err(error), ResidualBase::Shape | ResidualBase::Affine) => {
             tracing::warn!(%error, "no linear J_c baseline");
             None
         }
     };
-    let base = Base::of(config, jacobian)?;
+    // The affine model, for a model on the affine base.
+    let stored = match config.base {
+        ResidualBase::Shape => StoredBase::None,
+        ResidualBase::Linear => jacobian.cloned().map_or(StoredBase::None, StoredBase::Linear),
+        ResidualBase::Affine => StoredBase::Affine(AffineModel::fit(&train_set).map_err(|e| {
+            PredictorError::InvalidDataset(format!("no affine model for the affine base (`--arch linear` needs only J_c): {e}"))
+        })?),
+    };
+    let base = Base::of(config, &stored)?;
     let norm = fit_normalisation(&train_set, config, base)?;
     let device = options.device;
     tch::manual_seed(options.seed as i64);
@@ -400,9 +408,13 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
             },
             canary: Canary { sample: first.clone(), expected_prediction: first.c_next.clone(), expected_error_m: 0.0 },
             producer: format!("shapeservo-gpu-predictor {}", env!("CARGO_PKG_VERSION")),
-            linear_jacobian: match config.base {
-                ResidualBase::Linear => jacobian.map(LinearJacobian::rows),
-                ResidualBase::Shape => None,
+            linear_jacobian: match &stored {
+                StoredBase::Linear(jc) => Some(jc.rows()),
+                _ => None,
+            },
+            affine_base: match &stored {
+                StoredBase::Affine(a) => Some(a.parts()),
+                _ => None,
             },
         },
         weights,
@@ -486,8 +498,8 @@ fn recalibrated(vs: &nn::VarStore, net: &SpnNet, weights: &[u8], tr: &Split, bat
 /// it makes on `canary`, so it passes its own canary check and nothing more.
 pub fn untrained(config: &SpnConfig, canary: Sample, seed: u64, device: Device) -> Result<ModelPackage> {
     config.validate()?;
-    if config.base == ResidualBase::Linear {
-        return Err(PredictorError::InvalidConfig("an untrained package has no J_c: use the paper's base".into()));
+    if config.base != ResidualBase::Shape {
+        return Err(PredictorError::InvalidConfig("an untrained package has no J_c or affine model: use the paper's base".into()));
     }
     canary.validate(config.n_points)?;
     tch::manual_seed(seed as i64);
@@ -519,6 +531,7 @@ pub fn untrained(config: &SpnConfig, canary: Sample, seed: u64, device: Device) 
             canary: Canary { expected_prediction: canary.c_next.clone(), sample: canary, expected_error_m: 0.0 },
             producer: format!("shapeservo-gpu-predictor {}", env!("CARGO_PKG_VERSION")),
             linear_jacobian: None,
+            affine_base: None,
         },
         weights: encode_weights(&vs)?,
     };

@@ -573,8 +573,9 @@ fn a_linear_base_model_starts_as_the_linear_model_and_carries_its_jacobian() {
     assert!("bigger".parse::<Arch>().expect_err("unknown").to_string().contains("linear-mixed"));
 }
 
-/// A package whose stored J_c does not fit its model (wrong row count, missing, NaN) is
-/// refused by the hot swap, and the old model keeps serving; a good one is installed.
+/// A package whose stored J_c (affine model) does not fit its model (wrong row count,
+/// missing, NaN) is refused by the hot swap, and the old model keeps serving; a good one
+/// is installed.
 #[test]
 fn a_package_whose_jacobian_does_not_fit_is_refused_while_the_old_model_serves() {
     let (a, _, pkg_a) = packages();
@@ -597,8 +598,86 @@ fn a_package_whose_jacobian_does_not_fit_is_refused_while_the_old_model_serves()
         assert_eq!(registry.active_model_id(), id_a);
     }
     assert!(registry.handle().predict("cell-a", pkg_a.metadata.canary.sample.input.clone()).is_ok());
+    // The same for the affine model of a model on the affine base.
+    let affine = train(&trajectory(60, 1, N), &SpnConfig::with_arch("cable", N, Arch::Affine), &quick_options(1, 1)).expect("train");
+    let mut missing = affine.clone();
+    missing.metadata.affine_base = None;
+    let mut short = affine.clone();
+    short.metadata.affine_base.as_mut().expect("affine").state.truncate(3 * N - 1);
+    for (bad, what) in [(&missing, "holds none"), (&short, "affine state term")] {
+        let error = registry.install(&bad.to_bytes().expect("bytes")).expect_err("a bad affine model was installed").to_string();
+        assert!(error.contains(what), "{what}: {error}");
+        assert_eq!(registry.active_model_id(), id_a);
+    }
     let installed = registry.install(&good.to_bytes().expect("bytes")).expect("a fitting J_c installs");
     assert_eq!(registry.active_model_id(), installed);
+    let installed = registry.install(&affine.to_bytes().expect("bytes")).expect("a fitting affine model installs");
+    assert_eq!(registry.active_model_id(), installed);
+}
+
+/// The affine model recovers an affine step exactly: Δc = J u + A (z − z̄) + b, with the
+/// state term a pull of every point towards a rest shape (what the camera's noise, taken
+/// away, looks like to a one-step model), on data whose state varies in every direction.
+#[test]
+fn the_affine_model_recovers_an_affine_step_and_a_model_on_it_starts_as_it() {
+    let n = 8;
+    let rest: Vec<[f64; 3]> = (0..n).map(|i| [0.01 * i as f64, 0.002 * (i % 3) as f64, -0.001 * i as f64]).collect();
+    let mut state = 7u64;
+    let mut rnd = move || {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+    };
+    let data: Vec<Sample> = (0..400)
+        .map(|_| {
+            let c: Vec<[f64; 3]> = rest.iter().map(|p| [p[0] + 0.01 * rnd(), p[1] + 0.01 * rnd(), p[2] + 0.01 * rnd()]).collect();
+            let u = [0.01 * rnd(), 0.01 * rnd(), 0.01 * rnd()];
+            let r = [0.1 * rnd(), 0.1 * rnd(), 0.1 * rnd()];
+            let next = c
+                .iter()
+                .zip(&rest)
+                .enumerate()
+                .map(|(j, (p, q))| {
+                    let w = 0.1 * (j + 1) as f64;
+                    [p[0] + 0.1 * u[0] - 0.5 * (p[0] - q[0]), p[1] + w * u[1] - 0.3 * (p[1] - q[1]), p[2] + 0.2 * u[2] + 0.01 * r[0]]
+                })
+                .collect();
+            Sample { input: PredictInput { c_k: c, r_k: r, u_k: u }, c_next: next }
+        })
+        .collect();
+    let affine = AffineModel::fit(&data).expect("fit");
+    let lin = LinearJacobian::fit(&data).expect("fit");
+    let (held, _) = data.split_at(50);
+    let mean = |f: &dyn Fn(&PredictInput) -> Vec<[f64; 3]>| held.iter().map(|s| mean_point_error(&f(&s.input), &s.c_next)).sum::<f64>() / held.len() as f64;
+    let (e_affine, e_linear) = (mean(&|i| affine.predict(i)), mean(&|i| lin.predict(i)));
+    // 1.2 % as built: the ridge (10⁻³ of the state's spread) shrinks the pull a little.
+    assert!(e_affine < 0.02 * e_linear, "affine {e_affine} m, linear J_c {e_linear} m");
+    assert!((affine.jacobian[(3 * 4 + 1, 1)] - 0.5).abs() < 1e-3, "{}", affine.jacobian[(13, 1)]);
+    // Stored and read back, it predicts the same; wrong sizes and non-finite values are refused.
+    let parts = affine.parts();
+    let back = AffineModel::from_parts(&parts, n).expect("round trip");
+    assert_eq!(back.predict(&held[0].input), affine.predict(&held[0].input));
+    assert!(AffineModel::from_parts(&parts, n + 1).expect_err("another N").to_string().contains("rows"));
+    let mut short = parts.clone();
+    short.state[3].pop();
+    assert!(AffineModel::from_parts(&short, n).expect_err("a short row").to_string().contains("rows of 27"));
+    let mut nan = parts.clone();
+    nan.offset[2] = f64::INFINITY;
+    assert!(AffineModel::from_parts(&nan, n).expect_err("not finite").to_string().contains("affine"));
+    let mut means = parts;
+    means.state_mean.pop();
+    assert!(AffineModel::from_parts(&means, n).expect_err("too few means").to_string().contains("state means"));
+    // A model on the affine base starts as the affine model of its training split.
+    let data = trajectory(60, 4, N);
+    let cfg = SpnConfig::with_arch("cable", N, Arch::Affine);
+    assert_eq!(cfg.arch(), Some(Arch::Affine));
+    let pkg = train(&data, &cfg, &TrainOptions { learning_rate: 1e-12, ..quick_options(1, 1) }).expect("train");
+    assert!(pkg.metadata.linear_jacobian.is_none());
+    let stored = AffineModel::from_parts(pkg.metadata.affine_base.as_ref().expect("the package holds the affine model"), N).expect("fits N");
+    let p = Predictor::from_package(&ModelPackage::from_bytes(&pkg.to_bytes().expect("bytes")).expect("parse"), Device::Cpu).expect("load");
+    for s in &data[..10] {
+        let gap = mean_point_error(&p.predict(&s.input).expect("predict"), &stored.predict(&s.input));
+        assert!(gap < 1e-9, "{gap} m from the affine model");
+    }
 }
 
 /// A recording of another object kind is refused, naming the first sample that does not fit.

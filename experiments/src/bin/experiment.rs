@@ -47,6 +47,9 @@ struct Common {
     /// along consecutive transitions, and the loss averages the steps' errors (1: one step).
     #[arg(long, global = true, default_value_t = shapeservo_experiments::fill::ROLLOUT_STEPS)]
     train_rollout_steps: usize,
+    /// The network an SPN is trained as when none is cached (gpu-predictor's `--arch`).
+    #[arg(long, global = true, default_value_t = shapeservo_gpu_predictor::DEFAULT_ARCH)]
+    train_arch: shapeservo_gpu_predictor::Arch,
     /// No progress bar.
     #[arg(long, global = true)]
     quiet: bool,
@@ -175,6 +178,7 @@ fn main_inner(cli: Cli) -> anyhow::Result<()> {
         train_epochs: cli.common.train_epochs,
         train_seconds: cli.common.train_seconds,
         train_rollout_steps: cli.common.train_rollout_steps,
+        train_arch: cli.common.train_arch,
         progress: !cli.common.quiet,
         seeds: (1..=cli.common.seeds).collect(),
         jobs: cli.common.jobs,
