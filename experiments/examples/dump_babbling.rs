@@ -1,7 +1,9 @@
 //! Writes the camera-edge babbling the experiments train on (seed 7) and the held-out run
 //! the rollouts are scored on (seed 99) as JSON, for analysis outside the workspace.
 //!
-//! `dump_babbling OBJECT OUT_DIR`
+//! `dump_babbling OBJECT OUT_DIR` writes `OUT_DIR/OBJECT-train.json` and
+//! `OUT_DIR/OBJECT-held.json`, each a JSON array of gpu-predictor `Sample`s;
+//! `experiments/analysis/babbling_models.py` fits least-squares models on them.
 
 use anyhow::Context;
 use shapeservo_experiments::{ExperimentScenario, Method, Object};

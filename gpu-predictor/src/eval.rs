@@ -93,7 +93,8 @@ impl LinearJacobian {
 /// z-columns of FᵀF get λ = ρ·mean_i Σ_k (z_ki − z̄_i)². On the experiments' camera
 /// babbling (1 200 transitions) the held-out rollouts at h = 1, 5, 10 and 20 changed by
 /// under 6 % between ρ = 10⁻⁴ and 10⁻² on the cable, the loop and the sheet, and grew by
-/// up to 15 % at 10⁻¹, where the state term shrinks towards the linear J_c model.
+/// up to 15 % at 10⁻¹, where the state term shrinks towards the linear J_c model
+/// (experiments/analysis/babbling_models.py).
 pub const AFFINE_RIDGE: f64 = 1e-3;
 
 /// ĉ_{k+1} = c̄_k + J_c u_k + A (z_k − z̄) + b with z_k = (c̄_k, r_k) ∈ R^{3N+3}: the

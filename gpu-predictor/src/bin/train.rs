@@ -34,7 +34,8 @@ struct Cli {
     seed: u64,
     /// The network: `paper` (Fig. 49, residual on c̄_k), `linear` (the same network as a
     /// correction of the linear J_c model), `mixed` or `linear-mixed` (a head that mixes
-    /// the three resolutions). gpu-predictor/README.md measures them against each other.
+    /// the three resolutions), `affine` (a correction of the affine least-squares model in
+    /// c̄_k, r_k and u_k). gpu-predictor/README.md measures them against each other.
     #[arg(long, default_value_t = DEFAULT_ARCH, value_parser = parse_arch)]
     arch: Arch,
     /// ζ_mre of eq. (59); ζ_adv = 1 − ζ_mre, so 1 trains without the discriminator.
