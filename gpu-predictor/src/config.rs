@@ -60,8 +60,9 @@ pub enum ResidualBase {
     /// affine least-squares model of the training split in the shape and the gripper
     /// position as well as the command (ridge-regularised, stored in the package). A
     /// quasi-static object's shapes lie near a low-dimensional set, and the state term
-    /// pulls a noisy c̄_k onto it: through the camera edge it is what brings the one-step
-    /// error under the linear J_c's (gpu-predictor README, "Ablation").
+    /// pulls a noisy c̄_k onto it: through the camera edge it is what brings the rollout
+    /// error under the linear J_c's. Fed its own predictions under an occluder, the pull
+    /// is a bias that adds up, and it fills the cable worse (experiments/README.md, "Fill").
     Affine,
 }
 
