@@ -727,10 +727,11 @@ fn fill_section(runs: &[RunResult], out: &Path) -> anyhow::Result<String> {
             let met = spn <= 0.5 * hold && spn <= linear && (object != Object::Cable || spn <= 2e-3);
             let ticks = |row: FillRow| mean_of(of(row).iter().map(|r| Some(filled_ticks(r) as f64))).unwrap_or(0.0);
             // SPN ÷ hold per seed over the ticks both filled, then the mean over the seeds.
+            let holds = of(FillRow::Hold);
             let common: Vec<f64> = of(FillRow::Spn)
                 .iter()
                 .filter_map(|s| {
-                    let h = of(FillRow::Hold).into_iter().find(|h| h.scenario.seed == s.scenario.seed)?;
+                    let h = holds.iter().find(|h| h.scenario.seed == s.scenario.seed)?;
                     let (spn, hold) = fill_errors_on_common_ticks(&s.trace, &h.trace)?;
                     (hold > 0.0).then(|| spn / hold)
                 })

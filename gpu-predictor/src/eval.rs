@@ -16,17 +16,24 @@ pub struct LinearJacobian {
     pub jacobian: MatrixXx3<f64>,
 }
 
+/// 3N of the transitions a model is fitted on (`what`, for the error), checked to be the
+/// same for every c̄_k and c̄_{k+1}.
+fn coordinates_of(train: &[Sample], what: &str) -> Result<usize> {
+    let first = train.first().ok_or_else(|| PredictorError::InvalidDataset(format!("no samples to fit {what}")))?;
+    let n3 = first.c_next.len() * 3;
+    if train.iter().any(|s| s.c_next.len() * 3 != n3 || s.input.c_k.len() * 3 != n3) {
+        return Err(PredictorError::InvalidDataset("samples differ in N".into()));
+    }
+    Ok(n3)
+}
+
 impl LinearJacobian {
     /// J_c = (Σ Δc uᵀ)(Σ u uᵀ)⁻¹ over `train`.
     pub fn fit(train: &[Sample]) -> Result<Self> {
-        let first = train.first().ok_or_else(|| PredictorError::InvalidDataset("no samples to fit J_c".into()))?;
-        let n3 = first.c_next.len() * 3;
+        let n3 = coordinates_of(train, "J_c")?;
         let mut uu = Matrix3::<f64>::zeros();
         let mut cu = MatrixXx3::<f64>::zeros(n3);
         for s in train {
-            if s.c_next.len() * 3 != n3 || s.input.c_k.len() * 3 != n3 {
-                return Err(PredictorError::InvalidDataset("samples differ in N".into()));
-            }
             let u = Vector3::from(s.input.u_k);
             uu += u * u.transpose();
             for (j, (a, b)) in s.input.c_k.iter().zip(&s.c_next).enumerate() {
@@ -131,11 +138,7 @@ fn state_of(input: &PredictInput) -> DVector<f64> {
 impl AffineModel {
     /// The ridge least-squares fit on `train` ([`AFFINE_RIDGE`]).
     pub fn fit(train: &[Sample]) -> Result<Self> {
-        let first = train.first().ok_or_else(|| PredictorError::InvalidDataset("no samples to fit the affine model".into()))?;
-        let n3 = first.c_next.len() * 3;
-        if train.iter().any(|s| s.c_next.len() * 3 != n3 || s.input.c_k.len() * 3 != n3) {
-            return Err(PredictorError::InvalidDataset("samples differ in N".into()));
-        }
+        let n3 = coordinates_of(train, "the affine model")?;
         let nz = n3 + 3;
         let mut mean = DVector::<f64>::zeros(nz);
         for s in train {
