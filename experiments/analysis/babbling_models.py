@@ -9,7 +9,9 @@ own points:
 - the affine model of gpu-predictor's affine base (Δc = J_c u + A (z − z̄) + b with
   z = (c̄_k, r_k)) for ridges ρ from 1e-4 to 1e-1 of the state's spread
   (`AFFINE_RIDGE` is 1e-3);
-- the affine model without r_k, and the linear J_c in r_k and u_k without c̄_k.
+- the affine model without r_k, and the linear J_c in r_k and u_k without c̄_k;
+- the linear J_c fitted on 80 % of the training runs (runs of 100 transitions, four random
+  draws), as a linear-base SPN's is on its training split, and how far it is from J_c.
 
     cargo build --profile test -p shapeservo-experiments --example dump_babbling
     $CARGO_TARGET_DIR/debug/examples/dump_babbling cable /tmp/babbling
@@ -86,6 +88,14 @@ def main():
     rows += [(f"affine, rho {rho:g}", affine(rho)) for rho in (1e-4, 1e-3, 1e-2, 3e-2, 1e-1)]
     rows += [("affine without r_k, rho 0.001", affine(1e-3, use_r=False))]
     rows += [("J_c and r_k, no c_k", affine(1e-3, use_c=False))]
+    runs = np.arange(len(c)) // 100
+    draws = np.random.default_rng(1)
+    for draw in range(4):
+        held_runs = draws.choice(runs.max() + 1, size=(runs.max() + 1) // 5, replace=False)
+        kept = ~np.isin(runs, held_runs)
+        j80 = np.linalg.lstsq(u[kept], y[kept], rcond=None)[0]
+        gap = np.linalg.norm(j80 - jc) / np.linalg.norm(jc)
+        rows.append((f"J_c on 80 % (draw {draw}, {gap:.1%} from J_c)", lambda shape, _r, uk, j=j80: shape + (uk @ j).reshape(n, 3)))
     print(f"{obj}: {len(c)} training, {len(hc)} held-out transitions, N = {n}; mm per point")
     print("| model | h = 1 | h = 5 | h = 10 | h = 20 |\n|---|---|---|---|---|")
     for name, step in rows:
