@@ -102,8 +102,9 @@ pub struct TrainingPlan {
 /// Motor babbling seen through the camera edge: the transitions (c̄_k, r_k, u_k, c̄_{k+1})
 /// between consecutive clear frames, with c̄ as the camera edge orders and resamples it,
 /// which is what the predictor is fed during a run (the sim's own point order differs,
-/// for the loop by where the contour starts). Smoothly varying random velocities within
-/// the saturation keep the gripper within ±`reach` of its start.
+/// for the loop by where the contour starts). The gripper covers the task's workspace
+/// ([`babbling_box`]) with smoothly varying velocities within the saturation, each stretch
+/// heading for a point drawn in the box.
 pub fn camera_babbling(scenario: &ExperimentScenario, sim: &SimScenario, samples: usize, seed: u64) -> anyhow::Result<Vec<Sample>> {
     Ok(babble_through_camera(scenario, sim, samples, seed, false)?.0)
 }
@@ -124,7 +125,6 @@ pub fn camera_babbling_and_floor(scenario: &ExperimentScenario, sim: &SimScenari
 /// distance to a second extraction of the same state under other depth noise.
 fn babble_through_camera(scenario: &ExperimentScenario, sim: &SimScenario, samples: usize, seed: u64, twin: bool) -> anyhow::Result<(Vec<Sample>, Vec<f64>)> {
     use shapeservo_edge_camera::FrameSource;
-    let reach = 0.04;
     let mut source = shapeservo_edge_camera::SimSource::new(sim, crate::setup::PERIOD_S, None)?;
     source.set_occluder(Some(shapeservo_sim::OccluderState::absent()));
     let config = crate::setup::camera_config(scenario.object, sim)?;
@@ -136,9 +136,10 @@ fn babble_through_camera(scenario: &ExperimentScenario, sim: &SimScenario, sampl
     } else {
         None
     };
-    let start = source.world().gripper_position();
+    let (low, high) = babbling_box(scenario, source.world().gripper_position().coords);
     let mut rng = shapeservo_sim::SplitMix::new(seed);
     let mut u = nalgebra::Vector3::<f64>::zeros();
+    let mut goal = source.world().gripper_position().coords;
     let mut out = Vec::with_capacity(samples);
     // The last observation seen in full: its points, the gripper position and the velocity sent.
     let mut previous: Option<PredictInput> = None;
@@ -159,9 +160,13 @@ fn babble_through_camera(scenario: &ExperimentScenario, sim: &SimScenario, sampl
         if let (Some(input), Some(o)) = (previous.take(), obs.as_ref()) {
             out.push(Sample { input, c_next: o.points.clone() });
         }
+        if seq % GOAL_TICKS == 1 {
+            goal = nalgebra::Vector3::from_fn(|axis, _| low[axis] + rng.uniform() * (high[axis] - low[axis]));
+        }
         for axis in 0..3 {
-            let pull = (start[axis] - r[axis]) / reach;
-            u[axis] = (0.85 * u[axis] + 0.004 * rng.normal() + 0.003 * pull).clamp(-0.01, 0.01);
+            // Full speed towards the goal from 5 mm away; the noise takes over near it.
+            let pull = (goal[axis] - r[axis]) / 0.01;
+            u[axis] = (0.85 * u[axis] + 0.004 * rng.normal() + 0.003 * pull).clamp(-BABBLING_SPEED_MPS, BABBLING_SPEED_MPS);
         }
         if let Some(o) = obs {
             previous = Some(PredictInput { c_k: o.points, r_k: [r.x, r.y, r.z], u_k: [u.x, u.y, u.z] });
@@ -169,6 +174,25 @@ fn babble_through_camera(scenario: &ExperimentScenario, sim: &SimScenario, sampl
         source.set_velocity(u);
     }
     Ok((out, twin.map(|t| t.2).unwrap_or_default()))
+}
+
+/// Ticks of one stretch of the babbling towards its goal: 4 s, 4 cm at full speed.
+const GOAL_TICKS: u64 = 40;
+
+/// The babbling's speed bound per axis: the controllers' saturation (§VII).
+const BABBLING_SPEED_MPS: f64 = 0.01;
+
+/// Where the babbling takes the gripper: the box spanned by its start `start` and the
+/// demonstrated target, grown by the scenario's workspace margin, which is the task box the
+/// CM3 and CM4 controllers are bounded to and the region every method's run crosses. A
+/// predictor learns the object's motion where it will fill it: around the start alone
+/// (±4 cm, pulled back to it) the sheet's babbling reached 1.6 of the 3 cm to its default
+/// target on x and 1.3 of 3 on z, and on the servo run's clear views beyond it the linear
+/// J_c's one-step error on the hidden sites was about as large as their motion.
+pub fn babbling_box(scenario: &ExperimentScenario, start: nalgebra::Vector3<f64>) -> (nalgebra::Vector3<f64>, nalgebra::Vector3<f64>) {
+    let target = start + nalgebra::Vector3::from(scenario.target_offset());
+    let m = nalgebra::Vector3::repeat(scenario.workspace_margin_m);
+    (start.inf(&target) - m, start.sup(&target) + m)
 }
 
 fn babbling(scenario: &ExperimentScenario, sim: &SimScenario) -> anyhow::Result<Vec<Sample>> {
@@ -187,7 +211,9 @@ fn cache_name(s: &ExperimentScenario, sim: &SimScenario, plan: &TrainingPlan) ->
     sim.name.clear();
     sim.seed = 0;
     let o = training_options(plan);
+    // The babbling's box, as offsets from the start: the target and the margin.
     let recipe = (
+        (s.target_offset(), s.workspace_margin_m),
         plan.arch.name(),
         TRAINING_SAMPLES,
         BABBLING_SEED,

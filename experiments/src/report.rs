@@ -56,7 +56,8 @@ impl Default for Options {
 }
 
 impl Options {
-    fn plan(&self) -> TrainingPlan {
+    /// How SPNs are trained under these options.
+    pub fn plan(&self) -> TrainingPlan {
         TrainingPlan {
             cache_dir: self.models_dir.clone(),
             epochs: self.train_epochs,

@@ -131,6 +131,17 @@ fn task_box(scenario: &ExperimentScenario, demo: &Demonstration) -> Box3 {
 
 /// Runs `scenario` with `filler`, writing its per-tick planner log to `log` when given.
 pub fn run(scenario: &ExperimentScenario, filler: &Filler, log: Option<&Path>) -> anyhow::Result<RunResult> {
+    run_observed(scenario, filler, log, &mut |_| Ok(()))
+}
+
+/// [`run`], showing every tick's report to `observe` as it comes (for analyses that need
+/// more of a tick than the trace keeps: the fused and clear-view points, the fill's input).
+pub fn run_observed(
+    scenario: &ExperimentScenario,
+    filler: &Filler,
+    log: Option<&Path>,
+    observe: &mut dyn FnMut(&shapeservo_cell::TickReport) -> anyhow::Result<()>,
+) -> anyhow::Result<RunResult> {
     scenario.validate()?;
     let sim = scenario.sim_scenario()?;
     let mut camera = camera_config(scenario.object, &sim)?;
@@ -187,6 +198,7 @@ pub fn run(scenario: &ExperimentScenario, filler: &Filler, log: Option<&Path>) -
     let max_total = scenario.max_ticks + 1_000;
     for _ in 0..max_total {
         let tick = cell.tick()?;
+        observe(&tick)?;
         let truth: Vec<[f64; 3]> = tick.truth.points_camera.iter().map(|p| [p.x, p.y, p.z]).collect();
         camera_errors += u64::from(tick.observation.is_none());
         if tick.true_error.is_finite() {
