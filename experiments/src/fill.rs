@@ -20,6 +20,14 @@ pub const TRAINING_SAMPLES: usize = 1200;
 /// babbling, rollouts of 1, 5, 10 and 20 steps came to 0.570, 0.556, 0.640 and 0.677 mm
 /// against 0.575, 0.655, 0.918 and 1.432 with one step (experiments/README.md).
 pub const ROLLOUT_STEPS: usize = 10;
+/// The network the experiments train by default: the paper's network as a correction of
+/// the affine model (gpu-predictor's `--arch affine`). Through the camera edge, on
+/// babbling over the task box ([`babbling_box`]), it filled the default CM3 best on every
+/// object, seeds 1–5: 0.67, 0.56 and 3.23 mm on the cable, the loop and the sheet against
+/// 0.86, 0.80 and 4.61 mm with `linear` and 0.86, 0.93 and 3.88 mm with the linear J_c
+/// (experiments/README.md, "Fill"). `shapeservo train` keeps gpu-predictor's
+/// [`shapeservo_gpu_predictor::DEFAULT_ARCH`], measured on the sim's own points.
+pub const DEFAULT_ARCH: Arch = Arch::Affine;
 /// Epochs of that training; the better of the two is kept. On this 2-core machine an epoch
 /// of the 10-step loss on the 900 training transitions took 50 s for the loop and 27–31 s
 /// for the sheet (N = 32) in the report's run, and 145–183 s for the cable with tests
@@ -164,9 +172,12 @@ fn babble_through_camera(scenario: &ExperimentScenario, sim: &SimScenario, sampl
             goal = nalgebra::Vector3::from_fn(|axis, _| low[axis] + rng.uniform() * (high[axis] - low[axis]));
         }
         for axis in 0..3 {
-            // Full speed towards the goal from 5 mm away; the noise takes over near it.
+            // Full speed towards the goal from 5 mm away; the noise takes over near it. The
+            // step stays inside the box, as the controllers' workspace rows keep theirs.
             let pull = (goal[axis] - r[axis]) / 0.01;
-            u[axis] = (0.85 * u[axis] + 0.004 * rng.normal() + 0.003 * pull).clamp(-BABBLING_SPEED_MPS, BABBLING_SPEED_MPS);
+            let v = (0.85 * u[axis] + 0.004 * rng.normal() + 0.003 * pull).clamp(-BABBLING_SPEED_MPS, BABBLING_SPEED_MPS);
+            let (lo, hi) = ((low[axis] - r[axis]) / crate::setup::PERIOD_S, (high[axis] - r[axis]) / crate::setup::PERIOD_S);
+            u[axis] = if lo <= hi { v.clamp(lo, hi) } else { v };
         }
         if let Some(o) = obs {
             previous = Some(PredictInput { c_k: o.points, r_k: [r.x, r.y, r.z], u_k: [u.x, u.y, u.z] });
@@ -185,10 +196,12 @@ const BABBLING_SPEED_MPS: f64 = 0.01;
 /// Where the babbling takes the gripper: the box spanned by its start `start` and the
 /// demonstrated target, grown by the scenario's workspace margin, which is the task box the
 /// CM3 and CM4 controllers are bounded to and the region every method's run crosses. A
-/// predictor learns the object's motion where it will fill it: around the start alone
-/// (±4 cm, pulled back to it) the sheet's babbling reached 1.6 of the 3 cm to its default
-/// target on x and 1.3 of 3 on z, and on the servo run's clear views beyond it the linear
-/// J_c's one-step error on the hidden sites was about as large as their motion.
+/// predictor learns the object's motion where it will fill it. Around the start alone
+/// (within ±4 cm, pulled back to it) the sheet's babbling had reached 1.4 of the 3 cm to its
+/// default target on x, 1.3 of 2 on y and 1.7 of 3 on z, and the servo runs beyond it; over
+/// the task box, the default CM3's fill error (seeds 1–5) went from 1.28 to 0.86 mm on the
+/// cable and from 1.06 to 0.80 mm on the loop with the SPN, and from 5.49 to 3.88 mm on the
+/// sheet with the linear model (experiments/README.md, "Fill").
 pub fn babbling_box(scenario: &ExperimentScenario, start: nalgebra::Vector3<f64>) -> (nalgebra::Vector3<f64>, nalgebra::Vector3<f64>) {
     let target = start + nalgebra::Vector3::from(scenario.target_offset());
     let m = nalgebra::Vector3::repeat(scenario.workspace_margin_m);

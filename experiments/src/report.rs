@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
-use shapeservo_gpu_predictor::{Arch, EvalReport, LinearJacobian, Predictor, DEFAULT_ARCH};
+use shapeservo_gpu_predictor::{Arch, EvalReport, LinearJacobian, Predictor};
 use shapeservo_shape::study::{StudyConfig, StudyRow, markdown_table, run_study};
 use shapeservo_shape::{FitMethod, NormBox, ShapeKind};
 
@@ -47,7 +47,7 @@ impl Default for Options {
             train_epochs: crate::fill::TRAINING_EPOCHS,
             train_seconds: None,
             train_rollout_steps: crate::fill::ROLLOUT_STEPS,
-            train_arch: DEFAULT_ARCH,
+            train_arch: crate::fill::DEFAULT_ARCH,
             progress: false,
             seeds: (1..=5).collect(),
             jobs: 2,

@@ -20,7 +20,7 @@ fn cm3_servoes_the_cable_to_its_target_under_the_occluder() {
     s.fill = Fill::Linear;
     s.max_ticks = 200;
     let sim = s.sim_scenario().unwrap();
-    let plan = TrainingPlan { cache_dir: temp_dir("models"), epochs: 1, seconds: Some(1.0), rollout_steps: 1, arch: shapeservo_gpu_predictor::DEFAULT_ARCH, progress: false };
+    let plan = TrainingPlan { cache_dir: temp_dir("models"), epochs: 1, seconds: Some(1.0), rollout_steps: 1, arch: shapeservo_experiments::fill::DEFAULT_ARCH, progress: false };
     let filler = prepare(&s, &sim, &plan).unwrap();
     assert!(matches!(filler, Filler::Linear(_)));
     let r = run(&s, &filler, None).unwrap();
@@ -168,4 +168,24 @@ fn the_noise_floor_comes_from_a_second_noise_draw_of_the_same_states() {
     assert!(states >= 20, "{states}");
     println!("cable: noise floor {:.3} mm over {states} states", floor_m * 1e3);
     assert!(floor_m > 1e-4 && floor_m < 2e-3, "{floor_m} m");
+}
+
+/// The predictors' babbling covers the task's workspace box: it stays inside it (to within
+/// how far the sim's gripper follows a step) and reaches across most of it on every axis,
+/// towards the demonstrated target where the servo run goes, not only around the start.
+#[test]
+fn the_babbling_covers_the_task_box() {
+    use shapeservo_experiments::fill::{babbling_box, camera_babbling};
+    let s = ExperimentScenario::paper(Object::Cable, Method::Cm3);
+    let sim = s.sim_scenario().unwrap();
+    let start = shapeservo_sim::World::new(&sim).unwrap().gripper_position().coords;
+    let (low, high) = babbling_box(&s, start);
+    let walk = camera_babbling(&s, &sim, shapeservo_experiments::fill::TRAINING_SAMPLES, 7).unwrap();
+    let r: Vec<nalgebra::Vector3<f64>> = walk.iter().map(|t| nalgebra::Vector3::from(t.input.r_k)).collect();
+    for axis in 0..3 {
+        let (min, max) = r.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p[axis]), b.max(p[axis])));
+        println!("axis {axis}: box {:.3}..{:.3} m, walked {min:.3}..{max:.3} m", low[axis], high[axis]);
+        assert!(min >= low[axis] - 1e-3 && max <= high[axis] + 1e-3, "axis {axis}: walked {min:.3}..{max:.3}, box {:.3}..{:.3}", low[axis], high[axis]);
+        assert!(max - min >= 0.7 * (high[axis] - low[axis]), "axis {axis}: walked {min:.3}..{max:.3} of the box {:.3}..{:.3}", low[axis], high[axis]);
+    }
 }

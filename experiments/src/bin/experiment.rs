@@ -48,7 +48,7 @@ struct Common {
     #[arg(long, global = true, default_value_t = shapeservo_experiments::fill::ROLLOUT_STEPS)]
     train_rollout_steps: usize,
     /// The network an SPN is trained as when none is cached (gpu-predictor's `--arch`).
-    #[arg(long, global = true, default_value_t = shapeservo_gpu_predictor::DEFAULT_ARCH)]
+    #[arg(long, global = true, default_value_t = shapeservo_experiments::fill::DEFAULT_ARCH)]
     train_arch: shapeservo_gpu_predictor::Arch,
     /// No progress bar.
     #[arg(long, global = true)]
