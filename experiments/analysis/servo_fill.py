@@ -11,6 +11,7 @@ babbling `dump_babbling OBJECT DIR` writes, fits the linear J_c on the training 
   points moved between the two clear views;
 - the seen points' distance from the clear view's.
 
+First the range of the gripper position r_k in the babbling and in the run, per axis.
 Then the means: the fill error, and for a surface sampled at fixed sites (the sheet's
 4 × 8 grid) the seen sites' error next to a hidden site and away from one.
 
@@ -48,10 +49,16 @@ def mm(a, b):
 
 def main():
     obj, babbling, dump = sys.argv[1], sys.argv[2], sys.argv[3]
-    c, _r, u, c_next = load(f"{babbling}/{obj}-train.json")
+    c, r, u, c_next = load(f"{babbling}/{obj}-train.json")
     n = c.shape[1]
     jc = np.linalg.lstsq(u, (c_next - c).reshape(len(c), -1), rcond=None)[0]
     ticks = json.load(open(dump))
+    servo_r = np.array([t["r"] for t in ticks if t["servo_tick"] is not None])
+    for axis, name in enumerate("xyz"):
+        print(
+            f"r_{name}: babbling {r[:, axis].min():.4f}..{r[:, axis].max():.4f} m, "
+            f"servo run {servo_r[:, axis].min():.4f}..{servo_r[:, axis].max():.4f} m"
+        )
     fills, next_to_hidden, away = [], [], []
     print("tick hidden  fill  J_c-one-step  moved  seen")
     previous = None

@@ -25,7 +25,7 @@ pub const ROLLOUT_STEPS: usize = 10;
 /// babbling over the task box ([`babbling_box`]), it filled the default CM3 best on every
 /// object, seeds 1–5: 0.67, 0.56 and 3.23 mm on the cable, the loop and the sheet against
 /// 0.86, 0.80 and 4.61 mm with `linear` and 0.86, 0.93 and 3.88 mm with the linear J_c, on
-/// a build whose walk could leave the box; 0.60, 0.52 and 2.80 mm against the linear J_c's
+/// 30b0e9f, whose walk could leave the box; 0.60, 0.52 and 2.80 mm against the linear J_c's
 /// 0.83, 0.88 and 3.40 in the report (experiments/README.md, "Fill"). `shapeservo train` keeps gpu-predictor's
 /// [`shapeservo_gpu_predictor::DEFAULT_ARCH`], measured on the sim's own points.
 pub const DEFAULT_ARCH: Arch = Arch::Affine;
@@ -200,7 +200,7 @@ const BABBLING_SPEED_MPS: f64 = 0.01;
 /// predictor learns the object's motion where it will fill it. Around the start alone
 /// (within ±4 cm, pulled back to it) the sheet's babbling had reached 1.4 of the 3 cm to its
 /// default target on x, 1.3 of 2 on y and 1.7 of 3 on z, and the servo runs beyond it; over
-/// the task box (a walk that could still leave it), the default CM3's fill error (seeds
+/// the task box (30b0e9f, whose walk could still leave it), the default CM3's fill error (seeds
 /// 1–5) went from 1.28 to 0.86 mm on the cable and from 1.06 to 0.80 mm on the loop with
 /// the `linear` SPN, and from 5.49 to 3.88 mm on the sheet with the linear model
 /// (experiments/README.md, "Fill").

@@ -61,8 +61,10 @@ pub enum ResidualBase {
     /// position as well as the command (ridge-regularised, stored in the package). A
     /// quasi-static object's shapes lie near a low-dimensional set, and the state term
     /// pulls a noisy c̄_k onto it: through the camera edge it is what brings the rollout
-    /// error under the linear J_c's. Fed its own predictions under an occluder, the pull
-    /// is a bias that adds up, and it fills the cable worse (experiments/README.md, "Fill").
+    /// error under the linear J_c's. Fed its own predictions under an occluder, the pull is
+    /// a bias that adds up where the run leaves the shapes it was trained on: trained on
+    /// babbling around the start it filled the cable worse than `linear`, and on babbling
+    /// over the task box every object better (experiments/README.md, "Fill").
     Affine,
 }
 
