@@ -21,7 +21,7 @@ use std::time::Duration;
 use anyhow::Context;
 use nalgebra::{DVector, Vector3};
 use shapeservo_edge_camera::node::{CameraPipeline, NodeConfig};
-use shapeservo_edge_camera::pipeline::render_world;
+use shapeservo_edge_camera::pipeline::{render_world, render_world_view};
 use shapeservo_edge_camera::{GroundTruth, RgbdFrame};
 use shapeservo_edge_robot::{RobotEdge, RobotStatus, SafetyConfig, SimDriver, VelocityCommand};
 use shapeservo_planner::{
@@ -35,6 +35,10 @@ use crate::occluder::OccluderSchedule;
 
 /// The sender id the cell's planner signs its commands with; the governor accepts no other.
 pub const PLANNER_ID: &str = "planner";
+
+/// Clear views whose median error is the error a run ends with
+/// ([`Cell::clear_view_error`]), as the compose check takes its final error.
+pub const FINAL_VIEWS: u64 = 9;
 
 /// What a cell is built from.
 #[derive(Debug, Clone)]
@@ -171,7 +175,7 @@ impl<'f> Cell<'f> {
             last_true_error: f64::NAN,
         };
         // Frame 0, seen by the clear-view pipeline only: the true error at the start.
-        cell.last_true_error = cell.clear_error_at(0)?.0.unwrap_or(f64::NAN);
+        cell.last_true_error = cell.clear_error_at(0, 0)?.0.unwrap_or(f64::NAN);
         Ok(cell)
     }
 
@@ -205,15 +209,24 @@ impl<'f> Cell<'f> {
         self.fill.model_id()
     }
 
-    /// Renders the world as it is now, clear of the occluder, and measures ‖s* − s‖ there
-    /// with the clear-view pipeline (the error a run ends with). None when that view is
-    /// unusable.
+    /// The error a run ends with: renders the world as it is now, clear of the occluder,
+    /// [`FINAL_VIEWS`] times with fresh depth noise, and takes the median ‖s* − s‖ of the
+    /// clear-view pipeline's usable views. An object at rest near the threshold lies
+    /// either side of it in single views. None when no view is usable.
     pub fn clear_view_error(&mut self) -> anyhow::Result<(Option<f64>, GroundTruth)> {
-        self.clear_error_at(self.seq + 1)
+        let (first, truth) = self.clear_error_at(self.seq + 1, 0)?;
+        let mut errors: Vec<f64> = first.into_iter().collect();
+        for view in 1..FINAL_VIEWS {
+            errors.extend(self.clear_error_at(self.seq + 1 + view, view)?.0);
+        }
+        errors.sort_by(f64::total_cmp);
+        Ok((errors.get(errors.len() / 2).copied(), truth))
     }
 
-    fn clear_error_at(&mut self, seq: u64) -> anyhow::Result<(Option<f64>, GroundTruth)> {
-        let (frame, truth) = render_world(&self.view, self.world(), &OccluderState::absent(), seq)?;
+    /// ‖s* − s‖ on view `view` (see [`render_world_view`]) of the world now, clear of the
+    /// occluder, as frame `seq` of the clear-view pipeline.
+    fn clear_error_at(&mut self, seq: u64, view: u64) -> anyhow::Result<(Option<f64>, GroundTruth)> {
+        let (frame, truth) = render_world_view(&self.view, self.world(), &OccluderState::absent(), seq, view)?;
         let error = match self.clear_camera.process(seq, &frame) {
             Ok(o) if o.usable => Some(crate::distance(self.target.as_slice(), &o.features)),
             _ => None,
@@ -256,7 +269,7 @@ impl<'f> Cell<'f> {
         });
         let servo_tick = match planner.status.phase {
             Phase::WaitingForFeatures | Phase::Exploring | Phase::Failed => None,
-            Phase::Servoing | Phase::Settling | Phase::BlindStop | Phase::Done => {
+            Phase::Servoing | Phase::Settling | Phase::Confirming | Phase::BlindStop | Phase::Done => {
                 self.servo_ticks += 1;
                 Some(self.servo_ticks - 1)
             }

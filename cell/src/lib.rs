@@ -20,7 +20,7 @@ mod fill;
 pub mod metrics;
 mod occluder;
 
-pub use cell::{Cell, CellConfig, PLANNER_ID, TickReport};
+pub use cell::{Cell, CellConfig, FINAL_VIEWS, PLANNER_ID, TickReport};
 pub use demonstrate::{Demonstration, demonstrate};
 pub use fill::{Fill, FillInput, Hold, Truth};
 pub use occluder::OccluderSchedule;

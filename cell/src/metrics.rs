@@ -1,7 +1,9 @@
 //! The metrics of §VII-D and §VII-F, computed from a run's per-tick trace.
 //!
-//! - T_max: servo ticks from the start of servoing to the finish (convergence, or the
-//!   tick budget).
+//! - T_max: servo ticks from the start of servoing to the finish: the tick at which the
+//!   planner stopped for good at the target (`Done`, or the start of a rest on filled
+//!   shapes that seen ones then confirmed), or the tick budget. The ticks it then held
+//!   still waiting for a view of the whole object are `waited_for_view`.
 //! - t_d: servo ticks until the error first falls to 10 % of its first servo value.
 //! - t_s: ticks from that moment until it first falls below the threshold.
 //! - d_eff: distance the end effector travelled while servoing, m.
@@ -35,6 +37,10 @@ pub struct TracePoint {
     pub q3: Option<f64>,
     pub t1: Option<f64>,
     pub t2: Option<f64>,
+    /// Whether the planner held still in `Confirming` this tick: at rest under the
+    /// threshold on filled shapes, waiting for seen ones.
+    #[serde(default)]
+    pub confirming: bool,
     /// Whether the occluder covered part of the object this tick.
     pub occluded: bool,
     /// Fraction of the object's points the camera saw.
@@ -104,6 +110,10 @@ impl Box3 {
 pub struct Metrics {
     pub converged: bool,
     pub t_max: u64,
+    /// Ticks a converged run held still after T_max, at rest on filled shapes, until seen
+    /// ones confirmed the task done.
+    #[serde(default)]
+    pub waited_for_view: u64,
     pub t_d: Option<u64>,
     pub t_s: Option<u64>,
     pub d_eff_m: f64,
@@ -185,12 +195,20 @@ pub fn compute(trace: &[TracePoint], threshold: f64, converged: bool, final_erro
             ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2) + (b[2] - a[2]).powi(2)).sqrt()
         })
         .sum();
+    // A converged trace ends on its Done tick; the confirming ticks just before it were
+    // spent at rest, waiting for the object to come into view.
+    let waited_for_view = if converged {
+        trace.iter().rev().skip(1).take_while(|t| t.confirming).count() as u64
+    } else {
+        0
+    };
     let excess = |r: &[f64; 3]| -> f64 {
         (0..3).map(|i| (workspace.min_m[i] - r[i]).max(r[i] - workspace.max_m[i]).max(0.0)).fold(0.0, f64::max)
     };
     Metrics {
         converged,
-        t_max: trace.len() as u64,
+        t_max: trace.len() as u64 - waited_for_view,
+        waited_for_view,
         t_d,
         t_s,
         d_eff_m,
@@ -247,6 +265,7 @@ mod tests {
             q3: None,
             t1: None,
             t2: None,
+            confirming: false,
             occluded: false,
             visible_fraction: 1.0,
             fallback: false,
@@ -326,6 +345,23 @@ mod tests {
         assert!((m.seen_shift_mean_m.unwrap() - 0.0015).abs() < 1e-12);
         assert!((m.occluded_error_gap.unwrap() - 0.2).abs() < 1e-12, "{:?}", m.occluded_error_gap);
         assert!((m.exit_jump.unwrap() - 0.3).abs() < 1e-12, "{:?}", m.exit_jump);
+    }
+
+    /// A run that came to rest on filled shapes at tick 3 and held still there for three
+    /// ticks until seen ones confirmed it (Done at tick 6) finished at T_max = 4; the
+    /// ticks it waited are counted apart. A run that did not converge keeps its length.
+    #[test]
+    fn t_max_ends_where_the_arm_stopped_for_good() {
+        let mut trace: Vec<TracePoint> = (0..7).map(|k| point(k, 0.1 / (k + 1) as f64, [0.0; 3])).collect();
+        // An earlier rest that a seen shape refuted (tick 1) does not count.
+        for k in [1, 3, 4, 5] {
+            trace[k].confirming = true;
+        }
+        let ws = Box3 { min_m: [-1.0; 3], max_m: [1.0; 3] };
+        let m = compute(&trace, 0.005, true, 0.004, &ws);
+        assert_eq!((m.t_max, m.waited_for_view), (4, 3));
+        let m = compute(&trace, 0.005, false, 0.004, &ws);
+        assert_eq!((m.t_max, m.waited_for_view), (7, 0));
     }
 
     #[test]

@@ -332,7 +332,17 @@ pub fn render_world_state(camera: &Camera, state: &protocol::WorldState, capture
 /// Renders `world` as the scenario's camera sees it with `occluder` in place, as frame
 /// `seq` stamped with the world's time, with the sim's ground truth for that frame.
 pub fn render_world(camera: &Camera, world: &World, occluder: &OccluderState, seq: u64) -> Result<(RgbdFrame, GroundTruth), CameraError> {
-    let rendered = camera.render(world, occluder).map_err(|e| CameraError::Sim(e.to_string()))?;
+    render_world_view(camera, world, occluder, seq, 0)
+}
+
+/// [`render_world`] with the depth noise drawn as for the world's tick plus `view`: view
+/// 0 is the frame the camera takes now, and each other view another look at the same
+/// instant, with noise of its own.
+pub fn render_world_view(camera: &Camera, world: &World, occluder: &OccluderState, seq: u64, view: u64) -> Result<(RgbdFrame, GroundTruth), CameraError> {
+    let mut snapshot = world.snapshot();
+    snapshot.occluder = occluder.clone();
+    snapshot.tick = snapshot.tick.wrapping_add(view);
+    let rendered = camera.render_snapshot(&snapshot).map_err(|e| CameraError::Sim(e.to_string()))?;
     let stamp_ns = (world.time_s().max(0.0) * 1e9) as u64;
     let frame = crate::sim_source::rendered_to_frame(&rendered, seq, stamp_ns)?;
     Ok((frame, GroundTruth { points_camera: rendered.gt_points_camera, visible: rendered.gt_visible }))

@@ -122,7 +122,7 @@ pub fn metrics_row(r: &RunResult) -> String {
         } else {
             "no"
         },
-        m.t_max,
+        if m.waited_for_view > 0 { format!("{} (+{} waited)", m.t_max, m.waited_for_view) } else { m.t_max.to_string() },
         opt(m.t_d),
         opt(m.t_s),
         m.d_eff_m * 1e3,
@@ -651,14 +651,17 @@ fn fill_section(runs: &[RunResult], out: &Path) -> anyhow::Result<String> {
          with no occluder, on the same seeds. Fill error: the mean distance of the hidden points, as fused, from the same points of the clear view, \
          over the occluded ticks. Occluded gap: the mean |planner's error − clear-view error| over the occluded ticks, \
          and exit jump: the largest jump of the planner's error at an exit of the occluder, both as fractions of \
-         ‖s*−s_0‖. T_max ÷ clear: per seed, against the same seed's clear-view run, where both converged; the planner \
-         declares Done only on fully visible frames, so an occluded run's T_max cannot end before the occluder \
-         leaves. Reached ÷ clear: the same for the first tick at which the true (clear-view) error falls under the \
+         ‖s*−s_0‖. T_max ÷ clear: per seed, against the same seed's clear-view run, where both converged. T_max ends \
+         where the arm stopped for good at the target: the planner may stop on filled shapes under the threshold, \
+         but declares Done only once fully visible ones confirm it, so an occluded run that stops under the \
+         occluder holds still until it leaves (waited: those ticks), and a seen shape over the threshold sends \
+         it back to servoing (refuted rests). Reached ÷ clear: the same for the first tick at which the true (clear-view) error falls under the \
          threshold, where both runs reach it. Filled \
          ticks: the occluded ticks with a fused shape, which the fill error is the mean over (a held shape is \
          published for the camera edge's `max_consecutive_holds` frames in a row, then none until the object is seen \
          whole). Means ± sd over the seeds.\n\n| object | fill | converged | T_max | T_max ÷ clear | reached ÷ clear | \
-         filled ticks | fill error mm | occluded gap % | exit jump % | fallback ticks |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+         waited | refuted rests | filled ticks | fill error mm | occluded gap % | exit jump % | fallback ticks \
+         |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     let mut bars = Vec::new();
     let mut panels = Vec::new();
@@ -688,7 +691,7 @@ fn fill_section(runs: &[RunResult], out: &Path) -> anyhow::Result<String> {
             let occluded = row != FillRow::Clear;
             let _ = writeln!(
                 md,
-                "| {} | {} | {} of {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} of {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 object.experiment(),
                 row.label(),
                 rs.iter().filter(|r| r.metrics.converged).count(),
@@ -696,6 +699,8 @@ fn fill_section(runs: &[RunResult], out: &Path) -> anyhow::Result<String> {
                 fmt_mean_sd(&values(&|r| r.metrics.converged.then_some(r.metrics.t_max as f64)), 0),
                 if occluded { fmt_mean_sd(&ratio, 2) } else { "1".into() },
                 if occluded { fmt_mean_sd(&reached_ratio, 2) } else { "1".into() },
+                fmt_mean_sd(&values(&|r| r.metrics.converged.then_some(r.metrics.waited_for_view as f64)), 0),
+                fmt_mean_sd(&values(&|r| Some(r.refuted_rests as f64)), 1),
                 if occluded { fmt_mean_sd(&values(&|r| Some(filled_ticks(r) as f64)), 0) } else { "–".into() },
                 if occluded { fmt_mean_sd(&values(&|r| r.metrics.fill_error_mean_m.map(|v| v * 1e3)), 2) } else { "–".into() },
                 if occluded { fmt_mean_sd(&values(&|r| r.metrics.occluded_error_gap.map(|v| v * 1e2)), 1) } else { "–".into() },
@@ -937,9 +942,12 @@ fn write_report(
     let _ = writeln!(
         md,
         "Each experiment ran with seeds {} (the seed moves the occluder and draws the depth noise). T_max, t_d, t_s \
-         and d_eff are over the converged runs; the final error is on a clear view, over all runs, as a multiple of \
-         the run's threshold (5 % of ‖s*−s_0‖). Every run's row is in [runs.md](runs.md).\n",
-        seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
+         and d_eff are over the converged runs; T_max ends where the arm stopped for good (a rest on filled shapes \
+         counts from where it began, once seen shapes confirmed it). The final error is the median over {} clear \
+         views of the object at rest, each with its own depth noise, over all runs, as a multiple of the run's \
+         threshold (5 % of ‖s*−s_0‖). Every run's row is in [runs.md](runs.md).\n",
+        seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", "),
+        shapeservo_cell::FINAL_VIEWS
     );
     md.push_str(SEEDS_HEADER);
     let mut per_run = String::from(METRICS_HEADER);
@@ -1260,6 +1268,7 @@ mod tests {
             q3: None,
             t1: None,
             t2: None,
+            confirming: false,
             occluded: fill_error_m.is_some(),
             visible_fraction: 0.8,
             fallback: false,

@@ -46,6 +46,9 @@ pub struct RunResult {
     pub estimator_updates: u64,
     #[serde(default)]
     pub estimator_limit_hits: u64,
+    /// Rests on filled shapes that a seen shape then showed over the threshold.
+    #[serde(default)]
+    pub refuted_rests: u64,
     /// Per servo tick.
     pub trace: Vec<TracePoint>,
     /// The object's true points (camera frame) at the start, at the target and at the end.
@@ -244,6 +247,7 @@ pub fn run_observed(
                 q3: tick.planner.status.q3,
                 t1: tick.planner.log.t1,
                 t2: tick.planner.log.t2,
+                confirming: tick.phase() == Phase::Confirming,
                 occluded: tick.occluded,
                 visible_fraction: tick.observation.as_ref().map_or(0.0, |o| o.visible_fraction()),
                 fallback: tick.planner.status.fallback,
@@ -288,6 +292,7 @@ pub fn run_observed(
         aborted,
         estimator_updates: counters.estimator_updates,
         estimator_limit_hits: counters.estimator_limit_hits,
+        refuted_rests: counters.refuted_rests,
         trace,
         start_points: demo.start_points,
         target_points: demo.target_points,

@@ -493,11 +493,18 @@ pub struct ControlConfig {
     pub max_blind_s: f64,
     /// Done when ‖s* − s_k‖ is below this (feature units) ...
     pub done_threshold: f64,
-    /// ... on this many fully visible observations in a row (≥ 1) while servoing ...
+    /// ... on this many counting observations in a row (≥ 1) while servoing (fully
+    /// visible ones, and filled ones with `rest_on_filled`): the arm stops (`Settling`) ...
     pub done_after_ticks: u32,
-    /// Fully visible observations at rest under the threshold before the task is done.
-    /// The governor stops the arm within a tick and the camera sees it a tick later.
+    /// ... and this many more at rest under the threshold end the task. The governor
+    /// stops the arm within a tick and the camera sees it a tick later.
     pub settle_ticks: u32,
+    /// Whether observations filled from a fresh prediction count towards stopping the
+    /// arm. A rest reached on them is `Confirming`: the task is done only once
+    /// `settle_ticks` fully visible observations at rest confirm it, and one over the
+    /// threshold resumes servoing. Without it the planner servos on filled shapes until
+    /// the object is seen whole again.
+    pub rest_on_filled: bool,
     /// How long a command stays valid after its tick, seconds.
     pub command_validity_s: f64,
     /// Whether features filled from a fresh prediction also update the
@@ -514,6 +521,7 @@ impl Default for ControlConfig {
             done_threshold: 0.005,
             done_after_ticks: 3,
             settle_ticks: 2,
+            rest_on_filled: true,
             command_validity_s: 0.25,
             update_jacobian_from_filled: true,
         }

@@ -72,6 +72,10 @@ pub enum Phase {
     /// Under the threshold while moving: holding still, to see whether the error stays
     /// under it at rest (then `Done`) or not (then `Servoing` again).
     Settling,
+    /// Under the threshold at rest on filled observations (`rest_on_filled`): holding still
+    /// until fully visible ones confirm it (then `Done`) or show the error over it (then
+    /// `Servoing` again). The task is never done on the predictor's word alone.
+    Confirming,
     /// ‖s* − s_k‖ < threshold at rest: holding still until the target changes.
     Done,
     /// The exploration failed: holding still until [`ControlCore::restart`].
@@ -156,6 +160,11 @@ pub struct Counters {
     pub mpc_fallbacks: u64,
     /// Settlings whose error at rest was over the threshold, so servoing resumed.
     pub settle_resumes: u64,
+    /// Rests on filled observations that a fully visible one showed over the threshold
+    /// (`Confirming` back to `Servoing`): the fill had misled the planner. Also counted
+    /// in `settle_resumes`.
+    #[serde(default)]
+    pub refuted_rests: u64,
 }
 
 /// Status record of one tick.
@@ -265,9 +274,11 @@ pub struct ControlCore<C: Clock> {
     /// Open-loop prediction for T1.
     open_loop: Option<DVector<f64>>,
     target: Option<DVector<f64>>,
-    /// Consecutive fully visible observations with ‖s* − s‖ under the done threshold.
+    /// Consecutive observations that count for termination (fully visible ones, and
+    /// filled ones with `rest_on_filled`) with ‖s* − s‖ under the done threshold.
     ticks_under_threshold: u32,
-    /// Observed ticks at rest under the threshold while settling.
+    /// Counting ticks at rest under the threshold while settling, or fully visible ones
+    /// while confirming.
     ticks_settled: u32,
 }
 
@@ -404,7 +415,7 @@ impl<C: Clock> ControlCore<C> {
         if self.target.as_ref() != Some(input.target) {
             self.target = Some(input.target.clone());
             self.ticks_under_threshold = 0;
-            if matches!(self.phase, Phase::Done | Phase::Settling) {
+            if matches!(self.phase, Phase::Done | Phase::Settling | Phase::Confirming) {
                 self.phase = Phase::Servoing;
             }
         }
@@ -487,7 +498,10 @@ impl<C: Clock> ControlCore<C> {
                 let may_update =
                     feedback == FeedbackKind::Observed || cfg.update_jacobian_from_filled;
                 if may_update
-                    && matches!(self.phase, Phase::Servoing | Phase::Settling | Phase::Done | Phase::BlindStop)
+                    && matches!(
+                        self.phase,
+                        Phase::Servoing | Phase::Settling | Phase::Confirming | Phase::Done | Phase::BlindStop
+                    )
                 {
                     match est.update(&ds, &dr) {
                         Ok(report) => {
@@ -604,33 +618,7 @@ impl<C: Clock> ControlCore<C> {
         }
 
         let error_norm = (input.target - &s).norm();
-        // Done on seen shapes only, and only once the error has stayed under the threshold
-        // for `done_after_ticks` of them in a row: one noisy frame, or a shape the predictor
-        // filled in, does not end the task.
-        if feedback == FeedbackKind::Observed {
-            self.ticks_under_threshold = if error_norm < cfg.done_threshold { self.ticks_under_threshold + 1 } else { 0 };
-        }
-        // An arm that reaches the threshold at speed still moves for the tick it takes to
-        // brake; the task is done when the error is under the threshold at rest.
-        match self.phase {
-            Phase::Servoing if self.ticks_under_threshold >= cfg.done_after_ticks => {
-                self.phase = Phase::Settling;
-                self.ticks_settled = 0;
-            }
-            Phase::Settling if feedback == FeedbackKind::Observed => {
-                if error_norm < cfg.done_threshold {
-                    self.ticks_settled += 1;
-                    if self.ticks_settled >= cfg.settle_ticks {
-                        self.phase = Phase::Done;
-                    }
-                } else {
-                    self.phase = Phase::Servoing;
-                    self.ticks_under_threshold = 0;
-                    self.counters.settle_resumes += 1;
-                }
-            }
-            _ => {}
-        }
+        self.terminate(feedback, error_norm < cfg.done_threshold);
         if matches!(self.phase, Phase::Servoing | Phase::BlindStop) && blind {
             self.phase = Phase::BlindStop;
         }
@@ -681,6 +669,51 @@ impl<C: Clock> ControlCore<C> {
             t1,
             t2,
         )
+    }
+
+    /// The termination rules (module docs of the planner README): `Servoing` → `Settling`
+    /// once `done_after_ticks` counting observations in a row are under the threshold;
+    /// `Settling` → `Done` (on a fully visible one) or `Confirming` (on a filled one) after
+    /// `settle_ticks` more at rest; `Confirming` → `Done` after `settle_ticks` fully
+    /// visible ones at rest under it. A counting observation over the threshold at rest
+    /// sends the core back to `Servoing`. One noisy frame, or a shape the predictor
+    /// filled in, does not end the task; the arm that reaches the threshold at speed
+    /// brakes for a tick, so the error that ends it is the one at rest.
+    fn terminate(&mut self, feedback: FeedbackKind, under: bool) {
+        let cfg = &self.config.control;
+        let seen = feedback == FeedbackKind::Observed;
+        let counts = seen || (cfg.rest_on_filled && feedback == FeedbackKind::Filled);
+        if !counts {
+            return;
+        }
+        self.ticks_under_threshold = if under { self.ticks_under_threshold + 1 } else { 0 };
+        match self.phase {
+            Phase::Servoing if self.ticks_under_threshold >= cfg.done_after_ticks => {
+                self.phase = Phase::Settling;
+                self.ticks_settled = 0;
+            }
+            Phase::Settling | Phase::Confirming if !under => {
+                if self.phase == Phase::Confirming && seen {
+                    self.counters.refuted_rests += 1;
+                }
+                self.phase = Phase::Servoing;
+                self.counters.settle_resumes += 1;
+            }
+            Phase::Settling => {
+                self.ticks_settled += 1;
+                if self.ticks_settled >= cfg.settle_ticks {
+                    self.ticks_settled = 0;
+                    self.phase = if seen { Phase::Done } else { Phase::Confirming };
+                }
+            }
+            Phase::Confirming if seen => {
+                self.ticks_settled += 1;
+                if self.ticks_settled >= cfg.settle_ticks {
+                    self.phase = Phase::Done;
+                }
+            }
+            _ => {}
+        }
     }
 
     #[allow(clippy::too_many_arguments)]

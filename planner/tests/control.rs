@@ -271,11 +271,13 @@ fn done_holds_still_until_the_target_changes() {
 }
 
 /// Done needs `done_after_ticks` fully visible observations under the threshold in a row:
-/// filled shapes at the target do not count, and a seen shape above it starts over.
+/// without `rest_on_filled`, filled shapes at the target do not count, and a seen shape
+/// above it starts over.
 #[test]
 fn done_needs_consecutive_seen_shapes_under_the_threshold() {
     let mut c = config();
     c.control.done_after_ticks = 3;
+    c.control.rest_on_filled = false;
     let mut rig = Rig::with_true_jacobian(c, 4);
     // The arm at the target: every true shape from here on is under the threshold.
     rig.target = rig.plant.features(&rig.r);
@@ -299,6 +301,60 @@ fn done_needs_consecutive_seen_shapes_under_the_threshold() {
     }
     let done = phases.iter().position(|p| *p == Phase::Done).expect("never done");
     assert!(done >= 5, "done after {done} seen shapes, with the count reset at the third: {phases:?}");
+}
+
+/// With `rest_on_filled`, filled shapes under the threshold stop the arm, but only seen
+/// ones end the task: the core holds still in `Confirming` for as long as the object
+/// stays covered, and is done after `settle_ticks` seen shapes at rest under it.
+#[test]
+fn a_rest_on_filled_shapes_waits_for_seen_ones_to_end_the_task() {
+    let mut c = config();
+    c.control.done_after_ticks = 3;
+    c.control.settle_ticks = 2;
+    let mut rig = Rig::with_true_jacobian(c, 4);
+    rig.target = rig.plant.features(&rig.r);
+    let mut phases = Vec::new();
+    for _ in 0..30 {
+        let filled = rig.observation(FeatureSource::FilledFromFreshPrediction);
+        let out = rig.step(Some(&filled));
+        assert_ne!(out.status.phase, Phase::Done, "a filled shape ended the task");
+        phases.push(out.status.phase);
+        if out.status.phase == Phase::Confirming {
+            assert_eq!(out.command.velocity_mps, Vector3::zeros(), "confirming holds still");
+        }
+    }
+    // Three to stop, two at rest: confirming from the fifth filled shape on.
+    assert_eq!(phases.iter().position(|p| *p == Phase::Confirming), Some(4), "{phases:?}");
+    assert!(phases[4..].iter().all(|p| *p == Phase::Confirming), "{phases:?}");
+    let seen = rig.observation(FeatureSource::FullyVisible);
+    assert_eq!(rig.step(Some(&seen)).status.phase, Phase::Confirming, "one seen shape is not yet two");
+    let seen = rig.observation(FeatureSource::FullyVisible);
+    assert_eq!(rig.step(Some(&seen)).status.phase, Phase::Done);
+    assert_eq!(rig.core.counters().refuted_rests, 0);
+}
+
+/// A rest on filled shapes that a seen one shows over the threshold was the predictor's
+/// mistake: the core servos again at once, and counts it.
+#[test]
+fn a_seen_shape_over_the_threshold_refutes_a_rest_on_filled_shapes() {
+    let mut c = config();
+    c.control.done_after_ticks = 3;
+    c.control.settle_ticks = 2;
+    let mut rig = Rig::with_true_jacobian(c, 4);
+    rig.target = rig.plant.features(&rig.r);
+    for _ in 0..8 {
+        let filled = rig.observation(FeatureSource::FilledFromFreshPrediction);
+        rig.step(Some(&filled));
+    }
+    assert_eq!(rig.core.phase(), Phase::Confirming);
+    // The whole object comes into view: it is 3 mm from where the fill had it.
+    let mut seen = rig.observation(FeatureSource::FullyVisible);
+    seen.features[0] += 3e-3;
+    let out = rig.step(Some(&seen));
+    assert_eq!(out.status.phase, Phase::Servoing);
+    assert!(out.command.velocity_mps.norm() > 0.0, "servoing resumes on the refuting tick");
+    assert_eq!(rig.core.counters().refuted_rests, 1);
+    assert_eq!(rig.core.counters().settle_resumes, 1);
 }
 
 /// Under the threshold while moving is not done: the core holds still (`Settling`) and

@@ -153,12 +153,13 @@ fn object(name: &str) -> anyhow::Result<Object> {
 fn print_run(r: &shapeservo_experiments::RunResult, dir: &std::path::Path) {
     let m = &r.metrics;
     println!(
-        "{}: {} {}: converged {}, T_max {}, t_d {:?}, t_s {:?}, d_eff {:.1} mm, error {:.3e} -> {:.3e}, workspace violations {}; {}",
+        "{}: {} {}: converged {}, T_max {} (then waited {} for the view), t_d {:?}, t_s {:?}, d_eff {:.1} mm, error {:.3e} -> {:.3e}, workspace violations {}; {}",
         r.scenario.name,
         r.scenario.object.experiment(),
         r.scenario.method.label(),
         m.converged,
         m.t_max,
+        m.waited_for_view,
         m.t_d,
         m.t_s,
         m.d_eff_m * 1e3,

@@ -298,8 +298,9 @@ fn planner_state(phase: Phase) -> PlannerState {
     match phase {
         Phase::WaitingForFeatures => PlannerState::Waiting,
         Phase::Exploring => PlannerState::Exploring,
-        // Still working on the task: holding still to check the error at rest.
-        Phase::Servoing | Phase::Settling => PlannerState::Servoing,
+        // Still working on the task: holding still to check the error at rest, or
+        // waiting for a view of the whole object to confirm a rest on filled shapes.
+        Phase::Servoing | Phase::Settling | Phase::Confirming => PlannerState::Servoing,
         Phase::Done => PlannerState::Converged,
         Phase::BlindStop => PlannerState::BlindStop,
         // The wire has no failed state; a failed exploration holds still
