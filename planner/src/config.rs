@@ -505,6 +505,11 @@ pub struct ControlConfig {
     /// threshold resumes servoing. Without it the planner servos on filled shapes until
     /// the object is seen whole again.
     pub rest_on_filled: bool,
+    /// The longest rest on filled shapes, seconds: an object still not seen whole by then
+    /// (a long occlusion, or one that hides part of itself at this pose) is servoed on
+    /// its filled shapes again until a seen shape arrives. Long enough for a hand or a
+    /// sheet of cardboard to pass over the object.
+    pub max_confirming_s: f64,
     /// How long a command stays valid after its tick, seconds.
     pub command_validity_s: f64,
     /// Whether features filled from a fresh prediction also update the
@@ -522,6 +527,7 @@ impl Default for ControlConfig {
             done_after_ticks: 3,
             settle_ticks: 2,
             rest_on_filled: true,
+            max_confirming_s: 5.0,
             command_validity_s: 0.25,
             update_jacobian_from_filled: true,
         }
@@ -535,6 +541,7 @@ impl ControlConfig {
         positive("control.max_observation_age_s", self.max_observation_age_s)?;
         positive("control.max_blind_s", self.max_blind_s)?;
         positive("control.done_threshold", self.done_threshold)?;
+        positive("control.max_confirming_s", self.max_confirming_s)?;
         if self.done_after_ticks == 0 {
             return Err(invalid("control.done_after_ticks", "must be at least 1"));
         }

@@ -165,6 +165,9 @@ pub struct Counters {
     /// in `settle_resumes`.
     #[serde(default)]
     pub refuted_rests: u64,
+    /// Rests on filled shapes that no seen shape confirmed within `max_confirming_s`.
+    #[serde(default)]
+    pub expired_rests: u64,
 }
 
 /// Status record of one tick.
@@ -280,6 +283,11 @@ pub struct ControlCore<C: Clock> {
     /// Counting ticks at rest under the threshold while settling, or fully visible ones
     /// while confirming.
     ticks_settled: u32,
+    /// When the current `Confirming` began (clock time).
+    confirming_since: Option<Duration>,
+    /// A rest on filled shapes ran out of time: filled shapes do not count again until a
+    /// seen one arrives.
+    rest_on_filled_expired: bool,
 }
 
 impl<C: Clock> std::fmt::Debug for ControlCore<C> {
@@ -340,6 +348,8 @@ impl<C: Clock> ControlCore<C> {
             target: None,
             ticks_under_threshold: 0,
             ticks_settled: 0,
+            confirming_since: None,
+            rest_on_filled_expired: false,
         })
     }
 
@@ -415,6 +425,7 @@ impl<C: Clock> ControlCore<C> {
         if self.target.as_ref() != Some(input.target) {
             self.target = Some(input.target.clone());
             self.ticks_under_threshold = 0;
+            self.rest_on_filled_expired = false;
             if matches!(self.phase, Phase::Done | Phase::Settling | Phase::Confirming) {
                 self.phase = Phase::Servoing;
             }
@@ -618,7 +629,7 @@ impl<C: Clock> ControlCore<C> {
         }
 
         let error_norm = (input.target - &s).norm();
-        self.terminate(feedback, error_norm < cfg.done_threshold);
+        self.terminate(feedback, error_norm < cfg.done_threshold, started);
         if matches!(self.phase, Phase::Servoing | Phase::BlindStop) && blind {
             self.phase = Phase::BlindStop;
         }
@@ -679,10 +690,26 @@ impl<C: Clock> ControlCore<C> {
     /// sends the core back to `Servoing`. One noisy frame, or a shape the predictor
     /// filled in, does not end the task; the arm that reaches the threshold at speed
     /// brakes for a tick, so the error that ends it is the one at rest.
-    fn terminate(&mut self, feedback: FeedbackKind, under: bool) {
+    ///
+    /// A rest on filled shapes lasts at most `max_confirming_s`: an object that stays
+    /// partly hidden (by the occluder, or by itself at that pose) is servoed on its filled
+    /// shapes again, as without `rest_on_filled`, until a seen shape arrives.
+    fn terminate(&mut self, feedback: FeedbackKind, under: bool, now: Duration) {
         let cfg = &self.config.control;
         let seen = feedback == FeedbackKind::Observed;
-        let counts = seen || (cfg.rest_on_filled && feedback == FeedbackKind::Filled);
+        if seen {
+            self.rest_on_filled_expired = false;
+        }
+        if self.phase == Phase::Confirming
+            && self.confirming_since.is_some_and(|t| secs(now.saturating_sub(t)) > cfg.max_confirming_s)
+        {
+            tracing::info!(tick = self.tick, "no seen shape confirmed the rest in time; servoing on filled shapes");
+            self.phase = Phase::Servoing;
+            self.ticks_under_threshold = 0;
+            self.rest_on_filled_expired = true;
+            self.counters.expired_rests += 1;
+        }
+        let counts = seen || (cfg.rest_on_filled && !self.rest_on_filled_expired && feedback == FeedbackKind::Filled);
         if !counts {
             return;
         }
@@ -704,6 +731,7 @@ impl<C: Clock> ControlCore<C> {
                 if self.ticks_settled >= cfg.settle_ticks {
                     self.ticks_settled = 0;
                     self.phase = if seen { Phase::Done } else { Phase::Confirming };
+                    self.confirming_since = Some(now);
                 }
             }
             Phase::Confirming if seen => {

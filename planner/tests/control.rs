@@ -357,6 +357,36 @@ fn a_seen_shape_over_the_threshold_refutes_a_rest_on_filled_shapes() {
     assert_eq!(rig.core.counters().settle_resumes, 1);
 }
 
+/// A rest on filled shapes that no seen shape confirms within `max_confirming_s` (the
+/// object stays partly hidden) ends: the core servos on the filled shapes again, and they
+/// do not stop it a second time until a seen shape arrives.
+#[test]
+fn a_rest_on_filled_shapes_that_stays_unconfirmed_gives_way_to_servoing() {
+    let mut c = config();
+    c.control.done_after_ticks = 3;
+    c.control.settle_ticks = 2;
+    c.control.max_confirming_s = 1.0;
+    let mut rig = Rig::with_true_jacobian(c, 4);
+    rig.target = rig.plant.features(&rig.r);
+    let mut phases = Vec::new();
+    for _ in 0..40 {
+        let filled = rig.observation(FeatureSource::FilledFromFreshPrediction);
+        phases.push(rig.step(Some(&filled)).status.phase);
+    }
+    let rested = phases.iter().position(|p| *p == Phase::Confirming).expect("never rested");
+    let resumed = phases[rested..].iter().position(|p| *p == Phase::Servoing).map(|k| k + rested).expect("never resumed");
+    // 1 s at 10 Hz: the tick after the tenth at rest.
+    assert_eq!(resumed - rested, 11, "{phases:?}");
+    assert!(phases[resumed..].iter().all(|p| *p == Phase::Servoing), "rested again on filled shapes: {phases:?}");
+    assert_eq!(rig.core.counters().expired_rests, 1);
+    // Seen shapes end the task as usual: three to stop, two at rest.
+    let mut seen_phases = Vec::new();
+    for _ in 0..5 {
+        seen_phases.push(rig.step_visible().status.phase);
+    }
+    assert_eq!(seen_phases.last(), Some(&Phase::Done), "{seen_phases:?}");
+}
+
 /// Under the threshold while moving is not done: the core holds still (`Settling`) and
 /// ends the task only if the error stays under the threshold at rest; a shape at rest
 /// above it sends it back to servoing, counted.
