@@ -303,16 +303,25 @@ fn done_needs_consecutive_seen_shapes_under_the_threshold() {
     assert!(done >= 5, "done after {done} seen shapes, with the count reset at the third: {phases:?}");
 }
 
+/// A rig whose arm is at the target (every true shape is under the threshold), stopping
+/// after 3 counting shapes and done after 2 more at rest, with `tweak` applied to its
+/// configuration.
+fn rig_at_target(tweak: impl FnOnce(&mut PlannerConfig)) -> Rig {
+    let mut c = config();
+    c.control.done_after_ticks = 3;
+    c.control.settle_ticks = 2;
+    tweak(&mut c);
+    let mut rig = Rig::with_true_jacobian(c, 4);
+    rig.target = rig.plant.features(&rig.r);
+    rig
+}
+
 /// With `rest_on_filled`, filled shapes under the threshold stop the arm, but only seen
 /// ones end the task: the core holds still in `Confirming` for as long as the object
 /// stays covered, and is done after `settle_ticks` seen shapes at rest under it.
 #[test]
 fn a_rest_on_filled_shapes_waits_for_seen_ones_to_end_the_task() {
-    let mut c = config();
-    c.control.done_after_ticks = 3;
-    c.control.settle_ticks = 2;
-    let mut rig = Rig::with_true_jacobian(c, 4);
-    rig.target = rig.plant.features(&rig.r);
+    let mut rig = rig_at_target(|_| {});
     let mut phases = Vec::new();
     for _ in 0..30 {
         let filled = rig.observation(FeatureSource::FilledFromFreshPrediction);
@@ -337,11 +346,7 @@ fn a_rest_on_filled_shapes_waits_for_seen_ones_to_end_the_task() {
 /// mistake: the core servos again at once, and counts it.
 #[test]
 fn a_seen_shape_over_the_threshold_refutes_a_rest_on_filled_shapes() {
-    let mut c = config();
-    c.control.done_after_ticks = 3;
-    c.control.settle_ticks = 2;
-    let mut rig = Rig::with_true_jacobian(c, 4);
-    rig.target = rig.plant.features(&rig.r);
+    let mut rig = rig_at_target(|_| {});
     for _ in 0..8 {
         let filled = rig.observation(FeatureSource::FilledFromFreshPrediction);
         rig.step(Some(&filled));
@@ -362,12 +367,7 @@ fn a_seen_shape_over_the_threshold_refutes_a_rest_on_filled_shapes() {
 /// do not stop it a second time until a seen shape arrives.
 #[test]
 fn a_rest_on_filled_shapes_that_stays_unconfirmed_gives_way_to_servoing() {
-    let mut c = config();
-    c.control.done_after_ticks = 3;
-    c.control.settle_ticks = 2;
-    c.control.max_confirming_s = 1.0;
-    let mut rig = Rig::with_true_jacobian(c, 4);
-    rig.target = rig.plant.features(&rig.r);
+    let mut rig = rig_at_target(|c| c.control.max_confirming_s = 1.0);
     let mut phases = Vec::new();
     for _ in 0..40 {
         let filled = rig.observation(FeatureSource::FilledFromFreshPrediction);
