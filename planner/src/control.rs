@@ -280,6 +280,8 @@ pub struct ControlCore<C: Clock> {
     /// Consecutive observations that count for termination (fully visible ones, and
     /// filled ones with `rest_on_filled`) with ‖s* − s‖ under the done threshold.
     ticks_under_threshold: u32,
+    /// Consecutive counting observations over the done threshold.
+    ticks_over_threshold: u32,
     /// Counting ticks at rest under the threshold while settling, or fully visible ones
     /// while confirming.
     ticks_settled: u32,
@@ -347,6 +349,7 @@ impl<C: Clock> ControlCore<C> {
             open_loop: None,
             target: None,
             ticks_under_threshold: 0,
+            ticks_over_threshold: 0,
             ticks_settled: 0,
             confirming_since: None,
             rest_on_filled_expired: false,
@@ -425,6 +428,7 @@ impl<C: Clock> ControlCore<C> {
         if self.target.as_ref() != Some(input.target) {
             self.target = Some(input.target.clone());
             self.ticks_under_threshold = 0;
+            self.ticks_over_threshold = 0;
             self.rest_on_filled_expired = false;
             if matches!(self.phase, Phase::Done | Phase::Settling | Phase::Confirming) {
                 self.phase = Phase::Servoing;
@@ -686,8 +690,9 @@ impl<C: Clock> ControlCore<C> {
     /// once `done_after_ticks` counting observations in a row are under the threshold;
     /// `Settling` → `Done` (on a fully visible one) or `Confirming` (on a filled one) after
     /// `settle_ticks` more at rest; `Confirming` → `Done` after `settle_ticks` fully
-    /// visible ones at rest under it. A counting observation over the threshold at rest
-    /// sends the core back to `Servoing`. One noisy frame, or a shape the predictor
+    /// visible ones at rest under it. A fully visible observation over the threshold at
+    /// rest sends the core back to `Servoing`, and so do `done_after_ticks` filled ones in
+    /// a row. One noisy frame, or a shape the predictor
     /// filled in, does not end the task; the arm that reaches the threshold at speed
     /// brakes for a tick, so the error that ends it is the one at rest.
     ///
@@ -714,11 +719,16 @@ impl<C: Clock> ControlCore<C> {
             return;
         }
         self.ticks_under_threshold = if under { self.ticks_under_threshold + 1 } else { 0 };
+        self.ticks_over_threshold = if under { 0 } else { self.ticks_over_threshold + 1 };
         match self.phase {
             Phase::Servoing if self.ticks_under_threshold >= cfg.done_after_ticks => {
                 self.phase = Phase::Settling;
                 self.ticks_settled = 0;
             }
+            // A seen shape over the threshold ends a rest at once; filled ones, the
+            // predictor's guess on top of the camera's noise, only `done_after_ticks` in a
+            // row, as many as it takes under the threshold to stop.
+            Phase::Settling | Phase::Confirming if !under && !seen && self.ticks_over_threshold < cfg.done_after_ticks => {}
             Phase::Settling | Phase::Confirming if !under => {
                 if self.phase == Phase::Confirming && seen {
                     self.counters.refuted_rests += 1;

@@ -362,6 +362,37 @@ fn a_seen_shape_over_the_threshold_refutes_a_rest_on_filled_shapes() {
     assert_eq!(rig.core.counters().settle_resumes, 1);
 }
 
+/// Filled shapes end a rest only as many in a row over the threshold as it takes under
+/// it to stop (`done_after_ticks`): one, or two, is the predictor's guess or the camera's
+/// noise.
+#[test]
+fn filled_shapes_end_a_rest_only_several_in_a_row() {
+    let mut rig = rig_at_target(|_| {});
+    for _ in 0..8 {
+        let filled = rig.observation(FeatureSource::FilledFromFreshPrediction);
+        rig.step(Some(&filled));
+    }
+    assert_eq!(rig.core.phase(), Phase::Confirming);
+    let over = |rig: &Rig| {
+        let mut obs = rig.observation(FeatureSource::FilledFromFreshPrediction);
+        obs.features[0] += 3e-3;
+        obs
+    };
+    let mut phases = Vec::new();
+    for k in 0..6 {
+        // Two over, one under, then three over.
+        let obs = if k == 2 { rig.observation(FeatureSource::FilledFromFreshPrediction) } else { over(&rig) };
+        let out = rig.step(Some(&obs));
+        phases.push(out.status.phase);
+        if out.status.phase == Phase::Confirming {
+            assert_eq!(out.command.velocity_mps, Vector3::zeros());
+        }
+    }
+    assert_eq!(&phases[..5], &[Phase::Confirming; 5], "{phases:?}");
+    assert_eq!(phases[5], Phase::Servoing, "{phases:?}");
+    assert_eq!(rig.core.counters().refuted_rests, 0, "filled shapes do not refute a rest");
+}
+
 /// A rest on filled shapes that no seen shape confirms within `max_confirming_s` (the
 /// object stays partly hidden) ends: the core servos on the filled shapes again, and they
 /// do not stop it a second time until a seen shape arrives.
