@@ -316,6 +316,17 @@ fn rig_at_target(tweak: impl FnOnce(&mut PlannerConfig)) -> Rig {
     rig
 }
 
+/// [`rig_at_target`] with the defaults, brought to rest on filled shapes (`Confirming`).
+fn rig_at_rest_on_filled_shapes() -> Rig {
+    let mut rig = rig_at_target(|_| {});
+    for _ in 0..8 {
+        let filled = rig.observation(FeatureSource::FilledFromFreshPrediction);
+        rig.step(Some(&filled));
+    }
+    assert_eq!(rig.core.phase(), Phase::Confirming);
+    rig
+}
+
 /// With `rest_on_filled`, filled shapes under the threshold stop the arm, but only seen
 /// ones end the task: the core holds still in `Confirming` for as long as the object
 /// stays covered, and is done after `settle_ticks` seen shapes at rest under it.
@@ -346,12 +357,7 @@ fn a_rest_on_filled_shapes_waits_for_seen_ones_to_end_the_task() {
 /// mistake: the core servos again at once, and counts it.
 #[test]
 fn a_seen_shape_over_the_threshold_refutes_a_rest_on_filled_shapes() {
-    let mut rig = rig_at_target(|_| {});
-    for _ in 0..8 {
-        let filled = rig.observation(FeatureSource::FilledFromFreshPrediction);
-        rig.step(Some(&filled));
-    }
-    assert_eq!(rig.core.phase(), Phase::Confirming);
+    let mut rig = rig_at_rest_on_filled_shapes();
     // The whole object comes into view: it is 3 mm from where the fill had it.
     let mut seen = rig.observation(FeatureSource::FullyVisible);
     seen.features[0] += 3e-3;
@@ -367,12 +373,7 @@ fn a_seen_shape_over_the_threshold_refutes_a_rest_on_filled_shapes() {
 /// noise.
 #[test]
 fn filled_shapes_end_a_rest_only_several_in_a_row() {
-    let mut rig = rig_at_target(|_| {});
-    for _ in 0..8 {
-        let filled = rig.observation(FeatureSource::FilledFromFreshPrediction);
-        rig.step(Some(&filled));
-    }
-    assert_eq!(rig.core.phase(), Phase::Confirming);
+    let mut rig = rig_at_rest_on_filled_shapes();
     let over = |rig: &Rig| {
         let mut obs = rig.observation(FeatureSource::FilledFromFreshPrediction);
         obs.features[0] += 3e-3;
