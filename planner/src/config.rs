@@ -506,7 +506,7 @@ pub struct ControlConfig {
     /// the object is seen whole again.
     pub rest_on_filled: bool,
     /// The longest rest on filled shapes, seconds: an object still not seen whole by then
-    /// (a long occlusion, or one that hides part of itself at this pose) is servoed on
+    /// (a long occlusion, or one the gripper partly covers at this pose) is servoed on
     /// its filled shapes again until a seen shape arrives. Long enough for a hand or a
     /// sheet of cardboard to pass over the object.
     pub max_confirming_s: f64,

@@ -697,7 +697,7 @@ impl<C: Clock> ControlCore<C> {
     /// brakes for a tick, so the error that ends it is the one at rest.
     ///
     /// A rest on filled shapes lasts at most `max_confirming_s`: an object that stays
-    /// partly hidden (by the occluder, or by itself at that pose) is servoed on its filled
+    /// partly hidden (by the occluder, or by the gripper at that pose) is servoed on its filled
     /// shapes again, as without `rest_on_filled`, until a seen shape arrives.
     fn terminate(&mut self, feedback: FeedbackKind, under: bool, now: Duration) {
         let cfg = &self.config.control;
@@ -720,31 +720,35 @@ impl<C: Clock> ControlCore<C> {
         }
         self.ticks_under_threshold = if under { self.ticks_under_threshold + 1 } else { 0 };
         self.ticks_over_threshold = if under { 0 } else { self.ticks_over_threshold + 1 };
+        // A seen shape over the threshold ends a rest at once; filled ones, the predictor's
+        // guess on top of the camera's noise, only `done_after_ticks` in a row, as many as
+        // it takes under the threshold to stop.
+        let resume = !under && (seen || self.ticks_over_threshold >= cfg.done_after_ticks);
         match self.phase {
             Phase::Servoing if self.ticks_under_threshold >= cfg.done_after_ticks => {
                 self.phase = Phase::Settling;
                 self.ticks_settled = 0;
             }
-            // A seen shape over the threshold ends a rest at once; filled ones, the
-            // predictor's guess on top of the camera's noise, only `done_after_ticks` in a
-            // row, as many as it takes under the threshold to stop.
-            Phase::Settling | Phase::Confirming if !under && !seen && self.ticks_over_threshold < cfg.done_after_ticks => {}
-            Phase::Settling | Phase::Confirming if !under => {
+            Phase::Settling | Phase::Confirming if resume => {
                 if self.phase == Phase::Confirming && seen {
                     self.counters.refuted_rests += 1;
                 }
                 self.phase = Phase::Servoing;
                 self.counters.settle_resumes += 1;
             }
-            Phase::Settling => {
+            Phase::Settling if under => {
                 self.ticks_settled += 1;
                 if self.ticks_settled >= cfg.settle_ticks {
                     self.ticks_settled = 0;
-                    self.phase = if seen { Phase::Done } else { Phase::Confirming };
-                    self.confirming_since = Some(now);
+                    if seen {
+                        self.phase = Phase::Done;
+                    } else {
+                        self.phase = Phase::Confirming;
+                        self.confirming_since = Some(now);
+                    }
                 }
             }
-            Phase::Confirming if seen => {
+            Phase::Confirming if seen && under => {
                 self.ticks_settled += 1;
                 if self.ticks_settled >= cfg.settle_ticks {
                     self.phase = Phase::Done;
