@@ -82,6 +82,11 @@ pub struct ExtractedShape {
     pub observed: Vec<ObservedRun>,
     pub occlusion: OcclusionReport,
     pub start: StartAnchor,
+    /// For each point: hidden, and by nothing but the robot's own gripper or the object
+    /// itself (no occluder pixel near it that is not the gripper's). Such a point's
+    /// whereabouts are known from its seen neighbours; one hidden by an occluder may be
+    /// anywhere the occluder covers. Always false for a visible point.
+    pub self_occluded: Vec<bool>,
 }
 
 /// One run of seen points. An end that borders a hidden part (an occluder,
@@ -154,6 +159,9 @@ pub struct Extractor {
     object: Mask,
     marker: Mask,
     occluder: Mask,
+    /// The robot's gripper: the marker and the pixels of the (grown) occluder mask connected
+    /// to it that are not of the occluder's colour (the wrist, which only its depth marks).
+    gripper: Mask,
     /// The object mask closed around the gripper marker (contours).
     bridge: Mask,
     scratch: Vec<u8>,
@@ -179,6 +187,7 @@ impl Extractor {
             object: Mask::new(0, 0),
             marker: Mask::new(0, 0),
             occluder: Mask::new(0, 0),
+            gripper: Mask::new(0, 0),
             bridge: Mask::new(0, 0),
             scratch: Vec::new(),
             seen: Vec::new(),
@@ -200,7 +209,8 @@ impl Extractor {
     /// edge of the support, so that a point entering or leaving it moves the height only a
     /// little (where the sheet has drawn back from a site, its plane nearby is extended to
     /// it). A site is hidden when an occluder covers the site itself and the seen points do
-    /// not surround it, or when no seen points are near. Along image rows (the default) a sheet seen obliquely gives
+    /// not surround it, when an occluder other than the robot's gripper lies within half a
+    /// site spacing of it, or when no seen points are near. Along image rows (the default) a sheet seen obliquely gives
     /// rows that shrink to slivers at the silhouette's tips, and every sample moves with
     /// the silhouette's pixels; at fixed sites a sample changes only where the sheet moves.
     pub fn set_surface_frame(&mut self, frame: Option<SurfaceFrame>) {
@@ -236,7 +246,7 @@ impl Extractor {
     pub fn extract(&mut self, frame: &RgbdFrame) -> Result<Extraction, CameraError> {
         frame.validate()?;
         let (w, h) = (frame.width as usize, frame.height as usize);
-        for m in [&mut self.object, &mut self.marker, &mut self.occluder, &mut self.bridge] {
+        for m in [&mut self.object, &mut self.marker, &mut self.occluder, &mut self.gripper, &mut self.bridge] {
             if m.width != w || m.height != h {
                 *m = Mask::new(w, h);
             }
@@ -279,6 +289,7 @@ impl Extractor {
         if occluder_px > 0 {
             self.occluder.dilate(adjacency, near, &mut self.scratch);
         }
+        self.mark_gripper(frame, near);
         let mut report = OcclusionReport {
             occluder_px,
             object_px_touching: if occluder_px > 0 { count_both(&self.object, &self.occluder, roi) } else { 0 },
@@ -298,6 +309,15 @@ impl Extractor {
         let Some(extracted) = result else {
             return Ok(Extraction::Unusable(Unusable::Degenerate));
         };
+        let mut extracted = extracted;
+        if let Extraction::Usable(s) = &mut extracted
+            && s.start != StartAnchor::Sites
+        {
+            // Sites set their own, with a clearance of their support's size.
+            let clearance = (2 * adjacency).max(1) as f64;
+            s.self_occluded =
+                s.visible.iter().zip(&s.pixels).map(|(&v, p)| !v && p.iter().all(|c| c.is_finite()) && !self.external_within(p[0], p[1], clearance)).collect();
+        }
         if let Extraction::Usable(s) = &extracted {
             let fraction = s.visible_fraction();
             if fraction < self.config.min_visible_fraction {
@@ -370,6 +390,51 @@ impl Extractor {
         let r = radius_px.ceil().max(1.0) as i64;
         let (cu, cv) = (u.round() as i64, v.round() as i64);
         (cv - r..=cv + r).any(|y| (cu - r..=cu + r).any(|x| self.occluder.get_signed(x, y)))
+    }
+
+    /// Whether an occluder pixel that is not the gripper's lies within `radius_px` of
+    /// pixel (u, v).
+    fn external_within(&self, u: f64, v: f64, radius_px: f64) -> bool {
+        let r = radius_px.ceil().max(1.0) as i64;
+        let (cu, cv) = (u.round() as i64, v.round() as i64);
+        (cv - r..=cv + r).any(|y| (cu - r..=cu + r).any(|x| self.occluder.get_signed(x, y) && !self.gripper.get_signed(x, y)))
+    }
+
+    /// Marks the gripper within `near`: the marker's pixels, and the pixels of the occluder
+    /// mask, grown by `adjacency_px`, connected to them (8-neighbours) that are not of the
+    /// occluder's colour. The wrist above the marker is in front of the object and so
+    /// marked an occluder by its depth, but only where the object is near it in the image:
+    /// grown, it bridges the gap to the marker. It is the robot's own, and what it hides
+    /// lies next to the grasp, not anywhere. A coloured occluder's own pixels never count
+    /// as the gripper, even where they touch it; an uncoloured occluder that touches the
+    /// wrist in the image does.
+    fn mark_gripper(&mut self, frame: &RgbdFrame, near: Roi) {
+        self.gripper.data.fill(0);
+        let w = self.gripper.width;
+        let colour = self.config.occluder.hsv;
+        let coloured = |i: usize| colour.is_some_and(|c| c.contains_rgb(frame.rgb[3 * i], frame.rgb[3 * i + 1], frame.rgb[3 * i + 2]));
+        self.stack.clear();
+        for y in near.y0..=near.y1 {
+            for x in near.x0..=near.x1 {
+                let i = y * w + x;
+                if self.marker.data[i] != 0 {
+                    self.gripper.data[i] = 1;
+                    self.stack.push(i);
+                }
+            }
+        }
+        while let Some(i) = self.stack.pop() {
+            let (x, y) = (i % w, i / w);
+            for ny in y.saturating_sub(1).max(near.y0)..=(y + 1).min(near.y1) {
+                for nx in x.saturating_sub(1).max(near.x0)..=(x + 1).min(near.x1) {
+                    let j = ny * w + nx;
+                    if self.gripper.data[j] == 0 && self.occluder.data[j] != 0 && !coloured(j) {
+                        self.gripper.data[j] = 1;
+                        self.stack.push(j);
+                    }
+                }
+            }
+        }
     }
 
     fn near_occluder_or_border(&self, p: (usize, usize)) -> bool {
@@ -800,24 +865,39 @@ impl Extractor {
         let spacing = ((b.x_max - b.x_min) / cols as f64).max((b.y_max - b.y_min) / rows as f64);
         let radius = 0.75 * spacing;
         let mut all = Vec::with_capacity(sites.len());
+        let mut self_occluded = Vec::with_capacity(sites.len());
         for site in &sites {
             let fit = local_height(&cloud, site.x, site.y, radius);
             let point = sheet.to_camera(&Point3::new(site.x, site.y, fit.map_or(0.0, |f| f.height)));
             let pixel = frame.intrinsics.project(&point);
             // A site at the sheet's own edge is seen on fewer sides and its plane is
             // extended to it; with an occluder (or the gripper, which marks as one by its
-            // depth) over the site itself, it is hidden.
-            let visible = fit.is_some_and(|f| {
-                f.surrounded
-                    || pixel.is_some_and(|(u, v)| !self.occluder_within(u, v, 0.25 * spacing * frame.intrinsics.fx / point.z.max(1e-3)))
-            });
+            // depth) over the site itself, it is hidden. So is a site with an occluder
+            // other than the gripper within its plane's support: the occluder cuts the
+            // support on one side, and the plane, extended from the other, put sites of a
+            // sheet seen at a grazing angle 10–19 mm off the clear view's (on a prediction
+            // the next clear view itself, Exp3's CM3).
+            let px_per_m = frame.intrinsics.fx / point.z.max(1e-3);
+            let clear_of_occluder = pixel.is_some_and(|(u, v)| !self.external_within(u, v, SITE_CLEARANCE * spacing * px_per_m));
+            let visible = clear_of_occluder
+                && fit.is_some_and(|f| f.surrounded || pixel.is_some_and(|(u, v)| !self.occluder_within(u, v, 0.25 * spacing * px_per_m)));
+            self_occluded.push(!visible && clear_of_occluder);
             all.push(Vertex { point, pixel: pixel.map_or([f64::NAN; 2], |(u, v)| [u, v]), visible });
         }
         report.hidden_start = all.first().is_some_and(|v| !v.visible);
         report.hidden_end = all.last().is_some_and(|v| !v.visible);
-        Extraction::Usable(finish(ShapeKind::Surface, all, observed, *report, StartAnchor::Sites))
+        let mut shape = finish(ShapeKind::Surface, all, observed, *report, StartAnchor::Sites);
+        shape.self_occluded = self_occluded;
+        Extraction::Usable(shape)
     }
 }
+
+/// How far from a site, in site spacings, an occluder other than the gripper hides it. In
+/// Exp3's CM3 filled with the next clear view itself (seeds 1–5), 0.25 left visible sites
+/// up to 21 mm off the clear view's beside the occluder and the runs took 1.23× the clear
+/// view's ticks; 0.5 took 1.13×; 1.0 hid every site while the occluder was over the sheet,
+/// and took 2.3×.
+const SITE_CLEARANCE: f64 = 0.5;
 
 /// A sheet's height at one site.
 #[derive(Debug, Clone, Copy)]
@@ -956,6 +1036,7 @@ fn finish(kind: ShapeKind, resampled: Vec<Vertex>, observed: Vec<ObservedRun>, o
         observed,
         occlusion,
         start,
+        self_occluded: vec![false; resampled.len()],
     }
 }
 

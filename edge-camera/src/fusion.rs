@@ -330,12 +330,15 @@ pub struct FusionConfig {
     pub max_consecutive_holds: u32,
     /// Fewer supported points than this fraction after registration: unusable.
     pub min_supported_fraction: f64,
-    /// A shape with at most this fraction of its points hidden is taken as it was
-    /// extracted, its hidden points interpolated by the extraction from their seen
-    /// neighbours, with no prior (`filled_from` none, the points still flagged not
-    /// visible). For a part that the robot's own wrist always covers, which otherwise
-    /// leaves the shape on a hold prior forever. 0 (the default) turns it off: any hidden
-    /// point needs a prior.
+    /// A shape with at most this fraction of its points hidden, all of them hidden by
+    /// nothing but the gripper or the object itself ([`ExtractedShape::self_occluded`]), is
+    /// taken as it was extracted, its hidden points interpolated by the extraction from
+    /// their seen neighbours, with no prior (`filled_from` none, the points still flagged
+    /// not visible). For a part that the robot's own wrist always covers, which otherwise
+    /// leaves the shape on a hold prior forever. A point an occluder hides always needs a
+    /// prior: interpolated across the occluder, sheet sites came out 17–35 mm off, and the
+    /// frame, published as seen, sent the planner from its rest. 0 (the default) turns it
+    /// off: any hidden point needs a prior.
     pub interpolate_up_to_fraction: f64,
     /// Resample a fused centerline or contour to N points equally spaced along its
     /// length, as the camera edge samples a whole one, from the same first point. The
@@ -474,7 +477,8 @@ impl<R: Registrar> Fusion<R> {
     /// Whether the hidden part of `shape` must come from a prior.
     fn needs_prior(&self, shape: &ExtractedShape) -> bool {
         let few_hidden = self.config.interpolate_up_to_fraction > 0.0
-            && 1.0 - shape.visible_fraction() <= self.config.interpolate_up_to_fraction;
+            && 1.0 - shape.visible_fraction() <= self.config.interpolate_up_to_fraction
+            && shape.visible.iter().zip(&shape.self_occluded).all(|(&seen, &own)| seen || own);
         !(shape.is_fully_visible() || few_hidden)
     }
 

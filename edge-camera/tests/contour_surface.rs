@@ -171,8 +171,9 @@ fn surface_under_occluder_marks_covered_cells() {
 /// The sheet sampled at the fixed sites of its frame: every site lies on the sheet's plane,
 /// the sites are where the frame puts them whatever the silhouette, and those under an
 /// occluder are hidden while the others stay seen.
-#[test]
-fn a_sheet_frame_samples_the_sheet_at_fixed_sites_and_hides_those_under_an_occluder() {
+/// The frame of the sheet of [`sheet_corners`], calibrated on 11 × 11 of its points, and an
+/// extraction of a scene at its 4 × 8 sites.
+fn sheet_at_sites() -> (shapeservo_shape::SurfaceFrame, impl Fn(&Scene) -> ExtractedShape) {
     let corners: Vec<_> = sheet_corners().iter().map(|c| deproject(*c)).collect();
     let dense: Vec<_> = (0..=10)
         .flat_map(|i| (0..=10).map(move |j| (i as f64 / 10.0, j as f64 / 10.0)))
@@ -183,15 +184,21 @@ fn a_sheet_frame_samples_the_sheet_at_fixed_sites_and_hides_those_under_an_occlu
         })
         .collect();
     let frame = shapeservo_shape::SurfaceFrame::calibrate(&dense).unwrap();
-    let (rows, cols) = (4, 8);
-    let extract = |scene: &Scene| {
-        let mut ex = Extractor::new(ExtractionConfig { shape: ShapeSpec::Surface { rows, cols }, ..ExtractionConfig::default() }).unwrap();
+    let extract = move |scene: &Scene| {
+        let mut ex = Extractor::new(ExtractionConfig { shape: ShapeSpec::Surface { rows: 4, cols: 8 }, ..ExtractionConfig::default() }).unwrap();
         ex.set_surface_frame(Some(frame));
         match ex.extract(&scene.frame(0)).unwrap() {
             Extraction::Usable(s) => s,
             Extraction::Unusable(u) => panic!("unusable: {u:?}"),
         }
     };
+    (frame, extract)
+}
+
+#[test]
+fn a_sheet_frame_samples_the_sheet_at_fixed_sites_and_hides_those_under_an_occluder() {
+    let (frame, extract) = sheet_at_sites();
+    let (rows, cols) = (4, 8);
     let mut scene = Scene::new();
     scene.quad(sheet_corners(), RED, object_depth);
     let clear = extract(&scene);
@@ -239,4 +246,49 @@ fn a_sheet_frame_samples_the_sheet_at_fixed_sites_and_hides_those_under_an_occlu
     let moved: Vec<f64> = (0..sites.len()).filter(|&i| snapped.visible[i] && covered.visible[i]).map(|i| (snapped.points[i] - covered.points[i]).norm()).collect();
     let mean = moved.iter().sum::<f64>() / moved.len() as f64;
     assert!(mean > 2e-3, "snapped sites {:.2} mm from where they were measured", mean * 1e3);
+}
+
+/// The robot's own gripper over a corner of the sheet (its marker, and the dark wrist above
+/// it that only its depth marks as an occluder) hides sites that are self-occluded: nothing
+/// else covers them, and they may be interpolated from their seen neighbours. A coloured
+/// occluder hides the sites under it and those within half a site spacing of it, where it
+/// would cut the plane fitted at the site, and none of those are self-occluded.
+#[test]
+fn sites_the_gripper_hides_are_self_occluded_and_those_an_occluder_hides_are_not() {
+    const WRIST: [u8; 3] = [70, 70, 75];
+    let (_, extract) = sheet_at_sites();
+    let mut scene = Scene::new();
+    scene.quad(sheet_corners(), RED, object_depth);
+    let clear = extract(&scene);
+    assert!(clear.self_occluded.iter().all(|s| !s));
+    let grasp = clear.pixels[0];
+    let (gx, gy) = (grasp[0].round() as i64, grasp[1].round() as i64);
+    // The wrist, 45 px long, in front of the sheet.
+    scene.rect(gx - 14, gy - 45, gx + 14, gy, WRIST, 0.55);
+    scene.disc((grasp[0], grasp[1]), 16.0, GREEN, object_depth(grasp[0], grasp[1]) - 0.02);
+    let gripped = extract(&scene);
+    let by_gripper: Vec<usize> = (0..32).filter(|&i| !gripped.visible[i]).collect();
+    assert!(!by_gripper.is_empty(), "the gripper hid no site");
+    for &i in &by_gripper {
+        assert!(gripped.self_occluded[i], "site {i} at {:?}, hidden by the gripper alone, is not self-occluded", gripped.pixels[i]);
+        let d = ((gripped.pixels[i][0] - grasp[0]).powi(2) + (gripped.pixels[i][1] - grasp[1]).powi(2)).sqrt();
+        assert!(d < 60.0, "site {i} is {d:.0} px from the grasp");
+    }
+
+    scene.rect(380, 100, 420, 400, BROWN, 0.6);
+    let covered = extract(&scene);
+    let spacing = clear.pixels[1][0] - clear.pixels[0][0];
+    for i in 0..32 {
+        let x = covered.pixels[i][0];
+        if (380.0 - 0.4 * spacing..=420.0 + 0.4 * spacing).contains(&x) {
+            assert!(!covered.visible[i], "site {i} at {:?} is within half a spacing of the occluder", covered.pixels[i]);
+            assert!(!covered.self_occluded[i], "site {i} at {:?} is hidden by the occluder", covered.pixels[i]);
+        }
+        if covered.visible[i] {
+            assert!(!covered.self_occluded[i]);
+        }
+    }
+    for &i in &by_gripper {
+        assert!(covered.self_occluded[i], "site {i} by the gripper lost its flag to an occluder far from it");
+    }
 }

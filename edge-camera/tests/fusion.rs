@@ -4,7 +4,7 @@ mod common;
 use common::*;
 use nalgebra::{Point3, Vector3};
 use shapeservo_edge_camera::{
-    CameraError, ExtractionConfig, Extraction, Extractor, FilledFrom, FusedShape, Fusion, FusionConfig, FusionOutcome,
+    CameraError, ExtractedShape, ExtractionConfig, Extraction, Extractor, FilledFrom, FusedShape, Fusion, FusionConfig, FusionOutcome,
     FusionUnusable, NearestPointRegistrar, Prediction, ShapeSpec, Unusable,
 };
 
@@ -57,22 +57,28 @@ fn occlusion_without_any_prior_is_unusable() {
 }
 
 #[test]
-fn a_few_hidden_points_are_interpolated_without_a_prior_only_when_allowed() {
+fn a_few_hidden_points_are_interpolated_without_a_prior_only_when_allowed_and_self_occluded() {
     let extraction = extract(&occluded_scene(), 0);
     let Extraction::Usable(shape) = &extraction else { panic!("unusable") };
     let hidden = 1.0 - shape.visible_fraction();
     assert!(hidden > 0.05, "the scene hides {hidden}");
+    // The same points hidden by nothing but the gripper or the object itself.
+    let own = Extraction::Usable(ExtractedShape { self_occluded: shape.visible.iter().map(|v| !v).collect(), ..shape.clone() });
     // Allowed up to more than is hidden: taken as extracted, the hidden points still flagged.
     let allow = FusionConfig { num_points: N, interpolate_up_to_fraction: hidden + 0.01, ..FusionConfig::default() };
     let mut f = Fusion::new(allow, NearestPointRegistrar::default()).unwrap();
-    let out = fused(f.fuse(0, 0, &extraction).unwrap());
+    let out = fused(f.fuse(0, 0, &own).unwrap());
     assert_eq!(out.filled_from, FilledFrom::None);
     assert_eq!(out.points, shape.points);
     assert_eq!(out.visible, shape.visible);
+    // Hidden by the scene's occluder: a prior is needed however few they are.
+    let mut f = Fusion::new(allow, NearestPointRegistrar::default()).unwrap();
+    assert!(shape.self_occluded.iter().all(|s| !s));
+    assert_eq!(f.fuse(0, 0, &extraction).unwrap(), FusionOutcome::Unusable(FusionUnusable::NoPrior));
     // Allowed up to less than is hidden: a prior is needed, as by default.
     let strict = FusionConfig { num_points: N, interpolate_up_to_fraction: hidden - 0.01, ..FusionConfig::default() };
     let mut f = Fusion::new(strict, NearestPointRegistrar::default()).unwrap();
-    assert_eq!(f.fuse(0, 0, &extraction).unwrap(), FusionOutcome::Unusable(FusionUnusable::NoPrior));
+    assert_eq!(f.fuse(0, 0, &own).unwrap(), FusionOutcome::Unusable(FusionUnusable::NoPrior));
     let bad = FusionConfig { interpolate_up_to_fraction: 0.9, ..FusionConfig::default() };
     assert!(Fusion::new(bad, NearestPointRegistrar::default()).is_err());
 }

@@ -12,11 +12,20 @@ use crate::scenario::Object;
 pub const PERIOD_S: f64 = shapeservo_cell::CONTROL_PERIOD_S;
 /// Hidden share of a plate taken as seen and interpolated (3 of 32 points).
 pub const SELF_OCCLUSION_FRACTION: f64 = 0.1;
-/// The same for the sheet (6 of 32 sites): near the demonstrated poses the gripper covers
-/// up to 5 of the sites around the corner it holds, and above 3 the camera edge left the
-/// sheet on a hold prior that expired after 20 frames, so that the planner went blind next
-/// to its target with the sheet in full view.
-pub const SHEET_SELF_OCCLUSION_FRACTION: f64 = 0.2;
+/// The same for the sheet (8 of 32 sites). Only sites that no occluder hides are
+/// interpolated (`ExtractedShape::self_occluded`): near the demonstrated poses the gripper
+/// covers up to 5 of the sites around the corner it holds, and with 6 allowed, a pose of
+/// Exp3's seed 1 kept 7 sites hidden by the gripper and the sheet's own bend with nothing
+/// else in view, so that the planner waited 50 ticks at rest for a frame seen whole.
+pub const SHEET_SELF_OCCLUSION_FRACTION: f64 = 0.25;
+/// The least share of the sheet's sites seen, and of the prior's points supported by what
+/// is seen, for a frame to be usable (the camera edge's defaults are 0.3). An occluder
+/// hides the sites within half a site spacing of it as well (the plane fitted at a site
+/// it cuts is off), so under the default occluder up to 27 of the 32 sites are filled;
+/// with 0.3, such frames were dropped, the next one had no prediction to fill it and was
+/// filled by holding the last shape, and the planner's error jumped by up to 4× the
+/// threshold (Exp3's CM3, seeds 1–5, `dump_servo`).
+pub const SHEET_MIN_SEEN_FRACTION: f64 = 0.15;
 
 /// Points of the sheet's start pose its frame is calibrated on.
 const DENSE_SHEET_POINTS: usize = 256;
@@ -28,7 +37,11 @@ pub fn camera_config(object: Object, sim: &SimScenario) -> anyhow::Result<NodeCo
     // The robot's wrist always covers a few grid points of the sheet or the plate from
     // this camera; those are interpolated instead of leaving the object on a hold prior.
     match object {
-        Object::Sheet => config.fusion.interpolate_up_to_fraction = SHEET_SELF_OCCLUSION_FRACTION,
+        Object::Sheet => {
+            config.fusion.interpolate_up_to_fraction = SHEET_SELF_OCCLUSION_FRACTION;
+            config.extraction.min_visible_fraction = SHEET_MIN_SEEN_FRACTION;
+            config.fusion.min_supported_fraction = SHEET_MIN_SEEN_FRACTION;
+        }
         Object::Plate => config.fusion.interpolate_up_to_fraction = SELF_OCCLUSION_FRACTION,
         Object::Cable | Object::Loop => {}
     }
