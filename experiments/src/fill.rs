@@ -210,8 +210,19 @@ pub fn babbling_box(scenario: &ExperimentScenario, start: nalgebra::Vector3<f64>
     (start.inf(&target) - m, start.sup(&target) + m)
 }
 
+/// The depth noise of the training data's babbling, whatever the run's seed: the paper
+/// scenarios' seed, with which `--all` prepares one filler per object for all its seeds.
+/// A model, like its cache name, then does not depend on the seed of the run that made it,
+/// and a case run on its own fills with the model its `--all` run used. Drawn with the
+/// run's seed, the linear model of a plate run on its own (seed 3) differed from the
+/// report's, their features parted at the first filled tick, and the one converged in 82
+/// ticks where the other ran out of its 400.
+pub const TRAINING_NOISE_SEED: u64 = 1;
+
+/// The training data: [`camera_babbling`] with the depth noise of [`TRAINING_NOISE_SEED`].
 fn babbling(scenario: &ExperimentScenario, sim: &SimScenario) -> anyhow::Result<Vec<Sample>> {
-    camera_babbling(scenario, sim, TRAINING_SAMPLES, BABBLING_SEED).context("babbling in the sim for training data")
+    let sim = SimScenario { seed: TRAINING_NOISE_SEED, ..sim.clone() };
+    camera_babbling(scenario, &sim, TRAINING_SAMPLES, BABBLING_SEED).context("babbling in the sim for training data")
 }
 
 /// The cached SPN's file name: the object, the scales, the architecture, and a content

@@ -235,7 +235,9 @@ pub struct ExperimentScenario {
     pub name: String,
     pub object: Object,
     pub method: Method,
-    /// Seed of the depth noise, of the occluder's phase and of the SPN's training.
+    /// Seed of the depth noise and of the occluder's phase. The fills' training data are
+    /// drawn with their own ([`crate::fill::TRAINING_NOISE_SEED`]), so that every seed
+    /// fills with the same model.
     #[serde(default)]
     pub seed: u64,
     /// Multiplies the object's stretching and bending stiffness (1 = the sim's default).

@@ -12,6 +12,21 @@ fn temp_dir(name: &str) -> std::path::PathBuf {
     dir
 }
 
+/// The model a run fills with does not depend on the run's seed: `--all` prepares one per
+/// object for all its seeds, and a case run on its own must fill with the same one to give
+/// the same result.
+#[test]
+fn a_runs_seed_does_not_change_the_model_it_fills_with() {
+    let mut one = ExperimentScenario::paper(Object::Cable, Method::Cm3);
+    one.fill = Fill::Linear;
+    let three = ExperimentScenario { seed: 3, ..one.clone() };
+    let plan = TrainingPlan { cache_dir: temp_dir("seeds"), epochs: 1, seconds: Some(1.0), rollout_steps: 1, arch: shapeservo_experiments::fill::DEFAULT_ARCH, progress: false };
+    let sim = three.sim_scenario().unwrap();
+    let input = shapeservo_experiments::fill::camera_babbling(&three, &sim, 1, 5).unwrap().remove(0).input;
+    let predict = |s: &ExperimentScenario| prepare(s, &s.sim_scenario().unwrap(), &plan).unwrap().predict(&input).unwrap().unwrap();
+    assert_eq!(predict(&one), predict(&three));
+}
+
 /// CM3 on the cable under the moving occluder, the hidden part filled by the linear
 /// J_c model: it converges, the metrics agree with the trace, and the fill was used.
 #[test]
