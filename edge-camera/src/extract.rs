@@ -306,14 +306,15 @@ impl Extractor {
             }
             ShapeSpec::Surface { rows, cols } => self.surface(frame, roi, rows, cols, &mut report)?,
         };
-        let Some(extracted) = result else {
+        let Some(mut extracted) = result else {
             return Ok(Extraction::Unusable(Unusable::Degenerate));
         };
-        let mut extracted = extracted;
         if let Extraction::Usable(s) = &mut extracted
             && s.start != StartAnchor::Sites
         {
-            // Sites set their own, with a clearance of their support's size.
+            // Fixed sites set their own (half a site spacing clear of any occluder); a
+            // point of another shape is self-occluded with no occluder pixel but the
+            // gripper's within twice the occluder adjacency of it.
             let clearance = (2 * adjacency).max(1) as f64;
             s.self_occluded =
                 s.visible.iter().zip(&s.pixels).map(|(&v, p)| !v && p.iter().all(|c| c.is_finite()) && !self.external_within(p[0], p[1], clearance)).collect();
@@ -893,10 +894,10 @@ impl Extractor {
 }
 
 /// How far from a site, in site spacings, an occluder other than the gripper hides it. In
-/// Exp3's CM3 filled with the next clear view itself (seeds 1–5), 0.25 left visible sites
-/// up to 21 mm off the clear view's beside the occluder and the runs took 1.23× the clear
-/// view's ticks; 0.5 took 1.13×; 1.0 hid every site while the occluder was over the sheet,
-/// and took 2.3×.
+/// Exp3's CM3 filled with the next clear view itself (seeds 1–5, with the camera edge's
+/// default least seen share of 0.3), 0.25 left visible sites up to 21 mm off the clear
+/// view's beside the occluder and the runs took 1.23× the clear view's ticks; 0.5 took
+/// 1.13×; 1.0 hid every site while the occluder was over the sheet, and took 2.2×.
 const SITE_CLEARANCE: f64 = 0.5;
 
 /// A sheet's height at one site.
