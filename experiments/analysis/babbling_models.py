@@ -11,7 +11,9 @@ own points:
   (`AFFINE_RIDGE` is 1e-3);
 - the affine model without r_k, and the linear J_c in r_k and u_k without c̄_k;
 - the linear J_c fitted on 80 % of the training runs (runs of 100 transitions, four random
-  draws), as a linear-base SPN's is on its training split, and how far it is from J_c.
+  draws), as a linear-base SPN's is on its training split, and how far it is from J_c;
+- where the linear J_c's one-step error lies, over every held-out transition: the five
+  points with the largest mean error, their share of the total, and the median point's.
 
     cargo build --profile test -p shapeservo-experiments --example dump_babbling
     $CARGO_TARGET_DIR/debug/examples/dump_babbling cable /tmp/babbling
@@ -100,6 +102,14 @@ def main():
     print("| model | h = 1 | h = 5 | h = 10 | h = 20 |\n|---|---|---|---|---|")
     for name, step in rows:
         print(f"| {name} | " + " | ".join(f"{rollout(step, h) * 1e3:.3f}" for h in (1, 5, 10, 20)) + " |")
+    per_point = np.linalg.norm(hc + (hu @ jc).reshape(len(hc), n, 3) - hc_next, axis=-1).mean(0)
+    worst = np.argsort(-per_point)[:5]
+    print(
+        f"linear J_c, one step, every held-out transition: {per_point.mean() * 1e3:.3f} mm per point; "
+        + "worst points "
+        + ", ".join(f"{i} ({per_point[i] * 1e3:.3f})" for i in worst)
+        + f", {per_point[worst].sum() / per_point.sum():.0%} of the total; median point {np.median(per_point) * 1e3:.3f} mm"
+    )
 
 
 if __name__ == "__main__":
