@@ -291,4 +291,23 @@ fn sites_the_gripper_hides_are_self_occluded_and_those_an_occluder_hides_are_not
     for &i in &by_gripper {
         assert!(covered.self_occluded[i], "site {i} by the gripper lost its flag to an occluder far from it");
     }
+
+    // A coloured occluder touching the marker in the image stays an occluder: the sites
+    // under it are not taken for the gripper's.
+    let mut touching = Scene::new();
+    touching.quad(sheet_corners(), RED, object_depth);
+    touching.rect(gx - 14, gy - 45, gx + 14, gy, WRIST, 0.55);
+    touching.rect(gx + 10, gy - 30, gx + 90, gy + 10, BROWN, 0.6);
+    touching.disc((grasp[0], grasp[1]), 16.0, GREEN, object_depth(grasp[0], grasp[1]) - 0.02);
+    let shape = extract(&touching);
+    let under: Vec<usize> = (0..32)
+        .filter(|&i| {
+            let [x, y] = shape.pixels[i];
+            (gx as f64 + 20.0..=gx as f64 + 80.0).contains(&x) && (gy as f64 - 25.0..=gy as f64 + 5.0).contains(&y)
+        })
+        .collect();
+    assert!(!under.is_empty(), "no site lies under the occluder");
+    for i in under {
+        assert!(!shape.visible[i] && !shape.self_occluded[i], "site {i} at {:?}, under an occluder touching the marker", shape.pixels[i]);
+    }
 }
