@@ -388,17 +388,13 @@ impl Extractor {
 
     /// Whether an occluder pixel lies within `radius_px` of pixel (u, v).
     fn occluder_within(&self, u: f64, v: f64, radius_px: f64) -> bool {
-        let r = radius_px.ceil().max(1.0) as i64;
-        let (cu, cv) = (u.round() as i64, v.round() as i64);
-        (cv - r..=cv + r).any(|y| (cu - r..=cu + r).any(|x| self.occluder.get_signed(x, y)))
+        any_within(u, v, radius_px, |x, y| self.occluder.get_signed(x, y))
     }
 
     /// Whether an occluder pixel that is not the gripper's lies within `radius_px` of
     /// pixel (u, v).
     fn external_within(&self, u: f64, v: f64, radius_px: f64) -> bool {
-        let r = radius_px.ceil().max(1.0) as i64;
-        let (cu, cv) = (u.round() as i64, v.round() as i64);
-        (cv - r..=cv + r).any(|y| (cu - r..=cu + r).any(|x| self.occluder.get_signed(x, y) && !self.gripper.get_signed(x, y)))
+        any_within(u, v, radius_px, |x, y| self.occluder.get_signed(x, y) && !self.gripper.get_signed(x, y))
     }
 
     /// Marks the gripper within `near`: the marker's pixels, and the pixels of the occluder
@@ -899,6 +895,14 @@ impl Extractor {
 /// view's beside the occluder and the runs took 1.23× the clear view's ticks; 0.5 took
 /// 1.13×; 1.0 hid every site while the occluder was over the sheet, and took 2.2×.
 const SITE_CLEARANCE: f64 = 0.5;
+
+/// Whether `hit` holds for a pixel of the square window of half-width `radius_px` (at least
+/// 1) around pixel (u, v).
+fn any_within(u: f64, v: f64, radius_px: f64, hit: impl Fn(i64, i64) -> bool) -> bool {
+    let r = radius_px.ceil().max(1.0) as i64;
+    let (cu, cv) = (u.round() as i64, v.round() as i64);
+    (cv - r..=cv + r).any(|y| (cu - r..=cu + r).any(|x| hit(x, y)))
+}
 
 /// A sheet's height at one site.
 #[derive(Debug, Clone, Copy)]
