@@ -893,7 +893,9 @@ impl Extractor {
 /// Exp3's CM3 filled with the next clear view itself (seeds 1–5, with the camera edge's
 /// default least seen share of 0.3), 0.25 left visible sites up to 21 mm off the clear
 /// view's beside the occluder and the runs took 1.23× the clear view's ticks; 0.5 took
-/// 1.13×; 1.0 hid every site while the occluder was over the sheet, and took 2.2×.
+/// 1.13×; 1.0 hid every site while the occluder was over the sheet, and took 2.2×
+/// (`dump_servo sheet truth S` and `dump_servo sheet truth S DIR OUT clear`, built with this
+/// constant at each value).
 const SITE_CLEARANCE: f64 = 0.5;
 
 /// Whether `hit` holds for a pixel of the square window of half-width `radius_px` (at least

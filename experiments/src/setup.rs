@@ -16,7 +16,8 @@ pub const SELF_OCCLUSION_FRACTION: f64 = 0.1;
 /// interpolated (`ExtractedShape::self_occluded`): near the demonstrated poses the gripper
 /// covers up to 5 of the sites around the corner it holds, and with 6 allowed, a pose of
 /// Exp3's seed 1 kept 7 sites hidden by the gripper and the sheet's own bend with nothing
-/// else in view, so that the planner waited 50 ticks at rest for a frame seen whole.
+/// else in view, so that the planner waited 50 ticks at rest for a frame seen whole
+/// (`dump_servo sheet spn 1`, built with this constant at 0.2).
 pub const SHEET_SELF_OCCLUSION_FRACTION: f64 = 0.25;
 /// The least share of the sheet's sites seen, and of the prior's points supported by what
 /// is seen, for a frame to be usable (the camera edge's defaults are 0.3). An occluder
@@ -24,7 +25,8 @@ pub const SHEET_SELF_OCCLUSION_FRACTION: f64 = 0.25;
 /// it cuts is off), so under the default occluder up to 27 of the 32 sites are filled;
 /// with 0.3, such frames were dropped, the next one had no prediction to fill it and was
 /// filled by holding the last shape, and the planner's error jumped by up to 4× the
-/// threshold (Exp3's CM3, seeds 1–5, `dump_servo`).
+/// threshold (Exp3's CM3, seeds 1–5, `dump_servo sheet spn S`, built with this constant at
+/// 0.3).
 pub const SHEET_MIN_SEEN_FRACTION: f64 = 0.15;
 
 /// Points of the sheet's start pose its frame is calibrated on.
