@@ -13,8 +13,14 @@ use shapeservo_sim::Scenario as SimScenario;
 
 use crate::scenario::{ExperimentScenario, Fill};
 
-/// Babbling transitions the predictors learn from.
-pub const TRAINING_SAMPLES: usize = 1200;
+/// Babbling transitions the predictors learn from. With 3 000 instead of 1 200 (2 epochs,
+/// the rollout loss), the SPN's rollouts on the held-out babbling at h = 1, 5 and 10 went
+/// from 0.75, 0.75 and 0.81× the linear model's (fitted on the same transitions) to 0.73,
+/// 0.70 and 0.72× on the cable, from 0.76, 0.78 and 0.83× to 0.75, 0.75 and 0.81× on the
+/// loop and from 0.93, 0.88 and 0.90× to 0.91, 0.73 and 0.72× on the sheet
+/// (`shapeservo-experiment rollouts`). Training then took 324, 277 and 177 s on this
+/// 2-core machine, against the 10 minutes an object may take.
+pub const TRAINING_SAMPLES: usize = 3000;
 /// Steps of the SPN's training loss (gpu-predictor's `TrainOptions::rollout_steps`). Ten
 /// measured best through the camera edge at the 90 s budget: on the cable's held-out
 /// babbling, rollouts of 1, 5, 10 and 20 steps came to 0.570, 0.556, 0.640 and 0.677 mm
