@@ -36,10 +36,9 @@ pub const ROLLOUT_STEPS: usize = 10;
 /// [`shapeservo_gpu_predictor::DEFAULT_ARCH`], measured on the sim's own points.
 pub const DEFAULT_ARCH: Arch = Arch::Affine;
 /// Epochs of that training; the better of the two is kept. On this 2-core machine an epoch
-/// of the 10-step loss on the 900 training transitions took 50 s for the loop and 27–31 s
-/// for the sheet (N = 32) in the report's run, and 145–183 s for the cable with tests
-/// running beside it. A count rather than a time, so that a loaded machine trains the same
-/// model.
+/// of the 10-step loss on the 2 400 training transitions took 149–155 s for the cable,
+/// 137–140 s for the loop and 80–86 s for the sheet (N = 32). A count rather than a time,
+/// so that a loaded machine trains the same model.
 pub const TRAINING_EPOCHS: usize = 2;
 /// The seed of that babbling.
 const BABBLING_SEED: u64 = 7;
