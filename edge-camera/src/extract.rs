@@ -406,32 +406,16 @@ impl Extractor {
     /// as the gripper, even where they touch it; an uncoloured occluder that touches the
     /// wrist in the image does.
     fn mark_gripper(&mut self, frame: &RgbdFrame, near: Roi) {
-        self.gripper.data.fill(0);
         let w = self.gripper.width;
+        self.gripper.data.fill(0);
+        for y in near.y0..=near.y1 {
+            let row = y * w + near.x0..=y * w + near.x1;
+            self.gripper.data[row.clone()].copy_from_slice(&self.marker.data[row]);
+        }
         let colour = self.config.occluder.hsv;
         let coloured = |i: usize| colour.is_some_and(|c| c.contains_rgb(frame.rgb[3 * i], frame.rgb[3 * i + 1], frame.rgb[3 * i + 2]));
-        self.stack.clear();
-        for y in near.y0..=near.y1 {
-            for x in near.x0..=near.x1 {
-                let i = y * w + x;
-                if self.marker.data[i] != 0 {
-                    self.gripper.data[i] = 1;
-                    self.stack.push(i);
-                }
-            }
-        }
-        while let Some(i) = self.stack.pop() {
-            let (x, y) = (i % w, i / w);
-            for ny in y.saturating_sub(1).max(near.y0)..=(y + 1).min(near.y1) {
-                for nx in x.saturating_sub(1).max(near.x0)..=(x + 1).min(near.x1) {
-                    let j = ny * w + nx;
-                    if self.gripper.data[j] == 0 && self.occluder.data[j] != 0 && !coloured(j) {
-                        self.gripper.data[j] = 1;
-                        self.stack.push(j);
-                    }
-                }
-            }
-        }
+        let occluder = &self.occluder;
+        self.gripper.grow_into(near, &mut self.stack, |j| occluder.data[j] != 0 && !coloured(j));
     }
 
     fn near_occluder_or_border(&self, p: (usize, usize)) -> bool {

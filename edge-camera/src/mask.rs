@@ -377,18 +377,10 @@ impl Mask {
                 seen[start] = 1;
                 while let Some(p) = stack.pop() {
                     members.push(p);
-                    let (px, py) = (p % w, p / w);
-                    for dy in -1i64..=1 {
-                        for dx in -1i64..=1 {
-                            let (nx, ny) = (px as i64 + dx, py as i64 + dy);
-                            if nx < roi.x0 as i64 || ny < roi.y0 as i64 || nx > roi.x1 as i64 || ny > roi.y1 as i64 {
-                                continue;
-                            }
-                            let q = ny as usize * w + nx as usize;
-                            if self.data[q] != 0 && seen[q] == 0 {
-                                seen[q] = 1;
-                                stack.push(q);
-                            }
+                    for q in neighbours8(p, w, roi) {
+                        if self.data[q] != 0 && seen[q] == 0 {
+                            seen[q] = 1;
+                            stack.push(q);
                         }
                     }
                 }
@@ -403,6 +395,29 @@ impl Mask {
         }
         kept
     }
+
+    /// Grows the set pixels of the mask, 8-connected within `roi`, into every pixel that
+    /// `admit` takes (by index), as far as such pixels connect to them.
+    pub fn grow_into(&mut self, roi: Roi, stack: &mut Vec<usize>, admit: impl Fn(usize) -> bool) {
+        let w = self.width;
+        stack.clear();
+        stack.extend((roi.y0..=roi.y1).flat_map(|y| (roi.x0..=roi.x1).map(move |x| y * w + x)).filter(|&i| self.data[i] != 0));
+        while let Some(p) = stack.pop() {
+            for q in neighbours8(p, w, roi) {
+                if self.data[q] == 0 && admit(q) {
+                    self.data[q] = 1;
+                    stack.push(q);
+                }
+            }
+        }
+    }
+}
+
+/// The indices of pixel `p`'s 8-neighbours that lie within `roi`, in an image `width` wide.
+fn neighbours8(p: usize, width: usize, roi: Roi) -> impl Iterator<Item = usize> {
+    let (x, y) = (p % width, p / width);
+    let xs = x.saturating_sub(1).max(roi.x0)..=(x + 1).min(roi.x1);
+    (y.saturating_sub(1).max(roi.y0)..=(y + 1).min(roi.y1)).flat_map(move |ny| xs.clone().map(move |nx| ny * width + nx)).filter(move |&q| q != p)
 }
 
 /// What one classification pass found.
