@@ -15,7 +15,7 @@
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 use crate::error::CameraError;
-use crate::frame::RgbdFrame;
+use crate::frame::{Intrinsics, RgbdFrame};
 use crate::mask::HsvRange;
 
 /// The marker's centre in `frame` (camera frame, m), for a spherical marker of radius
@@ -45,6 +45,12 @@ pub fn locate_marker(frame: &RgbdFrame, marker: &HsvRange, min_px: usize, marker
             }
         }
     }
+    marker_centre(&frame.intrinsics, &pixels, min_px, marker_radius_m)
+}
+
+/// [`locate_marker`]'s fit, on the marker's pixels already picked out: each `(u, v, z)`
+/// with z its depth, m.
+pub(crate) fn marker_centre(intrinsics: &Intrinsics, pixels: &[(f64, f64, f64)], min_px: usize, marker_radius_m: f64) -> Result<Point3<f64>, CameraError> {
     if pixels.len() < min_px.max(1) {
         return Err(CameraError::Calibration(format!(
             "the marker shows on {} pixels with depth, fewer than {min_px}",
@@ -55,12 +61,12 @@ pub fn locate_marker(frame: &RgbdFrame, marker: &HsvRange, min_px: usize, marker
     let (su, sv) = pixels.iter().fold((0.0, 0.0), |(su, sv), p| (su + p.0, sv + p.1));
     let mut depths: Vec<f64> = pixels.iter().map(|p| p.2).collect();
     depths.sort_by(f64::total_cmp);
-    let surface = frame.intrinsics.deproject(su / n, sv / n, depths[depths.len() / 2]);
+    let surface = intrinsics.deproject(su / n, sv / n, depths[depths.len() / 2]);
     let start = Point3::from(surface.coords + surface.coords.normalize() * (marker_radius_m * std::f64::consts::FRAC_1_SQRT_2));
     if marker_radius_m == 0.0 {
         return Ok(start);
     }
-    let mut points: Vec<Vector3<f64>> = pixels.iter().map(|&(u, v, z)| frame.intrinsics.deproject(u, v, z).coords).collect();
+    let mut points: Vec<Vector3<f64>> = pixels.iter().map(|&(u, v, z)| intrinsics.deproject(u, v, z).coords).collect();
     let first = fit_sphere(&points, marker_radius_m, start.coords);
     let off_surface = |p: &Vector3<f64>| ((p - first).norm() - marker_radius_m).abs();
     let mut distances: Vec<f64> = points.iter().map(off_surface).collect();

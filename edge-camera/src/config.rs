@@ -82,6 +82,11 @@ pub struct ExtractionConfig {
     /// Radius of the marker, a sphere at the gripper point (m): where hand-eye
     /// calibration puts its centre behind the face the camera sees.
     pub marker_radius_m: f64,
+    /// The gripper holds the object at the marker's centre. A sheet sampled at fixed sites
+    /// is then fitted through that point as well as through what is seen: the marker and
+    /// the wrist above it hide the sheet around the grasp from most views, and the planes
+    /// of the sites next to it are otherwise extended from one side of it.
+    pub grasp_at_marker: bool,
     /// Largest image gap bridged between two skeleton fragments.
     pub max_gap_px: f64,
     /// Skeleton fragments shorter than this are dropped.
@@ -127,6 +132,9 @@ impl ExtractionConfig {
             marker: Some(HsvRange::SIM_MARKER),
             min_object_px: 150,
             marker_radius_m: scenario.gripper.marker_radius_m,
+            // The sim's gripper holds a sheet's corner node at the gripper point, the
+            // marker's centre.
+            grasp_at_marker: matches!(scenario.object, ObjectParams::Sheet(_)),
             surface_offset_m,
             ..Self::default()
         }
@@ -148,6 +156,7 @@ impl Default for ExtractionConfig {
             min_object_px: 200,
             min_marker_px: 20,
             marker_radius_m: 0.015,
+            grasp_at_marker: false,
             max_gap_px: 120.0,
             min_fragment_px: 8,
             depth_window_radius_px: 2,

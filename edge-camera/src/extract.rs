@@ -304,7 +304,10 @@ impl Extractor {
                 let marker = anchor.and(stats.marker_roi).map(|r| (r, stats.marker_px));
                 self.contour(frame, roi, anchor, marker, num_points, &mut report)?
             }
-            ShapeSpec::Surface { rows, cols } => self.surface(frame, roi, rows, cols, &mut report)?,
+            ShapeSpec::Surface { rows, cols } => {
+                let grasp = if cfg.grasp_at_marker && self.surface_frame.is_some() { self.grasp_point(frame, near) } else { None };
+                self.surface(frame, roi, rows, cols, grasp, &mut report)?
+            }
         };
         let Some(mut extracted) = result else {
             return Ok(Extraction::Unusable(Unusable::Degenerate));
@@ -416,6 +419,26 @@ impl Extractor {
         let coloured = |i: usize| colour.is_some_and(|c| c.contains_rgb(frame.rgb[3 * i], frame.rgb[3 * i + 1], frame.rgb[3 * i + 2]));
         let occluder = &self.occluder;
         self.gripper.grow_into(near, &mut self.stack, |j| occluder.data[j] != 0 && !coloured(j));
+    }
+
+    /// The gripper point, where the gripper holds the object: the centre of the marker
+    /// sphere fitted to its pixels within `near` that have depth
+    /// ([`crate::calibration::locate_marker`]'s fit). None when fewer than `min_marker_px`
+    /// of them are seen, or they fit no sphere.
+    fn grasp_point(&self, frame: &RgbdFrame, near: Roi) -> Option<Point3<f64>> {
+        let cfg = &self.config;
+        let w = self.marker.width;
+        let mut pixels = Vec::new();
+        for y in near.y0..=near.y1 {
+            for x in near.x0..=near.x1 {
+                let i = y * w + x;
+                let z = f64::from(frame.depth_mm[i]) * frame.depth_scale_m;
+                if self.marker.data[i] != 0 && frame.depth_mm[i] != 0 && (cfg.min_depth_m..=cfg.max_depth_m).contains(&z) {
+                    pixels.push((x as f64, y as f64, z));
+                }
+            }
+        }
+        crate::calibration::marker_centre(&frame.intrinsics, &pixels, cfg.min_marker_px, cfg.marker_radius_m).ok()
     }
 
     fn near_occluder_or_border(&self, p: (usize, usize)) -> bool {
@@ -681,10 +704,11 @@ impl Extractor {
         roi: Roi,
         rows: usize,
         cols: usize,
+        grasp: Option<Point3<f64>>,
         report: &mut OcclusionReport,
     ) -> Result<Option<Extraction>, CameraError> {
         if let Some(sheet) = self.surface_frame {
-            return Ok(Some(self.surface_at_sites(&sheet, frame, roi, rows, cols, report)));
+            return Ok(Some(self.surface_at_sites(&sheet, frame, roi, rows, cols, grasp, report)));
         }
         let cfg = self.config.clone();
         let w = self.object.width;
@@ -800,6 +824,12 @@ impl Extractor {
 
 impl Extractor {
     /// The surface sampled at the fixed sites of `sheet` ([`Extractor::set_surface_frame`]).
+    ///
+    /// `grasp`, the gripper point where the gripper holds the sheet
+    /// ([`ExtractionConfig::grasp_at_marker`]), is one more point of every site's support,
+    /// weighted as the seen points of a disc of the marker's radius around it would be:
+    /// the sheet the marker hides passes through it.
+    #[allow(clippy::too_many_arguments)]
     fn surface_at_sites(
         &mut self,
         sheet: &SurfaceFrame,
@@ -807,6 +837,7 @@ impl Extractor {
         roi: Roi,
         rows: usize,
         cols: usize,
+        grasp: Option<Point3<f64>>,
         report: &mut OcclusionReport,
     ) -> Extraction {
         let w = self.object.width;
@@ -845,10 +876,17 @@ impl Extractor {
         let b = &sheet.extent;
         let spacing = ((b.x_max - b.x_min) / cols as f64).max((b.y_max - b.y_min) / rows as f64);
         let radius = 0.75 * spacing;
+        // The cloud holds one point per 2 × 2 pixels: a disc of the marker's radius at the
+        // grasp's depth would have held π r² of them per (2 z / f)².
+        let anchor = grasp.map(|g| {
+            let footprint = 2.0 * g.z.max(1e-3) / frame.intrinsics.fx;
+            let r = self.config.marker_radius_m;
+            Anchor { point: sheet.to_local(&g), weight: std::f64::consts::PI * r * r / (footprint * footprint) }
+        });
         let mut all = Vec::with_capacity(sites.len());
         let mut self_occluded = Vec::with_capacity(sites.len());
         for site in &sites {
-            let fit = local_height(&cloud, site.x, site.y, radius);
+            let fit = local_height(&cloud, anchor.as_ref(), site.x, site.y, radius);
             let point = sheet.to_camera(&Point3::new(site.x, site.y, fit.map_or(0.0, |f| f.height)));
             let pixel = frame.intrinsics.project(&point);
             // A site at the sheet's own edge is seen on fewer sides and its plane is
@@ -890,6 +928,13 @@ fn any_within(u: f64, v: f64, radius_px: f64, hit: impl Fn(i64, i64) -> bool) ->
     (cv - r..=cv + r).any(|y| (cu - r..=cu + r).any(|x| hit(x, y)))
 }
 
+/// A point the sheet is known to pass through, with the weight of `weight` seen points.
+#[derive(Debug, Clone, Copy)]
+struct Anchor {
+    point: Point3<f64>,
+    weight: f64,
+}
+
 /// A sheet's height at one site.
 #[derive(Debug, Clone, Copy)]
 struct SiteHeight {
@@ -908,7 +953,9 @@ struct SiteHeight {
 /// one frame to the next, with the gripper still). A weak ridge on the slopes keeps a
 /// support that is a thin strip along the sheet's edge from tilting the plane wildly.
 /// `surrounded` counts the points within `radius` only. None with fewer than 6 points.
-fn local_height(cloud: &[Point3<f64>], x: f64, y: f64, radius: f64) -> Option<SiteHeight> {
+/// `anchor`, within the support, enters the fit as its weight's worth of points there,
+/// and counts for neither.
+fn local_height(cloud: &[Point3<f64>], anchor: Option<&Anchor>, x: f64, y: f64, radius: f64) -> Option<SiteHeight> {
     let support = 2.0 * radius;
     let s2 = support * support;
     let r2 = radius * radius;
@@ -934,6 +981,16 @@ fn local_height(cloud: &[Point3<f64>], x: f64, y: f64, radius: f64) -> Option<Si
     const MIN_PER_SIDE: usize = 3;
     if count < 6 {
         return None;
+    }
+    if let Some(anchor) = anchor {
+        let (dx, dy) = (anchor.point.x - x, anchor.point.y - y);
+        let d2 = dx * dx + dy * dy;
+        if d2 < s2 {
+            let wgt = anchor.weight * (1.0 - d2 / s2).powi(2);
+            let a = nalgebra::Vector3::new(1.0, dx, dy);
+            ata += a * a.transpose() * wgt;
+            atb += a * (anchor.point.z * wgt);
+        }
     }
     // Ridge λ = W·(0.05·support)², W the total weight: next to a spread of points of the
     // support's size it is negligible; across a strip it holds the slope near zero.
@@ -1104,12 +1161,40 @@ mod tests {
             .collect();
         // Five seen points just inside the radius.
         cloud.extend(arc(0.97 * radius, [160.0, 170.0, 180.0, 190.0, 200.0]));
-        let before = local_height(&cloud, 0.0, 0.0, radius).expect("a height from the wider support").height;
+        let before = local_height(&cloud, None, 0.0, 0.0, radius).expect("a height from the wider support").height;
         // A sixth.
         cloud.extend(arc(0.97 * radius, [150.0]));
-        let after = local_height(&cloud, 0.0, 0.0, radius).expect("a height with one more point").height;
+        let after = local_height(&cloud, None, 0.0, 0.0, radius).expect("a height with one more point").height;
         let moved = (after - before).abs();
         println!("height {before:.5} m -> {after:.5} m: moved {:.3} mm", moved * 1e3);
         assert!(moved < 2e-4, "one more point moved the site's height by {:.2} mm", moved * 1e3);
+    }
+
+    /// The gripper's silhouette cuts a site's support by more or less from frame to frame
+    /// as the arm moves. On a curved sheet the plane extended over the cut then moves with
+    /// the cut, not with the sheet; the grasp, a point the sheet passes through on the cut
+    /// side, holds it. The anchor weighs what the seen points of a 1.5 cm disc would.
+    #[test]
+    fn the_grasp_holds_a_site_whose_support_the_gripper_cuts() {
+        let radius = 0.05;
+        // The sheet z' = 4·x'², seen every 2 mm within the support, up to the cut at x'.
+        let seen = |cut: f64| -> Vec<Point3<f64>> {
+            (-50..=50)
+                .flat_map(|i| (-50..=50).map(move |j| (0.002 * f64::from(i), 0.002 * f64::from(j))))
+                .filter(|&(x, y)| x < cut && x * x + y * y < 4.0 * radius * radius)
+                .map(|(x, y)| Point3::new(x, y, 4.0 * x * x))
+                .collect()
+        };
+        let grasp = Anchor { point: Point3::new(0.06, 0.0, 4.0 * 0.06 * 0.06), weight: std::f64::consts::PI * 0.015 * 0.015 / (0.002 * 0.002) };
+        let height = |cut: f64, anchor: Option<&Anchor>| local_height(&seen(cut), anchor, 0.0, 0.0, radius).expect("a height").height;
+        // The cut moving from 3 to 1 cm beyond the site.
+        let free = (height(0.03, None) - height(0.01, None)).abs();
+        let held = (height(0.03, Some(&grasp)) - height(0.01, Some(&grasp))).abs();
+        println!("the cut moving 2 cm moved the height {:.2} mm extended, {:.2} mm through the grasp", free * 1e3, held * 1e3);
+        assert!(free > 1e-3, "the extended plane was meant to move with the cut, not {:.2} mm", free * 1e3);
+        assert!(held < 0.5 * free, "through the grasp it moved {:.2} mm, extended {:.2} mm", held * 1e3, free * 1e3);
+        // Outside the support it changes nothing.
+        let far = Anchor { point: Point3::new(0.2, 0.0, 0.0), ..grasp };
+        assert_eq!(height(0.01, Some(&far)), height(0.01, None));
     }
 }

@@ -120,7 +120,7 @@ pub struct TrainingPlan {
 /// ([`babbling_box`]) with smoothly varying velocities within the saturation, each stretch
 /// heading for a point drawn in the box.
 pub fn camera_babbling(scenario: &ExperimentScenario, sim: &SimScenario, samples: usize, seed: u64) -> anyhow::Result<Vec<Sample>> {
-    Ok(babble_through_camera(scenario, sim, samples, seed, false)?.0)
+    camera_babbling_observed(scenario, sim, samples, seed, &mut |_, _, _| Ok(()))
 }
 
 /// [`camera_babbling`], and the camera's noise floor on it: every state it keeps is also
@@ -130,26 +130,64 @@ pub fn camera_babbling(scenario: &ExperimentScenario, sim: &SimScenario, samples
 /// rollout error measured against the camera's points can be below it. Returns the
 /// transitions, the floor (m) and the states it is over.
 pub fn camera_babbling_and_floor(scenario: &ExperimentScenario, sim: &SimScenario, samples: usize, seed: u64) -> anyhow::Result<(Vec<Sample>, f64, usize)> {
-    let (out, twins) = babble_through_camera(scenario, sim, samples, seed, true)?;
-    anyhow::ensure!(!twins.is_empty(), "no state was seen in full twice");
-    Ok((out, twins.iter().sum::<f64>() / twins.len() as f64 / std::f64::consts::SQRT_2, twins.len()))
+    let mut twin = Twin::new(scenario, sim)?;
+    let mut distances = Vec::new();
+    let out = camera_babbling_observed(scenario, sim, samples, seed, &mut |world, seq, o| {
+        if let Some(again) = twin.extract(world, seq)? {
+            distances.push(shapeservo_gpu_predictor::dataset::mean_point_error(&o.points, &again.points));
+        }
+        Ok(())
+    })?;
+    anyhow::ensure!(!distances.is_empty(), "no state was seen in full twice");
+    Ok((out, distances.iter().sum::<f64>() / distances.len() as f64 / std::f64::consts::SQRT_2, distances.len()))
 }
 
-/// [`camera_babbling`]'s walk; with `twin`, also each kept observation's mean per-point
-/// distance to a second extraction of the same state under other depth noise.
-fn babble_through_camera(scenario: &ExperimentScenario, sim: &SimScenario, samples: usize, seed: u64, twin: bool) -> anyhow::Result<(Vec<Sample>, Vec<f64>)> {
+/// The experiments' camera with another depth-noise seed, and its own camera edge: a second,
+/// independent extraction of a state.
+pub struct Twin {
+    camera: shapeservo_sim::Camera,
+    pipeline: shapeservo_edge_camera::node::CameraPipeline,
+}
+
+impl std::fmt::Debug for Twin {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Twin").finish_non_exhaustive()
+    }
+}
+
+impl Twin {
+    pub fn new(scenario: &ExperimentScenario, sim: &SimScenario) -> anyhow::Result<Self> {
+        let other = SimScenario { seed: sim.seed ^ 0x9E37_79B9_7F4A_7C15, ..sim.clone() };
+        let config = crate::setup::camera_config(scenario.object, sim)?;
+        Ok(Self { camera: shapeservo_sim::Camera::new(&other)?, pipeline: shapeservo_edge_camera::node::CameraPipeline::new(&config)? })
+    }
+
+    /// `world` with no occluder, rendered and extracted as frame `seq`; None unless it is
+    /// seen in full.
+    pub fn extract(&mut self, world: &shapeservo_sim::World, seq: u64) -> anyhow::Result<Option<shapeservo_protocol::Observation>> {
+        let (frame, _) = shapeservo_edge_camera::node::render_world(&mut self.camera, world, &shapeservo_sim::OccluderState::absent(), seq)?;
+        Ok(self.pipeline.process(seq, &frame).ok().filter(seen_in_full))
+    }
+}
+
+fn seen_in_full(o: &shapeservo_protocol::Observation) -> bool {
+    o.usable && o.filled_from == shapeservo_protocol::FilledFrom::None
+}
+
+/// [`camera_babbling`]'s walk, calling `observe` with the world, the frame's sequence number
+/// and the observation of every frame seen in full.
+pub fn camera_babbling_observed(
+    scenario: &ExperimentScenario,
+    sim: &SimScenario,
+    samples: usize,
+    seed: u64,
+    observe: &mut dyn FnMut(&shapeservo_sim::World, u64, &shapeservo_protocol::Observation) -> anyhow::Result<()>,
+) -> anyhow::Result<Vec<Sample>> {
     use shapeservo_edge_camera::FrameSource;
     let mut source = shapeservo_edge_camera::SimSource::new(sim, crate::setup::PERIOD_S, None)?;
     source.set_occluder(Some(shapeservo_sim::OccluderState::absent()));
     let config = crate::setup::camera_config(scenario.object, sim)?;
     let mut camera = shapeservo_edge_camera::node::CameraPipeline::new(&config)?;
-    // The same camera with another noise seed, and its own pipeline.
-    let mut twin = if twin {
-        let other = SimScenario { seed: sim.seed ^ 0x9E37_79B9_7F4A_7C15, ..sim.clone() };
-        Some((shapeservo_sim::Camera::new(&other)?, shapeservo_edge_camera::node::CameraPipeline::new(&config)?, Vec::new()))
-    } else {
-        None
-    };
     let (low, high) = babbling_box(scenario, source.world().gripper_position().coords);
     let mut rng = shapeservo_sim::SplitMix::new(seed);
     let mut u = nalgebra::Vector3::<f64>::zeros();
@@ -158,18 +196,14 @@ fn babble_through_camera(scenario: &ExperimentScenario, sim: &SimScenario, sampl
     // The last observation seen in full: its points, the gripper position and the velocity sent.
     let mut previous: Option<PredictInput> = None;
     let mut seq = 0;
-    let seen_in_full = |o: &shapeservo_protocol::Observation| o.usable && o.filled_from == shapeservo_protocol::FilledFrom::None;
     while out.len() < samples {
         seq += 1;
         anyhow::ensure!(seq < 4 * samples as u64 + 100, "too few clear frames while babbling ({} of {samples})", out.len());
         let frame = source.next_frame()?.context("the sim source ended")?;
         let r = source.world().gripper_position();
         let obs = camera.process(seq, &frame).ok().filter(seen_in_full);
-        if let (Some((other, pipeline, distances)), Some(o)) = (twin.as_mut(), obs.as_ref()) {
-            let (again, _) = shapeservo_edge_camera::node::render_world(other, source.world(), &shapeservo_sim::OccluderState::absent(), seq)?;
-            if let Some(a) = pipeline.process(seq, &again).ok().filter(seen_in_full) {
-                distances.push(shapeservo_gpu_predictor::dataset::mean_point_error(&o.points, &a.points));
-            }
+        if let Some(o) = obs.as_ref() {
+            observe(source.world(), seq, o)?;
         }
         if let (Some(input), Some(o)) = (previous.take(), obs.as_ref()) {
             out.push(Sample { input, c_next: o.points.clone() });
@@ -190,7 +224,7 @@ fn babble_through_camera(scenario: &ExperimentScenario, sim: &SimScenario, sampl
         }
         source.set_velocity(u);
     }
-    Ok((out, twin.map(|t| t.2).unwrap_or_default()))
+    Ok(out)
 }
 
 /// Ticks of one stretch of the babbling towards its goal: 4 s, 4 cm at full speed.
