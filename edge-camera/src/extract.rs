@@ -148,6 +148,12 @@ pub enum Extraction {
     Unusable(Unusable),
 }
 
+/// Changes whenever a change to the extraction changes what it makes of a frame, so that
+/// what is cached under the camera edge's configuration (trained models) is not reused
+/// across it. 2: sheets fitted through the gripper point, and sites hidden by the share of
+/// their support an occluder covers.
+pub const EXTRACTION_REVISION: u32 = 2;
+
 /// The largest closing radius used to bridge a cut under the gripper marker.
 const MAX_MARKER_BRIDGE_PX: usize = 40;
 
@@ -283,6 +289,12 @@ impl Extractor {
         // by the adjacency distance (gaps lie inside the box already).
         let adjacency = cfg.occluder.adjacency_px;
         let near = roi.grown(2 * adjacency + 2, w, h);
+        // At fixed sites, an occluder over a part of the sheet that no seen pixel reaches
+        // still hides the sites there.
+        let near = match (&cfg.shape, &self.surface_frame) {
+            (ShapeSpec::Surface { rows, cols }, Some(sheet)) => sites_box(sheet, *rows, *cols, frame, w, h).map_or(near, |b| near.union(b)),
+            _ => near,
+        };
         clear_outside(&mut self.occluder, stats.occluder_roi, near);
         self.mark_depth_occluders(frame, near);
         let occluder_px = count_in(&self.occluder, near);
@@ -876,6 +888,7 @@ impl Extractor {
         let b = &sheet.extent;
         let spacing = ((b.x_max - b.x_min) / cols as f64).max((b.y_max - b.y_min) / rows as f64);
         let radius = 0.75 * spacing;
+        let covered = self.covered_by_occluders(sheet, frame, &cloud, 0.5 * spacing);
         // The cloud holds one point per 2 × 2 pixels: a disc of the marker's radius at the
         // grasp's depth would have held π r² of them per (2 z / f)².
         let anchor = grasp.map(|g| {
@@ -898,6 +911,8 @@ impl Extractor {
             // the next clear view itself, Exp3's CM3).
             let px_per_m = frame.intrinsics.fx / point.z.max(1e-3);
             let clear_of_occluder = pixel.is_some_and(|(u, v)| !self.external_within(u, v, SITE_CLEARANCE * spacing * px_per_m));
+            let covered_weight = support_weight(&covered, site.x, site.y, radius);
+            let clear_of_occluder = clear_of_occluder && fit.is_some_and(|f| covered_weight <= MAX_COVERED_SHARE * (covered_weight + f.weight));
             let visible = clear_of_occluder
                 && fit.is_some_and(|f| f.surrounded || pixel.is_some_and(|(u, v)| !self.occluder_within(u, v, 0.25 * spacing * px_per_m)));
             self_occluded.push(!visible && clear_of_occluder);
@@ -910,6 +925,80 @@ impl Extractor {
         Extraction::Usable(shape)
     }
 }
+
+impl Extractor {
+    /// Where occluders other than the gripper hide the sheet of `sheet`: the points, in the
+    /// sheet's frame, where the rays of their pixels (every second pixel of every second
+    /// row, as the seen cloud) meet the plane at the seen cloud's median height, within
+    /// `margin` of the sheet's extent.
+    fn covered_by_occluders(&self, sheet: &SurfaceFrame, frame: &RgbdFrame, cloud: &[Point3<f64>], margin: f64) -> Vec<Point3<f64>> {
+        let mut heights: Vec<f64> = cloud.iter().map(|p| p.z).collect();
+        if heights.is_empty() {
+            return Vec::new();
+        }
+        let mid = heights.len() / 2;
+        let height = *heights.select_nth_unstable_by(mid, f64::total_cmp).1;
+        let eye = sheet.to_local(&Point3::origin());
+        let b = &sheet.extent;
+        let (w, h) = (self.occluder.width, self.occluder.height);
+        let mut out = Vec::new();
+        for y in (0..h).step_by(2) {
+            for x in (0..w).step_by(2) {
+                if self.occluder.data[y * w + x] == 0 || self.gripper.data[y * w + x] != 0 {
+                    continue;
+                }
+                let ray = sheet.to_local(&frame.intrinsics.deproject(x as f64, y as f64, 1.0)) - eye;
+                let t = (height - eye.z) / ray.z;
+                if !(t.is_finite() && t > 0.0) {
+                    continue;
+                }
+                let p = eye + ray * t;
+                if p.x > b.x_min - margin && p.x < b.x_max + margin && p.y > b.y_min - margin && p.y < b.y_max + margin {
+                    out.push(p);
+                }
+            }
+        }
+        out
+    }
+}
+
+/// The pixels of the `rows × cols` sites of `sheet` in its own plane, grown by their
+/// planes' support (1.5 site spacings at the nearest site's depth); None when none is in
+/// front of the camera.
+fn sites_box(sheet: &SurfaceFrame, rows: usize, cols: usize, frame: &RgbdFrame, width: usize, height: usize) -> Option<Roi> {
+    let b = &sheet.extent;
+    let spacing = ((b.x_max - b.x_min) / cols as f64).max((b.y_max - b.y_min) / rows as f64);
+    let (mut lo, mut hi, mut nearest) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2], f64::INFINITY);
+    for site in sheet.sites(rows, cols) {
+        let p = sheet.to_camera(&site);
+        let Some((u, v)) = frame.intrinsics.project(&p) else { continue };
+        lo = [lo[0].min(u), lo[1].min(v)];
+        hi = [hi[0].max(u), hi[1].max(v)];
+        nearest = nearest.min(p.z);
+    }
+    if !nearest.is_finite() {
+        return None;
+    }
+    let grow = 1.5 * spacing * frame.intrinsics.fx / nearest.max(1e-3);
+    let clamp = |v: f64, max: usize| v.clamp(0.0, (max - 1) as f64) as usize;
+    Some(Roi { x0: clamp(lo[0] - grow, width), y0: clamp(lo[1] - grow, height), x1: clamp(hi[0] + grow, width), y1: clamp(hi[1] + grow, height) })
+}
+
+/// The weight [`local_height`] gives `points` around (x, y).
+fn support_weight(points: &[Point3<f64>], x: f64, y: f64, radius: f64) -> f64 {
+    let s2 = 4.0 * radius * radius;
+    points
+        .iter()
+        .map(|p| {
+            let d2 = (p.x - x).powi(2) + (p.y - y).powi(2);
+            if d2 < s2 { (1.0 - d2 / s2).powi(2) } else { 0.0 }
+        })
+        .sum()
+}
+
+/// A site whose support an occluder other than the gripper covers by more than this share
+/// of its weight is hidden: the plane is fitted to what is left of it.
+const MAX_COVERED_SHARE: f64 = 0.3;
 
 /// How far from a site, in site spacings, an occluder other than the gripper hides it. In
 /// Exp3's CM3 filled with the next clear view itself (seeds 1–5, with the camera edge's
@@ -939,6 +1028,8 @@ struct Anchor {
 #[derive(Debug, Clone, Copy)]
 struct SiteHeight {
     height: f64,
+    /// The seen points' total weight in the fit.
+    weight: f64,
     /// Seen points lie around the site on at least three of its four sides: the height is
     /// interpolated, not extended past the seen part.
     surrounded: bool,
@@ -982,6 +1073,7 @@ fn local_height(cloud: &[Point3<f64>], anchor: Option<&Anchor>, x: f64, y: f64, 
     if count < 6 {
         return None;
     }
+    let weight = ata[(0, 0)];
     if let Some(anchor) = anchor {
         let (dx, dy) = (anchor.point.x - x, anchor.point.y - y);
         let d2 = dx * dx + dy * dy;
@@ -999,7 +1091,7 @@ fn local_height(cloud: &[Point3<f64>], anchor: Option<&Anchor>, x: f64, y: f64, 
     ata[(2, 2)] += ridge;
     let surrounded = quadrants.iter().filter(|&&q| q >= MIN_PER_SIDE).count() >= 3;
     let solution = ata.cholesky()?.solve(&atb);
-    solution[0].is_finite().then_some(SiteHeight { height: solution[0], surrounded })
+    solution[0].is_finite().then_some(SiteHeight { height: solution[0], weight, surrounded })
 }
 
 /// For each index, the smaller of the nearest set values (not `u16::MAX`)

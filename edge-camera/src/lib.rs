@@ -27,6 +27,7 @@ pub mod tune;
 pub use config::{ExtractionConfig, OccluderConfig, ShapeSpec};
 pub use error::CameraError;
 pub use extract::{
+    EXTRACTION_REVISION,
     ExtractedShape, Extraction, Extractor, ObservedRun, OcclusionReport, RegistrationInput, ShapeKind, StartAnchor, Unusable,
 };
 pub use frame::{Distortion, FrameMeta, FrameSource, Intrinsics, RgbdFrame, ThreadedSource};

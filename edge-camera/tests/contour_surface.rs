@@ -248,6 +248,51 @@ fn a_sheet_frame_samples_the_sheet_at_fixed_sites_and_hides_those_under_an_occlu
     assert!(mean > 2e-3, "snapped sites {:.2} mm from where they were measured", mean * 1e3);
 }
 
+/// An occluder more than half a site spacing from a site may still cover much of the
+/// support its plane is fitted to, where the sheet's own edge has cut it already: the site
+/// is hidden once the occluder covers more than the camera edge's share of the support's
+/// weight, and stays seen when the occluder only grazes the support's rim.
+#[test]
+fn a_site_whose_support_an_occluder_mostly_covers_is_hidden() {
+    let (_, extract) = sheet_at_sites();
+    let mut scene = Scene::new();
+    scene.quad(sheet_corners(), RED, object_depth);
+    let clear = extract(&scene);
+    // The corner site of row 0, seen on one quarter of its support, and the site spacing
+    // in pixels: the larger of the two, as the camera edge takes it (across the rows here).
+    let site = 0;
+    let spacing = (clear.pixels[site + 8][1] - clear.pixels[site][1]).abs().max(clear.pixels[site + 1][0] - clear.pixels[site][0]);
+    let x = clear.pixels[site][0];
+    let mut grazing = Scene::new();
+    grazing.quad(sheet_corners(), RED, object_depth);
+    grazing.rect((x + 1.35 * spacing) as i64, 100, (x + 1.5 * spacing) as i64, 400, BROWN, 0.6);
+    let grazed = extract(&grazing);
+    assert!(grazed.visible[site], "an occluder at the rim of site {site}'s support hid it");
+    scene.rect((x + 0.7 * spacing) as i64, 100, (x + 2.0 * spacing) as i64, 400, BROWN, 0.6);
+    let covered = extract(&scene);
+    assert!(!covered.visible[site], "site {site}, its support covered from 0.7 spacings out, is seen");
+    assert!(!covered.self_occluded[site], "site {site} is hidden by an occluder, not by the gripper");
+    // The far side is still seen.
+    assert!((0..4).all(|row| covered.visible[8 * row + 7]), "sites beyond the support were hidden");
+}
+
+/// An occluder over one end of the sheet leaves the seen sheet's box short of the sites
+/// there; they are hidden all the same, not extended from the seen part as if seen.
+#[test]
+fn sites_under_an_occluder_past_the_seen_sheet_are_hidden() {
+    let (_, extract) = sheet_at_sites();
+    let mut scene = Scene::new();
+    scene.quad(sheet_corners(), RED, object_depth);
+    scene.rect(334, 100, 470, 400, BROWN, 0.6);
+    let covered = extract(&scene);
+    for (i, px) in covered.pixels.iter().enumerate() {
+        if px[0] > 334.0 {
+            assert!(!covered.visible[i], "site {i} at {px:?} is under the occluder");
+        }
+    }
+    assert!(covered.visible[0] && covered.visible[8], "sites far from the occluder were hidden");
+}
+
 /// The robot's own gripper over a corner of the sheet (its marker, and the dark wrist above
 /// it that only its depth marks as an occluder) hides sites that are self-occluded: nothing
 /// else covers them, and they may be interpolated from their seen neighbours. A coloured
