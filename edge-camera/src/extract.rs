@@ -885,8 +885,7 @@ impl Extractor {
             }
         }
         let sites = sheet.sites(rows, cols);
-        let b = &sheet.extent;
-        let spacing = ((b.x_max - b.x_min) / cols as f64).max((b.y_max - b.y_min) / rows as f64);
+        let spacing = site_spacing(sheet, rows, cols);
         let radius = 0.75 * spacing;
         let covered = self.covered_by_occluders(sheet, frame, &cloud, 0.5 * spacing);
         // The cloud holds one point per 2 × 2 pixels: a disc of the marker's radius at the
@@ -966,8 +965,7 @@ impl Extractor {
 /// planes' support (1.5 site spacings at the nearest site's depth); None when none is in
 /// front of the camera.
 fn sites_box(sheet: &SurfaceFrame, rows: usize, cols: usize, frame: &RgbdFrame, width: usize, height: usize) -> Option<Roi> {
-    let b = &sheet.extent;
-    let spacing = ((b.x_max - b.x_min) / cols as f64).max((b.y_max - b.y_min) / rows as f64);
+    let spacing = site_spacing(sheet, rows, cols);
     let (mut lo, mut hi, mut nearest) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2], f64::INFINITY);
     for site in sheet.sites(rows, cols) {
         let p = sheet.to_camera(&site);
@@ -984,20 +982,35 @@ fn sites_box(sheet: &SurfaceFrame, rows: usize, cols: usize, frame: &RgbdFrame, 
     Some(Roi { x0: clamp(lo[0] - grow, width), y0: clamp(lo[1] - grow, height), x1: clamp(hi[0] + grow, width), y1: clamp(hi[1] + grow, height) })
 }
 
+/// The larger of the spacings of the `rows × cols` sites of `sheet` along its two axes, m.
+fn site_spacing(sheet: &SurfaceFrame, rows: usize, cols: usize) -> f64 {
+    let b = &sheet.extent;
+    ((b.x_max - b.x_min) / cols as f64).max((b.y_max - b.y_min) / rows as f64)
+}
+
+/// The weight of a point at squared distance `d2` in a support of squared radius `s2`:
+/// (1 − d²/s²)², falling to zero with zero slope at its edge.
+fn support_kernel(d2: f64, s2: f64) -> f64 {
+    if d2 < s2 { (1.0 - d2 / s2).powi(2) } else { 0.0 }
+}
+
 /// The weight [`local_height`] gives `points` around (x, y).
 fn support_weight(points: &[Point3<f64>], x: f64, y: f64, radius: f64) -> f64 {
     let s2 = 4.0 * radius * radius;
-    points
-        .iter()
-        .map(|p| {
-            let d2 = (p.x - x).powi(2) + (p.y - y).powi(2);
-            if d2 < s2 { (1.0 - d2 / s2).powi(2) } else { 0.0 }
-        })
-        .sum()
+    points.iter().map(|p| support_kernel((p.x - x).powi(2) + (p.y - y).powi(2), s2)).sum()
 }
 
 /// A site whose support an occluder other than the gripper covers by more than this share
-/// of its weight is hidden: the plane is fitted to what is left of it.
+/// of its weight is hidden: the plane is fitted to what is left of it. On a sheet seen
+/// whole around the site, a straight-edged occluder covers this much only within 0.3 site
+/// spacings, which [`SITE_CLEARANCE`] hides already; at the sheet's edge, where the support
+/// is cut by half or more, it hides sites the clearance left seen. Without it, in Exp3's
+/// CM3 (seeds 1–5), seen sites beside the grasp corner came out up to 13 mm off the clear
+/// view's under the occluder, the SPN's predictions from them drifted, and its runs took
+/// 60.2 ticks on average against the clear view's 32; with 0.5, 0.3 and 0.15 they took
+/// 52.8, 33.4 and 33.2 (filled with the next clear view itself: 53.2 without, then 46.2,
+/// 32.6 and 32.6; `shapeservo-experiment paper --object sheet --method cm3 --seed S --fill
+/// F`, built with each value).
 const MAX_COVERED_SHARE: f64 = 0.3;
 
 /// How far from a site, in site spacings, an occluder other than the gripper hides it. In
@@ -1060,7 +1073,7 @@ fn local_height(cloud: &[Point3<f64>], anchor: Option<&Anchor>, x: f64, y: f64, 
         if d2 >= s2 {
             continue;
         }
-        let wgt = (1.0 - d2 / s2).powi(2);
+        let wgt = support_kernel(d2, s2);
         let a = nalgebra::Vector3::new(1.0, dx, dy);
         ata += a * a.transpose() * wgt;
         atb += a * (p.z * wgt);
@@ -1078,7 +1091,7 @@ fn local_height(cloud: &[Point3<f64>], anchor: Option<&Anchor>, x: f64, y: f64, 
         let (dx, dy) = (anchor.point.x - x, anchor.point.y - y);
         let d2 = dx * dx + dy * dy;
         if d2 < s2 {
-            let wgt = anchor.weight * (1.0 - d2 / s2).powi(2);
+            let wgt = anchor.weight * support_kernel(d2, s2);
             let a = nalgebra::Vector3::new(1.0, dx, dy);
             ata += a * a.transpose() * wgt;
             atb += a * (anchor.point.z * wgt);
