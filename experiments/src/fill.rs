@@ -165,7 +165,7 @@ impl Twin {
     /// `world` with no occluder, rendered and extracted as frame `seq`; None unless it is
     /// seen in full.
     pub fn extract(&mut self, world: &shapeservo_sim::World, seq: u64) -> anyhow::Result<Option<shapeservo_protocol::Observation>> {
-        let (frame, _) = shapeservo_edge_camera::node::render_world(&mut self.camera, world, &shapeservo_sim::OccluderState::absent(), seq)?;
+        let (frame, _) = shapeservo_edge_camera::node::render_world(&self.camera, world, &shapeservo_sim::OccluderState::absent(), seq)?;
         Ok(self.pipeline.process(seq, &frame).ok().filter(seen_in_full))
     }
 }
