@@ -267,8 +267,8 @@ fn babbling(scenario: &ExperimentScenario, sim: &SimScenario) -> anyhow::Result<
 /// The cached SPN's file name: the object, the scales, the architecture, and a content
 /// hash of everything that decides the model: the sim world and the camera edge's
 /// configuration it was trained through, and the extraction's revision (so that a change
-/// to either, such as how the camera samples a sheet, trains a new model), the architecture, the number of
-/// transitions, the seeds and the training settings.
+/// to any of them, such as how the camera samples a sheet, trains a new model), the
+/// architecture, the number of transitions, the seeds and the training settings.
 fn cache_name(s: &ExperimentScenario, sim: &SimScenario, plan: &TrainingPlan) -> anyhow::Result<String> {
     let camera = crate::setup::camera_config(s.object, sim)?;
     let mut sim = sim.clone();
@@ -276,7 +276,8 @@ fn cache_name(s: &ExperimentScenario, sim: &SimScenario, plan: &TrainingPlan) ->
     sim.name.clear();
     sim.seed = 0;
     let o = training_options(plan);
-    // The babbling's box, as offsets from the start: the target and the margin.
+    // The babbling's box, as offsets from the start (the target and the margin), and the
+    // extraction's revision.
     let recipe = (
         (s.target_offset(), s.workspace_margin_m, shapeservo_edge_camera::EXTRACTION_REVISION),
         plan.arch.name(),
