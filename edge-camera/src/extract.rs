@@ -318,7 +318,7 @@ impl Extractor {
             }
             ShapeSpec::Surface { rows, cols } => {
                 let grasp = if cfg.grasp_at_marker && self.surface_frame.is_some() { self.grasp_point(frame, near) } else { None };
-                self.surface(frame, roi, rows, cols, grasp, &mut report)?
+                self.surface(frame, roi, near, rows, cols, grasp, &mut report)?
             }
         };
         let Some(mut extracted) = result else {
@@ -710,17 +710,19 @@ impl Extractor {
         best.filter(|b| b.1 > 0).map(|b| b.0)
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn surface(
         &mut self,
         frame: &RgbdFrame,
         roi: Roi,
+        near: Roi,
         rows: usize,
         cols: usize,
         grasp: Option<Point3<f64>>,
         report: &mut OcclusionReport,
     ) -> Result<Option<Extraction>, CameraError> {
         if let Some(sheet) = self.surface_frame {
-            return Ok(Some(self.surface_at_sites(&sheet, frame, roi, rows, cols, grasp, report)));
+            return Ok(Some(self.surface_at_sites(&sheet, frame, roi, near, rows, cols, grasp, report)));
         }
         let cfg = self.config.clone();
         let w = self.object.width;
@@ -847,6 +849,7 @@ impl Extractor {
         sheet: &SurfaceFrame,
         frame: &RgbdFrame,
         roi: Roi,
+        near: Roi,
         rows: usize,
         cols: usize,
         grasp: Option<Point3<f64>>,
@@ -887,7 +890,7 @@ impl Extractor {
         let sites = sheet.sites(rows, cols);
         let spacing = site_spacing(sheet, rows, cols);
         let radius = 0.75 * spacing;
-        let covered = self.covered_by_occluders(sheet, frame, &cloud, 0.5 * spacing);
+        let covered = self.covered_by_occluders(sheet, frame, near, &cloud, 0.5 * spacing);
         // The cloud holds one point per 2 × 2 pixels: a disc of the marker's radius at the
         // grasp's depth would have held π r² of them per (2 z / f)².
         let anchor = grasp.map(|g| {
@@ -929,8 +932,8 @@ impl Extractor {
     /// Where occluders other than the gripper hide the sheet of `sheet`: the points, in the
     /// sheet's frame, where the rays of their pixels (every second pixel of every second
     /// row, as the seen cloud) meet the plane at the seen cloud's median height, within
-    /// `margin` of the sheet's extent.
-    fn covered_by_occluders(&self, sheet: &SurfaceFrame, frame: &RgbdFrame, cloud: &[Point3<f64>], margin: f64) -> Vec<Point3<f64>> {
+    /// `margin` of the sheet's extent. The occluder mask is empty outside `near`.
+    fn covered_by_occluders(&self, sheet: &SurfaceFrame, frame: &RgbdFrame, near: Roi, cloud: &[Point3<f64>], margin: f64) -> Vec<Point3<f64>> {
         let mut heights: Vec<f64> = cloud.iter().map(|p| p.z).collect();
         if heights.is_empty() {
             return Vec::new();
@@ -939,10 +942,11 @@ impl Extractor {
         let height = *heights.select_nth_unstable_by(mid, f64::total_cmp).1;
         let eye = sheet.to_local(&Point3::origin());
         let b = &sheet.extent;
-        let (w, h) = (self.occluder.width, self.occluder.height);
+        let w = self.occluder.width;
+        let even = |a: usize| a + (a & 1);
         let mut out = Vec::new();
-        for y in (0..h).step_by(2) {
-            for x in (0..w).step_by(2) {
+        for y in (even(near.y0)..=near.y1).step_by(2) {
+            for x in (even(near.x0)..=near.x1).step_by(2) {
                 if self.occluder.data[y * w + x] == 0 || self.gripper.data[y * w + x] != 0 {
                     continue;
                 }
