@@ -35,11 +35,13 @@ pub const ROLLOUT_STEPS: usize = 10;
 /// 0.83, 0.88 and 3.40 in the report (experiments/README.md, "Fill"). `shapeservo train` keeps gpu-predictor's
 /// [`shapeservo_gpu_predictor::DEFAULT_ARCH`], measured on the sim's own points.
 pub const DEFAULT_ARCH: Arch = Arch::Affine;
-/// Epochs of that training; the better of the two is kept. On this 2-core machine an epoch
-/// of the 10-step loss on the 2 400 training transitions took 149–155 s for the cable,
-/// 137–140 s for the loop and 80–86 s for the sheet (N = 32). A count rather than a time,
-/// so that a loaded machine trains the same model.
-pub const TRAINING_EPOCHS: usize = 2;
+/// Epochs of that training; the best is kept. With the learning rate lowered along a half
+/// cosine over them and the batch-norm statistics re-estimated before each validation
+/// ([`training_options`]), 3 epochs took 282, 308 and 132 s on this 2-core machine for the
+/// cable, the loop and the sheet (one epoch of the 10-step loss on the 2 400 training
+/// transitions: 69–97, 85–104 and 39–41 s), against the 10 minutes an object may take. A
+/// count rather than a time, so that a loaded machine trains the same model.
+pub const TRAINING_EPOCHS: usize = 3;
 /// The seed of that babbling.
 const BABBLING_SEED: u64 = 7;
 
@@ -283,7 +285,7 @@ fn cache_name(s: &ExperimentScenario, sim: &SimScenario, plan: &TrainingPlan) ->
         plan.arch.name(),
         TRAINING_SAMPLES,
         BABBLING_SEED,
-        (o.seed, o.batch_size, o.learning_rate, o.max_epochs, o.patience, o.plateau_epochs, o.max_seconds, o.zeta_mre),
+        (o.seed, o.batch_size, o.learning_rate, o.max_epochs, o.patience, o.plateau_epochs, o.max_seconds, o.zeta_mre, o.cosine_decay, o.recalibrate_batch_norm),
     );
     // A rollout loss joins the key; one step is left out, so that the caches of one-step
     // models keep their names.
@@ -329,6 +331,17 @@ pub fn prepare(scenario: &ExperimentScenario, sim: &SimScenario, plan: &Training
 /// How the experiments train an SPN. Small batches and a larger step than §VII-E's
 /// (500, 1e-4): on 1 200 transitions the paper's setting makes two steps per epoch and
 /// does not beat "no change" in minutes (gpu-predictor's `shapeservo-train --help`).
+///
+/// The batch-norm statistics are re-estimated before each validation: with the rollout
+/// loss and batches of 32, those the steps left are an average over the last few batches'
+/// recorded and predicted shapes, and the sheet's validation loss then jumped from epoch to
+/// epoch (16.5, 13.9, 19.3, 15.6 and 14.6 over 5 epochs, against 16.4, 15.5, 11.7, 10.4
+/// and 9.9 re-estimated). On the held-out babbling (`shapeservo-experiment rollouts`,
+/// seed 99), its SPN's rollouts at h = 1, 5 and 10 came to 0.81, 0.58 and 0.59× the linear
+/// model's without, and 0.73, 0.35 and 0.31× with it (5 epochs, the cosine decay both
+/// times). The cosine decay ends the training at a small step: on the loop (3 epochs,
+/// without the re-estimate) 0.76, 0.73 and 0.78× against 0.76, 0.75 and 0.81× at a fixed
+/// rate (experiments/README.md, "Fill").
 fn training_options(plan: &TrainingPlan) -> TrainOptions {
     TrainOptions {
         batch_size: 32,
@@ -336,6 +349,8 @@ fn training_options(plan: &TrainingPlan) -> TrainOptions {
         max_epochs: plan.epochs,
         patience: 15,
         plateau_epochs: Some(5),
+        cosine_decay: true,
+        recalibrate_batch_norm: true,
         max_seconds: plan.seconds,
         rollout_steps: plan.rollout_steps,
         progress: plan.progress,

@@ -12,6 +12,10 @@ use crate::config::{
     DISCRIMINATOR_WIDTHS, INPUT_CHANNELS,
 };
 
+/// The weight of a batch's statistics in the batch-norm running averages (PyTorch's
+/// default, which `python/spn.py` keeps).
+pub(crate) const BATCH_NORM_MOMENTUM: f64 = 0.1;
+
 /// A point-wise MLP of 1×1 convolutions with batch norm and ReLU after each layer.
 #[derive(Debug)]
 struct PointMlp {
@@ -26,7 +30,8 @@ impl PointMlp {
         let mut c_in = in_channels;
         for (i, &w) in widths.iter().enumerate() {
             convs.push(nn::conv1d(p / format!("conv{i}"), c_in, w, 1, Default::default()));
-            norms.push(nn::batch_norm1d(p / format!("bn{i}"), w, Default::default()));
+            let config = nn::BatchNormConfig { momentum: BATCH_NORM_MOMENTUM, ..Default::default() };
+            norms.push(nn::batch_norm1d(p / format!("bn{i}"), w, config));
             c_in = w;
         }
         Self { convs, norms }

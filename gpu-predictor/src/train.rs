@@ -14,7 +14,7 @@ use crate::dataset::{
 };
 use crate::eval::{AffineModel, LinearJacobian};
 use crate::error::{PredictorError, Result};
-use crate::model::{Discriminator, SpnNet};
+use crate::model::{Discriminator, SpnNet, BATCH_NORM_MOMENTUM};
 use crate::package::{encode_weights, Canary, ModelPackage, PackageMetadata, TrainingSummary, FORMAT_VERSION};
 use crate::predictor::Predictor;
 
@@ -35,8 +35,16 @@ pub struct TrainOptions {
     /// Halve the learning rate after this many epochs without a better validation loss
     /// (a plateau schedule); `None` keeps it fixed.
     pub plateau_epochs: Option<usize>,
-    /// After training, re-estimate the batch-norm running statistics of the kept epoch's
-    /// weights over the training split (in the network's training mode, without a step).
+    /// Lower the learning rate batch by batch along a half cosine, from `learning_rate` at
+    /// the first batch to nothing after `max_epochs` epochs (with a plateau schedule, of
+    /// the rate that schedule has reached). A training that runs every epoch then ends at
+    /// a small step, where a fixed one keeps its last epoch as noisy as its first.
+    pub cosine_decay: bool,
+    /// Before each epoch's validation, re-estimate the batch-norm running statistics over
+    /// the training split (in the network's training mode, without a step), so that the
+    /// validation loss, the epoch it keeps and the package all use them. Without it they are
+    /// what the training's own steps left: with a rollout loss, the last few batches' mix of
+    /// recorded and predicted shapes.
     pub recalibrate_batch_norm: bool,
     /// Steps of the loss. 1 is eq. (57): the error of one-step predictions. H > 1 feeds
     /// each prediction back as the next step's shape, along H consecutive transitions
@@ -60,6 +68,7 @@ impl Default for TrainOptions {
             validation_fraction: 0.2,
             max_seconds: None,
             plateau_epochs: None,
+            cosine_decay: false,
             recalibrate_batch_norm: false,
             rollout_steps: 1,
             progress: false,
@@ -91,6 +100,12 @@ impl TrainOptions {
 
 /// The longest rollout loss [`TrainOptions::rollout_steps`] takes.
 pub const MAX_ROLLOUT_STEPS: usize = 50;
+
+/// The share of the learning rate a half-cosine decay keeps after `progress` (0..1) of the
+/// training: 1 at the start, 0 at the end.
+fn cosine_factor(progress: f64) -> f64 {
+    0.5 * (1.0 + (std::f64::consts::PI * progress.clamp(0.0, 1.0)).cos())
+}
 
 /// eq. (57): ‖ĉ_{k+1} − c̄_{k+1}‖ per sample, averaged over the batch. The small
 /// epsilon keeps the gradient of the norm finite at a perfect prediction.
@@ -282,6 +297,8 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
     let mut best: Option<(f64, usize, Vec<u8>)> = None;
     let mut learning_rate = options.learning_rate;
     let mut since_lr_change = 0usize;
+    let total_batches = (options.max_epochs as u64 * batches_per_epoch).max(1) as f64;
+    let mut batches_done = 0u64;
     for epoch in 0..options.max_epochs {
         let epoch_started = Instant::now();
         let perm = tr.starts.index_select(0, &Tensor::randperm(n_train, (Kind::Int64, device)));
@@ -296,6 +313,12 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
             }
             let idx = perm.narrow(0, start, len);
             start += len;
+            if options.cosine_decay {
+                let rate = learning_rate * cosine_factor(batches_done as f64 / total_batches);
+                opt_g.set_lr(rate);
+                opt_d.set_lr(rate);
+            }
+            batches_done += 1;
             let (l_mre, m) = rollout_loss(&net, &tr, &idx, steps, residual_gain, true);
             let loss = if zeta_adv > 0.0 {
                 let t_base = tr.t_base.index_select(0, &idx);
@@ -333,6 +356,9 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
             tch::Cuda::synchronize(index as i64);
         }
         epoch_seconds.push(epoch_started.elapsed().as_secs_f64());
+        if options.recalibrate_batch_norm {
+            recalibrate(&vs_g, &net, &tr)?;
+        }
         let val = tch::no_grad(|| -> Result<f64> {
             let mut sum = 0.0;
             let mut s = 0;
@@ -374,11 +400,8 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
         }
     }
     bar.finish_and_clear();
-    let (_, best_epoch, mut weights) =
+    let (_, best_epoch, weights) =
         best.ok_or_else(|| PredictorError::InvalidDataset("no epoch completed".into()))?;
-    if options.recalibrate_batch_norm {
-        weights = recalibrated(&vs_g, &net, &weights, &tr, batch)?;
-    }
 
     // Package once with a provisional canary, load it back, then pick as canary the
     // validation sample of median error: representative, not the easiest one.
@@ -457,40 +480,55 @@ pub fn train(samples: &[Sample], config: &SpnConfig, options: &TrainOptions) -> 
     Ok(package)
 }
 
-/// `weights` with the batch-norm running statistics re-estimated over the training split:
-/// one pass in training mode without gradients, after the momentum average has been
-/// reset, so that the statistics are those of the kept weights rather than an average
-/// over the steps that led to them.
-fn recalibrated(vs: &nn::VarStore, net: &SpnNet, weights: &[u8], tr: &Split, batch: i64) -> Result<Vec<u8>> {
-    crate::package::decode_weights_into(weights, vs)?;
+/// Re-estimates the batch-norm running statistics of `net`'s current weights over the
+/// training split, in place, so that they are those of these weights rather than a
+/// momentum average over the steps that led to them. Each chunk of the split runs once in
+/// training mode without gradients, from running statistics set to zero, which then hold
+/// the chunk's own statistics times the momentum; the chunks' means and second moments are
+/// pooled into the split's.
+fn recalibrate(vs: &nn::VarStore, net: &SpnNet, tr: &Split) -> Result<()> {
+    /// Chunks this large keep the spread of the chunks' means out of the pooled variance.
+    const CHUNK: i64 = 256;
+    let variables = vs.variables();
+    let layers: Vec<(Tensor, Tensor)> = variables
+        .iter()
+        .filter_map(|(name, mean)| {
+            let prefix = name.strip_suffix("running_mean")?;
+            Some((mean.shallow_clone(), variables.get(&format!("{prefix}running_var"))?.shallow_clone()))
+        })
+        .collect();
     tch::no_grad(|| -> Result<()> {
-        for (name, mut var) in vs.variables() {
-            if name.ends_with("running_mean") {
-                let _ = var.f_zero_()?;
-            } else if name.ends_with("running_var") {
-                let _ = var.f_fill_(1.0)?;
+        let mut pooled: Vec<(Tensor, Tensor)> =
+            layers.iter().map(|(mean, var)| (mean.zeros_like(), var.zeros_like())).collect();
+        let mut total = 0.0;
+        let mut start = 0;
+        while start + 1 < tr.len {
+            let len = CHUNK.min(tr.len - start);
+            for (mean, var) in &layers {
+                let _ = mean.shallow_clone().f_zero_()?;
+                let _ = var.shallow_clone().f_zero_()?;
             }
+            let _ = net.forward_t(
+                &tr.high.narrow(0, start, len),
+                &tr.mid.narrow(0, start, len),
+                &tr.low.narrow(0, start, len),
+                true,
+            );
+            for ((mean, var), (sum, square)) in layers.iter().zip(&mut pooled) {
+                let m = mean / BATCH_NORM_MOMENTUM;
+                *square += (var / BATCH_NORM_MOMENTUM + m.square()) * len as f64;
+                *sum += m * len as f64;
+            }
+            total += len as f64;
+            start += len;
         }
-        // With momentum 0.1 the reset start fades to 0.9^k after k batches; pass over
-        // the split until it is below 1e-3 (k ≥ 66) and at least once.
-        let mut seen = 0;
-        while seen < 66 || seen * batch < tr.len {
-            let mut start = 0;
-            while start + 1 < tr.len {
-                let len = batch.min(tr.len - start);
-                let _ = net.forward_t(
-                    &tr.high.narrow(0, start, len),
-                    &tr.mid.narrow(0, start, len),
-                    &tr.low.narrow(0, start, len),
-                    true,
-                );
-                start += len;
-                seen += 1;
-            }
+        for ((mean, var), (sum, square)) in layers.iter().zip(&pooled) {
+            let m = sum / total;
+            mean.shallow_clone().f_copy_(&m)?;
+            var.shallow_clone().f_copy_(&(square / total - m.square()))?;
         }
         Ok(())
-    })?;
-    encode_weights(vs)
+    })
 }
 
 /// A package with freshly initialised (untrained) weights, for latency benchmarks

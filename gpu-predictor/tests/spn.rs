@@ -756,6 +756,35 @@ fn the_rollout_loss_is_that_of_the_models_own_rollouts() {
     assert!((kept - one_step).abs() > 2e-2 * one_step, "one-step predictions give {one_step}, as much as the rollout");
 }
 
+/// With `recalibrate_batch_norm`, a package's batch-norm statistics are its own weights'
+/// over the training split: the first layer's running mean and variance are those of its
+/// convolution's output over every training sample and point (more samples than one
+/// chunk of the re-estimate, so that the chunks are pooled), not the momentum average the
+/// training's steps leave.
+#[test]
+fn recalibrated_batch_norm_statistics_are_the_training_splits() {
+    let data = trajectory(600, 8, N);
+    let cfg = SpnConfig::new("cable", N);
+    let options = TrainOptions { recalibrate_batch_norm: true, ..quick_options(4, 2) };
+    let pkg = train(&data, &cfg, &options).expect("train");
+    let vs = nn::VarStore::new(Device::Cpu);
+    let _net = SpnNet::for_config(&vs.root(), &cfg);
+    decode_weights_into(&pkg.weights, &vs).expect("weights");
+    let (train_set, _) = split(&data, options.validation_fraction, options.seed).expect("split");
+    let inputs: Vec<&PredictInput> = train_set.iter().map(|s| &s.input).collect();
+    let x = build_inputs(&inputs, &cfg, &pkg.metadata.normalisation, Device::Cpu).expect("inputs");
+    let v = vs.variables();
+    let out = x.high.conv1d(&v["high.conv0.weight"], Some(&v["high.conv0.bias"]), [1], [0], [1], 1);
+    let mean = out.mean_dim([0i64, 2].as_slice(), false, Kind::Float);
+    let var = out.var_dim([0i64, 2].as_slice(), true, false);
+    let off = |a: &Tensor, b: &Tensor| {
+        f64::try_from((a - b).abs().max()).expect("max") / f64::try_from(b.abs().max()).expect("scale")
+    };
+    let (mean_off, var_off) = (off(&v["high.bn0.running_mean"], &mean), off(&v["high.bn0.running_var"], &var));
+    // The pooled variance is of the chunks' unbiased ones, 1/(256·16) high here.
+    assert!(mean_off < 1e-4 && var_off < 1e-3, "running mean {mean_off:.2e}, variance {var_off:.2e} off the split's");
+}
+
 /// A rollout loss needs transitions in order; without them it is refused, saying why.
 #[test]
 fn a_rollout_loss_without_consecutive_transitions_is_refused() {

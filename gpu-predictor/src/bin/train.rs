@@ -45,9 +45,15 @@ struct Cli {
     /// (0 keeps it fixed).
     #[arg(long, default_value_t = 5)]
     plateau_epochs: usize,
-    /// Re-estimate the batch-norm statistics of the kept weights over the training split.
+    /// Re-estimate the batch-norm statistics over the training split before each epoch's
+    /// validation, so that the epoch kept and the package use them (with a rollout loss
+    /// they are otherwise the last few batches' mix of recorded and predicted shapes).
     #[arg(long)]
     recalibrate_bn: bool,
+    /// Lower the learning rate batch by batch along a half cosine, to nothing at the end
+    /// of `--max-epochs` (so set that to the epochs the time allows).
+    #[arg(long)]
+    cosine_decay: bool,
     /// Train on rollouts of this many steps: each prediction is fed back as the next
     /// step's shape along consecutive transitions, and the loss averages every step's
     /// error (1: the one-step loss of eq. (57)). The README's ablation measures it.
@@ -115,6 +121,9 @@ struct Recipe<'a> {
     zeta_mre: f64,
     plateau_epochs: usize,
     recalibrate_bn: bool,
+    /// Left out when off, so that the caches made before it keep their names.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    cosine_decay: bool,
     /// Left out at 1, so that the caches of one-step models keep their names.
     #[serde(skip_serializing_if = "is_one")]
     rollout_steps: usize,
@@ -204,6 +213,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 zeta_mre: cli.zeta_mre,
                 plateau_epochs: cli.plateau_epochs,
                 recalibrate_bn: cli.recalibrate_bn,
+                cosine_decay: cli.cosine_decay,
                 rollout_steps: cli.rollout_steps,
             };
             Some(dir.join(format!("{}-{}-{}.spn", cli.object, cli.arch.name(), recipe_hash(&recipe)?)))
@@ -248,6 +258,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         zeta_mre: cli.zeta_mre,
         plateau_epochs: (cli.plateau_epochs > 0).then_some(cli.plateau_epochs),
         recalibrate_batch_norm: cli.recalibrate_bn,
+        cosine_decay: cli.cosine_decay,
         rollout_steps: cli.rollout_steps,
         ..TrainOptions::default()
     };
