@@ -340,7 +340,7 @@ pub fn prepare(scenario: &ExperimentScenario, sim: &SimScenario, plan: &Training
 /// seed 99), its SPN's rollouts at h = 1, 5 and 10 came to 0.81, 0.58 and 0.59× the linear
 /// model's without, and 0.73, 0.35 and 0.31× with it (5 epochs, the cosine decay both
 /// times). The cosine decay ends the training at a small step: on the loop (3 epochs,
-/// without the re-estimate) 0.76, 0.73 and 0.78× against 0.76, 0.75 and 0.81× at a fixed
+/// without the re-estimate) 0.76, 0.73 and 0.78× against 0.75, 0.75 and 0.81× at a fixed
 /// rate (experiments/README.md, "Fill").
 fn training_options(plan: &TrainingPlan) -> TrainOptions {
     TrainOptions {
